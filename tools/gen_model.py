@@ -1,0 +1,211 @@
+#!/usr/bin/env python3
+"""Derive M(q), C(q, qdot), G(q) of the paper's Eq. (11) symbolically and write them as
+numba-compiled straight-line code to ``uam_offboard/model/_generated.py``.
+
+Why code generation: the Euler-Lagrange model of Eq. (5)-(10) is fixed in structure and only
+its parameters change, so the symbolic derivation (Christoffel symbols included) is done once,
+common subexpressions are shared, and the result is plain scalar arithmetic that numba compiles
+to ~1 us per evaluation. The generated file is committed, so installing the package needs
+neither sympy nor this script; tests re-derive nothing but check the physics independently
+(``model/reference.py`` builds M from body Jacobians numerically).
+
+Geometry (issue #2): planar 2-link arm, joint 1 at the body COM plus a body-frame mounting
+offset d, both joint axes along body y; phi1 = phi2 = 0 hangs straight down (-z_b); link 1's
+frame is the body frame rotated by Ry(phi1), link 2's by Ry(phi1 + phi2); each link's COM at
+mid-length on its own -z axis; inertias diagonal in the link frames.
+
+Run:  python tools/gen_model.py   (takes ~1 min; needs sympy)
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import sympy as sp
+from sympy.printing.pycode import PythonCodePrinter
+
+OUT = Path(__file__).resolve().parents[1] / "uam_offboard" / "model" / "_generated.py"
+
+# parameter vector layout (must match UamParams.as_vector)
+PRM_NAMES = ["m_b", "Ixx", "Iyy", "Izz", "m1", "Ix1", "Iy1", "Iz1", "l1",
+             "m2", "Ix2", "Iy2", "Iz2", "l2", "dx", "dy", "dz", "g"]
+
+
+def Rx(a):
+    return sp.Matrix([[1, 0, 0], [0, sp.cos(a), -sp.sin(a)], [0, sp.sin(a), sp.cos(a)]])
+
+
+def Ry(a):
+    return sp.Matrix([[sp.cos(a), 0, sp.sin(a)], [0, 1, 0], [-sp.sin(a), 0, sp.cos(a)]])
+
+
+def Rz(a):
+    return sp.Matrix([[sp.cos(a), -sp.sin(a), 0], [sp.sin(a), sp.cos(a), 0], [0, 0, 1]])
+
+
+def derive():
+    q = sp.symbols("q0:8", real=True)
+    qd = sp.symbols("qd0:8", real=True)
+    P = dict(zip(PRM_NAMES, sp.symbols(PRM_NAMES, real=True), strict=True))
+    x, y, z, ph, th, ps, a1, a2 = q
+    p = sp.Matrix([x, y, z])
+    Rb = Rz(ps) * Ry(th) * Rx(ph)                            # Eq. (1): R_b, ZYX
+    Q = sp.Matrix([[1, 0, -sp.sin(th)],                      # Eq. (2): omega_b = Q Phidot
+                   [0, sp.cos(ph), sp.sin(ph) * sp.cos(th)],
+                   [0, -sp.sin(ph), sp.cos(ph) * sp.cos(th)]])
+    d = sp.Matrix([P["dx"], P["dy"], P["dz"]])
+    down = sp.Matrix([0, 0, -1])
+    R1, R2 = Ry(a1), Ry(a1 + a2)
+    r1 = d + R1 * down * (P["l1"] / 2)                       # link COMs in the body frame
+    r2 = d + R1 * down * P["l1"] + R2 * down * (P["l2"] / 2)
+    ey = sp.Matrix([0, 1, 0])
+    qv = sp.Matrix(q)
+
+    def Jw_body(joint_cols):
+        # angular velocity of a body in the body frame = Q Phidot + e_y * (joint rates)
+        J = sp.zeros(3, 8)
+        J[:, 3:6] = Q
+        for c in joint_cols:
+            J[:, 6 + c] = ey
+        return J
+
+    M = sp.zeros(8, 8)
+    # quadrotor body, Eq. (8)
+    Jv_b = sp.zeros(3, 8)
+    Jv_b[:, 0:3] = sp.eye(3)
+    Ib = sp.diag(P["Ixx"], P["Iyy"], P["Izz"])
+    Jw_b = Jw_body([])
+    M += P["m_b"] * Jv_b.T * Jv_b + Jw_b.T * Ib * Jw_b
+    # links, Eq. (3), (4), (9)
+    U = P["m_b"] * P["g"] * z                                 # Eq. (10)
+    for m, (Ix, Iy, Iz), r, Ri, cols in (
+        (P["m1"], (P["Ix1"], P["Iy1"], P["Iz1"]), r1, R1, [0]),
+        (P["m2"], (P["Ix2"], P["Iy2"], P["Iz2"]), r2, R2, [0, 1]),
+    ):
+        pi = p + Rb * r
+        Jv = pi.jacobian(qv)
+        Jw = Ri.T * Jw_body(cols)                              # in the link frame
+        M += m * Jv.T * Jv + Jw.T * sp.diag(Ix, Iy, Iz) * Jw
+        U += m * P["g"] * pi[2]
+    # no expansion: cse on the product form keeps the shared structure (R_b, Jacobians)
+    G = sp.Matrix([sp.diff(U, qi) for qi in q])
+    # Christoffel symbols of the first kind: C[k, j] = sum_i c_kij qd_i, so Mdot - 2C is skew
+    dM = [M.diff(qi) for qi in q]
+    C = sp.zeros(8, 8)
+    for k in range(8):
+        for j in range(8):
+            acc = 0
+            for i in range(8):
+                acc += sp.Rational(1, 2) * (dM[i][k, j] + dM[j][k, i] - dM[k][i, j]) * qd[i]
+            C[k, j] = acc
+    return q, qd, P, M, C, G
+
+
+def emit(q, qd, P, M, C, G) -> str:
+    t0 = time.time()
+    outs = []
+    names = []
+    for i in range(8):
+        for j in range(i, 8):
+            outs.append(M[i, j])
+            names.append(("M", i, j))
+    for i in range(8):
+        for j in range(8):
+            outs.append(C[i, j])
+            names.append(("C", i, j))
+    for i in range(8):
+        outs.append(G[i])
+        names.append(("G", i, None))
+    repl, reduced = sp.cse(outs, symbols=sp.numbered_symbols("t"), optimizations="basic")
+    print(f"cse: {len(repl)} temporaries in {time.time() - t0:.1f} s", file=sys.stderr)
+    pr = PythonCodePrinter({"standard": "python3"})
+
+    def code(e):
+        return pr.doprint(e)
+
+    lines = [
+        '"""GENERATED by tools/gen_model.py -- do not edit by hand.',
+        "",
+        "M(q), C(q, qdot) (Christoffel symbols, Mdot - 2C skew) and G(q) of Eq. (11) for the",
+        "8-DoF aerial manipulator, as straight-line numba code. Parameter vector layout:",
+        f"{PRM_NAMES}",
+        '"""',
+        "# ruff: noqa",
+        "import math",
+        "",
+        "from numba import njit",
+        "",
+        f"PRM_NAMES = {PRM_NAMES!r}",
+        "",
+        "",
+        "@njit(cache=True, fastmath=False, nogil=True)",
+        "def mcg_into(q, qd, prm, M, C, G):",
+        '    """Fill M (8, 8), C (8, 8), G (8,) in place."""',
+    ]
+    for i, s in enumerate(q):
+        lines.append(f"    {s} = q[{i}]")
+    for i, s in enumerate(qd):
+        lines.append(f"    {s} = qd[{i}]")
+    for i, n in enumerate(PRM_NAMES):
+        lines.append(f"    {n} = prm[{i}]")
+    for s, e in repl:
+        lines.append(f"    {s} = {code(e)}")
+    for (kind, i, j), e in zip(names, reduced, strict=True):
+        if kind == "M":
+            lines.append(f"    M[{i}, {j}] = {code(e)}")
+            if i != j:
+                lines.append(f"    M[{j}, {i}] = M[{i}, {j}]")
+        elif kind == "C":
+            lines.append(f"    C[{i}, {j}] = {code(e)}")
+        else:
+            lines.append(f"    G[{i}] = {code(e)}")
+    body = "\n".join(lines) + "\n"
+    return body.replace("math.", "math.")
+
+
+def emit_mass_gravity(q, P, M, G) -> str:
+    """A second kernel without C (for the plant: C qdot is formed from the same Christoffel
+    code, but M and G alone are needed for impulses and static checks)."""
+    outs = [M[i, j] for i in range(8) for j in range(i, 8)] + [G[i] for i in range(8)]
+    repl, reduced = sp.cse(outs, symbols=sp.numbered_symbols("u"), optimizations="basic")
+    pr = PythonCodePrinter({"standard": "python3"})
+    lines = ["", "", "@njit(cache=True, nogil=True)", "def mg_into(q, prm, M, G):",
+             '    """Fill M (8, 8) and G (8,) in place."""']
+    for i, s in enumerate(q):
+        lines.append(f"    {s} = q[{i}]")
+    for i, n in enumerate(PRM_NAMES):
+        lines.append(f"    {n} = prm[{i}]")
+    for s, e in repl:
+        lines.append(f"    {s} = {pr.doprint(e)}")
+    k = 0
+    for i in range(8):
+        for j in range(i, 8):
+            lines.append(f"    M[{i}, {j}] = {pr.doprint(reduced[k])}")
+            if i != j:
+                lines.append(f"    M[{j}, {i}] = M[{i}, {j}]")
+            k += 1
+    for i in range(8):
+        lines.append(f"    G[{i}] = {pr.doprint(reduced[k])}")
+        k += 1
+    return "\n".join(lines) + "\n"
+
+
+def main() -> int:
+    t0 = time.time()
+    q, qd, P, M, C, G = derive()
+    print(f"derived in {time.time() - t0:.1f} s", file=sys.stderr)
+    src = emit(q, qd, P, M, C, G) + emit_mass_gravity(q, P, M, G)
+    OUT.write_text(src)
+    # numba's on-disk cache keys a function by its own file only: the kernels of dynamics.py
+    # and plant.py inline this file's code, so their caches must go when it changes.
+    for f in (OUT.parent / "__pycache__").glob("*.nb[ic]"):
+        f.unlink()
+    print(f"wrote {OUT} ({len(src.splitlines())} lines) in {time.time() - t0:.1f} s",
+          file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
