@@ -92,8 +92,12 @@ def _chol_solve(A, b, n, out):
 
 
 @njit(cache=True, nogil=True)
-def _swing_eval(t, sw, which, out):
-    """Profile of one joint: out = (angle, rate, accel); which 0 -> sin, 1 -> cos."""
+def _swing_eval(t, sw, which, out, t_side=-1.0):
+    """Profile of one joint: out = (angle, rate, accel); which 0 -> sin, 1 -> cos.
+
+    ``t_side`` (if >= 0) decides which branch (clipped or not) applies: RK4 substeps end
+    exactly on switching instants, and their last stage must use the substep's own branch.
+    """
     A = sw[3 * which]
     w = sw[3 * which + 1]
     c = sw[3 * which + 2]
@@ -101,9 +105,12 @@ def _swing_eval(t, sw, which, out):
         f, fd, fdd = A * math.sin(w * t), A * w * math.cos(w * t), -A * w * w * math.sin(w * t)
     else:
         f, fd, fdd = A * math.cos(w * t), -A * w * math.sin(w * t), -A * w * w * math.cos(w * t)
-    if f > c:
+    fs = f
+    if t_side >= 0.0:
+        fs = A * math.sin(w * t_side) if which == 0 else A * math.cos(w * t_side)
+    if fs > c:
         out[0], out[1], out[2] = c, 0.0, 0.0
-    elif f < -c:
+    elif fs < -c:
         out[0], out[1], out[2] = -c, 0.0, 0.0
     else:
         out[0], out[1], out[2] = f, fd, fdd
@@ -157,12 +164,12 @@ def _gen_force(x, u, tau_ext, act, tau):
 
 
 @njit(cache=True, nogil=True)
-def _arm_accel(t, x, arm_mode, arm_prm, arm_cmd, qdd_a):
+def _arm_accel(t, x, arm_mode, arm_prm, arm_cmd, qdd_a, t_side):
     if arm_mode == _SWING:
         tmp = np.empty(3)
-        _swing_eval(t, arm_prm, 0, tmp)
+        _swing_eval(t, arm_prm, 0, tmp, t_side)
         qdd_a[0] = tmp[2]
-        _swing_eval(t, arm_prm, 1, tmp)
+        _swing_eval(t, arm_prm, 1, tmp, t_side)
         qdd_a[1] = tmp[2]
     elif arm_mode == _SERVO:
         wn, z = arm_prm[6], arm_prm[7]
@@ -174,7 +181,7 @@ def _arm_accel(t, x, arm_mode, arm_prm, arm_cmd, qdd_a):
 
 
 @njit(cache=True, nogil=True)
-def _deriv(t, x, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, xdot):
+def _deriv(t, x, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, xdot, t_side):
     M = np.empty((8, 8))
     C = np.empty((8, 8))
     G = np.empty(8)
@@ -192,7 +199,7 @@ def _deriv(t, x, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, xdot):
         _chol_solve(M, rhs, 8, qdd)
     else:
         qa = np.empty(2)
-        _arm_accel(t, x, arm_mode, arm_prm, arm_cmd, qa)
+        _arm_accel(t, x, arm_mode, arm_prm, arm_cmd, qa, t_side)
         for i in range(6):
             rhs[i] -= M[i, 6] * qa[0] + M[i, 7] * qa[1]
         _chol_solve(M, rhs, 6, qdd)
@@ -210,16 +217,17 @@ def _rk4(t, x, h, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, out):
     k3 = np.empty(16)
     k4 = np.empty(16)
     tmp = np.empty(16)
-    _deriv(t, x, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, k1)
+    tm = t + 0.5 * h  # the substep's branch of the clipped swing
+    _deriv(t, x, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, k1, tm)
     for i in range(16):
         tmp[i] = x[i] + 0.5 * h * k1[i]
-    _deriv(t + 0.5 * h, tmp, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, k2)
+    _deriv(t + 0.5 * h, tmp, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, k2, tm)
     for i in range(16):
         tmp[i] = x[i] + 0.5 * h * k2[i]
-    _deriv(t + 0.5 * h, tmp, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, k3)
+    _deriv(t + 0.5 * h, tmp, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, k3, tm)
     for i in range(16):
         tmp[i] = x[i] + h * k3[i]
-    _deriv(t + h, tmp, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, k4)
+    _deriv(t + h, tmp, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, k4, tm)
     for i in range(16):
         out[i] = x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
 
@@ -228,14 +236,12 @@ def _rk4(t, x, h, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, out):
 def _swing_impulse(t, x, prm, sw):
     """Apply the velocity jump of the clipped swing at instant t (momentum of the free
     coordinates conserved): M_bb dqd_b = -M_ba dqd_a."""
-    before = np.empty(3)
     after = np.empty(3)
     dqa = np.empty(2)
     eps = 1e-9
     for j in range(2):
-        _swing_eval(t - eps, sw, j, before)
         _swing_eval(t + eps, sw, j, after)
-        dqa[j] = after[1] - before[1]
+        dqa[j] = after[1] - x[14 + j]
     M = np.empty((8, 8))
     C = np.empty((8, 8))
     G = np.empty(8)
@@ -292,12 +298,13 @@ def _simulate_const(t0, x0, dt, n, u, tau_ext, prm, act, arm_mode, arm_prm, arm_
     x = x0.copy()
     nxt = np.empty(16)
     t = t0
+    nev = 0
     for k in range(n):
-        _step(t, x, dt, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, nxt)
+        nev += _step(t, x, dt, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, nxt)
         x[:] = nxt
         t = t0 + (k + 1) * dt
         traj[k, :] = x
-    return x
+    return nev
 
 
 @njit(cache=True, nogil=True)
@@ -428,7 +435,7 @@ class Plant:
         u8[: u.shape[0]] = u
         te = np.zeros(8) if tau_ext is None else np.asarray(tau_ext, dtype=np.float64)
         traj = np.empty((n, 16))
-        _simulate_const(float(t0_s), np.asarray(x0, dtype=np.float64), self.dt_s, n, u8, te,
+        self.events += _simulate_const(float(t0_s), np.asarray(x0, dtype=np.float64), self.dt_s, n, u8, te,
                         self.prm, self._act, self._arm_mode, self.arm_prm, self.arm_cmd_rad,
                         traj)
         return traj
