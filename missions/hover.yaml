@@ -1,0 +1,35 @@
+# Paper Section 5.1 "Aerial hovering": hold the initial position for 30 s while the arm swings
+# (phi1 = sin(0.5 t), phi2 = cos(0.5 t) clipped to +-pi/3 and +-pi/6 rad), under the external
+# disturbances of Eq. (39)-(40) in the built-in simulator.
+#
+# Flying through PX4 attitude setpoints: take off to 2 m first, then the paper's "(0, 0, 0)"
+# is that start point (every segment position is relative to the start point).
+# Check it: uam-offboard check missions/hover.yaml
+name: hover
+description: "Paper Sec. 5.1: hover 30 s at the start point (2 m) with the arm swinging"
+
+takeoff:
+  altitude_m: 2.0            # start point (0, 0, 2) m from home, z up
+
+segments:
+  - type: hold
+    duration_s: 30.0         # paper: t in [0, 30] s
+
+arm:
+  profile: paper_swing       # phi1 = sin(0.5 t) in +-pi/3, phi2 = cos(0.5 t) in +-pi/6 [rad]
+
+controller:
+  name: cngftsm              # NGFTSM + RBF (the paper's CNGFTSM); gains: control defaults
+  gains: {}
+
+loop_rate_hz: 100
+
+safety:
+  geofence: {shape: cylinder, radius_m: 10.0, max_altitude_m: 10.0}
+  max_speed_m_s: 1.0
+  max_tilt_deg: 35.0
+
+sim:
+  disturbance: paper         # Eq. (39)-(40)
+  wind_gear: 0
+  seed: 1

@@ -1,0 +1,47 @@
+# Paper Section 5.3 "Spiral trajectory": x = 0.5 sin(t), y = 0.5 cos(t), z = 0.5 t (m, z up),
+# for 30 s, with the arm swinging as in Section 5.
+#
+# Flyable version: the paper's curve starts 0.5 m away from the vehicle (at (0, 0.5, 0)) and
+# already moving (0.71 m/s); here
+#  - the centre is omitted, so the spiral is shifted by (0, -0.5, 0) and begins exactly at
+#    the start point (same curve, no position jump), and
+#  - ramp_s: 2 makes the spiral's clock w speed up smoothly from rest over the first 2 s and
+#    slow down to rest over the last 2 s (x = 0.5 sin(w), y = 0.5 cos(w) - 0.5, z = 0.5 w;
+#    w = t - 1 s in between), so velocity and acceleration are continuous.
+# The paper's exact reference: center_m: [0.0, 0.0, 0.0] and ramp_s: 0 (check then lists
+# the jump at t = 0).
+#
+# The climb is 0.5 m/s: from the 2 m start point to about 16.5 m above home.
+name: spiral
+description: "Paper Sec. 5.3: spiral r = 0.5 m, 1 rad/s, climbing 0.5 m/s for 30 s (2 s ramps)"
+
+takeoff:
+  altitude_m: 2.0
+
+segments:
+  - type: spiral
+    duration_s: 30.0
+    radius_m: 0.5
+    omega_rad_s: 1.0
+    climb_m_s: 0.5
+    phase_rad: 0.0
+    ramp_s: 2.0
+
+arm:
+  profile: paper_swing
+
+controller:
+  name: cngftsm
+  gains: {}
+
+loop_rate_hz: 100
+
+safety:
+  geofence: {shape: cylinder, radius_m: 10.0, max_altitude_m: 20.0}
+  max_speed_m_s: 1.0
+  max_tilt_deg: 35.0
+
+sim:
+  disturbance: paper
+  wind_gear: 0
+  seed: 1

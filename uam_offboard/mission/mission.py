@@ -1,0 +1,125 @@
+"""A validated, compiled mission: the reference r(t) of the tracking phase, its plan, and
+the settings the flying app and the simulator read.
+
+Built only by :func:`uam_offboard.mission.load_mission`. Pure: ``reference(t_s)`` depends on
+its argument alone (no clock, no state), precomputed at load time; it is called at up to
+250 Hz inside the control loop.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from uam_offboard.control.types import Reference
+from uam_offboard.mission.schema import ArmSpec, SafetySpec, SimSpec, TakeoffSpec
+from uam_offboard.mission.trajectory import (
+    MIN_JERK_PEAK_SPEED,
+    HoldPiece,
+    LinePiece,
+    MinJerk,
+    PiecewisePath,
+)
+
+__all__ = ["Mission", "ControllerChoice", "Approach"]
+
+_NAN3 = (float("nan"),) * 3
+
+
+@dataclass(frozen=True, eq=False)
+class ControllerChoice:
+    """The mission's control law: ``name``, the ``gains`` as written (a plain dict) and the
+    ``config`` object the control library built and validated from them."""
+
+    name: str
+    gains: Mapping[str, Any]
+    config: Any = field(repr=False)
+
+
+@dataclass(frozen=True, eq=False)
+class Mission:
+    """A mission ready to fly. Positions are z-up world (x north, y west, z up) in metres
+    relative to home; ``reference(t_s)`` covers the tracking phase, t_s = 0 at its start."""
+
+    name: str
+    description: str
+    source_file: str
+    start_pos_m: np.ndarray            # (3,) start point of the tracking phase, from home
+    duration_s: float                  # tracking phase
+    yaw_rad: float
+    loop_rate_hz: float
+    segments: tuple                    # the segment specs (schema.*Spec), in order
+    segment_starts_s: tuple[float, ...]
+    controller: ControllerChoice
+    safety: SafetySpec
+    takeoff: TakeoffSpec
+    sim: SimSpec
+    arm: ArmSpec
+    path: PiecewisePath = field(repr=False)   # relative to start_pos_m
+    arm_profile: Any = field(repr=False)      # .at(t) -> (q, qd, qdd), (2,) each
+    _plan: Any = field(repr=False, default=None)
+
+    # ----------------------------------------------------------------- hot path
+    def reference(self, t_s: float) -> Reference:
+        """r(t) at ``t_s`` seconds into the tracking phase.
+
+        Before 0: the start point at rest; after ``duration_s``: the final point at rest.
+        A NaN time gives a NaN reference (the controller reports it invalid).
+        """
+        if t_s != t_s:
+            return Reference(pos_m=np.array(_NAN3), vel_m_s=np.array(_NAN3),
+                             acc_m_s2=np.array(_NAN3), yaw_rad=self.yaw_rad,
+                             arm_rad=np.full(2, np.nan), arm_rate_rad_s=np.full(2, np.nan),
+                             arm_acc_rad_s2=np.full(2, np.nan))
+        p, v, a = self.path.at(t_s)
+        q, qd, qdd = self.arm_profile.at(t_s)
+        p += self.start_pos_m
+        return Reference(pos_m=p, vel_m_s=v, acc_m_s2=a, yaw_rad=self.yaw_rad,
+                         yaw_rate_rad_s=0.0, arm_rad=q, arm_rate_rad_s=qd, arm_acc_rad_s2=qdd)
+
+    def segment_at(self, t_s: float) -> int:
+        """Index into ``segments`` of the segment active at ``t_s`` (clamped to the ends)."""
+        return self.path.pieces[self.path.index_at(t_s)].segment
+
+    # ----------------------------------------------------------------- the rest
+    def plan(self):
+        """The mission's figures (:class:`uam_offboard.mission.plan.Plan`), computed at load."""
+        return self._plan
+
+    def approach(self, from_pos_m) -> Approach:
+        """A smooth reference from ``from_pos_m`` (home-relative, z-up) to the start point:
+        one minimum-jerk straight move peaking at ``takeoff.climb_speed_m_s``, arm at its
+        t = 0 pose, heading ``yaw_rad``. For ``takeoff.method: offboard`` and for returning
+        to the start point."""
+        return Approach(self, np.asarray(from_pos_m, dtype=float).reshape(3))
+
+
+class Approach:
+    """Reference from a point to the mission's start point (see :meth:`Mission.approach`)."""
+
+    __slots__ = ("duration_s", "_path", "_q0", "_yaw")
+
+    def __init__(self, mission: Mission, from_pos_m: np.ndarray):
+        if not np.all(np.isfinite(from_pos_m)):
+            raise ValueError(f"approach needs a finite start position, got {from_pos_m!r}")
+        goal = mission.start_pos_m
+        dist = float(np.linalg.norm(goal - from_pos_m))
+        if dist < 1e-9:
+            piece = HoldPiece(goal, 0.0)
+        else:
+            # minimum-jerk peak speed = 1.875 D / T  ->  T = 1.875 D / v_peak
+            duration = MIN_JERK_PEAK_SPEED * dist / mission.takeoff.climb_speed_m_s
+            piece = LinePiece(from_pos_m, goal, MinJerk(duration))
+        self._path = PiecewisePath([piece])
+        self.duration_s = self._path.duration_s
+        self._q0 = mission.arm_profile.at(0.0)[0]
+        self._yaw = mission.yaw_rad
+
+    def reference(self, t_s: float) -> Reference:
+        p, v, a = self._path.at(t_s)
+        return Reference(pos_m=p, vel_m_s=v, acc_m_s2=a, yaw_rad=self._yaw,
+                         yaw_rate_rad_s=0.0, arm_rad=self._q0.copy(),
+                         arm_rate_rad_s=np.zeros(2), arm_acc_rad_s2=np.zeros(2))
