@@ -368,12 +368,12 @@ class _Builder:
             if len(seg.durations_s) != len(sps):
                 self.fail(f"{key}.durations_s", f"expected {len(sps)} durations (one per "
                           "set-point)", list(seg.durations_s))
-            shortest = min(seg.durations_s)
-            if seg.smoothing_s > shortest:
-                self.fail(f"{key}.smoothing_s", f"expected <= the shortest of durations_s "
-                          f"({shortest:g} s)", seg.smoothing_s)
             out, prev = [], current
-            for sp, dur in zip(sps, seg.durations_s, strict=True):
+            for j, (sp, dur) in enumerate(zip(sps, seg.durations_s, strict=True)):
+                if seg.smoothing_s > dur and np.linalg.norm(sp - prev) >= _SAME_POINT_M:
+                    self.fail(f"{key}.smoothing_s", f"expected <= durations_s[{j}] = {dur:g} s "
+                              f"(the move to setpoints_m[{j}] must end before the next step)",
+                              seg.smoothing_s)
                 out.extend(self.step_to(prev, sp, dur, seg.smoothing_s, i))
                 prev = sp
             return out
@@ -510,8 +510,13 @@ class _Builder:
         seg_of_piece = np.array([p.segment for p in path.pieces])
         seg_of = seg_of_piece[samples.piece]
         P, V, A = samples.pos_m, samples.vel_m_s, samples.acc_m_s2
-        steps = np.linalg.norm(np.diff(np.vstack((np.zeros(3), P)), axis=0), axis=1)
+        # path length: speed integrated (trapezoid) inside each piece, plus every jump between
+        # pieces (and from the start point into the first one)
         speed = np.linalg.norm(V, axis=1)
+        same = samples.piece[1:] == samples.piece[:-1]
+        chord = np.linalg.norm(np.diff(P, axis=0), axis=1)
+        arc = 0.5 * (speed[1:] + speed[:-1]) * np.diff(samples.t_s)
+        steps = np.concatenate(([np.linalg.norm(P[0])], np.where(same, arc, chord)))
         accn = np.linalg.norm(A, axis=1)
         tilt = tilt_needed_deg(A)
         seg_plans = []

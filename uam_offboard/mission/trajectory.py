@@ -91,7 +91,8 @@ class SmoothTrapezoid:
 
     During a ramp the rate is ``V (3u^2 - 2u^3)`` (u = time into the ramp / ramp_s), so the
     acceleration ``6V u (1 - u) / ramp_s`` is continuous and zero at both ends of the ramp,
-    and the jerk is bounded by ``6V / ramp_s^2``. ``ramp_s = 0`` is a constant rate.
+    and the jerk is bounded by ``6V / ramp_s^2``. ``ramp_s = 0`` is a constant rate (moving
+    already at t = 0 and still at t = duration_s); outside [0, duration_s] it is at rest.
     """
 
     __slots__ = ("ramp_s", "cruise_s", "duration_s", "rate", "_inv_ta", "_t_down")
@@ -109,9 +110,9 @@ class SmoothTrapezoid:
 
     def at(self, t: float) -> tuple[float, float, float]:
         V, Ta = self.rate, self.ramp_s
-        if t <= 0.0:
+        if t < 0.0:
             return 0.0, 0.0, 0.0
-        if t >= self.duration_s:
+        if t > self.duration_s:
             return 1.0, 0.0, 0.0
         if t < Ta:
             u = t * self._inv_ta
@@ -125,7 +126,9 @@ class SmoothTrapezoid:
 
     def many(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         V, Ta = self.rate, self.ramp_s
-        t = np.clip(np.asarray(t, dtype=float), 0.0, self.duration_s)
+        t = np.asarray(t, dtype=float)
+        before, after = t < 0.0, t > self.duration_s
+        t = np.clip(t, 0.0, self.duration_s)
         up = t < Ta
         down = t > self._t_down
         s = V * (t - 0.5 * Ta)
@@ -140,12 +143,11 @@ class SmoothTrapezoid:
             s[down] = 1.0 - V * Ta * u ** 3 * (1.0 - 0.5 * u)
             sd[down] = V * u * u * (3.0 - 2.0 * u)
             sdd[down] = -6.0 * V * u * (1.0 - u) * self._inv_ta
-        # exact rest at both ends (t clipped): 0 and 1 with zero rate
-        ends = (t <= 0.0) | (t >= self.duration_s)
-        sd[ends] = 0.0
-        sdd[ends] = 0.0
-        s[t <= 0.0] = 0.0
-        s[t >= self.duration_s] = 1.0
+        # at rest outside [0, duration] (with ramp_s = 0 the rate is V up to both ends)
+        sd[before | after] = 0.0
+        sdd[before | after] = 0.0
+        s[before] = 0.0
+        s[after] = 1.0
         return s, sd, sdd
 
     @classmethod
