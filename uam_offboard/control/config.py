@@ -1,0 +1,203 @@
+"""Controller gains: typed, documented, with the paper's Table 2 and our tuned underactuated
+defaults. See docs/control.md for where every number comes from.
+
+Two variants:
+- ``full``: the paper's idealised study (generalised forces on p and Phi applied directly):
+  Table 2 gains for every controller that uses them.
+- ``underactuated``: what flies through attitude setpoints (thrust along the actual body axis).
+  The position loop controls the system COM with a bandwidth well below the attitude loop's
+  (docs/control.md, "Underactuated cascade"), and the RBF adaptation rate is limited.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+from uam_offboard.config import LineMap, from_mapping, param
+from uam_offboard.errors import ConfigError
+
+__all__ = [
+    "CONTROLLERS", "VARIANTS", "SurfaceGains", "RbfGains", "SmGains", "SmpidGains",
+    "ControllerConfig", "default_config", "gains_from_mapping",
+]
+
+CONTROLLERS = ("cngftsm", "ngftsm", "sm", "smpid")
+VARIANTS = ("full", "underactuated")
+
+_V3 = dict(length=3)
+
+
+@dataclass(frozen=True)
+class SurfaceGains:
+    """NGFTSM surface and law of Eq. (17)-(18) / (24): s = edot + Gamma e^k + Lambda |e|^(mu/nu) sgn e."""
+
+    alpha: tuple[float, float, float] = param((50.0, 50.0, 50.0), unit="1/s", lo=0.0,
+                                              lo_open=True, hi=1e4, doc="Gamma = diag(alpha) (Table 2: 50)", **_V3)
+    beta: tuple[float, float, float] = param((400.0, 400.0, 400.0), unit="s m^(mu/nu-1)", lo=0.0,
+                                             lo_open=True, hi=1e9, doc="Lambda = diag(1/beta) (Table 2: 1/400)", **_V3)
+    lam: tuple[float, float, float] = param((20.0, 20.0, 20.0), unit="1/s", lo=0.0, lo_open=True,
+                                            hi=1e4, doc="lambda: reaching gain of Eq. (18) (Table 2: 20)", **_V3)
+    eta: tuple[float, float, float] = param((0.01, 0.01, 0.01), unit="m/s^2 or rad/s^2", lo=0.0,
+                                            hi=1e3, doc="eta: switching gain (Table 2: 0.01)", **_V3)
+    k: int = param(1, unit="-", lo=1, hi=9, doc="odd exponent k of Theta(e) = e^k (not in the paper; 1 keeps a linear term at e = 0)")
+    mu: int = param(5, unit="-", lo=1, hi=99, doc="odd numerator of the fast-terminal exponent mu/nu > 1")
+    nu: int = param(3, unit="-", lo=1, hi=99, doc="odd denominator of mu/nu")
+    boundary_layer: float = param(0.0, unit="m/s or rad/s", lo=0.0, hi=10.0,
+                                  doc="sgn(s) -> sat(s / phi) within |s| < phi; 0 keeps the paper's sgn")
+
+    def __post_init__(self):
+        for name in ("k", "mu", "nu"):
+            if getattr(self, name) % 2 != 1:
+                raise ValueError(f"{name} must be an odd integer (Eq. 17), got {getattr(self, name)}")
+        if self.mu <= self.nu:
+            raise ValueError(f"mu must exceed nu (Eq. 17 requires mu > nu), got mu={self.mu}, nu={self.nu}")
+
+
+@dataclass(frozen=True)
+class RbfGains:
+    """RBF estimator of Eq. (26)-(28), (36): h_j = exp(-||xi - c_j||^2 / b^2), xi = [e, edot]."""
+
+    centers_e: tuple[float, ...] = param((-1.0, -0.5, 0.0, 0.5, 1.0), unit="m or rad",
+                                         doc="c_j first row (Table 2)")
+    centers_edot: tuple[float, ...] = param((-1.0, -0.5, 0.0, 0.5, 1.0), unit="m/s or rad/s",
+                                            doc="c_j second row (Table 2)")
+    width: float = param(5.0, unit="-", lo=0.0, lo_open=True, hi=1e3, doc="b_j (Table 2: 5)")
+    delta: float = param(0.01, unit="-", lo=0.0, lo_open=True, hi=1e6,
+                         doc="delta: adaptation law What_dot = -(1/delta) s h (Table 2: delta_p 0.01, delta_Phi 15)")
+    w_max: float = param(50.0, unit="m/s^2 or rad/s^2", lo=0.0, lo_open=True, hi=1e6,
+                         doc="projection bound ||W_i|| <= w_max per channel (flight-worthiness)")
+    sigma: float = param(0.0, unit="1/s", lo=0.0, hi=100.0,
+                         doc="sigma-modification leakage (0 = off; projection already bounds W)")
+
+    def __post_init__(self):
+        if len(self.centers_e) != len(self.centers_edot) or not self.centers_e:
+            raise ValueError("centers_e and centers_edot must have the same, nonzero length")
+
+
+@dataclass(frozen=True)
+class SmGains:
+    """SM baseline (refs [21]): s = edot + c e, reaching law sdot = -k s - eps sgn(s)."""
+
+    c: tuple[float, float, float] = param((8.0, 8.0, 8.0), unit="1/s", lo=0.0, lo_open=True, hi=1e4, doc="surface slope", **_V3)
+    k: tuple[float, float, float] = param((10.0, 10.0, 10.0), unit="1/s", lo=0.0, hi=1e4, doc="exponential reaching gain", **_V3)
+    eps: tuple[float, float, float] = param((0.01, 0.01, 0.01), unit="m/s^2 or rad/s^2", lo=0.0, hi=1e3, doc="switching gain", **_V3)
+    boundary_layer: float = param(0.0, unit="m/s or rad/s", lo=0.0, hi=10.0, doc="sat(s/phi) instead of sgn(s); 0 = sgn")
+
+
+@dataclass(frozen=True)
+class SmpidGains:
+    """SMPID baseline (refs [23]): s = edot + kp e + ki int(e), sdot = -k s - eps sgn(s)."""
+
+    kp: tuple[float, float, float] = param((8.0, 8.0, 8.0), unit="1/s", lo=0.0, lo_open=True, hi=1e4, doc="proportional slope", **_V3)
+    ki: tuple[float, float, float] = param((4.0, 4.0, 4.0), unit="1/s^2", lo=0.0, hi=1e5, doc="integral slope", **_V3)
+    k: tuple[float, float, float] = param((10.0, 10.0, 10.0), unit="1/s", lo=0.0, hi=1e4, doc="exponential reaching gain", **_V3)
+    eps: tuple[float, float, float] = param((0.01, 0.01, 0.01), unit="m/s^2 or rad/s^2", lo=0.0, hi=1e3, doc="switching gain", **_V3)
+    i_max: float = param(1.0, unit="m s or rad s", lo=0.0, lo_open=True, hi=1e3, doc="anti-windup clamp of int(e)")
+    boundary_layer: float = param(0.0, unit="m/s or rad/s", lo=0.0, hi=10.0, doc="sat(s/phi) instead of sgn(s); 0 = sgn")
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Everything a controller needs besides the vehicle model."""
+
+    name: str = param("cngftsm", unit="-", choices=CONTROLLERS, doc="which control law")
+    variant: str = param("full", unit="-", choices=VARIANTS, doc="full (generalised forces) or underactuated")
+    position: SurfaceGains = param(default_factory=SurfaceGains, unit="-", doc="NGFTSM position loop, Eq. (16)-(19)")
+    attitude: SurfaceGains = param(default_factory=SurfaceGains, unit="-", doc="NGFTSM attitude loop, Eq. (24)-(25)")
+    rbf_position: RbfGains = param(default_factory=RbfGains, unit="-", doc="RBF of the position channels (delta_p)")
+    rbf_attitude: RbfGains = param(default_factory=lambda: RbfGains(delta=15.0), unit="-", doc="RBF of the attitude channels (delta_Phi)")
+    sm_position: SmGains = param(default_factory=SmGains, unit="-", doc="SM baseline, position")
+    sm_attitude: SmGains = param(default_factory=lambda: SmGains(c=(50.0,) * 3, k=(20.0,) * 3), unit="-", doc="SM baseline, attitude")
+    smpid_position: SmpidGains = param(default_factory=SmpidGains, unit="-", doc="SMPID baseline, position")
+    smpid_attitude: SmpidGains = param(default_factory=lambda: SmpidGains(kp=(50.0,) * 3, ki=(100.0,) * 3, k=(20.0,) * 3), unit="-", doc="SMPID baseline, attitude")
+    max_tilt_deg: float = param(35.0, unit="deg", lo=1.0, hi=80.0, doc="tilt limit of the desired attitude (keeps the vertical force)")
+    thrust_min_n: float = param(1.0, unit="N", lo=0.0, hi=1e4, doc="lowest commanded collective thrust")
+    thrust_max_n: float = param(80.0, unit="N", lo=0.0, lo_open=True, hi=1e4, doc="highest commanded collective thrust")
+    cmd_filter_wn_rad_s: float = param(60.0, unit="rad/s", lo=1.0, hi=1000.0,
+                                       doc="bandwidth of the 2nd-order command filter giving Phi_d, Phidot_d, Phiddot_d")
+    cmd_filter_zeta: float = param(1.0, unit="-", lo=0.3, hi=3.0, doc="damping of that filter")
+    position_error_limit_m: float = param(0.0, unit="m", lo=0.0, hi=1e3,
+                                          doc="clamp of each position error fed to the law (0 = off, the paper's form)")
+    use_com: bool = param(True, unit="-", doc="underactuated: control the system COM (docs/control.md); full ignores it")
+
+    def __post_init__(self):
+        if self.thrust_min_n >= self.thrust_max_n:
+            raise ValueError("thrust_min_n must be below thrust_max_n")
+
+
+def _underactuated_defaults(name: str) -> dict:
+    """Tuned for the cascade through attitude setpoints (docs/control.md): the position loop
+    controls the system COM with both surface poles at -10 rad/s (Kp = 100 s^-2,
+    Kd = 20 s^-1), the attitude loop keeps Table 2 (poles at -20 and -50 rad/s), every
+    baseline gets the same linear position gains so that only the law differs, and
+    delta_p = 0.02 (Table 2: 0.01) gives the RBF an adaptation gain sum(h^2)/delta ~ 230 s^-2."""
+    pos = SurfaceGains(alpha=(10.0,) * 3, beta=(400.0,) * 3, lam=(10.0,) * 3, eta=(0.01,) * 3,
+                       boundary_layer=0.05)
+    att = SurfaceGains(boundary_layer=0.05)
+    return dict(
+        position=pos, attitude=att,
+        rbf_position=RbfGains(delta=0.02, w_max=20.0),
+        rbf_attitude=RbfGains(delta=15.0, w_max=20.0),
+        sm_position=SmGains(c=(10.0,) * 3, k=(10.0,) * 3, eps=(0.01,) * 3, boundary_layer=0.05),
+        sm_attitude=SmGains(c=(50.0,) * 3, k=(20.0,) * 3, boundary_layer=0.05),
+        smpid_position=SmpidGains(kp=(10.0,) * 3, ki=(4.0,) * 3, k=(10.0,) * 3, boundary_layer=0.05),
+        smpid_attitude=SmpidGains(kp=(50.0,) * 3, ki=(100.0,) * 3, k=(20.0,) * 3, boundary_layer=0.05),
+        cmd_filter_wn_rad_s=60.0,
+        position_error_limit_m=0.5,
+    )
+
+
+def default_config(name: str = "cngftsm", variant: str = "full") -> ControllerConfig:
+    """The documented defaults of one controller in one variant."""
+    if name not in CONTROLLERS:
+        raise ValueError(f"controller name: expected one of {list(CONTROLLERS)}, got {name!r}")
+    if variant not in VARIANTS:
+        raise ValueError(f"variant: expected one of {list(VARIANTS)}, got {variant!r}")
+    base = ControllerConfig(name=name, variant=variant)
+    if variant == "underactuated":
+        base = dataclasses.replace(base, **_underactuated_defaults(name))
+    return base
+
+
+def _deep_from_mapping(cls, data, base, *, file, prefix, lines):
+    if not isinstance(data, Mapping):
+        raise ConfigError(file, prefix, "expected a mapping", data, lines.get(prefix))
+    nested = {}
+    flat = {}
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    for k, v in data.items():
+        f = fields.get(k)
+        if f is not None and dataclasses.is_dataclass(getattr(base, k)) and isinstance(v, Mapping):
+            sub = getattr(base, k)
+            nested[k] = _deep_from_mapping(type(sub), v, sub, file=file, prefix=f"{prefix}.{k}",
+                                           lines=lines)
+        else:
+            flat[k] = v
+    obj = from_mapping(cls, flat, file=file, prefix=prefix, lines=lines, base=base)
+    return dataclasses.replace(obj, **nested) if nested else obj
+
+
+def gains_from_mapping(name: str, mapping: Mapping | None, *, file: str | None = None,
+                       prefix: str = "controller.gains", lines: LineMap | None = None,
+                       variant: str = "underactuated") -> ControllerConfig:
+    """Layer a (mission file's) gains mapping over :func:`default_config` (name, variant).
+
+    Nested sections (``position``, ``rbf_position``, ...) override field by field; unknown
+    keys, wrong types and out-of-range values raise ConfigError naming file, key and line.
+    """
+    lines = lines or {}
+    try:
+        base = default_config(name, variant)
+    except ValueError as exc:
+        raise ConfigError(file, prefix.rsplit(".", 1)[0] + ".name", str(exc), has_got=False) from None
+    if not mapping:
+        return base
+    data = dict(mapping)
+    for k in ("name", "variant"):
+        if k in data:
+            raise ConfigError(file, f"{prefix}.{k}", "set the controller's name/variant outside "
+                              "its gains", has_got=False, line=lines.get(f"{prefix}.{k}"))
+    return _deep_from_mapping(ControllerConfig, data, base, file=file, prefix=prefix, lines=lines)
+

@@ -1,0 +1,213 @@
+"""The composite controller as one object: ``UamController(config, params).step(...)``.
+
+Position loop (NGFTSM Eq. 16-19, or SM / SMPID), RBF lumped-disturbance estimation
+(Eq. 26-38, CNGFTSM only), desired attitude and thrust (Eq. 20-23), a command filter for the
+attitude reference's derivatives, and the attitude loop (Eq. 24-25). The flying app uses the
+position loop and the extraction only (PX4 flies the attitude); the study and the simulator
+use all of it. No clock, no I/O: ``t_s`` and ``dt_s`` are inputs.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from uam_offboard.control import kernels as K
+from uam_offboard.control.config import CONTROLLERS, ControllerConfig, default_config
+from uam_offboard.control.types import Reference, VehicleState
+from uam_offboard.model.params import UamParams
+from uam_offboard.rotations import euler_rates_matrix_Q
+
+__all__ = ["UamController", "ControlOutput", "pack_gains", "pack_reference",
+           "state_to_q", "desired_attitude_from_force"]
+
+
+def pack_gains(cfg: ControllerConfig) -> np.ndarray:
+    g = np.zeros(K.N_GAINS)
+    for loop, (sg, sm, pid, rbf) in enumerate((
+        (cfg.position, cfg.sm_position, cfg.smpid_position, cfg.rbf_position),
+        (cfg.attitude, cfg.sm_attitude, cfg.smpid_attitude, cfg.rbf_attitude),
+    )):
+        b = loop * K.LOOP
+        g[b + K.G_ALPHA:b + K.G_ALPHA + 3] = sg.alpha
+        g[b + K.G_INV_BETA:b + K.G_INV_BETA + 3] = [1.0 / v for v in sg.beta]
+        g[b + K.G_LAM:b + K.G_LAM + 3] = sg.lam
+        g[b + K.G_ETA:b + K.G_ETA + 3] = sg.eta
+        g[b + K.G_K] = sg.k
+        g[b + K.G_MUNU] = sg.mu / sg.nu
+        g[b + K.G_BL] = sg.boundary_layer
+        g[b + K.G_SM_C:b + K.G_SM_C + 3] = sm.c
+        g[b + K.G_SM_K:b + K.G_SM_K + 3] = sm.k
+        g[b + K.G_SM_EPS:b + K.G_SM_EPS + 3] = sm.eps
+        g[b + K.G_SM_BL] = sm.boundary_layer
+        g[b + K.G_PID_KP:b + K.G_PID_KP + 3] = pid.kp
+        g[b + K.G_PID_KI:b + K.G_PID_KI + 3] = pid.ki
+        g[b + K.G_PID_K:b + K.G_PID_K + 3] = pid.k
+        g[b + K.G_PID_EPS:b + K.G_PID_EPS + 3] = pid.eps
+        g[b + K.G_PID_IMAX] = pid.i_max
+        g[b + K.G_PID_BL] = pid.boundary_layer
+        g[b + K.G_RBF_B] = rbf.width
+        g[b + K.G_RBF_INV_DELTA] = 1.0 / rbf.delta
+        g[b + K.G_RBF_WMAX] = rbf.w_max
+        g[b + K.G_RBF_SIGMA] = rbf.sigma
+    g[K.G_MAX_TILT] = math.radians(cfg.max_tilt_deg)
+    g[K.G_TMIN] = cfg.thrust_min_n
+    g[K.G_TMAX] = cfg.thrust_max_n
+    g[K.G_WN] = cfg.cmd_filter_wn_rad_s
+    g[K.G_ZETA] = cfg.cmd_filter_zeta
+    g[K.G_USE_COM] = 1.0 if cfg.use_com else 0.0
+    g[K.G_KIND] = CONTROLLERS.index(cfg.name)
+    g[K.G_VARIANT] = 0 if cfg.variant == "full" else 1
+    g[K.G_EMAX] = cfg.position_error_limit_m
+    return g
+
+
+def pack_reference(ref: Reference, out: np.ndarray | None = None) -> np.ndarray:
+    r = np.empty(K.N_REF) if out is None else out
+    r[K.R_POS:K.R_POS + 3] = ref.pos_m
+    r[K.R_VEL:K.R_VEL + 3] = ref.vel_m_s
+    r[K.R_ACC:K.R_ACC + 3] = ref.acc_m_s2
+    r[K.R_YAW] = ref.yaw_rad
+    r[K.R_YAWRATE] = ref.yaw_rate_rad_s
+    r[K.R_ARM:K.R_ARM + 2] = ref.arm_rad
+    r[K.R_ARMRATE:K.R_ARMRATE + 2] = ref.arm_rate_rad_s
+    r[K.R_ARMACC:K.R_ARMACC + 2] = ref.arm_acc_rad_s2
+    return r
+
+
+def state_to_q(state: VehicleState) -> tuple[np.ndarray, np.ndarray]:
+    """VehicleState (z-up) -> generalised coordinates q, qdot (Euler rates from Eq. 2)."""
+    q = np.empty(8)
+    qd = np.empty(8)
+    q[0:3] = state.pos_m
+    q[3:6] = state.euler_rad
+    q[6:8] = state.arm_rad
+    qd[0:3] = state.vel_m_s
+    Q = euler_rates_matrix_Q(state.euler_rad[0], state.euler_rad[1])
+    qd[3:6] = np.linalg.solve(Q, state.omega_b_rad_s)
+    qd[6:8] = state.arm_rate_rad_s
+    return q, qd
+
+
+@dataclass(slots=True)
+class ControlOutput:
+    """One controller step's result (z-up world). ``valid`` False means: send nothing."""
+
+    valid: bool
+    reason: str
+    tau_p_n: np.ndarray          # commanded generalised force on p (Eq. 19), N
+    force_limited_n: np.ndarray  # after tilt and thrust limits (what the thrust can give)
+    thrust_n: float              # ||limited force|| (Eq. 20)
+    quat_d: np.ndarray           # desired attitude, world(NWU) <- body(FLU), w first
+    euler_d_rad: np.ndarray      # Eq. (22) (roll, pitch, yaw)
+    euler_d_filtered_rad: np.ndarray
+    tau_phi: np.ndarray          # generalised attitude torque (Eq. 25)
+    torque_b_nm: np.ndarray      # the same as body torques (FLU)
+    s_pos: np.ndarray
+    s_att: np.ndarray
+    f_hat_pos: np.ndarray        # RBF estimates (acceleration units), Eq. (28)
+    f_hat_att: np.ndarray
+    e_pos_m: np.ndarray
+    e_att_rad: np.ndarray
+    limited: bool
+
+
+class UamController:
+    """CNGFTSM / NGFTSM / SM / SMPID for the aerial manipulator.
+
+    >>> ctl = UamController(default_config("cngftsm", "full"))
+    >>> out = ctl.step(0.0, VehicleState(), Reference(), 1e-3)
+    >>> out.valid
+    True
+    """
+
+    def __init__(self, config: ControllerConfig | None = None, params: UamParams | None = None,
+                 *, attitude_loop: bool = True):
+        self.config = config or default_config()
+        self.params = params or UamParams.paper()
+        self.prm = self.params.as_vector()
+        self.g = pack_gains(self.config)
+        rbf = self.config.rbf_position
+        self.centers = np.array([rbf.centers_e, rbf.centers_edot], dtype=np.float64)
+        ra = self.config.rbf_attitude
+        if (ra.centers_e, ra.centers_edot) != (rbf.centers_e, rbf.centers_edot):
+            raise ValueError("rbf_position and rbf_attitude must share their centres")
+        self.attitude_loop = attitude_loop
+        nc = self.centers.shape[1]
+        self.W_pos = np.zeros((3, nc))
+        self.W_att = np.zeros((3, nc))
+        self.state = np.zeros(K.N_STATE)
+        self.out = np.empty(K.N_OUT)
+        self._ref = np.empty(K.N_REF)
+
+    def reset(self) -> None:
+        """Forget everything learned: RBF weights, integrators, command filter."""
+        self.W_pos[:] = 0.0
+        self.W_att[:] = 0.0
+        self.state[:] = 0.0
+
+    def step_raw(self, t_s: float, dt_s: float, q: np.ndarray, qd: np.ndarray,
+                 ref_vec: np.ndarray, adapt: bool = True) -> np.ndarray:
+        """Fast path: arrays in, the raw output vector (layout in control/kernels.py) out."""
+        K.controller_step(t_s, dt_s, q, qd, ref_vec, self.prm, self.g, self.centers,
+                          self.W_pos, self.W_att, self.state, adapt, self.attitude_loop,
+                          self.out)
+        return self.out
+
+    def step(self, t_s: float, state: VehicleState, ref: Reference, dt_s: float, *,
+             adapt: bool = True, state_age_s: float = 0.0,
+             max_state_age_s: float = math.inf) -> ControlOutput:
+        """One control step. Stale (age > max) or non-finite input gives ``valid=False`` and
+        updates nothing (weights, integrators and filters keep their values)."""
+        if not (state_age_s <= max_state_age_s):
+            return self._invalid(f"stale state ({state_age_s:.3f} s > {max_state_age_s:.3f} s)")
+        try:
+            q, qd = state_to_q(state)
+        except (np.linalg.LinAlgError, ValueError):
+            return self._invalid("state not convertible (Euler singularity)")
+        pack_reference(ref, self._ref)
+        o = self.step_raw(t_s, dt_s, q, qd, self._ref, adapt)
+        if o[K.O_VALID] < 0.5:
+            return self._invalid("non-finite state, reference or dt")
+        return self._wrap(o, True, "")
+
+    def _invalid(self, reason: str) -> ControlOutput:
+        self.out[:] = np.nan
+        self.out[K.O_VALID] = 0.0
+        return self._wrap(self.out, False, reason)
+
+    @staticmethod
+    def _wrap(o: np.ndarray, valid: bool, reason: str) -> ControlOutput:
+        return ControlOutput(
+            valid=valid, reason=reason,
+            tau_p_n=o[K.O_TAU_P:K.O_TAU_P + 3].copy(),
+            force_limited_n=o[K.O_FORCE_LIM:K.O_FORCE_LIM + 3].copy(),
+            thrust_n=float(o[K.O_THRUST]), quat_d=o[K.O_QUAT_D:K.O_QUAT_D + 4].copy(),
+            euler_d_rad=o[K.O_EUL_D:K.O_EUL_D + 3].copy(),
+            euler_d_filtered_rad=o[K.O_EUL_DF:K.O_EUL_DF + 3].copy(),
+            tau_phi=o[K.O_TAU_PHI:K.O_TAU_PHI + 3].copy(),
+            torque_b_nm=o[K.O_TAU_B:K.O_TAU_B + 3].copy(),
+            s_pos=o[K.O_S_POS:K.O_S_POS + 3].copy(), s_att=o[K.O_S_ATT:K.O_S_ATT + 3].copy(),
+            f_hat_pos=o[K.O_FH_POS:K.O_FH_POS + 3].copy(),
+            f_hat_att=o[K.O_FH_ATT:K.O_FH_ATT + 3].copy(),
+            e_pos_m=o[K.O_E_POS:K.O_E_POS + 3].copy(), e_att_rad=o[K.O_E_ATT:K.O_E_ATT + 3].copy(),
+            limited=bool(o[K.O_LIMITED] > 0.5) if valid else False,
+        )
+
+
+def desired_attitude_from_force(force_n, yaw_rad: float, *, max_tilt_deg: float = 89.0,
+                                thrust_min_n: float = 0.0, thrust_max_n: float = math.inf):
+    """Eq. (20)-(22) as intended (z-up world): returns (R_d, (roll, pitch, yaw), thrust_n,
+    limited_force, limited_flag). Body z along the limited force, yaw psi_d, right-handed."""
+    F = np.asarray(force_n, dtype=np.float64)
+    if F.shape != (3,) or not np.all(np.isfinite(F)) or not math.isfinite(yaw_rad):
+        raise ValueError(f"force_n must be 3 finite numbers and yaw finite, got {force_n!r}, {yaw_rad!r}")
+    R = np.empty((3, 3))
+    Fl = np.empty(3)
+    T, lim = K.desired_attitude_kernel(F, float(yaw_rad), math.radians(max_tilt_deg),
+                                       float(thrust_min_n), float(min(thrust_max_n, 1e300)), R, Fl)
+    eul = np.empty(3)
+    K.euler_from_R(R, eul)
+    return R, tuple(float(v) for v in eul), float(T), Fl, bool(lim > 0.5)

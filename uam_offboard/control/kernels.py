@@ -1,0 +1,479 @@
+"""Compiled kernels of the control laws (numba). Pure: numbers in, numbers out; time and dt
+are inputs; nothing here allocates Python objects on the hot path.
+
+Every kernel cites the paper's equation it implements; docs/control.md records each reading
+of an ambiguous equation. Frames: z-up world (NWU), ZYX Euler angles.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from uam_offboard.model._generated import mcg_into
+from uam_offboard.model.dynamics import com_kernel
+
+# ---------------------------------------------------------------- gain-vector layout
+LOOP = 48                      # floats per loop (position = 0, attitude = 1)
+G_ALPHA, G_INV_BETA, G_LAM, G_ETA, G_K, G_MUNU, G_BL = 0, 3, 6, 9, 12, 13, 14
+G_SM_C, G_SM_K, G_SM_EPS, G_SM_BL = 15, 18, 21, 24
+G_PID_KP, G_PID_KI, G_PID_K, G_PID_EPS, G_PID_IMAX, G_PID_BL = 25, 28, 31, 34, 37, 38
+G_RBF_B, G_RBF_INV_DELTA, G_RBF_WMAX, G_RBF_SIGMA = 39, 40, 41, 42
+GLOBAL = 2 * LOOP
+G_MAX_TILT, G_TMIN, G_TMAX, G_WN, G_ZETA, G_USE_COM, G_KIND, G_VARIANT, G_EMAX = range(GLOBAL, GLOBAL + 9)
+N_GAINS = GLOBAL + 9
+
+KIND_CNGFTSM, KIND_NGFTSM, KIND_SM, KIND_SMPID = 0, 1, 2, 3
+VARIANT_FULL, VARIANT_UNDER = 0, 1
+
+# reference vector layout (z-up): pos 3, vel 3, acc 3, yaw, yaw rate, arm 2, arm rate 2, arm acc 2
+R_POS, R_VEL, R_ACC, R_YAW, R_YAWRATE, R_ARM, R_ARMRATE, R_ARMACC = 0, 3, 6, 9, 10, 11, 13, 15
+N_REF = 17
+
+# output vector layout
+O_TAU_P, O_TAU_PHI, O_EUL_D, O_EUL_DF, O_THRUST, O_TAU_B = 0, 3, 6, 9, 12, 13
+O_S_POS, O_S_ATT, O_FH_POS, O_FH_ATT, O_E_POS, O_E_ATT = 16, 19, 22, 25, 28, 31
+O_VALID, O_QUAT_D, O_ACC_CMD, O_LIMITED, O_EDOT_POS, O_FORCE_LIM = 34, 35, 39, 42, 43, 46
+N_OUT = 49
+
+# persistent-state layout (besides the RBF weights)
+S_INT_POS, S_INT_ATT, S_FILT_X, S_FILT_V, S_FILT_INIT, S_LIMITED = 0, 3, 6, 9, 12, 13
+N_STATE = 14
+
+
+@njit(cache=True, nogil=True)
+def sat_or_sign(s, bl):
+    """sgn(s) (Eq. 18) or, with a boundary layer bl > 0, sat(s / bl)."""
+    if bl > 0.0:
+        v = s / bl
+        return 1.0 if v > 1.0 else (-1.0 if v < -1.0 else v)
+    return 1.0 if s > 0.0 else (-1.0 if s < 0.0 else 0.0)
+
+
+@njit(cache=True, nogil=True)
+def ngftsm_surface(e, ed, alpha, inv_beta, k, munu):
+    """Eq. (17) for one channel: returns (s, Gamma dTheta/dt + Lambda dH/dt).
+
+    Theta = e^k (k odd), H = |e|^(mu/nu) sgn(e). With mu/nu > 1 the derivative
+    dH/dt = (mu/nu) |e|^(mu/nu - 1) edot is continuous at e = 0: no singularity.
+    """
+    ki = int(k)
+    theta = e ** ki
+    habs = abs(e) ** munu
+    H = habs if e >= 0.0 else -habs
+    s = ed + alpha * theta + inv_beta * H
+    dtheta = ki * e ** (ki - 1) * ed if ki > 1 else ed
+    dH = munu * abs(e) ** (munu - 1.0) * ed
+    return s, alpha * dtheta + inv_beta * dH
+
+
+@njit(cache=True, nogil=True)
+def rbf_features(e, ed, centers, inv_b2, h):
+    """Eq. (26): h_j = exp(-||xi - c_j||^2 / b^2), xi = [e, edot]."""
+    for j in range(centers.shape[1]):
+        de = e - centers[0, j]
+        dd = ed - centers[1, j]
+        h[j] = math.exp(-(de * de + dd * dd) * inv_b2)
+
+
+@njit(cache=True, nogil=True)
+def rbf_update(W, i, h, s, dt, inv_delta, sigma, w_max):
+    """Weight law What_dot = -(1/delta) s h (Eq. 36; sign checked against Eq. 31),
+    plus optional sigma-modification and a projection onto ||W_i|| <= w_max."""
+    n = h.shape[0]
+    nrm2 = 0.0
+    for j in range(n):
+        W[i, j] += dt * (-inv_delta * s * h[j] - sigma * W[i, j])
+        nrm2 += W[i, j] * W[i, j]
+    nrm = math.sqrt(nrm2)
+    if nrm > w_max:
+        f = w_max / nrm
+        for j in range(n):
+            W[i, j] *= f
+
+
+@njit(cache=True, nogil=True)
+def channel_law(kind, g, base, i, e, ed, integ_i):
+    """One channel's surface and commanded second derivative (without the feed-forward).
+
+    Returns (s, u) with u the term added to the reference acceleration:
+    NGFTSM/CNGFTSM, Eq. (18)/(24): u = Gamma dTheta + Lambda dH + lambda s + eta sgn(s)
+    SM:    s = edot + c e,             u = c edot + k s + eps sgn(s)
+    SMPID: s = edot + kp e + ki int e, u = kp edot + ki e + k s + eps sgn(s)
+    With pddot = pddot_d + u, each gives sdot = -(reaching law) - Ftilde (Eq. 31).
+    """
+    if kind == KIND_SM:
+        c = g[base + G_SM_C + i]
+        s = ed + c * e
+        u = c * ed + g[base + G_SM_K + i] * s + g[base + G_SM_EPS + i] * sat_or_sign(s, g[base + G_SM_BL])
+        return s, u
+    if kind == KIND_SMPID:
+        kp = g[base + G_PID_KP + i]
+        ki = g[base + G_PID_KI + i]
+        s = ed + kp * e + ki * integ_i
+        u = kp * ed + ki * e + g[base + G_PID_K + i] * s + g[base + G_PID_EPS + i] * sat_or_sign(s, g[base + G_PID_BL])
+        return s, u
+    s, dterm = ngftsm_surface(e, ed, g[base + G_ALPHA + i], g[base + G_INV_BETA + i],
+                              g[base + G_K], g[base + G_MUNU])
+    u = dterm + g[base + G_LAM + i] * s + g[base + G_ETA + i] * sat_or_sign(s, g[base + G_BL])
+    return s, u
+
+
+@njit(cache=True, nogil=True)
+def desired_attitude_kernel(F, yaw, max_tilt, tmin, tmax, R, Flim):
+    """Eq. (20)-(22) as intended: body z along the (limited) force, yaw psi_d, right-handed.
+
+    - tilt limit that keeps the vertical component: |F_h| <= F_z tan(max_tilt);
+    - F pointing downward or ||F|| -> 0: the vertical component is raised to
+      tmin cos(max_tilt) (a multirotor cannot pull down), so z_b stays defined;
+    - thrust limits: ||F|| <= tmax, vertical component prioritised;
+    - z* parallel to x*: y_b from the yaw's y axis instead.
+    Returns (thrust_n, limited_flag); R = [x_b y_b z_b] (world <- body, z-up).
+    """
+    limited = 0.0
+    fz = F[2]
+    fx, fy = F[0], F[1]
+    fz_min = max(tmin * math.cos(max_tilt), 1e-6)
+    if fz < fz_min:
+        fz = fz_min
+        limited = 1.0
+    fh = math.sqrt(fx * fx + fy * fy)
+    fh_max = fz * math.tan(max_tilt)
+    if fh > fh_max:
+        sc = fh_max / fh
+        fx *= sc
+        fy *= sc
+        fh = fh_max
+        limited = 1.0
+    T = math.sqrt(fh * fh + fz * fz)
+    if T > tmax:
+        limited = 1.0
+        if fz >= tmax:
+            fz = tmax
+            fx = 0.0
+            fy = 0.0
+        else:
+            fh_ok = math.sqrt(tmax * tmax - fz * fz)
+            sc = fh_ok / fh if fh > 0.0 else 0.0
+            fx *= sc
+            fy *= sc
+        T = tmax
+    T = math.sqrt(fx * fx + fy * fy + fz * fz)
+    Flim[0], Flim[1], Flim[2] = fx, fy, fz
+    zx, zy, zz = fx / T, fy / T, fz / T                       # Eq. (20): z* = tau_p/||tau_p||
+    cx, cy = math.cos(yaw), math.sin(yaw)                     # x* = [cos psi_d, sin psi_d, 0]
+    # Eq. (21) intent: y_b = z* x x* / ||.||, x_b = y_b x z_b (printed z_b x y_b is left-handed)
+    yx, yy, yz = zy * 0.0 - zz * cy, zz * cx - zx * 0.0, zx * cy - zy * cx
+    ny = math.sqrt(yx * yx + yy * yy + yz * yz)
+    if ny < 1e-9:
+        # z* parallel to x*: take the yaw frame's y axis, x_b = y x z, then y_b = z x x_b
+        ycx, ycy = -math.sin(yaw), math.cos(yaw)
+        xx, xy, xz = ycy * zz, -ycx * zz, ycx * zy - ycy * zx
+        nx = math.sqrt(xx * xx + xy * xy + xz * xz)
+        xx, xy, xz = xx / nx, xy / nx, xz / nx
+        yx, yy, yz = zy * xz - zz * xy, zz * xx - zx * xz, zx * xy - zy * xx
+    else:
+        yx, yy, yz = yx / ny, yy / ny, yz / ny
+        xx, xy, xz = yy * zz - yz * zy, yz * zx - yx * zz, yx * zy - yy * zx
+    R[0, 0], R[1, 0], R[2, 0] = xx, xy, xz
+    R[0, 1], R[1, 1], R[2, 1] = yx, yy, yz
+    R[0, 2], R[1, 2], R[2, 2] = zx, zy, zz
+    return T, limited
+
+
+@njit(cache=True, nogil=True)
+def euler_from_R(R, out):
+    """Eq. (22) as intended: theta = atan2(-R31, sqrt(R11^2 + R21^2)), phi = atan2(R32, R33)
+    (printed with R21/R11, which is the yaw formula), psi = atan2(R21, R11); atan2 per Eq. (23)."""
+    out[1] = math.atan2(-R[2, 0], math.sqrt(R[0, 0] ** 2 + R[1, 0] ** 2))
+    out[0] = math.atan2(R[2, 1], R[2, 2])
+    out[2] = math.atan2(R[1, 0], R[0, 0])
+
+
+@njit(cache=True, nogil=True)
+def quat_from_R(R, q):
+    tr = R[0, 0] + R[1, 1] + R[2, 2]
+    if tr > 0.0:
+        s = math.sqrt(tr + 1.0) * 2.0
+        q[0], q[1], q[2], q[3] = 0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s
+    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
+        s = math.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2]) * 2.0
+        q[0], q[1], q[2], q[3] = (R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s
+    elif R[1, 1] > R[2, 2]:
+        s = math.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2]) * 2.0
+        q[0], q[1], q[2], q[3] = (R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s
+    else:
+        s = math.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1]) * 2.0
+        q[0], q[1], q[2], q[3] = (R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s
+    if q[0] < 0.0:
+        for i in range(4):
+            q[i] = -q[i]
+
+
+@njit(cache=True, nogil=True)
+def wrap_pi(a):
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@njit(cache=True, nogil=True)
+def _euler_R(ph, th, ps, R):
+    cph, sph = math.cos(ph), math.sin(ph)
+    cth, sth = math.cos(th), math.sin(th)
+    cps, sps = math.cos(ps), math.sin(ps)
+    R[0, 0] = cps * cth
+    R[0, 1] = cps * sth * sph - sps * cph
+    R[0, 2] = cps * sth * cph + sps * sph
+    R[1, 0] = sps * cth
+    R[1, 1] = sps * sth * sph + cps * cph
+    R[1, 2] = sps * sth * cph - cps * sph
+    R[2, 0] = -sth
+    R[2, 1] = cth * sph
+    R[2, 2] = cth * cph
+
+
+@njit(cache=True, nogil=True)
+def _arm_offset(prm, a1, a2, a1d, a2d, a1dd, a2dd, r, rd, rdd):
+    """Body-frame COM offset r_b(phi) = sum m_i r_i / m_tot and its time derivatives."""
+    m_b, m1, l1, m2, l2 = prm[0], prm[4], prm[8], prm[9], prm[13]
+    mt = m_b + m1 + m2
+    k1 = (0.5 * m1 * l1 + m2 * l1) / mt
+    k2 = 0.5 * m2 * l2 / mt
+    dm = (m1 + m2) / mt
+    s1, c1 = math.sin(a1), math.cos(a1)
+    s12, c12 = math.sin(a1 + a2), math.cos(a1 + a2)
+    w1, w12 = a1d, a1d + a2d
+    al1, al12 = a1dd, a1dd + a2dd
+    r[0] = dm * prm[14] - k1 * s1 - k2 * s12
+    r[1] = dm * prm[15]
+    r[2] = dm * prm[16] - k1 * c1 - k2 * c12
+    rd[0] = -k1 * c1 * w1 - k2 * c12 * w12
+    rd[1] = 0.0
+    rd[2] = k1 * s1 * w1 + k2 * s12 * w12
+    rdd[0] = -k1 * (c1 * al1 - s1 * w1 * w1) - k2 * (c12 * al12 - s12 * w12 * w12)
+    rdd[1] = 0.0
+    rdd[2] = k1 * (s1 * al1 + c1 * w1 * w1) + k2 * (s12 * al12 + c12 * w12 * w12)
+
+
+@njit(cache=True, nogil=True)
+def controller_step(t, dt, q, qd, ref, prm, g, centers, Wp, Wa, st, adapt, att_loop, out):
+    """One step of the composite controller: position law, desired attitude, command
+    filter, attitude law, RBF updates. Returns True when the output is valid.
+
+    Invalid input (non-finite state, reference or dt <= 0) leaves every persistent state
+    untouched and sets out[O_VALID] = 0 (validity is data; no exception).
+    """
+    ok = dt > 0.0 and math.isfinite(dt) and math.isfinite(t)
+    for i in range(8):
+        ok = ok and math.isfinite(q[i]) and math.isfinite(qd[i])
+    for i in range(N_REF):
+        ok = ok and math.isfinite(ref[i])
+    if not ok:
+        for i in range(N_OUT):
+            out[i] = np.nan
+        out[O_VALID] = 0.0
+        return False
+
+    kind = int(g[G_KIND])
+    variant = int(g[G_VARIANT])
+    use_com = variant == VARIANT_UNDER and g[G_USE_COM] > 0.5
+    grav = prm[17]
+    mt = prm[0] + prm[4] + prm[9]
+
+    # ---- model terms at the Eq. (13) simplification (arm rates set to zero in C)
+    M = np.empty((8, 8))
+    C = np.empty((8, 8))
+    G = np.empty(8)
+    qd0 = qd.copy()
+    qd0[6] = 0.0
+    qd0[7] = 0.0
+    mcg_into(q, qd0, prm, M, C, G)
+
+    # ---- position errors, Eq. (16)
+    e = np.empty(3)
+    ed = np.empty(3)
+    ff = np.empty(3)
+    if use_com:
+        # control the system COM c = p + R_b r_b(phi): its translational dynamics are exactly
+        # m_tot cddot = thrust R_b e3 - m_tot g e3 + tau_p_ext (Eq. 15 with M12 = 0 holds
+        # exactly); the reference p_d maps to c_d = p_d + R_ref r_b(phi_ref).
+        cc = np.empty(9)
+        com_kernel(q, qd, prm, cc)
+        r = np.empty(3)
+        rd = np.empty(3)
+        rdd = np.empty(3)
+        _arm_offset(prm, ref[R_ARM], ref[R_ARM + 1], ref[R_ARMRATE], ref[R_ARMRATE + 1],
+                    ref[R_ARMACC], ref[R_ARMACC + 1], r, rd, rdd)
+        Rr = np.empty((3, 3))
+        if st[S_FILT_INIT] > 0.5:
+            _euler_R(st[S_FILT_X], st[S_FILT_X + 1], st[S_FILT_X + 2], Rr)
+        else:
+            _euler_R(q[3], q[4], q[5], Rr)
+        for i in range(3):
+            o = Rr[i, 0] * r[0] + Rr[i, 1] * r[1] + Rr[i, 2] * r[2]
+            od = Rr[i, 0] * rd[0] + Rr[i, 1] * rd[1] + Rr[i, 2] * rd[2]
+            odd = Rr[i, 0] * rdd[0] + Rr[i, 1] * rdd[1] + Rr[i, 2] * rdd[2]
+            e[i] = ref[R_POS + i] + o - cc[i]
+            ed[i] = ref[R_VEL + i] + od - cc[3 + i]
+            ff[i] = ref[R_ACC + i] + odd
+    else:
+        for i in range(3):
+            e[i] = ref[R_POS + i] - q[i]
+            ed[i] = ref[R_VEL + i] - qd[i]
+            ff[i] = ref[R_ACC + i]
+
+    # saturated error (underactuated option): a large step is approached at a bounded speed
+    # instead of demanding an acceleration no tilt-limited thrust can give
+    # adaptation and integration stop while the thrust/tilt limits or this clamp are active
+    # (anti-windup): the RBF learns the disturbance, not the saturation
+    emax = g[G_EMAX]
+    clamped = np.zeros(3)
+    if emax > 0.0:
+        for i in range(3):
+            if abs(e[i]) > emax:
+                e[i] = emax if e[i] > 0.0 else -emax
+                clamped[i] = 1.0
+    adapt_p = adapt and st[S_LIMITED] < 0.5
+
+    # ---- position law, Eq. (17)-(18), and the RBF estimate F_hat_p, Eq. (26)-(28)
+    nc = centers.shape[1]
+    h = np.empty(nc)
+    acc = np.empty(3)
+    fhat = np.zeros(3)
+    base = 0
+    inv_b2 = 1.0 / (g[base + G_RBF_B] ** 2)
+    for i in range(3):
+        s, u = channel_law(kind, g, base, i, e[i], ed[i], st[S_INT_POS + i])
+        acc[i] = ff[i] + u
+        out[O_S_POS + i] = s
+        if kind == KIND_CNGFTSM:
+            rbf_features(e[i], ed[i], centers, inv_b2, h)
+            f = 0.0
+            for j in range(nc):
+                f += Wp[i, j] * h[j]
+            fhat[i] = f
+            if adapt_p and clamped[i] < 0.5:
+                rbf_update(Wp, i, h, s, dt, g[base + G_RBF_INV_DELTA], g[base + G_RBF_SIGMA],
+                           g[base + G_RBF_WMAX])
+        if kind == KIND_SMPID and adapt_p and clamped[i] < 0.5:
+            v = st[S_INT_POS + i] + e[i] * dt
+            im = g[base + G_PID_IMAX]
+            st[S_INT_POS + i] = im if v > im else (-im if v < -im else v)
+        out[O_E_POS + i] = e[i]
+        out[O_EDOT_POS + i] = ed[i]
+        out[O_ACC_CMD + i] = acc[i]
+        out[O_FH_POS + i] = fhat[i]
+
+    # ---- tau_p, Eq. (19) with Eq. (37): tau_hat = M11 F_hat
+    F = np.empty(3)
+    if use_com:
+        for i in range(3):
+            F[i] = mt * (acc[i] - fhat[i])
+        F[2] += mt * grav
+    else:
+        for i in range(3):
+            v = G[i]
+            for j in range(3):
+                v += M[i, j] * (acc[j] - fhat[j]) + C[i, j] * qd[j] + C[i, 3 + j] * qd[3 + j]
+            F[i] = v
+    for i in range(3):
+        out[O_TAU_P + i] = F[i]
+
+    # ---- desired attitude, Eq. (20)-(23)
+    Rd = np.empty((3, 3))
+    Fl = np.empty(3)
+    T, lim = desired_attitude_kernel(F, ref[R_YAW], g[G_MAX_TILT], g[G_TMIN], g[G_TMAX], Rd, Fl)
+    eul = np.empty(3)
+    euler_from_R(Rd, eul)
+    out[O_THRUST] = T
+    out[O_LIMITED] = lim
+    st[S_LIMITED] = lim if use_com or variant == VARIANT_UNDER else 0.0
+    for i in range(3):
+        out[O_EUL_D + i] = eul[i]
+        out[O_FORCE_LIM + i] = Fl[i]
+    qq = np.empty(4)
+    quat_from_R(Rd, qq)
+    for i in range(4):
+        out[O_QUAT_D + i] = qq[i]
+
+    # ---- command filter: Phi_d -> (Phi_d, Phidot_d, Phiddot_d), 2nd order, wn, zeta
+    wn = g[G_WN]
+    z = g[G_ZETA]
+    if st[S_FILT_INIT] < 0.5:
+        for i in range(3):
+            st[S_FILT_X + i] = eul[i]
+            st[S_FILT_V + i] = 0.0
+        st[S_FILT_INIT] = 1.0
+    nsub = int(math.ceil(dt * wn / 0.2))
+    hsub = dt / nsub
+    target = np.empty(3)
+    for i in range(3):
+        target[i] = eul[i]
+    target[2] = st[S_FILT_X + 2] + wrap_pi(eul[2] - st[S_FILT_X + 2])  # unwrap the yaw
+    phi_dd = np.empty(3)
+    for _ in range(nsub):
+        for i in range(3):
+            a = wn * wn * (target[i] - st[S_FILT_X + i]) - 2.0 * z * wn * st[S_FILT_V + i]
+            st[S_FILT_V + i] += hsub * a
+            st[S_FILT_X + i] += hsub * st[S_FILT_V + i]
+            phi_dd[i] = a
+    for i in range(3):
+        out[O_EUL_DF + i] = st[S_FILT_X + i]
+
+    if not att_loop:
+        for i in range(3):
+            out[O_TAU_PHI + i] = 0.0
+            out[O_TAU_B + i] = 0.0
+            out[O_S_ATT + i] = 0.0
+            out[O_E_ATT + i] = 0.0
+            out[O_FH_ATT + i] = 0.0
+        out[O_VALID] = 1.0
+        return True
+
+    # ---- attitude law, Eq. (24)-(25), with Eq. (38) read as tau_hat_Phi = M22 F_hat_Phi
+    base = LOOP
+    inv_b2 = 1.0 / (g[base + G_RBF_B] ** 2)
+    aacc = np.empty(3)
+    fha = np.zeros(3)
+    for i in range(3):
+        ea = st[S_FILT_X + i] - q[3 + i]
+        if i == 2:
+            ea = wrap_pi(ea)
+        eda = st[S_FILT_V + i] - qd[3 + i]
+        s, u = channel_law(kind, g, base, i, ea, eda, st[S_INT_ATT + i])
+        aacc[i] = phi_dd[i] + u
+        out[O_S_ATT + i] = s
+        out[O_E_ATT + i] = ea
+        if kind == KIND_CNGFTSM:
+            rbf_features(ea, eda, centers, inv_b2, h)
+            f = 0.0
+            for j in range(nc):
+                f += Wa[i, j] * h[j]
+            fha[i] = f
+            if adapt:
+                rbf_update(Wa, i, h, s, dt, g[base + G_RBF_INV_DELTA], g[base + G_RBF_SIGMA],
+                           g[base + G_RBF_WMAX])
+        if kind == KIND_SMPID and adapt:
+            v = st[S_INT_ATT + i] + ea * dt
+            im = g[base + G_PID_IMAX]
+            st[S_INT_ATT + i] = im if v > im else (-im if v < -im else v)
+        out[O_FH_ATT + i] = fha[i]
+    tphi = np.empty(3)
+    for i in range(3):
+        v = G[3 + i]
+        for j in range(3):
+            v += (M[3 + i, j] * acc[j] + M[3 + i, 3 + j] * (aacc[j] - fha[j])
+                  + C[3 + i, j] * qd[j] + C[3 + i, 3 + j] * qd[3 + j])
+        tphi[i] = v
+        out[O_TAU_PHI + i] = v
+    # body torques from tau_Phi = Q^T tau_b (Eq. 2): solve the 3 x 3 system in closed form
+    cph, sph = math.cos(q[3]), math.sin(q[3])
+    cth, sth = math.cos(q[4]), math.sin(q[4])
+    tbx = tphi[0]
+    rr = (tphi[2] + sth * tbx) / cth
+    out[O_TAU_B] = tbx
+    out[O_TAU_B + 1] = cph * tphi[1] + sph * rr
+    out[O_TAU_B + 2] = -sph * tphi[1] + cph * rr
+    out[O_VALID] = 1.0
+    return True
