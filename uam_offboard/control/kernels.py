@@ -129,7 +129,7 @@ def desired_attitude_kernel(F, yaw, max_tilt, tmin, tmax, R, Flim):
     - F pointing downward or ||F|| -> 0: the vertical component is raised to
       tmin cos(max_tilt) (a multirotor cannot pull down), so z_b stays defined;
     - thrust limits: ||F|| <= tmax, vertical component prioritised;
-    - z* parallel to x*: y_b from the yaw's y axis instead.
+    - the degenerate heading case (z_b parallel to the yaw frame's y axis) handled.
     Returns (thrust_n, limited_flag); R = [x_b y_b z_b] (world <- body, z-up).
     """
     limited = 0.0
@@ -163,20 +163,24 @@ def desired_attitude_kernel(F, yaw, max_tilt, tmin, tmax, R, Flim):
     T = math.sqrt(fx * fx + fy * fy + fz * fz)
     Flim[0], Flim[1], Flim[2] = fx, fy, fz
     zx, zy, zz = fx / T, fy / T, fz / T                       # Eq. (20): z* = tau_p/||tau_p||
-    cx, cy = math.cos(yaw), math.sin(yaw)                     # x* = [cos psi_d, sin psi_d, 0]
-    # Eq. (21) intent: y_b = z* x x* / ||.||, x_b = y_b x z_b (printed z_b x y_b is left-handed)
-    yx, yy, yz = zy * 0.0 - zz * cy, zz * cx - zx * 0.0, zx * cy - zy * cx
-    ny = math.sqrt(yx * yx + yy * yy + yz * yz)
-    if ny < 1e-9:
-        # z* parallel to x*: take the yaw frame's y axis, x_b = y x z, then y_b = z x x_b
-        ycx, ycy = -math.sin(yaw), math.cos(yaw)
-        xx, xy, xz = ycy * zz, -ycx * zz, ycx * zy - ycy * zx
-        nx = math.sqrt(xx * xx + xy * xy + xz * xz)
-        xx, xy, xz = xx / nx, xy / nx, xz / nx
-        yx, yy, yz = zy * xz - zz * xy, zz * xx - zx * xz, zx * xy - zy * xx
-    else:
+    cy, sy = math.cos(yaw), math.sin(yaw)                     # x* = [cos psi_d, sin psi_d, 0]
+    # Eq. (21) read for its intent (ZYX yaw of the result = psi_d, right-handed): the printed
+    # y_b = z* x x* makes y_b normal to x*, so the result's ZYX yaw drifts from psi_d when
+    # tilted, and x_b = z_b x y_b is left-handed. We use the yaw frame's y axis
+    # y_c = [-sin psi_d, cos psi_d, 0]: x_b = y_c x z_b / ||.||, y_b = z_b x x_b, which keeps
+    # x_b in the vertical plane of x* (heading psi_d exactly), as PX4 does.
+    xx, xy, xz = cy * zz, sy * zz, -sy * zy - cy * zx          # y_c x z
+    nx = math.sqrt(xx * xx + xy * xy + xz * xz)
+    if nx < 1e-9:
+        # z_b parallel to y_c (a 90 deg roll): fall back to the printed form with x*,
+        # y_b = z* x x* / ||.||, x_b = y_b x z_b (x* is normal to y_c, so this is defined)
+        yx, yy, yz = -zz * sy, zz * cy, zx * sy - zy * cy
+        ny = math.sqrt(yx * yx + yy * yy + yz * yz)
         yx, yy, yz = yx / ny, yy / ny, yz / ny
         xx, xy, xz = yy * zz - yz * zy, yz * zx - yx * zz, yx * zy - yy * zx
+    else:
+        xx, xy, xz = xx / nx, xy / nx, xz / nx
+        yx, yy, yz = zy * xz - zz * xy, zz * xx - zx * xz, zx * xy - zy * xx
     R[0, 0], R[1, 0], R[2, 0] = xx, xy, xz
     R[0, 1], R[1, 1], R[2, 1] = yx, yy, yz
     R[0, 2], R[1, 2], R[2, 2] = zx, zy, zz
