@@ -329,13 +329,20 @@ def test_mission_is_frozen_and_its_start_point_read_only():
 
 
 def test_mission_package_stays_pure():
-    """No event loop, sockets or MAVLink in the mission core (import boundary)."""
+    """No event loop, sockets, clock, logging or MAVLink in the mission core (import boundary)."""
+    import ast
     import subprocess
     import sys
 
+    banned = {"asyncio", "socket", "time", "logging", "threading", "mavsdk", "pymavlink"}
+    pkg = Path(__file__).resolve().parents[2] / "uam_offboard" / "mission"
+    for src in pkg.glob("*.py"):
+        for node in ast.walk(ast.parse(src.read_text(encoding="utf-8"))):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
+                     [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            assert not {n.split(".")[0] for n in names} & banned, f"{src.name} imports {names}"
     code = ("import sys, uam_offboard.mission as m; m.load_mission(sys.argv[1]).reference(1.0);"
-            "print(sorted(x for x in ('asyncio', 'socket', 'mavsdk', 'pymavlink') "
-            "if x in sys.modules))")
+            "print(sorted(x for x in ('asyncio', 'mavsdk', 'pymavlink') if x in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code, str(MISSIONS / "hover.yaml")],
                          capture_output=True, text=True, check=True, timeout=120)
     assert out.stdout.strip() == "[]"

@@ -178,6 +178,7 @@ class _Builder:
         spec: MissionFile = from_mapping(MissionFile, self.data, file=self.file,
                                          lines=self.lines)
         self.check_safety(spec)
+        self.max_speed_m_s = spec.safety.max_speed_m_s
         if not spec.segments:
             self.fail("segments", "expected a list of at least one segment", [])
         segments, pieces = [], []
@@ -344,6 +345,10 @@ class _Builder:
                 self.fail(f"{key}.durations_s", f"expected {n_legs} durations (one per leg)",
                           list(seg.durations_s))
             return "durations"
+        limit = self.max_speed_m_s
+        if seg.speed_m_s > limit:
+            self.fail(f"{key}.speed_m_s", f"expected <= safety.max_speed_m_s = {limit:g} m/s "
+                      "(the mission's own limit)", seg.speed_m_s)
         return "speed"
 
     def leg(self, seg, mode: str, j: int, p0, p1, i: int) -> LinePiece:
