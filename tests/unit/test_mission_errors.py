@@ -48,6 +48,12 @@ def test_yaml_syntax_error_names_the_line(tmp_path):
                  "invalid YAML")
 
 
+def test_duplicate_key_names_both_lines(tmp_path):
+    expect_error(tmp_path, "segments:\n  - type: hold\n    duration_s: 5\n    type: spiral\n",
+                 "segments[0].type", 4, "duplicate key (first given on line 2)")
+    expect_error(tmp_path, HOLD + "sim: {seed: 1}\nsim: {seed: 2}\n", "sim", 5, "line 4")
+
+
 def test_top_level_not_a_mapping(tmp_path):
     expect_error(tmp_path, "- 1\n- 2\n", None, None, "expected a mapping of MissionFile keys")
 

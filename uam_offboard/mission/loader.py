@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
 from uam_offboard.config import LineMap, from_mapping, load_yaml
 from uam_offboard.errors import ConfigError, MissionError
@@ -66,6 +67,7 @@ def load_mission(path: str | Path, overrides: Mapping[str, Any] | None = None) -
         data, lines = load_yaml(path)
     except ConfigError as exc:
         raise _as_mission_error(exc) from None
+    _reject_duplicate_keys(Path(path), file)
     mission = _build(data, lines, file, file)
     if overrides:
         merged, keys = _apply_overrides(data, overrides)
@@ -83,6 +85,29 @@ def _build(data: Any, lines: LineMap, file: str, source: str) -> Mission:
 
 
 # --------------------------------------------------------------------------- helpers
+def _reject_duplicate_keys(path: Path, file: str) -> None:
+    """YAML lets a repeated key silently replace the first one; in a mission that hides a
+    mistake (two ``type:`` in one segment), so it is an error naming both lines."""
+    node = yaml.compose(path.read_text(encoding="utf-8"), Loader=yaml.SafeLoader)
+    stack = [(node, "")]
+    while stack:
+        node, prefix = stack.pop()
+        if isinstance(node, yaml.MappingNode):
+            seen: dict[str, int] = {}
+            for k, v in node.value:
+                name = str(k.value)
+                key = f"{prefix}.{name}" if prefix else name
+                line = k.start_mark.line + 1
+                if name in seen:
+                    raise MissionError(file, key, f"duplicate key (first given on line "
+                                       f"{seen[name]}); expected each key once", line=line,
+                                       has_got=False)
+                seen[name] = line
+                stack.append((v, key))
+        elif isinstance(node, yaml.SequenceNode):
+            stack.extend((v, f"{prefix}[{i}]") for i, v in enumerate(node.value))
+
+
 def _as_mission_error(exc: ConfigError) -> MissionError:
     """The same message and fields, as a MissionError."""
     if isinstance(exc, MissionError):

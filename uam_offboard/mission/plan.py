@@ -157,11 +157,12 @@ class Plan:
         figs.add_row("sim only", f"wind gear {m['wind_gear']}, disturbance {m['disturbance']},"
                      f" turbulence {'on' if m['turbulence'] else 'off'}, seed {m['seed']}")
 
-        segs = Table(title="segments")
-        for col, just in (("#", "right"), ("type", "left"), ("from s", "right"),
-                          ("to s", "right"), ("length m", "right"), ("peak m/s", "right"),
-                          ("peak m/s^2", "right"), ("tilt deg", "right"), ("what", "left")):
-            segs.add_column(col, justify=just)
+        segs = Table(title="segments (peaks per segment)")
+        for col, just in (("#", "right"), ("type", "left"), ("t0 s", "right"),
+                          ("t1 s", "right"), ("len m", "right"), ("v m/s", "right"),
+                          ("a m/s^2", "right"), ("tilt°", "right")):
+            segs.add_column(col, justify=just, no_wrap=True)
+        segs.add_column("what", justify="left")
         for sp in self.segments:
             segs.add_row(str(sp.index), sp.type, f"{sp.start_s:.2f}", f"{sp.end_s:.2f}",
                          f"{sp.path_length_m:.3f}", f"{sp.peak_speed_m_s:.3f}",
