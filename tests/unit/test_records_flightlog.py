@@ -1,0 +1,312 @@
+"""FlightLog: the per-tick log of the flying app, in CSV and ULog, read back by pyulog and by
+our reader under the same names."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pyulog import ULog
+
+from uam_offboard.records.flightlog import (
+    FLIGHT_SCHEMA,
+    TRUTH_SCHEMA,
+    ULOG_TOPICS,
+    Flag,
+    FlightLog,
+    FlightRecord,
+    Phase,
+    TruthRecord,
+    _DiskThread,
+)
+from uam_offboard.records.reader import read_flight_log
+
+DOCS = Path(__file__).resolve().parents[2] / "docs" / "records.md"
+UNITS = ("_s", "_us", "_m", "_m_s", "_m_s2", "_rad", "_rad_s", "_rad_s2", "_n", "_nm", "_ms")
+UNITLESS = re.compile(r"^(q_ned_[wxyz]|q_d_ned_[wxyz]|thrust_norm|ctrl_valid|overruns|phase|"
+                      r"flags)$")
+T0_US = 1_000_000
+
+
+def _fill(rng: np.random.Generator, k: int, rec: FlightRecord) -> None:
+    rec.values[:] = rng.standard_normal(len(FLIGHT_SCHEMA))
+    rec.t_s = k * 0.004
+    rec.timestamp_us = T0_US + 4000 * k
+    rec.overruns = k // 10
+    rec.phase = Phase.TRACKING if k > 5 else Phase.TAKEOFF
+    rec.flags = Flag.ARMED | Flag.OFFBOARD
+    rec.ctrl_valid = k % 2
+
+
+def _poll(predicate, timeout_s=5.0):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.01)
+    return predicate()
+
+
+# ---------------------------------------------------------------------------- schema
+def test_every_float_column_names_its_unit():
+    for c in FLIGHT_SCHEMA.columns + TRUTH_SCHEMA.columns:
+        assert c.endswith(UNITS) or UNITLESS.match(c), c
+
+
+def test_every_column_is_carried_by_a_ulog_topic():
+    carried = {"flight": set(), "truth": set()}
+    for topic in ULOG_TOPICS:
+        schema = FLIGHT_SCHEMA if topic.schema == "flight" else TRUTH_SCHEMA
+        _, sources = topic.expand(schema)
+        carried[topic.schema] |= {s.lstrip("-") for s in sources if s != "0"}
+    # timestamp_us is every topic's ULog timestamp field
+    assert carried["flight"] | {"timestamp_us"} == set(FLIGHT_SCHEMA.columns)
+    assert carried["truth"] | {"timestamp_us"} == set(TRUTH_SCHEMA.columns)
+
+
+def test_the_docs_list_every_column_and_topic():
+    text = DOCS.read_text()
+    for name in FLIGHT_SCHEMA.columns + TRUTH_SCHEMA.columns:
+        assert f"`{name}`" in text, name
+    for topic in ULOG_TOPICS:
+        assert f"`{topic.name}`" in text, topic.name
+
+
+def test_a_record_reads_views_and_assigns_copies():
+    rec = FlightRecord()
+    assert np.isnan(rec.thrust_norm) and rec.overruns == 0.0  # NaN = not set; ints start at 0
+    p = np.array([1.0, 2.0, -1.8])
+    rec.pos_ned_m = p
+    p[0] = 99.0
+    assert rec.pos_ned_m.tolist() == [1.0, 2.0, -1.8]
+    rec.pos_ned_m[2] = -2.0  # a view into the flat row
+    assert rec.values[FLIGHT_SCHEMA.index["pos_ned_z_m"]] == -2.0
+    rec.thrust_norm = 0.5
+    assert rec.as_dict()["thrust_norm"] == 0.5
+    with pytest.raises(KeyError, match=r"unknown field 'pos_m'; known: t_s, timestamp_us"):
+        rec.update({"pos_m": [0, 0, 0]})
+    with pytest.raises(ValueError):
+        rec.q_ned = [1.0, 0.0]  # wrong length
+
+
+# ---------------------------------------------------------------------------- round trip
+def test_csv_and_ulog_round_trip_under_the_same_names(tmp_path):
+    rng = np.random.default_rng(11)
+    rows = []
+    meta = {"mission": "polygon_1m8", "rate_hz": 250, "gains": np.array([1.0, 2.5]),
+            "note": "x" * 70_000}
+    params = {"UAM_K1": 2.5, "UAM_RATE": 250}
+    with FlightLog.open(tmp_path / "f", meta=meta, params=params, start_time_us=T0_US) as log:
+        rec = log.new_record()
+        for k in range(300):
+            _fill(rng, k, rec)
+            rows.append(rec.values.copy())
+            log.record(rec)
+            if k == 100:
+                log.event('phase TRACKING, "polygon"\nstart', "notice")
+        log.event("failsafe: geofence", "warning", t_s=9.5, timestamp_us=T0_US + 9_500_000)
+    rows = np.array(rows)
+    csv_d = read_flight_log(tmp_path / "f.csv")
+    ulg_d = read_flight_log(tmp_path / "f.ulg")
+    for d in (csv_d, ulg_d):
+        assert len(d) == 300 and d.complete
+        assert d.meta["mission"] == "polygon_1m8" and d.meta["gains"] == [1.0, 2.5]
+        assert d.meta["note"] == "x" * 70_000
+        assert d.params == params
+        assert [(e.level, e.text, e.timestamp_us) for e in d.events] == [
+            ("notice", 'phase TRACKING, "polygon" start', T0_US + 400_000),
+            ("warning", "failsafe: geofence", T0_US + 9_500_000)]
+        assert d.events[0].t_s == pytest.approx(0.4, abs=1e-12)
+        assert d.events[1].t_s == pytest.approx(9.5, abs=1e-9)
+        for j, c in enumerate(FLIGHT_SCHEMA.columns):
+            want = rows[:, j]
+            if j in FLIGHT_SCHEMA.int_index:
+                assert d[c].dtype == np.int64 and np.array_equal(d[c], want.astype(np.int64)), c
+            elif d is csv_d or c == "t_s":  # CSV exact; t_s is a double in ULog
+                assert np.array_equal(d[c], want), c
+            else:  # ULog: PX4's float
+                assert np.array_equal(d[c], want.astype(np.float32).astype(float)), c
+    assert csv_d["pos_ned_m"].shape == (300, 3) and ulg_d["q_ned"].shape == (300, 4)
+    assert ulg_d["thrust_norm"].shape == (300,)
+    assert len(csv_d.truth) == 0 and len(ulg_d.truth) == 0
+
+
+def test_the_ulog_uses_px4_topic_and_field_names(tmp_path):
+    rec = FlightRecord(t_s=0.0, timestamp_us=T0_US, pos_ned_m=[1, 2, -3], vel_ned_m_s=[4, 5, 6],
+                       q_ned=[0.5, 0.5, 0.5, 0.5], omega_frd_rad_s=[0.1, 0.2, 0.3],
+                       q_d_ned=[1, 0, 0, 0], thrust_norm=0.625, euler_d_ned_rad=[0.1, -0.2, 3],
+                       ref_pos_ned_m=[7, 8, -9], ref_acc_ned_m_s2=[0, 0, 1.5],
+                       ref_yaw_ned_rad=0.25, tau_p_zup_n=[0, 0, 14.5], arm_rad=[0.5, -0.5])
+    with FlightLog.open(tmp_path / "p", formats=("ulog",)) as log:
+        log.record(rec)
+    u = ULog(str(tmp_path / "p.ulg"))
+    assert u.msg_info_dict["sys_name"] == "uam-offboard"
+    d = {x.name: x.data for x in u.data_list}
+    lp = d["vehicle_local_position"]
+    assert [float(lp[f][0]) for f in ("x", "y", "z", "vx", "vy", "vz")] == [1, 2, -3, 4, 5, 6]
+    assert [float(d["vehicle_attitude"][f"q[{i}]"][0]) for i in range(4)] == [0.5] * 4
+    sp = d["vehicle_attitude_setpoint"]
+    # PX4: normalised thrust in FRD, a multicopter pushes along -z
+    assert [float(sp[f"thrust_body[{i}]"][0]) for i in range(3)] == [0.0, 0.0, -0.625]
+    assert float(sp["q_d[0]"][0]) == 1.0 and float(sp["yaw_body"][0]) == 3.0
+    lsp = d["vehicle_local_position_setpoint"]
+    assert float(lsp["z"][0]) == -9 and float(lsp["acceleration[2]"][0]) == 1.5
+    assert float(lsp["yaw"][0]) == 0.25
+    assert float(d["vehicle_angular_velocity"]["xyz[2]"][0]) == np.float32(0.3)
+    assert float(d["uam_controller"]["tau_p[2]"][0]) == 14.5
+    assert float(d["uam_arm"]["q[1]"][0]) == -0.5
+    assert set(d) == {t.name for t in ULOG_TOPICS if t.schema == "flight"}
+    for x in d.values():
+        assert x["timestamp"].tolist() == [T0_US]
+
+
+def test_truth_goes_to_its_own_topic_and_sidecar(tmp_path):
+    with FlightLog.open(tmp_path / "s") as log:
+        tr = TruthRecord()
+        for k in range(5):
+            tr.t_s, tr.timestamp_us = k * 0.01, T0_US + 10_000 * k
+            tr.dist_p_zup_n = [5.0, 5.0, 5.0 + k]
+            tr.arm_phi_zup_nm = [0.0, 0.25 * k, 0.0]
+            log.truth(tr)
+        log.truth({"t_s": 0.05, "timestamp_us": T0_US + 50_000, "dist_phi_zup_nm": [0.5, 0, 0]})
+    assert (tmp_path / "s.truth.csv").exists()
+    for ext in ("csv", "ulg"):
+        t = read_flight_log(tmp_path / f"s.{ext}").truth
+        assert len(t) == 6
+        assert t["dist_p_zup_z_n"][:5].tolist() == [5, 6, 7, 8, 9]
+        assert t["arm_phi_zup_nm"][:5, 1].tolist() == [0, 0.25, 0.5, 0.75, 1.0]
+        assert t["dist_phi_zup_roll_nm"][5] == 0.5 and np.isnan(t["dist_p_zup_x_n"][5])
+        assert t["timestamp_us"].tolist() == [T0_US + 10_000 * k for k in range(6)]
+
+
+@pytest.mark.parametrize("formats, files", [
+    (("csv",), {"o.csv", "o.events.csv", "o.meta.json"}),
+    (("ulog",), {"o.ulg"}),
+])
+def test_one_format_alone(tmp_path, formats, files):
+    with FlightLog.open(tmp_path / "o", formats=formats) as log:
+        log.record({"t_s": 0.0, "timestamp_us": 1, "thrust_norm": 0.5})
+    assert {p.name for p in tmp_path.iterdir()} == files
+    d = read_flight_log(tmp_path / "o")
+    assert d.format == formats[0] and d["thrust_norm"].tolist() == [0.5]
+
+
+# ---------------------------------------------------------------------------- crash safety
+def test_data_reaches_the_disk_while_the_log_is_open(tmp_path):
+    """Within one flush interval of record time, without flush() or close()."""
+    log = FlightLog.open(tmp_path / "live", flush_interval_s=0.25, start_time_us=T0_US)
+    rec, rng = FlightRecord(), np.random.default_rng(0)
+    for k in range(150):  # 0.6 s of records at 250 Hz -> at least two hand-offs
+        _fill(rng, k, rec)
+        log.record(rec)
+    try:
+        # the last hand-off was at or after record time 0.5 s (k = 125)
+        for ext in ("csv", "ulg"):
+            assert _poll(lambda ext=ext: len(read_flight_log(tmp_path / f"live.{ext}")) >= 126)
+            d = read_flight_log(tmp_path / f"live.{ext}")
+            assert not d.complete
+            assert d["timestamp_us"].tolist() == [T0_US + 4000 * k for k in range(len(d))]
+        log.event("geofence breach", "warning")  # warnings are handed off at once
+        assert _poll(lambda: any(e.text == "geofence breach"
+                                 for e in read_flight_log(tmp_path / "live.csv").events))
+    finally:
+        log.close()
+    assert read_flight_log(tmp_path / "live.csv").complete
+    assert len(read_flight_log(tmp_path / "live.ulg")) == 150
+
+
+def test_a_ulog_cut_mid_tick_reads_the_complete_ticks(tmp_path):
+    rng = np.random.default_rng(5)
+    with FlightLog.open(tmp_path / "c", formats=("ulog",)) as log:
+        rec = FlightRecord()
+        for k in range(40):
+            _fill(rng, k, rec)
+            log.record(rec)
+    raw = (tmp_path / "c.ulg").read_bytes()
+    full = read_flight_log(tmp_path / "c.ulg")
+    for cut in range(len(raw) - 2_000, len(raw), 37):
+        p = tmp_path / f"cut{cut}.ulg"
+        p.write_bytes(raw[:cut])
+        ULog(str(p))  # pyulog opens it
+        d = read_flight_log(p)
+        assert 20 <= len(d) <= 40 and not d.complete
+        for c in ("timestamp_us", "pos_ned_x_m", "q_ned_w", "overruns", "f_hat_att_zup_yaw_rad_s2"):
+            assert np.array_equal(d[c], full[c][: len(d)], equal_nan=True), c
+
+
+def test_disk_errors_are_kept_for_close():
+    disk = _DiskThread(fsync=False)
+    fd = os.open("/dev/full", os.O_WRONLY)
+    try:
+        disk.start()
+        disk.submit(fd, b"x" * 100)
+        disk.stop()
+    finally:
+        os.close(fd)
+    assert isinstance(disk.error, OSError) and "No space left" in str(disk.error)
+
+
+# ---------------------------------------------------------------------------- edges
+def test_existing_files_are_never_overwritten(tmp_path):
+    with FlightLog.open(tmp_path / "a") as log:
+        log.record({"t_s": 0.0, "timestamp_us": 1})
+    before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
+    with pytest.raises(FileExistsError):
+        FlightLog.open(tmp_path / "a")
+    with pytest.raises(FileExistsError):
+        FlightLog.open(tmp_path / "a", formats=("ulog",))
+    assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before
+
+
+def test_a_directory_gets_a_new_stem_each_time(tmp_path):
+    a = FlightLog.open(tmp_path)
+    b = FlightLog.open(tmp_path)
+    a.close()
+    b.close()
+    assert a.stem != b.stem and a.stem.parent == tmp_path
+    assert re.match(r"^flight-\d{8}-\d{6}(-\d+)?$", b.stem.name)
+    assert json.loads(a.paths["meta"].read_text())["closed"] is True
+
+
+def test_meta_that_is_not_json_fails_at_open_and_leaves_no_file(tmp_path):
+    with pytest.raises(TypeError, match=r"flight log meta: object .* is not JSON-serialisable"):
+        FlightLog.open(tmp_path / "m", meta={"bad": object()})
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("kwargs, exc, message", [
+    ({"formats": ("csv", "hdf5")}, ValueError, r"formats .*expected a non-empty subset"),
+    ({"formats": ()}, ValueError, r"expected a non-empty subset"),
+    ({"flush_interval_s": 2.0}, ValueError, r"flush_interval_s 2.0: expected 0 < x <= 1 s"),
+    ({"params": {"K": "1"}}, TypeError, r"flight log param 'K': expected int or float"),
+])
+def test_bad_open_arguments_are_named(tmp_path, kwargs, exc, message):
+    with pytest.raises(exc, match=message):
+        FlightLog.open(tmp_path / "x", **kwargs)
+
+
+def test_a_missing_directory_is_named(tmp_path):
+    with pytest.raises(FileNotFoundError, match=r"directory .*nope does not exist"):
+        FlightLog.open(tmp_path / "nope" / "f")
+
+
+def test_misuse_of_the_hot_path_is_named(tmp_path):
+    log = FlightLog.open(tmp_path / "u")
+    rec = FlightRecord(t_s=0.0, timestamp_us=5)
+    rec.values[FLIGHT_SCHEMA.index["overruns"]] = np.nan
+    with pytest.raises(ValueError, match=r"integer columns \['overruns'\] are not finite"):
+        log.record(rec)
+    with pytest.raises(KeyError, match=r"unknown field 'speed'"):
+        log.record({"speed": 1.0})
+    with pytest.raises(ValueError, match=r"event level 'loud'"):
+        log.event("x", "loud")
+    log.close()
+    log.close()  # idempotent
+    with pytest.raises(RuntimeError, match=r"record\(\) after close"):
+        log.record(FlightRecord())
+    assert len(read_flight_log(tmp_path / "u.csv")) == 0  # the refused records left nothing

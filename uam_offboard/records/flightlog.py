@@ -1,0 +1,823 @@
+"""The flight log the flying app writes every control tick: one fixed schema, written as CSV
+and/or ULog, crash-safe.
+
+The schema (``FLIGHT_SCHEMA``, ``TRUTH_SCHEMA``) and the ULog topic table (``ULOG_TOPICS``) in
+this module are the one place where the names live: the app fills records by these names,
+the simulator writes its truth with them, and :mod:`uam_offboard.records.reader` returns them.
+
+Frames: the vehicle state, reference and setpoint are in MAVLink's frames (world NED, body
+FRD) as sent to / received from PX4; the controller internals (sliding variables, RBF
+estimates, tau_p) and the sim truth are in the paper's z-up frames (world NWU), as the
+controller library computes them. The names say which.
+
+Cost and crash safety: :meth:`FlightLog.record` formats the row into memory buffers only;
+every ``flush_interval_s`` of record time (default 0.5 s) the buffers are handed to one
+background thread that writes them and ``os.fsync``-s the files, so the control loop never
+waits on the disk and a ``kill -9`` (or a power loss) loses at most about one interval.
+"""
+
+from __future__ import annotations
+
+import csv
+import enum
+import io
+import json
+import math
+import operator
+import os
+import queue
+import threading
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import ClassVar
+
+import numpy as np
+
+from uam_offboard import __version__
+from uam_offboard.records.csvlog import CsvWriter
+from uam_offboard.records.ulog import LOG_LEVELS, UlogWriter
+
+__all__ = [
+    "Phase", "Flag", "Group", "Schema", "FLIGHT_SCHEMA", "TRUTH_SCHEMA", "UlogTopic",
+    "ULOG_TOPICS", "FlightRecord", "TruthRecord", "FlightLog", "LOG_VERSION",
+    "flight_log_paths",
+]
+
+LOG_VERSION = 1
+
+
+class Phase(enum.IntEnum):
+    """Mission phase codes stored in the ``phase`` column (names in events and meta)."""
+
+    UNKNOWN = 0
+    PREFLIGHT = 1   # connect, health, parameters
+    TAKEOFF = 2
+    TO_START = 3    # flying to the mission's start point
+    TRACKING = 4    # the mission proper: metrics are computed over this phase
+    HOLD = 5
+    LANDING = 6
+    LANDED = 7
+
+
+class Flag(enum.IntFlag):
+    """Bits of the ``flags`` column."""
+
+    ARMED = 1
+    OFFBOARD = 2
+    TELEMETRY_STALE = 4
+    CONTROL_INVALID = 8   # the controller returned invalid output; it was not sent
+    SAFETY_HOLD = 16
+    GEOFENCE = 32
+    WATCHDOG = 64
+    LINK_LOST = 128
+
+
+# ---------------------------------------------------------------------------- schema
+@dataclass(frozen=True)
+class Group:
+    """A named value of a record: a scalar (one column) or a vector (several columns).
+
+    ``key`` is the name used on a record and by the reader (``pos_ned_m``); ``columns`` the
+    CSV column names (``pos_ned_x_m``, ...); ``integer`` marks integer-valued columns.
+    """
+
+    key: str
+    columns: tuple[str, ...]
+    doc: str
+    integer: bool = False
+
+    @property
+    def size(self) -> int:
+        return len(self.columns)
+
+    @property
+    def scalar(self) -> bool:
+        """One column named like the group (``thrust_n``), read as a float."""
+        return len(self.columns) == 1 and self.columns[0] == self.key
+
+
+def _vec(base: str, unit: str, comps: str | Sequence[str], doc: str) -> Group:
+    key = f"{base}_{unit}" if unit else base
+    cols = tuple(f"{base}_{c}_{unit}" if unit else f"{base}_{c}" for c in comps)
+    return Group(key, cols, doc)
+
+
+def _one(key: str, doc: str, integer: bool = False) -> Group:
+    return Group(key, (key,), doc, integer)
+
+
+class Schema:
+    """An ordered list of groups = the column layout of a record's flat float64 array."""
+
+    def __init__(self, name: str, groups: Sequence[Group]):
+        self.name = name
+        self.groups: tuple[Group, ...] = tuple(groups)
+        self.columns: tuple[str, ...] = tuple(c for g in self.groups for c in g.columns)
+        if len(set(self.columns)) != len(self.columns):
+            raise ValueError(f"schema {name}: repeated column names")
+        self.index: dict[str, int] = {c: i for i, c in enumerate(self.columns)}
+        self.slices: dict[str, slice] = {}
+        i = 0
+        for g in self.groups:
+            self.slices[g.key] = slice(i, i + g.size)
+            i += g.size
+        if len(self.slices) != len(self.groups):
+            raise ValueError(f"schema {name}: repeated group keys")
+        self.group: dict[str, Group] = {g.key: g for g in self.groups}
+        self.int_index: tuple[int, ...] = tuple(
+            self.index[c] for g in self.groups if g.integer for c in g.columns)
+        self.defaults = np.full(len(self.columns), np.nan)
+        self.defaults[list(self.int_index)] = 0.0  # NaN means "not set"; integers start at 0
+
+    def __len__(self) -> int:
+        return len(self.columns)
+
+
+_XYZ = ("x", "y", "z")
+_RPY = ("roll", "pitch", "yaw")
+_WXYZ = ("w", "x", "y", "z")
+_ARM = ("q1", "q2")
+
+FLIGHT_SCHEMA = Schema("flight", [
+    # time
+    _one("t_s", "mission time [s] (the app's clock, 0 at the start of the flight)"),
+    _one("timestamp_us", "monotonic time [us] of the tick; ULog timestamps", integer=True),
+    # estimated state (NED / FRD, as PX4 reports it)
+    _vec("pos_ned", "m", _XYZ, "position, world NED"),
+    _vec("vel_ned", "m_s", _XYZ, "velocity, world NED"),
+    _vec("acc_ned", "m_s2", _XYZ, "acceleration, world NED (NaN when not measured)"),
+    _vec("q_ned", "", _WXYZ, "attitude quaternion NED <- FRD, scalar first"),
+    _vec("euler_ned", "rad", _RPY, "roll, pitch, yaw (ZYX) of q_ned"),
+    _vec("omega_frd", "rad_s", _XYZ, "body rates, FRD"),
+    _vec("arm", "rad", _ARM, "arm joint angles"),
+    _vec("arm_rate", "rad_s", _ARM, "arm joint rates"),
+    # reference r(t) (NED)
+    _vec("ref_pos_ned", "m", _XYZ, "desired position"),
+    _vec("ref_vel_ned", "m_s", _XYZ, "desired velocity"),
+    _vec("ref_acc_ned", "m_s2", _XYZ, "desired acceleration (feed-forward, Eq. 18)"),
+    _one("ref_yaw_ned_rad", "desired yaw, NED"),
+    _vec("ref_arm", "rad", _ARM, "desired arm joint angles"),
+    # setpoint sent to PX4
+    _vec("q_d_ned", "", _WXYZ, "desired attitude quaternion NED <- FRD (Eqs. 20-22)"),
+    _vec("euler_d_ned", "rad", _RPY, "desired roll, pitch, yaw (ZYX) of q_d_ned"),
+    _one("thrust_norm", "normalised collective thrust sent, 0..1"),
+    _one("thrust_n", "collective thrust [N] (the norm of tau_p) before normalisation"),
+    _vec("tau_p_zup", "n", _XYZ, "position control force tau_p (Eq. 19), world z-up"),
+    # controller internals (z-up)
+    _vec("s_pos_zup", "m_s", _XYZ, "position sliding variable s (Eq. 17)"),
+    _vec("s_att_zup", "rad_s", _RPY, "attitude sliding variable s (Eqs. 17, 24)"),
+    _vec("f_hat_pos_zup", "m_s2", _XYZ, "RBF estimate F_hat_p of the lumped disturbance "
+         "(Eqs. 28-30), acceleration"),
+    _vec("f_hat_att_zup", "rad_s2", _RPY, "RBF estimate F_hat_Phi (Eq. 38), angular "
+         "acceleration"),
+    _one("ctrl_valid", "1 when the controller output was valid (and sent), else 0",
+         integer=True),
+    # loop timing
+    _one("lateness_ms", "tick start minus its deadline [ms]"),
+    _one("compute_ms", "time spent computing the tick [ms]"),
+    _one("period_ms", "time since the previous tick [ms]"),
+    _one("overruns", "ticks that missed their deadline so far", integer=True),
+    # mission
+    _one("phase", "mission phase code (Phase)", integer=True),
+    _one("flags", "status bits (Flag)", integer=True),
+])
+
+TRUTH_SCHEMA = Schema("truth", [
+    _one("t_s", "mission time [s]"),
+    _one("timestamp_us", "monotonic time [us]", integer=True),
+    _vec("dist_p_zup", "n", _XYZ, "injected external force on p, tau_p-ext (Eq. 39)"),
+    _vec("dist_phi_zup", "nm", _RPY, "injected external torque on Phi, tau_Phi-ext (Eq. 40)"),
+    _vec("arm_p_zup", "n", _XYZ, "reaction of the arm on p"),
+    _vec("arm_phi_zup", "nm", _RPY, "reaction of the arm on Phi"),
+])
+
+
+# ---------------------------------------------------------------------------- ULog table
+@dataclass(frozen=True)
+class UlogTopic:
+    """One ULog topic filled from a record. ``fields`` are ``(ulog_type, field, source)``:
+
+    * ``("float", ("x", "y", "z"), "pos_ned_m")`` - one scalar field per column of a group;
+    * ``("float[4]", "q", "q_ned")`` - an array field holding a whole group;
+    * ``("float", "yaw", "ref_yaw_ned_rad")`` - one column;
+    * a source tuple per element: a column, ``"-column"`` (negated) or ``"0"`` (zero).
+    """
+
+    name: str
+    schema: str
+    fields: tuple
+
+    def expand(self, schema: Schema) -> tuple[list[tuple[str, str]], list[str]]:
+        """ULog ``(type, name)`` fields and one source per value."""
+        ulog_fields: list[tuple[str, str]] = []
+        sources: list[str] = []
+        for type_str, fname, src in self.fields:
+            if isinstance(fname, tuple):
+                cols = schema.group[src].columns
+                if len(cols) != len(fname):
+                    raise ValueError(f"{self.name}: {fname} vs group {src}")
+                ulog_fields += [(type_str, f) for f in fname]
+                sources += list(cols)
+                continue
+            n = int(type_str[type_str.index("[") + 1:-1]) if "[" in type_str else 1
+            if isinstance(src, tuple):
+                elems = list(src)
+            elif src in schema.group:
+                elems = list(schema.group[src].columns)
+            else:
+                elems = [src]
+            if len(elems) != n:
+                raise ValueError(f"{self.name}.{fname}: {n} values but {len(elems)} sources")
+            for e in elems:
+                if e != "0" and e.lstrip("-") not in schema.index:
+                    raise ValueError(f"{self.name}.{fname}: unknown column {e!r}")
+            ulog_fields.append((type_str, fname))
+            sources += elems
+        return ulog_fields, sources
+
+
+# Written in this order every tick; uam_loop last, so that a sample of uam_loop implies the
+# whole tick reached the file.
+ULOG_TOPICS: tuple[UlogTopic, ...] = (
+    UlogTopic("vehicle_local_position", "flight", (
+        ("float", _XYZ, "pos_ned_m"),
+        ("float", ("vx", "vy", "vz"), "vel_ned_m_s"),
+        ("float", ("ax", "ay", "az"), "acc_ned_m_s2"),
+    )),
+    UlogTopic("vehicle_attitude", "flight", (("float[4]", "q", "q_ned"),)),
+    UlogTopic("vehicle_angular_velocity", "flight", (("float[3]", "xyz", "omega_frd_rad_s"),)),
+    UlogTopic("vehicle_local_position_setpoint", "flight", (
+        ("float", _XYZ, "ref_pos_ned_m"),
+        ("float", ("vx", "vy", "vz"), "ref_vel_ned_m_s"),
+        ("float[3]", "acceleration", "ref_acc_ned_m_s2"),
+        ("float", "yaw", "ref_yaw_ned_rad"),
+    )),
+    # PX4: thrust_body is normalised thrust in FRD; a multicopter pushes along -z_FRD.
+    UlogTopic("vehicle_attitude_setpoint", "flight", (
+        ("float[4]", "q_d", "q_d_ned"),
+        ("float[3]", "thrust_body", ("0", "0", "-thrust_norm")),
+        ("float", ("roll_body", "pitch_body", "yaw_body"), "euler_d_ned_rad"),
+    )),
+    UlogTopic("uam_euler", "flight", (("float", _RPY, "euler_ned_rad"),)),
+    UlogTopic("uam_controller", "flight", (
+        ("float[3]", "s_pos", "s_pos_zup_m_s"),
+        ("float[3]", "s_att", "s_att_zup_rad_s"),
+        ("float[3]", "f_hat_pos", "f_hat_pos_zup_m_s2"),
+        ("float[3]", "f_hat_att", "f_hat_att_zup_rad_s2"),
+        ("float[3]", "tau_p", "tau_p_zup_n"),
+        ("float", "thrust_n", "thrust_n"),
+        ("bool", "valid", "ctrl_valid"),
+    )),
+    UlogTopic("uam_arm", "flight", (
+        ("float[2]", "q", "arm_rad"),
+        ("float[2]", "qd", "arm_rate_rad_s"),
+        ("float[2]", "q_sp", "ref_arm_rad"),
+    )),
+    UlogTopic("uam_loop", "flight", (
+        ("double", "t_s", "t_s"),
+        ("float", "lateness_ms", "lateness_ms"),
+        ("float", "compute_ms", "compute_ms"),
+        ("float", "period_ms", "period_ms"),
+        ("uint32_t", "overruns", "overruns"),
+        ("uint8_t", "phase", "phase"),
+        ("uint32_t", "flags", "flags"),
+    )),
+    UlogTopic("uam_sim_truth", "truth", (
+        ("double", "t_s", "t_s"),
+        ("float[3]", "dist_p", "dist_p_zup_n"),
+        ("float[3]", "dist_phi", "dist_phi_zup_nm"),
+        ("float[3]", "arm_p", "arm_p_zup_n"),
+        ("float[3]", "arm_phi", "arm_phi_zup_nm"),
+    )),
+)
+
+SCHEMAS = {"flight": FLIGHT_SCHEMA, "truth": TRUTH_SCHEMA}
+
+
+# ---------------------------------------------------------------------------- records
+class _Record:
+    """Base of FlightRecord / TruthRecord: a flat float64 array ``values`` in schema column
+    order, with one attribute per group (vector groups read as views into ``values`` and
+    assign by copy; scalars read and assign floats)."""
+
+    __slots__ = ("values",)
+    schema: ClassVar[Schema]
+
+    def __init__(self, **values):
+        self.values = self.schema.defaults.copy()
+        if values:
+            self.update(values)
+
+    def reset(self) -> None:
+        """Back to defaults: NaN ("not set") for floats, 0 for integer columns."""
+        self.values[:] = self.schema.defaults
+
+    def update(self, mapping: Mapping[str, object]) -> None:
+        """Set several groups by key (``{"pos_ned_m": p, "thrust_norm": 0.4}``)."""
+        for key, v in mapping.items():
+            sl = self.schema.slices.get(key)
+            if sl is None:
+                raise KeyError(f"{type(self).__name__}: unknown field {key!r}; known: "
+                               f"{', '.join(self.schema.slices)}")
+            self.values[sl] = v
+
+    def as_dict(self) -> dict[str, float | np.ndarray]:
+        out: dict[str, float | np.ndarray] = {}
+        for g in self.schema.groups:
+            sl = self.schema.slices[g.key]
+            out[g.key] = float(self.values[sl.start]) if g.scalar else self.values[sl].copy()
+        return out
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.as_dict()!r})"
+
+
+def _record_class(name: str, schema: Schema, doc: str) -> type[_Record]:
+    ns: dict[str, object] = {"__slots__": (), "schema": schema}
+    lines = [doc, "", "Attributes (from the schema)::", ""]
+    for g in schema.groups:
+        sl = schema.slices[g.key]
+        if g.scalar:
+            i = sl.start
+
+            def get(self, _i=i):
+                return float(self.values[_i])
+
+            def set_(self, v, _i=i):
+                self.values[_i] = v
+        else:
+            def get(self, _sl=sl):
+                return self.values[_sl]
+
+            def set_(self, v, _sl=sl):
+                self.values[_sl] = v
+        ns[g.key] = property(get, set_, doc=g.doc)
+        lines.append(f"    {g.key:<22} [{g.size}] {g.doc}")
+    ns["__doc__"] = "\n".join(lines)
+    return type(name, (_Record,), ns)
+
+
+FlightRecord = _record_class(
+    "FlightRecord", FLIGHT_SCHEMA,
+    "One control tick, preallocated: the app fills it in place and passes it to "
+    "FlightLog.record(). Values persist between ticks.")
+TruthRecord = _record_class(
+    "TruthRecord", TRUTH_SCHEMA,
+    "What the simulator really applied, for FlightLog.truth().")
+
+
+# ---------------------------------------------------------------------------- I/O thread
+class _DiskThread(threading.Thread):
+    """Writes the chunks it is handed and fsyncs the files, off the control loop."""
+
+    def __init__(self, fsync: bool):
+        super().__init__(name="uam-flightlog-io", daemon=True)
+        self._q: queue.SimpleQueue = queue.SimpleQueue()
+        self._fsync = fsync
+        self.error: OSError | None = None
+        self.chunks_written = 0
+        self.fsyncs = 0
+
+    def submit(self, fd: int, chunk) -> None:
+        self._q.put((fd, chunk))
+
+    def stop(self) -> None:
+        self._q.put(None)
+        self.join()
+
+    def barrier(self, timeout_s: float = 10.0) -> bool:
+        """Wait until everything submitted so far is written (and fsynced)."""
+        done = threading.Event()
+        self._q.put(done)
+        return done.wait(timeout_s)
+
+    def run(self) -> None:
+        running = True
+        while running:
+            batch = [self._q.get()]
+            while True:
+                try:
+                    batch.append(self._q.get_nowait())
+                except queue.Empty:
+                    break
+            fds: list[int] = []
+            barriers: list[threading.Event] = []
+            for item in batch:
+                if item is None:
+                    running = False
+                    continue
+                if isinstance(item, threading.Event):
+                    barriers.append(item)
+                    continue
+                fd, chunk = item
+                try:
+                    view = memoryview(chunk)
+                    while view:
+                        view = view[os.write(fd, view):]
+                    self.chunks_written += 1
+                except OSError as exc:  # kept and raised by FlightLog.close()
+                    self.error = self.error or exc
+                if fd not in fds:
+                    fds.append(fd)
+            if self._fsync:
+                for fd in fds:
+                    try:
+                        os.fsync(fd)
+                        self.fsyncs += 1
+                    except OSError as exc:
+                        self.error = self.error or exc
+            for done in barriers:
+                done.set()
+
+
+class _ThreadedFile:
+    """File-like target for the writers: ``write`` hands the chunk to the disk thread."""
+
+    def __init__(self, path: Path, disk: _DiskThread):
+        self.path = path
+        self.fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+        self._disk = disk
+
+    def write(self, chunk) -> int:
+        self._disk.submit(self.fd, chunk)
+        return len(chunk)
+
+    def fileno(self) -> int:
+        return self.fd
+
+
+# ---------------------------------------------------------------------------- the log
+def flight_log_paths(stem: str | os.PathLike) -> dict[str, Path]:
+    """Files of a flight log with this stem (``path/flight`` -> ``path/flight.csv``...)."""
+    stem = Path(stem)
+    return {
+        "csv": stem.with_name(stem.name + ".csv"),
+        "events": stem.with_name(stem.name + ".events.csv"),
+        "meta": stem.with_name(stem.name + ".meta.json"),
+        "truth": stem.with_name(stem.name + ".truth.csv"),
+        "ulog": stem.with_name(stem.name + ".ulg"),
+    }
+
+
+def _json_default(o):
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, (Path, enum.Enum)):
+        return str(o) if isinstance(o, Path) else o.name
+    raise TypeError(f"flight log meta: {type(o).__name__} {o!r} is not JSON-serialisable")
+
+
+def _write_json(path: Path, obj: dict, *, exclusive: bool) -> None:
+    text = json.dumps(obj, indent=1, default=_json_default) + "\n"
+    tmp = path.with_name(path.name + ".tmp")
+    with open(path if exclusive else tmp, "x" if exclusive else "w", encoding="utf-8") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    if not exclusive:
+        os.replace(tmp, path)
+
+
+def _level_name(level: int | str) -> str:
+    if isinstance(level, str):
+        if level.lower() not in LOG_LEVELS:
+            raise ValueError(f"event level {level!r}: expected one of {list(LOG_LEVELS)}")
+        return level.lower()
+    names = {v: k for k, v in LOG_LEVELS.items()}
+    if level not in names:
+        raise ValueError(f"event level {level!r}: expected 0..7 or a name")
+    return names[level]
+
+
+class _Plan:
+    """Precomputed ULog packing of a schema: (topic handle, getter) per topic, plus the
+    derived values ("0", "-col") appended after the columns."""
+
+    def __init__(self, w: UlogWriter, schema: Schema, topics: Sequence[UlogTopic]):
+        n = len(schema)
+        self.negated: list[int] = []
+        self.items: list[tuple] = []
+        for topic in topics:
+            fields, sources = topic.expand(schema)
+            handle = w.add_topic(topic.name, fields)
+            idx = []
+            for s in sources:
+                if s == "0":
+                    idx.append(n)
+                elif s.startswith("-"):
+                    col = schema.index[s[1:]]
+                    if col not in self.negated:
+                        self.negated.append(col)
+                    idx.append(n + 1 + self.negated.index(col))
+                else:
+                    idx.append(schema.index[s])
+            if len(idx) == 1:
+                i0 = idx[0]
+
+                def getter(v, _i=i0):
+                    return (v[_i],)
+            else:
+                getter = operator.itemgetter(*idx)
+            self.items.append((handle, getter))
+
+    def write(self, w: UlogWriter, timestamp_us: int, vals: list) -> None:
+        """Write every topic of one row (``vals``: the row as a list, extended in place)."""
+        vals.append(0.0)
+        for i in self.negated:
+            vals.append(-vals[i])
+        write = w.write
+        for handle, getter in self.items:
+            write(handle, timestamp_us, getter(vals))
+
+
+class FlightLog:
+    """Per-tick flight log in CSV and/or ULog. Open with :meth:`open`; use as a context
+    manager or call :meth:`close`.
+
+    Files for stem ``S``: ``S.csv`` (one row per tick, columns = ``FLIGHT_SCHEMA.columns``),
+    ``S.events.csv``, ``S.meta.json`` and, on the first :meth:`truth`, ``S.truth.csv``
+    (CSV format); ``S.ulg`` (ULog format, topics = ``ULOG_TOPICS``). Existing files are never
+    overwritten (``FileExistsError``).
+    """
+
+    def __init__(self, stem: Path, *, formats: Sequence[str], meta: Mapping, params: Mapping,
+                 start_time_us: int, flush_interval_s: float, fsync: bool):
+        self.stem = stem
+        every = flight_log_paths(stem)
+        self.paths: dict[str, Path] = {}
+        if "csv" in formats:
+            self.paths.update({k: every[k] for k in ("csv", "events", "meta", "truth")})
+        if "ulog" in formats:
+            self.paths["ulog"] = every["ulog"]
+        self.meta = dict(meta)
+        self.params = dict(params)
+        self.records = 0
+        self.truths = 0
+        self.io_error: OSError | None = None
+        self._start_us = int(start_time_us)
+        self._interval_us = int(round(flush_interval_s * 1e6))
+        self._next_flush_us = self._start_us + self._interval_us
+        self._last_t = (math.nan, self._start_us)
+        self._closed = False
+        self._scratch = FlightRecord()
+        self._scratch_truth = TruthRecord()
+        self._files: list[_ThreadedFile] = []
+        self._csv: CsvWriter | None = None
+        self._events: _EventsCsv | None = None
+        self._truth_csv: CsvWriter | None = None
+        self._ulog: UlogWriter | None = None
+        self._disk = _DiskThread(fsync)
+        self._int_idx = FLIGHT_SCHEMA.int_index
+        self._truth_int_idx = TRUTH_SCHEMA.int_index
+        self._ts_idx = FLIGHT_SCHEMA.index["timestamp_us"]
+        created: list[Path] = []
+        try:
+            if "csv" in formats:
+                self._file_meta = self._meta_document(closed=False)
+                _write_json(self.paths["meta"], self._file_meta, exclusive=True)
+                created.append(self.paths["meta"])
+                self._csv = CsvWriter(self._open(self.paths["csv"], created),
+                                      FLIGHT_SCHEMA.columns)
+                self._events = _EventsCsv(self._open(self.paths["events"], created))
+            if "ulog" in formats:
+                self._ulog = UlogWriter(self._open(self.paths["ulog"], created),
+                                        self._start_us)
+                self._write_ulog_definitions()
+        except BaseException:
+            for f in self._files:
+                os.close(f.fd)
+            for p in created:
+                p.unlink(missing_ok=True)
+            raise
+        self._disk.start()
+        self.flush()
+        self._disk.barrier()  # a log that exists has its header and definitions on disk
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def open(cls, path: str | os.PathLike, *, formats: Sequence[str] = ("csv", "ulog"),
+             meta: Mapping | None = None, params: Mapping[str, int | float] | None = None,
+             start_time_us: int = 0, flush_interval_s: float = 0.5,
+             fsync: bool = True) -> FlightLog:
+        """Create a flight log.
+
+        Parameters
+        ----------
+        path : directory or stem
+            An existing directory gets a new stem ``flight-YYYYmmdd-HHMMSS`` (local time,
+            ``-2``, ``-3``... if taken); anything else is the stem itself (a ``.csv``/``.ulg``
+            suffix is dropped). The parent directory must exist.
+        formats : any of "csv", "ulog"
+        meta : JSON-serialisable mapping (mission, vehicle, controller, ...), stored in
+            ``S.meta.json`` and in the ULog info ``uam_meta_json``.
+        params : name -> int/float, stored in ``S.meta.json`` and as ULog parameters.
+        start_time_us : ULog header timestamp [us], same clock as ``timestamp_us``.
+        flush_interval_s : hand buffered data to the disk at least this often in record
+            time (0 < x <= 1 s): the most a crash can lose.
+        fsync : also ``os.fsync`` after each hand-off (survives power loss, not only a
+            killed process).
+        """
+        formats = tuple(formats)
+        if not formats or any(f not in ("csv", "ulog") for f in formats):
+            raise ValueError(f"formats {formats!r}: expected a non-empty subset of "
+                             "('csv', 'ulog')")
+        if not 0.0 < float(flush_interval_s) <= 1.0:
+            raise ValueError(f"flush_interval_s {flush_interval_s!r}: expected 0 < x <= 1 s")
+        p = Path(path)
+        if p.is_dir():
+            base = "flight-" + time.strftime("%Y%m%d-%H%M%S")
+            stem, k = p / base, 1
+            while any(q.exists() for q in flight_log_paths(stem).values()):
+                k += 1
+                stem = p / f"{base}-{k}"
+        else:
+            stem = p.with_suffix("") if p.suffix in (".csv", ".ulg") else p
+            if not stem.parent.is_dir():
+                raise FileNotFoundError(f"flight log {stem}: directory {stem.parent} "
+                                        "does not exist")
+        for name, value in (params or {}).items():
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise TypeError(f"flight log param {name!r}: expected int or float, "
+                                f"got {value!r}")
+        return cls(stem, formats=formats, meta=meta or {}, params=params or {},
+                   start_time_us=start_time_us, flush_interval_s=float(flush_interval_s),
+                   fsync=fsync)
+
+    def _open(self, path: Path, created: list[Path]) -> _ThreadedFile:
+        f = _ThreadedFile(path, self._disk)
+        created.append(path)
+        self._files.append(f)
+        return f
+
+    def _meta_document(self, *, closed: bool) -> dict:
+        return {
+            "uam_log_version": LOG_VERSION,
+            "software": f"uam-offboard {__version__}",
+            "start_time_us": self._start_us,
+            "created_local": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            "phases": {p.name: int(p) for p in Phase},
+            "flags": {f.name: int(f) for f in Flag},
+            "meta": self.meta,
+            "params": self.params,
+            "closed": closed,
+            "records": self.records,
+            "truth_records": self.truths,
+        }
+
+    def _write_ulog_definitions(self) -> None:
+        w = self._ulog
+        w.info("sys_name", "uam-offboard")
+        w.info("ver_sw", __version__)
+        w.info("uam_log_version", LOG_VERSION)
+        w.info("uam_meta_json", json.dumps(self.meta, default=_json_default))
+        for key, value in self.meta.items():
+            if isinstance(value, (str, bool, int, float)) and key.isidentifier():
+                w.info(f"meta.{key}", value)
+        for name, value in self.params.items():
+            w.param(name, value)
+        self._plan = _Plan(w, FLIGHT_SCHEMA, [t for t in ULOG_TOPICS if t.schema == "flight"])
+        self._truth_plan = _Plan(w, TRUTH_SCHEMA,
+                                 [t for t in ULOG_TOPICS if t.schema == "truth"])
+        w.start_data()
+
+    # ------------------------------------------------------------------ the hot path
+    def new_record(self) -> FlightRecord:
+        """A preallocated record to fill every tick (same as ``FlightRecord()``)."""
+        return FlightRecord()
+
+    def record(self, rec: FlightRecord | Mapping[str, object]) -> None:
+        """Log one tick. ``rec`` is a :class:`FlightRecord` (fast) or a mapping of group
+        keys (unset fields NaN/0). Integer columns must hold finite integral values.
+        Never touches the disk itself: see the module doc."""
+        if self._closed:
+            raise RuntimeError("FlightLog.record() after close()")
+        if not isinstance(rec, FlightRecord):
+            self._scratch.reset()
+            self._scratch.update(rec)
+            rec = self._scratch
+        vals = rec.values.tolist()
+        try:
+            for i in self._int_idx:
+                vals[i] = int(vals[i])
+        except (ValueError, OverflowError):
+            bad = [FLIGHT_SCHEMA.columns[i] for i in self._int_idx if not math.isfinite(vals[i])]
+            raise ValueError(f"FlightLog.record: integer columns {bad} are not finite") \
+                from None
+        ts = vals[self._ts_idx]
+        if self._csv is not None:
+            self._csv.write_row(vals)
+        if self._ulog is not None:
+            self._plan.write(self._ulog, ts, vals)
+        self.records += 1
+        self._last_t = (vals[0], ts)
+        if ts >= self._next_flush_us:
+            self.flush()
+            self._next_flush_us = ts + self._interval_us
+
+    def truth(self, rec: TruthRecord | Mapping[str, object]) -> None:
+        """Log what the simulator really applied (``uam_sim_truth`` / ``S.truth.csv``)."""
+        if self._closed:
+            raise RuntimeError("FlightLog.truth() after close()")
+        if not isinstance(rec, TruthRecord):
+            self._scratch_truth.reset()
+            self._scratch_truth.update(rec)
+            rec = self._scratch_truth
+        vals = rec.values.tolist()
+        for i in self._truth_int_idx:
+            if not math.isfinite(vals[i]):
+                raise ValueError("FlightLog.truth: timestamp_us is not finite")
+            vals[i] = int(vals[i])
+        ts = vals[TRUTH_SCHEMA.index["timestamp_us"]]
+        if self.paths.get("csv") is not None:
+            if self._truth_csv is None:
+                self._truth_csv = CsvWriter(self._open(self.paths["truth"], []),
+                                            TRUTH_SCHEMA.columns)
+            self._truth_csv.write_row(vals)
+        if self._ulog is not None:
+            self._truth_plan.write(self._ulog, ts, vals)
+        self.truths += 1
+        if ts >= self._next_flush_us:
+            self.flush()
+            self._next_flush_us = ts + self._interval_us
+
+    def event(self, text: str, level: int | str = "info", *, t_s: float | None = None,
+              timestamp_us: int | None = None) -> None:
+        """Log a phase change, failsafe or note: a ULog logged message and a row of
+        ``S.events.csv``. Time defaults to the last record's. Warnings and worse are
+        handed to the disk at once."""
+        if self._closed:
+            raise RuntimeError("FlightLog.event() after close()")
+        name = _level_name(level)
+        t = self._last_t[0] if t_s is None else float(t_s)
+        ts = self._last_t[1] if timestamp_us is None else int(timestamp_us)
+        one_line = " ".join(str(text).split())
+        if self._events is not None:
+            self._events.write(t, ts, name, one_line)
+        if self._ulog is not None:
+            self._ulog.log(name, one_line, ts)
+        if LOG_LEVELS[name] <= LOG_LEVELS["warning"]:
+            self.flush()
+
+    # ------------------------------------------------------------------ I/O
+    def flush(self) -> None:
+        """Hand everything buffered to the disk thread (returns at once)."""
+        if self._ulog is not None:
+            self._ulog.sync()
+            self._ulog.flush()
+        for w in (self._csv, self._events, self._truth_csv):
+            if w is not None:
+                w.flush()
+        if self._disk.error is not None and self.io_error is None:
+            self.io_error = self._disk.error
+
+    def close(self) -> None:
+        """Flush, write the closing marks, wait for the disk thread, close the files.
+        Raises the first I/O error met while the log was open."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self.flush()
+            if self._ulog is not None:
+                self._ulog.info("uam_records", self.records)
+                self._ulog.info("uam_log_closed", True)  # the last message of a whole log
+                self._ulog.flush()
+        finally:
+            self._disk.stop()
+            for f in self._files:
+                os.close(f.fd)
+        if "meta" in self.paths:
+            _write_json(self.paths["meta"], self._meta_document(closed=True), exclusive=False)
+        err = self.io_error or self._disk.error
+        if err is not None:
+            raise err
+
+    def __enter__(self) -> FlightLog:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class _EventsCsv:
+    """``S.events.csv``: ``t_s,timestamp_us,level,text`` with CSV quoting of the text."""
+
+    COLUMNS = ("t_s", "timestamp_us", "level", "text")
+
+    def __init__(self, target: _ThreadedFile):
+        self._out = target
+        self._buf = bytearray((",".join(self.COLUMNS) + "\n").encode("ascii"))
+
+    def write(self, t_s: float, timestamp_us: int, level: str, text: str) -> None:
+        line = io.StringIO()
+        csv.writer(line, lineterminator="\n").writerow([repr(t_s), timestamp_us, level, text])
+        self._buf += line.getvalue().encode("utf-8")
+
+    def flush(self) -> None:
+        if self._buf:
+            chunk, self._buf = self._buf, bytearray()
+            self._out.write(chunk)
