@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import threading
 import time
 from pathlib import Path
 
@@ -237,6 +238,31 @@ def test_a_ulog_cut_mid_tick_reads_the_complete_ticks(tmp_path):
         assert 20 <= len(d) <= 40 and not d.complete
         for c in ("timestamp_us", "pos_ned_x_m", "q_ned_w", "overruns", "f_hat_att_zup_yaw_rad_s2"):
             assert np.array_equal(d[c], full[c][: len(d)], equal_nan=True), c
+
+
+def test_events_from_another_thread_interleave_safely(tmp_path):
+    """The watchdog thread may log while the loop thread records."""
+    log = FlightLog.open(tmp_path / "t", flush_interval_s=0.01)
+    stop = threading.Event()
+
+    def watchdog():
+        for i in range(300):
+            log.event(f"watchdog {i}", "warning" if i % 10 == 0 else "info")
+        stop.set()
+
+    th = threading.Thread(target=watchdog)
+    th.start()
+    rec, k = FlightRecord(), 0
+    while not stop.is_set() or k < 2000:
+        rec.t_s, rec.timestamp_us, rec.overruns = k * 0.004, T0_US + 4000 * k, k
+        log.record(rec)
+        k += 1
+    th.join()
+    log.close()
+    for ext in ("csv", "ulg"):
+        d = read_flight_log(tmp_path / f"t.{ext}")
+        assert d["overruns"].tolist() == list(range(k))
+        assert [e.text for e in d.events] == [f"watchdog {i}" for i in range(300)]
 
 
 def test_disk_errors_are_kept_for_close():

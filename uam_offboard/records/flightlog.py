@@ -571,6 +571,7 @@ class FlightLog:
         self._truth_csv: CsvWriter | None = None
         self._ulog: UlogWriter | None = None
         self._disk = _DiskThread(fsync)
+        self._lock = threading.RLock()
         self._int_idx = FLIGHT_SCHEMA.int_index
         self._truth_int_idx = TRUTH_SCHEMA.int_index
         self._ts_idx = FLIGHT_SCHEMA.index["timestamp_us"]
@@ -594,7 +595,7 @@ class FlightLog:
                 p.unlink(missing_ok=True)
             raise
         self._disk.start()
-        self.flush()
+        self._flush()
         self._disk.barrier()  # a log that exists has its header and definitions on disk
 
     # ------------------------------------------------------------------ construction
@@ -689,10 +690,7 @@ class FlightLog:
         """A preallocated record to fill every tick (same as ``FlightRecord()``)."""
         return FlightRecord()
 
-    def record(self, rec: FlightRecord | Mapping[str, object]) -> None:
-        """Log one tick. ``rec`` is a :class:`FlightRecord` (fast) or a mapping of group
-        keys (unset fields NaN/0). Integer columns must hold finite integral values.
-        Never touches the disk itself: see the module doc."""
+    def _record(self, rec: FlightRecord | Mapping[str, object]) -> None:
         if self._closed:
             raise RuntimeError("FlightLog.record() after close()")
         if not isinstance(rec, FlightRecord):
@@ -715,11 +713,10 @@ class FlightLog:
         self.records += 1
         self._last_t = (vals[0], ts)
         if ts >= self._next_flush_us:
-            self.flush()
+            self._flush()
             self._next_flush_us = ts + self._interval_us
 
-    def truth(self, rec: TruthRecord | Mapping[str, object]) -> None:
-        """Log what the simulator really applied (``uam_sim_truth`` / ``S.truth.csv``)."""
+    def _truth(self, rec: TruthRecord | Mapping[str, object]) -> None:
         if self._closed:
             raise RuntimeError("FlightLog.truth() after close()")
         if not isinstance(rec, TruthRecord):
@@ -741,14 +738,11 @@ class FlightLog:
             self._truth_plan.write(self._ulog, ts, vals)
         self.truths += 1
         if ts >= self._next_flush_us:
-            self.flush()
+            self._flush()
             self._next_flush_us = ts + self._interval_us
 
-    def event(self, text: str, level: int | str = "info", *, t_s: float | None = None,
-              timestamp_us: int | None = None) -> None:
-        """Log a phase change, failsafe or note: a ULog logged message and a row of
-        ``S.events.csv``. Time defaults to the last record's. Warnings and worse are
-        handed to the disk at once."""
+    def _event(self, text: str, level: int | str, *, t_s: float | None,
+               timestamp_us: int | None) -> None:
         if self._closed:
             raise RuntimeError("FlightLog.event() after close()")
         name = _level_name(level)
@@ -760,11 +754,10 @@ class FlightLog:
         if self._ulog is not None:
             self._ulog.log(name, one_line, ts)
         if LOG_LEVELS[name] <= LOG_LEVELS["warning"]:
-            self.flush()
+            self._flush()
 
     # ------------------------------------------------------------------ I/O
-    def flush(self) -> None:
-        """Hand everything buffered to the disk thread (returns at once)."""
+    def _flush(self) -> None:
         if self._ulog is not None:
             self._ulog.sync()
             self._ulog.flush()
@@ -774,14 +767,12 @@ class FlightLog:
         if self._disk.error is not None and self.io_error is None:
             self.io_error = self._disk.error
 
-    def close(self) -> None:
-        """Flush, write the closing marks, wait for the disk thread, close the files.
-        Raises the first I/O error met while the log was open."""
+    def _close(self) -> None:
         if self._closed:
             return
         self._closed = True
         try:
-            self.flush()
+            self._flush()
             if self._ulog is not None:
                 self._ulog.info("uam_records", self.records)
                 self._ulog.info("uam_log_closed", True)  # the last message of a whole log
@@ -795,6 +786,39 @@ class FlightLog:
         err = self.io_error or self._disk.error
         if err is not None:
             raise err
+
+    # ------------------------------------------------------------------ public, thread-safe
+    # One lock: the loop thread records while e.g. a watchdog thread may log an event.
+    def record(self, rec: FlightRecord | Mapping[str, object]) -> None:
+        """Log one tick. ``rec`` is a :class:`FlightRecord` (fast) or a mapping of group
+        keys (unset fields NaN/0). Integer columns must hold finite integral values.
+        Never touches the disk itself: see the module doc."""
+        with self._lock:
+            self._record(rec)
+
+    def truth(self, rec: TruthRecord | Mapping[str, object]) -> None:
+        """Log what the simulator really applied (``uam_sim_truth`` / ``S.truth.csv``)."""
+        with self._lock:
+            self._truth(rec)
+
+    def event(self, text: str, level: int | str = "info", *, t_s: float | None = None,
+              timestamp_us: int | None = None) -> None:
+        """Log a phase change, failsafe or note: a ULog logged message and a row of
+        ``S.events.csv``. Time defaults to the last record's. Warnings and worse are
+        handed to the disk at once."""
+        with self._lock:
+            self._event(text, level, t_s=t_s, timestamp_us=timestamp_us)
+
+    def flush(self) -> None:
+        """Hand everything buffered to the disk thread (returns at once)."""
+        with self._lock:
+            self._flush()
+
+    def close(self) -> None:
+        """Flush, write the closing marks, wait for the disk thread, close the files.
+        Raises the first I/O error met while the log was open."""
+        with self._lock:
+            self._close()
 
     def __enter__(self) -> FlightLog:
         return self

@@ -282,15 +282,18 @@ def _read_ulog(path: Path) -> FlightData:
     truth = _table_from_ulog(ulog, TRUTH_SCHEMA, "uam_sim_truth")
     meta_text = _info_text(ulog, "uam_meta_json")
     meta = json.loads(meta_text) if meta_text else {}
+    msgs = ulog.logged_messages
+    ev_ts = np.array([int(m.timestamp) for m in msgs], dtype=np.int64)
     ts, t = records["timestamp_us"], records["t_s"]
-    events = []
-    for m in ulog.logged_messages:
-        if ts.size:  # mission time of the nearest record, advanced at the clock's rate
-            k = int(np.argmin(np.abs(ts - int(m.timestamp))))
-            t_s = float(t[k]) + (int(m.timestamp) - int(ts[k])) * 1e-6
-        else:
-            t_s = float("nan")
-        events.append(Event(t_s, int(m.timestamp), m.log_level_str().lower(), m.message))
+    if ts.size and ev_ts.size:  # mission time of the nearest record, at the clock's rate
+        k = np.searchsorted(ts, ev_ts).clip(0, ts.size - 1)
+        prev = (k - 1).clip(0)
+        k = np.where(np.abs(ts[prev] - ev_ts) < np.abs(ts[k] - ev_ts), prev, k)
+        ev_t = t[k] + (ev_ts - ts[k]) * 1e-6
+    else:
+        ev_t = np.full(ev_ts.size, np.nan)
+    events = [Event(float(ev_t[i]), int(ev_ts[i]), m.log_level_str().lower(), m.message)
+              for i, m in enumerate(msgs)]
     info = {k: v for k, v in ulog.msg_info_dict.items() if k != "uam_meta_json"}
     info["start_time_us"] = ulog.start_timestamp
     info["file_corruption"] = ulog.file_corruption
