@@ -46,7 +46,7 @@ class AttitudeControlParams:
         (20.0, 20.0, 10.0), unit="rad/s^2 per rad/s", doc="rate P (angular acceleration per "
         "rate error)", lo=0.0, hi=500.0, length=3)
     rate_i: tuple[float, float, float] = param(
-        (26.0, 26.0, 5.0), unit="rad/s^2 per rad", doc="rate I", lo=0.0, hi=500.0, length=3)
+        (26.0, 26.0, 2.0), unit="rad/s^2 per rad", doc="rate I", lo=0.0, hi=500.0, length=3)
     rate_d: tuple[float, float, float] = param(
         (0.4, 0.4, 0.0), unit="rad/s^2 per rad/s^2", doc="rate D on the measured rate",
         lo=0.0, hi=10.0, length=3)

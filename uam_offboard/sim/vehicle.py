@@ -72,9 +72,9 @@ from uam_offboard.sim.wind import (
     NoiseStream,
     WindParams,
     drag_force_nb,
-    paper_disturbance_nb,
     wind_update_nb,
 )
+from uam_offboard.study.disturbances import paper_disturbance_into
 
 __all__ = ["SimVehicle", "SimTruth", "PropulsionParams", "ArmServoParams", "WindParams",
            "GroundParams", "AttitudeControlParams", "PositionControlParams", "MODES"]
@@ -265,7 +265,7 @@ def _advance(n, k, dt, x, ctl, sp, mode, cfg, attg, posg, wc, ws, noise, ni, win
         for i in range(8):
             te[i] = 0.0
         if cfg[C_DIST] != 0.0:
-            paper_disturbance_nb(t - cfg[C_DIST_T0], te)  # Eq. (39)-(40), z-up
+            paper_disturbance_into(t - cfg[C_DIST_T0], te)  # Eq. (39)-(40), z-up
         drag_force_nb(vel, ws[14:17], bz, thrust, wc, drag)
         for i in range(3):
             te[i] += drag[i]
@@ -658,11 +658,9 @@ class SimVehicle:
     @property
     def truth(self) -> SimTruth:
         te = self._ctl[K_TE:K_TE + 8]
-        pd = np.empty(6)
-        if self._cfg[C_DIST] != 0.0:
-            paper_disturbance_nb(self.t_s - self.dt_s - self._cfg[C_DIST_T0], pd)
-        else:
-            pd[:] = 0.0
+        pd = np.zeros(8)
+        if self._cfg[C_DIST] != 0.0:  # the profile at the last step's time
+            paper_disturbance_into(self.t_s - self.dt_s - self._cfg[C_DIST_T0], pd)
         ph, th = self._x[3], self._x[4]
         Q = euler_rates_matrix_Q(ph, th)
         tau_b = np.linalg.solve(Q.T, te[3:6])

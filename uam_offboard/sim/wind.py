@@ -1,6 +1,7 @@
-"""Disturbances of the simulator: the paper's Eq. (39)-(40) profile, fan wind with gusts in
-three gears (like the paper's flight test), optional Dryden turbulence (MIL-F-8785C,
-low-altitude form) and the aerodynamic drag that turns wind into a force on the vehicle.
+"""Wind of the simulator: fan wind with gusts in three gears (like the paper's flight test),
+optional Dryden turbulence (MIL-F-8785C, low-altitude form) and the aerodynamic drag that
+turns wind into a force on the vehicle. (The paper's Eq. (39)-(40) profile lives in
+uam_offboard/study/disturbances.py and is shared with the paper-reproduction study.)
 
 All randomness comes from one seeded numpy Generator (:class:`NoiseStream`), drawn in fixed
 blocks, so the same seed gives bit-identical wind whatever the ``step(n)`` chunking.
@@ -36,40 +37,12 @@ from numba import njit
 
 from uam_offboard.config import param
 
-__all__ = ["WindParams", "paper_disturbance", "paper_disturbance_nb", "NoiseStream",
-           "drag_force_nb", "wind_update_nb", "NOISE_COLS", "WIND_STATE_LEN"]
+__all__ = ["WindParams", "NoiseStream", "drag_force_nb", "wind_update_nb", "NOISE_COLS",
+           "WIND_STATE_LEN"]
 
 NOISE_COLS = 9  # per wind update: 6 standard normals, 3 uniforms
 WIND_STATE_LEN = 17
 FT = 0.3048  # [m/ft]
-
-
-# --------------------------------------------------------------------------- Eq. (39)-(40)
-@njit(cache=True, nogil=True)
-def paper_disturbance_nb(t, out):
-    """Eq. (39)-(40) at time t (s): out[0:3] = tau_p_ext (N, z-up world), out[3:6] =
-    tau_Phi_ext (generalised, N m). Zero outside [0, 30] s. Each printed row is read as a
-    three-vector, e.g. (10, 20]: tau_p = [5 sin t, -5 cos t, 5 cos t]."""
-    s, c = math.sin(t), math.cos(t)
-    if 0.0 <= t <= 10.0:
-        out[0], out[1], out[2] = 5.0, 5.0, 5.0
-        out[3], out[4], out[5] = 0.5 * s, 0.5 * c, -0.5 * s
-    elif 10.0 < t <= 20.0:
-        out[0], out[1], out[2] = 5.0 * s, -5.0 * c, 5.0 * c
-        out[3], out[4], out[5] = -0.5 * c, 0.5 * s, 0.5 * c
-    elif 20.0 < t <= 30.0:
-        out[0], out[1], out[2] = -5.0 * c, 5.0 * s, -5.0 * s
-        out[3], out[4], out[5] = 0.5 * s, -0.5 * c, 0.5 * s
-    else:
-        for i in range(6):
-            out[i] = 0.0
-
-
-def paper_disturbance(t_s: float) -> tuple[np.ndarray, np.ndarray]:
-    """(tau_p_ext (3,), tau_Phi_ext (3,)) of Eq. (39)-(40), z-up frames of the paper."""
-    out = np.empty(6)
-    paper_disturbance_nb(float(t_s), out)
-    return out[0:3].copy(), out[3:6].copy()
 
 
 # --------------------------------------------------------------------------- parameters
