@@ -1,0 +1,139 @@
+"""``uam-offboard sim``: the built-in simulator on loopback, speaking MAVLink like PX4 SITL.
+
+Prints ``READY offboard=14540 gcs=14550 offboard_local=14580 gcs_local=18570 sysid=1
+instances=1 mode=speed1`` on stdout once its sockets are bound, a one-line live status on
+stderr (unless ``--quiet``), and ``STATS {json}`` on stdout when it stops (Ctrl-C, SIGTERM or
+``--duration``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import time
+
+__all__ = ["register", "run", "build_config"]
+
+_FLAG_TO_FIELD = {
+    "vehicle": "vehicle_file", "wind": "wind_gear", "disturbance": "disturbance",
+    "turbulence": "turbulence", "arm_mode": "arm_mode", "speed": "speed",
+    "lockstep": "lockstep", "lockstep_quantum_ms": "lockstep_quantum_ms",
+    "instances": "instances", "seed": "seed", "offboard_port": "offboard_port",
+    "gcs_port": "gcs_port", "offboard_local_port": "offboard_local_port",
+    "gcs_local_port": "gcs_local_port", "bind": "bind", "physics_hz": "physics_hz",
+    "telemetry_hz": "telemetry_hz", "duration": "duration_s",
+}
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "sim", help="run the built-in MAVLink simulator (PX4 SITL ports)",
+        description="The aerial-manipulator simulator behind MAVLink 2 links like PX4 SITL: "
+        "offboard/API -> 127.0.0.1:14540(+i), GCS -> 127.0.0.1:14550. See docs/simulator.md.")
+    p.add_argument("--vehicle", metavar="FILE", help="vehicle YAML (default: the paper's)")
+    p.add_argument("--wind", type=int, metavar="GEAR", help="fan gear 0, 1, 2 (default 0)")
+    p.add_argument("--disturbance", choices=("paper", "none"),
+                   help="Eq. (39)-(40) disturbance (default none)")
+    p.add_argument("--turbulence", action="store_true", default=None,
+                   help="Dryden turbulence on top of the wind")
+    p.add_argument("--arm-mode", choices=("servo", "swing"),
+                   help="joints follow DO_SET_ACTUATOR (servo, default) or the paper's swing")
+    p.add_argument("--speed", type=float, metavar="X",
+                   help="sim time runs X times wall time (default 1)")
+    p.add_argument("--lockstep", action="store_true", default=None,
+                   help="deterministic: advance only as far as the client releases with "
+                   "SYSTEM_TIME (see docs/simulator.md)")
+    p.add_argument("--lockstep-quantum-ms", type=int, metavar="MS",
+                   help="lockstep time quantum (default 4 ms)")
+    p.add_argument("--instances", type=int, metavar="N",
+                   help="vehicles (sysid 1+i, offboard port +i, local ports +i)")
+    p.add_argument("--seed", type=int, metavar="S", help="seed (instance i: S+i)")
+    p.add_argument("--offboard-port", type=int, metavar="P",
+                   help="offboard/API client port (default 14540)")
+    p.add_argument("--gcs-port", type=int, metavar="P", help="GCS client port (default 14550)")
+    p.add_argument("--offboard-local-port", type=int, metavar="P",
+                   help="local offboard port (default 14580, like PX4; 0 = any)")
+    p.add_argument("--gcs-local-port", type=int, metavar="P",
+                   help="local GCS port (default 18570, like PX4; 0 = any)")
+    p.add_argument("--bind", metavar="ADDR", help="bind address (default 127.0.0.1)")
+    p.add_argument("--physics-hz", type=float, metavar="HZ", help="physics rate (default 1000)")
+    p.add_argument("--telemetry-hz", type=float, metavar="HZ",
+                   help="rate of the fast offboard streams (default 50)")
+    p.add_argument("--home", metavar="LAT,LON,ALT",
+                   help="home latitude, longitude (deg) and AMSL altitude (m)")
+    p.add_argument("--duration", type=float, metavar="S", help="stop after S s of sim time")
+    p.add_argument("--quiet", action="store_true", help="no live status line")
+    p.set_defaults(func=run)
+
+
+def build_config(args: argparse.Namespace):
+    from uam_offboard.errors import ConfigError
+    from uam_offboard.sim.server import config_from_mapping
+
+    values = {field: getattr(args, flag) for flag, field in _FLAG_TO_FIELD.items()
+              if getattr(args, flag, None) is not None}
+    if getattr(args, "home", None):
+        parts = args.home.split(",")
+        try:
+            lat, lon, alt = (float(x) for x in parts)
+        except ValueError:
+            raise ConfigError("<command line>", "--home", "expected LAT,LON,ALT (three numbers)",
+                              args.home) from None
+        values.update(home_lat_deg=lat, home_lon_deg=lon, home_alt_m=alt)
+    return config_from_mapping(values)
+
+
+def run(args: argparse.Namespace) -> int:
+    from uam_offboard.sim.server import SimServer
+
+    cfg = build_config(args)
+    status = _StatusLine() if not args.quiet else None
+    server = SimServer(cfg, status_callback=status)
+    server.open()
+    print(server.ready_line(), flush=True)
+    previous = {s: signal.signal(s, lambda *_: server.stop()) for s in (signal.SIGINT,
+                                                                           signal.SIGTERM)}
+    try:
+        stats = server.run()
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+        if status is not None:
+            status.close()
+        server.close()
+    print("STATS " + json.dumps(stats), flush=True)
+    return 0
+
+
+class _StatusLine:
+    """One live line on stderr (rich) when it is a terminal; else a line every 5 s."""
+
+    def __init__(self):
+        from rich.console import Console
+
+        self.console = Console(stderr=True)
+        self.live = None
+        self._last_plain = -1e9
+        if self.console.is_terminal:
+            from rich.live import Live
+            from rich.text import Text
+
+            self._text = Text
+            self.live = Live(Text(""), console=self.console, auto_refresh=False,
+                             transient=False)
+            self.live.start()
+
+    def __call__(self, line: str) -> None:
+        if self.live is not None:
+            self.live.update(self._text(line), refresh=True)
+            return
+        now = time.monotonic()
+        if now - self._last_plain >= 5.0:
+            self._last_plain = now
+            print(line, file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        if self.live is not None:
+            self.live.stop()

@@ -1,0 +1,529 @@
+"""The sim's run loop: vehicles + commanders + MAVLink links, paced in real time, at a speed
+factor, or in lockstep with a client.
+
+Pacing (real time and ``speed``): sim time follows ``speed x`` the monotonic wall clock from
+the start, on absolute deadlines. The loop sleeps in ``select()`` on the sockets until the next
+telemetry deadline; on every wake it first advances physics (whole ``dt_s`` steps) to the
+sim time that corresponds to *now*, then applies the messages that arrived (so they act at
+their arrival time, to within one physics step), runs the commander's timed rules and sends
+what is due. If the loop falls more than ``MAX_LAG_WALL_S`` behind its schedule it counts an
+overrun and re-anchors (the sim then runs slower than asked instead of bursting to catch up).
+
+Lockstep (``lockstep=True``; deterministic): sim time is decoupled from the wall clock and
+advances only in quanta of ``lockstep_quantum_ms`` and only as far as the client on the
+offboard link has *released* it, by sending ``SYSTEM_TIME`` with ``time_boot_ms`` = the sim
+time (ms) the sim may run to. While it advances, the sim reads no input; at the point where
+it stops (the released time, rounded down to a quantum), it applies the queued messages in
+arrival order (offboard link, then GCS link) up to and including the next release, and
+advances again. Telemetry is scheduled in sim time. So every message a client sends between
+two releases takes effect at exactly the same sim time whatever the wall-clock timing, and
+with the same seed, vehicle and message sequence the flight is identical, bit for bit.
+Without releases the sim stays frozen at its current time (HEARTBEAT still goes out once a
+wall second so that clients stay connected; it carries no state that could change a flight).
+GCS-link inputs are only as deterministic as their arrival relative to the releases.
+
+Instances: vehicle i has system id 1 + i, sends offboard telemetry to ``offboard_port + i``
+and GCS telemetry to ``gcs_port`` (the same for all, like PX4 SITL), and binds local ports
+``offboard_local_port + i`` and ``gcs_local_port + i`` (PX4: 14580 + i, 18570 + i; 0 = any
+free port).
+"""
+
+from __future__ import annotations
+
+import math
+import select
+import socket
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+
+from uam_offboard.config import from_mapping, param
+from uam_offboard.errors import ConfigError
+from uam_offboard.model.params import UamParams, load_vehicle_file
+from uam_offboard.sim.commander import Commander, Outgoing, mavlink
+from uam_offboard.sim.endpoint import (
+    GCS_STREAMS_HZ,
+    OFFBOARD_STREAMS_HZ,
+    STREAMABLE,
+    Home,
+    MavlinkLink,
+    Telemetry,
+)
+from uam_offboard.sim.vehicle import PropulsionParams, SimVehicle
+
+__all__ = ["SimConfig", "SimServer", "SimInstance", "MAX_LAG_WALL_S", "config_from_mapping"]
+
+MAX_LAG_WALL_S = 0.1        # behind schedule by more than this -> overrun, re-anchor [s]
+MAX_CHUNK_SIM_S = 0.05      # physics advanced per loop iteration at most [s]
+MAX_IDLE_SIM_S = 0.02       # the loop wakes at least this often (timed rules) [s]
+HEARTBEAT_WALL_S = 1.0      # HEARTBEAT at least once a wall second (and at 1 Hz sim time) [s]
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Everything ``uam-offboard sim`` takes (each flag maps to one field)."""
+
+    vehicle_file: str | None = param(None, unit="-", doc="vehicle YAML (model: + propulsion:); "
+                                     "default: the paper's vehicle")
+    wind_gear: int = param(0, unit="-", doc="fan gear 0 (calm), 1, 2", lo=0, hi=2)
+    disturbance: str = param("none", unit="-", doc="Eq. (39)-(40) disturbance profile",
+                             choices=("none", "paper"))
+    turbulence: bool = param(False, unit="-", doc="Dryden turbulence on top of the wind")
+    arm_mode: str = param("servo", unit="-", doc="joints follow DO_SET_ACTUATOR (servo) or "
+                          "the paper's swing profile", choices=("servo", "swing"))
+    speed: float = param(1.0, unit="x", doc="sim time runs this many times wall time",
+                         lo=0.01, hi=1000.0)
+    lockstep: bool = param(False, unit="-", doc="advance only as far as the client releases "
+                           "(SYSTEM_TIME); deterministic")
+    lockstep_quantum_ms: int = param(4, unit="ms", doc="lockstep time quantum", lo=1, hi=100)
+    instances: int = param(1, unit="-", doc="number of vehicles (sysid 1+i, ports +i)",
+                           lo=1, hi=10)
+    seed: int = param(0, unit="-", doc="seed of all randomness (instance i uses seed + i)",
+                      lo=0, hi=2**31 - 1)
+    offboard_port: int = param(14540, unit="-", doc="offboard/API client port (+i)",
+                               lo=1, hi=65535)
+    gcs_port: int = param(14550, unit="-", doc="GCS client port (all instances)",
+                          lo=1, hi=65535)
+    offboard_local_port: int = param(14580, unit="-", doc="local offboard port (+i); 0 = any",
+                                     lo=0, hi=65535)
+    gcs_local_port: int = param(18570, unit="-", doc="local GCS port (+i); 0 = any",
+                                lo=0, hi=65535)
+    bind: str = param("127.0.0.1", unit="-", doc="address the sockets bind to")
+    physics_hz: float = param(1000.0, unit="Hz", doc="physics rate", lo=100.0, hi=10000.0)
+    telemetry_hz: float = param(50.0, unit="Hz", doc="rate of the fast offboard streams "
+                                "(ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED, ODOMETRY, "
+                                "arm joints)", lo=1.0, hi=1000.0)
+    home_lat_deg: float = param(47.397742, unit="deg", doc="home latitude", lo=-90.0, hi=90.0)
+    home_lon_deg: float = param(8.545594, unit="deg", doc="home longitude",
+                                lo=-180.0, hi=180.0)
+    home_alt_m: float = param(488.0, unit="m", doc="home altitude AMSL", lo=-500.0, hi=9000.0)
+    duration_s: float | None = param(None, unit="s", doc="stop after this much sim time",
+                                     lo=0.0, lo_open=True)
+
+    def __post_init__(self):
+        if self.lockstep and self.speed != 1.0:
+            raise ValueError("speed: --speed has no meaning with --lockstep (lockstep runs as "
+                             "fast as the client releases sim time)")
+        if self.telemetry_hz > self.physics_hz:
+            raise ValueError(f"telemetry_hz: expected at most physics_hz ({self.physics_hz:g}),"
+                             f" got {self.telemetry_hz:g}")
+        for name in ("offboard_local_port", "gcs_local_port"):
+            base = getattr(self, name)
+            if base and base + self.instances - 1 > 65535:
+                raise ValueError(f"{name}: {base} + {self.instances - 1} instances > 65535")
+        if self.offboard_port + self.instances - 1 > 65535:
+            raise ValueError("offboard_port: port + instances exceeds 65535")
+
+
+def config_from_mapping(values: dict, *, file: str = "<command line>") -> SimConfig:
+    """A :class:`SimConfig` from flag values, with the project's one-line errors."""
+    return from_mapping(SimConfig, values, file=file)
+
+
+# --------------------------------------------------------------------------- instance
+class SimInstance:
+    """One vehicle with its commander, its two links and its telemetry."""
+
+    def __init__(self, index: int, cfg: SimConfig, model: UamParams, prop: PropulsionParams):
+        self.index = index
+        self.sysid = 1 + index
+        self.dt_s = 1.0 / cfg.physics_hz
+        self.home = Home(cfg.home_lat_deg, cfg.home_lon_deg, cfg.home_alt_m)
+        self.vehicle = SimVehicle(model, prop, dt_s=self.dt_s, seed=cfg.seed + index,
+                                  wind_gear=cfg.wind_gear, disturbance=cfg.disturbance,
+                                  turbulence=cfg.turbulence, home_alt_m=cfg.home_alt_m,
+                                  arm_mode=cfg.arm_mode)
+        self.commander = Commander(self.vehicle, sysid=self.sysid,
+                                   hover_thrust_norm=prop.hover_thrust_norm,
+                                   thr_mdl_fac=prop.thr_mdl_fac, home_alt_amsl_m=cfg.home_alt_m)
+        local = lambda base: base + index if base else 0  # noqa: E731
+        self.links: list[MavlinkLink] = []
+        try:
+            self.offboard = MavlinkLink(
+                "offboard", sysid=self.sysid, bind_addr=cfg.bind,
+                local_port=local(cfg.offboard_local_port),
+                remote_addr=("127.0.0.1", cfg.offboard_port + index),
+                streams_hz=OFFBOARD_STREAMS_HZ(cfg.telemetry_hz))
+            self.links.append(self.offboard)
+            self.gcs = MavlinkLink(
+                "gcs", sysid=self.sysid, bind_addr=cfg.bind, local_port=local(cfg.gcs_local_port),
+                remote_addr=("127.0.0.1", cfg.gcs_port), streams_hz=GCS_STREAMS_HZ(cfg.telemetry_hz))
+            self.links.append(self.gcs)
+        except OSError:
+            self.close()
+            raise
+        self.telemetry = Telemetry(self.vehicle, self.commander, home=self.home,
+                                   sysid=self.sysid, links=self.links)
+        self._hb_sim = -math.inf
+        self._hb_wall = -math.inf
+        # lockstep
+        self.allowed_t_s = 0.0
+        self.inbox: deque = deque()
+        self.releases = 0
+
+    def close(self) -> None:
+        for link in self.links:
+            link.close()
+
+    @property
+    def t_s(self) -> float:
+        return self.vehicle.t_s
+
+    # ------------------------------------------------------------------ input
+    def receive(self) -> list[tuple[MavlinkLink, object]]:
+        out = []
+        for link in self.links:
+            for msg in link.receive():
+                if link.addressed_to_us(msg):
+                    out.append((link, msg))
+        return out
+
+    def dispatch(self, link: MavlinkLink, msg, t_s: float) -> None:
+        typ = msg.get_type()
+        if typ in ("COMMAND_LONG", "COMMAND_INT") and msg.command in _LINK_COMMANDS:
+            self._link_command(link, msg, t_s)
+        elif self.commander.handles(typ):
+            self.send_out(self.commander.handle_message(msg, t_s), link)
+        elif typ == "PING":
+            if msg.target_system == 0:
+                link.send(mavlink.MAVLink_ping_message(msg.time_usec, msg.seq,
+                                                       msg.get_srcSystem(), msg.get_srcComponent()))
+        elif typ == "TIMESYNC":
+            if msg.tc1 == 0:
+                link.send(mavlink.MAVLink_timesync_message(int(t_s * 1e9), msg.ts1,
+                                                           msg.get_srcSystem(),
+                                                           msg.get_srcComponent()))
+        elif typ == "HEARTBEAT":
+            pass  # a peer's heartbeat only tells us where it is (link.remote)
+        else:
+            link.counters.rx_unhandled += 1
+
+    def _link_command(self, link: MavlinkLink, msg, t_s: float) -> None:
+        cmd = msg.command
+        p1, p2 = msg.param1, msg.param2
+        result = mavlink.MAV_RESULT_ACCEPTED
+        follow = []
+        msg_id = int(p1) if math.isfinite(p1) and 0 <= p1 < 2**24 else -1
+        if cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            if not link.streams.set_interval(msg_id, p2, t_s):
+                result = mavlink.MAV_RESULT_DENIED
+        elif cmd == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL:
+            if msg_id in STREAMABLE:
+                follow.append(mavlink.MAVLink_message_interval_message(
+                    msg_id, link.streams.interval_us(msg_id)))
+            else:
+                result = mavlink.MAV_RESULT_DENIED
+        elif cmd == mavlink.MAV_CMD_REQUEST_MESSAGE:
+            if msg_id in STREAMABLE:
+                follow.extend(self.telemetry.build(msg_id, t_s))
+            else:
+                result = mavlink.MAV_RESULT_DENIED
+        elif cmd == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            follow.extend(self.telemetry.build(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, t_s))
+        link.send(mavlink.MAVLink_command_ack_message(cmd, result, 0, 0, msg.get_srcSystem(),
+                                                      msg.get_srcComponent()))
+        for m in follow:
+            link.send(m)
+
+    def send_out(self, outs: list[Outgoing], origin: MavlinkLink | None) -> None:
+        for o in outs:
+            msgs = self.telemetry.build(o.msg, self.t_s) if isinstance(o.msg, int) else [o.msg]
+            targets = self.links if (o.to == "all" or origin is None) else [origin]
+            for link in targets:
+                for m in msgs:
+                    link.send(m)
+
+    # ------------------------------------------------------------------ output
+    def update_and_emit(self, t_s: float, wall_s: float) -> None:
+        self.send_out(self.commander.update(t_s), None)
+        self.emit(t_s, wall_s)
+
+    def emit(self, t_s: float, wall_s: float) -> None:
+        cmd = self.commander
+        hb_iv = self.offboard.streams.interval_s.get(mavlink.MAVLINK_MSG_ID_HEARTBEAT, 1.0) or 1.0
+        if cmd.heartbeat_due or t_s - self._hb_sim >= hb_iv - 1e-9 or \
+                wall_s - self._hb_wall >= HEARTBEAT_WALL_S:
+            cmd.heartbeat_due = False
+            self._hb_sim, self._hb_wall = t_s, wall_s
+            hb = cmd.heartbeat()
+            for link in self.links:
+                link.send(hb)
+        tel = self.telemetry
+        for link in self.links:
+            for msg_id in link.streams.due(t_s):
+                if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+                    continue
+                for m in tel.build(msg_id, t_s):
+                    link.send(m)
+
+    def next_due_s(self) -> float:
+        return min(min(link.streams.next_due() for link in self.links), self._hb_sim + 1.0)
+
+    # ------------------------------------------------------------------ lockstep
+    def lockstep_drain(self, t_s: float, quantum_s: float) -> bool:
+        """At a frozen point: apply queued inputs up to the next release; True if released."""
+        while self.inbox:
+            link, msg = self.inbox.popleft()
+            if msg.get_type() == "SYSTEM_TIME" and link is self.offboard:
+                self.releases += 1
+                self.allowed_t_s = max(self.allowed_t_s, msg.time_boot_ms * 1e-3)
+                if t_s + quantum_s <= self.allowed_t_s + 1e-9:
+                    return True
+                continue
+            self.dispatch(link, msg, t_s)
+        return False
+
+    def counters(self) -> dict:
+        return {link.name: link.counters.as_dict() for link in self.links}
+
+
+_LINK_COMMANDS = frozenset({mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                            mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, mavlink.MAV_CMD_REQUEST_MESSAGE,
+                            mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES})
+
+
+# --------------------------------------------------------------------------- server
+def load_vehicle(path: str | None) -> tuple[UamParams, PropulsionParams]:
+    if path is None:
+        return UamParams.paper(), PropulsionParams()
+    model, prop = load_vehicle_file(path)
+    return model, PropulsionParams.from_mapping(prop, file=str(path))
+
+
+class SimServer:
+    """The sim, in process: ``with SimServer(cfg) as sim: ...`` runs it in a thread.
+
+    ``open()`` builds the vehicles and binds the sockets (ports in :attr:`ports`);
+    ``run()`` blocks until :meth:`stop` (thread-safe) or ``duration_s``; ``start()`` runs
+    ``run()`` in a daemon thread. Figures of the last run are in :meth:`stats`.
+    """
+
+    def __init__(self, config: SimConfig, *, status_callback=None, status_period_s: float = 0.25):
+        self.cfg = config
+        self.instances: list[SimInstance] = []
+        self.status_callback = status_callback
+        self.status_period_s = status_period_s
+        self._stop = threading.Event()
+        self._wake_r, self._wake_w = socket.socketpair()
+        self._wake_r.setblocking(False)
+        self._thread: threading.Thread | None = None
+        self.overruns = 0
+        self.iterations = 0
+        self.busy_s = 0.0
+        self.wall_s = 0.0
+        self.error: BaseException | None = None
+        self._idle_s = 0.0
+
+    # ------------------------------------------------------------------ set-up
+    def open(self) -> SimServer:
+        if self.instances:
+            return self
+        if self.cfg.vehicle_file is not None and not Path(self.cfg.vehicle_file).exists():
+            raise ConfigError(self.cfg.vehicle_file, None, "vehicle file not found",
+                              has_got=False)
+        model, prop = load_vehicle(self.cfg.vehicle_file)
+        try:
+            for i in range(self.cfg.instances):
+                self.instances.append(SimInstance(i, self.cfg, model, prop))
+        except OSError as exc:
+            self.close()
+            raise ConfigError("<command line>", "bind", f"cannot bind the MAVLink ports "
+                              f"({exc.strerror or exc}); choose free ports with "
+                              "--offboard-local-port/--gcs-local-port (0 = any)",
+                              has_got=False) from None
+        return self
+
+    @property
+    def ports(self) -> dict[str, list[int]]:
+        return {
+            "offboard": [inst.offboard.remote[1] for inst in self.instances],
+            "gcs": [inst.gcs.remote[1] for inst in self.instances],
+            "offboard_local": [inst.offboard.local_port for inst in self.instances],
+            "gcs_local": [inst.gcs.local_port for inst in self.instances],
+            "sysid": [inst.sysid for inst in self.instances],
+        }
+
+    def ready_line(self) -> str:
+        """``READY offboard=14540 gcs=14550 offboard_local=14580 gcs_local=18570 sysid=1
+        instances=1 mode=realtime`` (lists comma-separated with several instances)."""
+        parts = [f"{k}={','.join(str(v) for v in vals)}" for k, vals in self.ports.items()]
+        mode = "lockstep" if self.cfg.lockstep else f"speed{self.cfg.speed:g}"
+        return f"READY {' '.join(parts)} instances={len(self.instances)} mode={mode}"
+
+    def close(self) -> None:
+        for inst in self.instances:
+            inst.close()
+        self.instances = []
+        for s in (self._wake_r, self._wake_w):
+            s.close()
+
+    # ------------------------------------------------------------------ control
+    def stop(self) -> None:
+        """Ask the loop to end (from any thread or a signal handler)."""
+        self._stop.set()
+        try:
+            self._wake_w.send(b"x")
+        except OSError:
+            pass  # already closed: the loop has ended
+
+    def start(self) -> SimServer:
+        self.open()
+        self._thread = threading.Thread(target=self._run_in_thread, name="uam-sim", daemon=True)
+        self._thread.start()
+        return self
+
+    def _run_in_thread(self) -> None:
+        try:
+            self.run()
+        except BaseException as exc:  # noqa: BLE001 - handed to the owner via .error
+            self.error = exc
+            raise
+
+    def join(self, timeout: float | None = None) -> None:
+        if self._thread is not None:
+            self._thread.join(timeout)
+
+    def __enter__(self) -> SimServer:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+        self.join(5.0)
+        self.close()
+
+    # ------------------------------------------------------------------ loops
+    def run(self) -> dict:
+        self.open()
+        if self.cfg.lockstep:
+            self._run_lockstep()
+        else:
+            self._run_paced()
+        return self.stats()
+
+    def _readers(self):
+        return [self._wake_r] + [link.sock for inst in self.instances for link in inst.links]
+
+    def _wait(self, readers, timeout: float) -> None:
+        t0 = time.monotonic()
+        if timeout > 0.0:
+            ready, _, _ = select.select(readers, [], [], timeout)
+            if self._wake_r in ready:
+                try:
+                    self._wake_r.recv(64)
+                except BlockingIOError:
+                    pass
+        self._idle_s += time.monotonic() - t0
+
+    def _run_paced(self) -> None:
+        cfg = self.cfg
+        insts = self.instances
+        dt = insts[0].dt_s
+        speed = cfg.speed
+        clock = time.monotonic
+        readers = self._readers()
+        k = 0                                    # physics steps done (all instances)
+        wall0 = clock()
+        start_wall = wall0
+        max_chunk = max(1, int(round(MAX_CHUNK_SIM_S / dt)))
+        self._idle_s = 0.0
+        next_status = wall0
+        load_t0, load_idle0 = wall0, 0.0
+        while not self._stop.is_set():
+            now = clock()
+            target_k = int((now - wall0) * speed / dt + 1e-6)
+            if (target_k - k) * dt / speed > MAX_LAG_WALL_S:
+                self.overruns += 1               # fell behind: re-anchor, keep running
+                wall0 = now - k * dt / speed
+                target_k = k
+            n = min(target_k - k, max_chunk)
+            if n > 0:
+                for inst in insts:
+                    inst.vehicle.step(n)
+                k += n
+            t = k * dt
+            for inst in insts:
+                for link, msg in inst.receive():
+                    inst.dispatch(link, msg, t)
+                inst.update_and_emit(t, now)
+            self.iterations += 1
+            if cfg.duration_s is not None and t >= cfg.duration_s - 1e-9:
+                break
+            if now - load_t0 >= 1.0:
+                load = 1.0 - (self._idle_s - load_idle0) / (now - load_t0)
+                for inst in insts:
+                    inst.telemetry.load_permille = int(max(0.0, load) * 1000)
+                load_t0, load_idle0 = now, self._idle_s
+            if self.status_callback is not None and now >= next_status:
+                next_status = now + self.status_period_s
+                self.status_callback(self.status_text(now - start_wall))
+            if target_k - k > 0:
+                continue                          # still catching up: no wait
+            next_t = min(min(inst.next_due_s() for inst in insts), t + MAX_IDLE_SIM_S)
+            if cfg.duration_s is not None:
+                next_t = min(next_t, cfg.duration_s)
+            wake = wall0 + next_t / speed
+            self._wait(readers, wake - clock())
+        self.wall_s = clock() - start_wall
+        self.busy_s = self.wall_s - self._idle_s
+
+    def _run_lockstep(self) -> None:
+        cfg = self.cfg
+        insts = self.instances
+        dt = insts[0].dt_s
+        q_steps = max(1, int(round(cfg.lockstep_quantum_ms * 1e-3 / dt)))
+        q_s = q_steps * dt
+        clock = time.monotonic
+        readers = self._readers()
+        start_wall = clock()
+        self._idle_s = 0.0
+        next_status = start_wall
+        while not self._stop.is_set():
+            now = clock()
+            for inst in insts:
+                inst.inbox.extend(inst.receive())
+                while True:
+                    if inst.t_s + q_s <= inst.allowed_t_s + 1e-9 and (
+                            cfg.duration_s is None or inst.t_s < cfg.duration_s - 1e-9):
+                        inst.vehicle.step(q_steps)
+                        inst.update_and_emit(inst.t_s, now)
+                        continue
+                    if not inst.lockstep_drain(inst.t_s, q_s):
+                        break
+                inst.emit(inst.t_s, now)         # mode changes, wall-clock heartbeat
+            self.iterations += 1
+            if cfg.duration_s is not None and all(inst.t_s >= cfg.duration_s - 1e-9
+                                                  for inst in insts):
+                break
+            if self.status_callback is not None and now >= next_status:
+                next_status = now + self.status_period_s
+                self.status_callback(self.status_text(now - start_wall))
+            self._wait(readers, min(HEARTBEAT_WALL_S, self.status_period_s))
+        self.wall_s = clock() - start_wall
+        self.busy_s = self.wall_s - self._idle_s
+
+    # ------------------------------------------------------------------ figures
+    def status_text(self, wall_s: float) -> str:
+        inst = self.instances[0]
+        c = inst.commander
+        v = inst.vehicle
+        rx = sum(lk.counters.rx_messages for i in self.instances for lk in i.links)
+        bad = sum(lk.counters.rx_errors for i in self.instances for lk in i.links)
+        rate = v.t_s / wall_s if wall_s > 0 else 0.0
+        more = f" (+{len(self.instances) - 1} more)" if len(self.instances) > 1 else ""
+        fs = f" failsafe: {c.failsafe_reason}" if c.failsafe_reason else ""
+        return (f"sim t={v.t_s:8.2f}s x{rate:5.2f} | {'ARMED' if c.armed else 'disarmed'} "
+                f"{c.mode.name:<8} alt {-v.pos_ned_m[2]:6.2f} m{more} | rx {rx} bad {bad} | "
+                f"overruns {self.overruns}{fs}")
+
+    def stats(self) -> dict:
+        return {
+            "sim_time_s": [round(inst.t_s, 6) for inst in self.instances],
+            "wall_s": round(self.wall_s, 3),
+            "busy_s": round(self.busy_s, 3),
+            "overruns": self.overruns,
+            "iterations": self.iterations,
+            "releases": [inst.releases for inst in self.instances],
+            "links": [inst.counters() for inst in self.instances],
+        }
