@@ -47,12 +47,14 @@ def bench_model_plant():
         x0 = plant.initial_state()
         u = plant.hover_input(x0)
         plant.simulate_constant(x0, u, 0.01)
-        t = _median_time(lambda: plant.simulate_constant(x0, u, 30.0), repeat=5, number=1)
+        t = _median_time(lambda p=plant, x=x0, v=u: p.simulate_constant(x, v, 30.0), repeat=5,
+                         number=1)
         out[f"sim_30s_1khz_{act}_s"] = round(t, 4)
         out[f"realtime_factor_{act}"] = round(30.0 / t, 1)
         x = x0.copy()
         out[f"python_step_{act}_us"] = round(
-            _median_time(lambda: plant.step(0.0, x, u), repeat=5, number=2000) * 1e6, 2)
+            _median_time(lambda p=plant, s=x, v=u: p.step(0.0, s, v), repeat=5, number=2000)
+            * 1e6, 2)
     return out
 
 

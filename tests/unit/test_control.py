@@ -118,7 +118,7 @@ def test_ngftsm_surface_is_continuous_and_signed_near_zero():
     alpha, inv_beta, k, munu = 50.0, 1 / 400, 1, 5 / 3
     es = np.linspace(-1e-3, 1e-3, 2001)
     vals = np.array([K.ngftsm_surface(e, 0.0, alpha, inv_beta, k, munu) for e in es])
-    s, d = vals[:, 0], vals[:, 1]
+    s = vals[:, 0]
     assert np.all(np.sign(s) == np.sign(es))       # sign of e when edot = 0
     assert np.abs(np.diff(s)).max() < 1e-4          # continuous, no jump at 0
     # the derivative term with edot != 0 stays finite and continuous at e = 0 (nonsingular)

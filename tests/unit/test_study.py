@@ -1,0 +1,98 @@
+"""The reproduction study (issue #4): disturbance reading, references, metrics, acceptance."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from uam_offboard.cli import main
+from uam_offboard.study.disturbances import paper_disturbance
+from uam_offboard.study.metrics import robustness, run_metrics, segment_metrics
+from uam_offboard.study.runner import reference_at, setpoint_changes
+from uam_offboard.study.study import run_study
+
+
+def test_disturbance_reading_of_eq_39_40():
+    np.testing.assert_allclose(paper_disturbance(3.0)[0:3], [5, 5, 5])
+    t = 12.0
+    np.testing.assert_allclose(paper_disturbance(t)[0:6], [5 * math.sin(t), -5 * math.cos(t), 5 * math.cos(t),
+                                                          -0.5 * math.cos(t), 0.5 * math.sin(t), 0.5 * math.cos(t)])
+    t = 25.0
+    np.testing.assert_allclose(paper_disturbance(t)[0:6], [-5 * math.cos(t), 5 * math.sin(t), -5 * math.sin(t),
+                                                          0.5 * math.sin(t), -0.5 * math.cos(t), 0.5 * math.sin(t)])
+    t = 4.0
+    np.testing.assert_allclose(paper_disturbance(t)[3:6], [0.5 * math.sin(t), 0.5 * math.cos(t), -0.5 * math.sin(t)])
+    assert np.all(paper_disturbance(30.5) == 0) and np.all(paper_disturbance(10.0)[0:3] == 5)
+    assert np.all(paper_disturbance(3.0)[6:8] == 0)
+
+
+def test_square_reference_is_eq_41_with_the_last_row_read_as_25_to_30():
+    expect = {2.0: (0, 0, 0), 5.0: (0, 0, 0), 5.001: (0, 0, 5), 12.0: (0, 5, 5), 17.0: (5, 5, 5),
+              22.0: (5, 0, 5), 25.0: (5, 0, 5), 27.0: (0, 0, 5), 30.0: (0, 0, 5)}
+    for t, p in expect.items():
+        np.testing.assert_array_equal(reference_at("square", t), p)
+    t = 1.3
+    np.testing.assert_allclose(reference_at("spiral", t), [0.5 * math.sin(t), 0.5 * math.cos(t), 0.5 * t])
+    assert setpoint_changes("square", 30.0)[-1] == (25.0, 30.0)
+
+
+def test_convergence_time_of_a_first_order_error_is_its_5_percent_settling_time():
+    dt, tau = 1e-3, 0.2
+    t = np.arange(0, 10, dt)
+    e = 0.01 * np.exp(-t / tau) + 0.0
+    conv, ss, band = segment_metrics(e, dt, 0.0, 10.0)
+    assert conv == pytest.approx(tau * math.log(20), abs=2e-3)
+    assert band == pytest.approx(0.05 * 0.01, rel=1e-3)
+    m = run_metrics(np.stack([e, 2 * e, 0 * e], axis=1), dt, [(0.0, 10.0)])
+    assert m["per_axis"]["z"]["convergence_time_s"] == 0.0
+    assert m["steady_state_error_m"] == pytest.approx(np.mean([np.abs(e[1000:]).mean(), 2 * np.abs(e[1000:]).mean(), 0]), rel=1e-6)
+
+
+def test_robustness_is_mean_abs_difference_per_axis():
+    a = np.zeros((100, 6))
+    b = np.zeros((100, 6))
+    b[:, 1] = 0.002
+    r, axes = robustness(a, b)
+    assert axes == pytest.approx({"x": 0.0, "y": 0.002, "z": 0.0}) and r == pytest.approx(0.002 / 3)
+
+
+@pytest.fixture(scope="module")
+def study():
+    results, info = run_study(jobs=2)
+    return {(r.task.variant, r.task.scenario, r.task.controller): r.metrics for r in results}, info
+
+
+def test_full_variant_keeps_the_papers_ranking_on_every_scenario(study):
+    m, _ = study
+    for scen in ("hover", "square", "spiral"):
+        sse = {c: m[("full", scen, c)]["steady_state_error_m"] for c in ("cngftsm", "ngftsm", "sm", "smpid")}
+        assert sse["cngftsm"] < sse["ngftsm"] < min(sse["sm"], sse["smpid"]), (scen, sse)
+        assert 3e-4 < sse["ngftsm"] < 5e-3, (scen, sse)          # the paper's order, ~1e-3 m
+        assert sse["cngftsm"] < sse["ngftsm"] / 10, (scen, sse)  # an order of magnitude below
+
+
+def test_underactuated_variant_is_stable_and_cngftsm_is_best(study):
+    m, info = study
+    for scen in ("hover", "square", "spiral"):
+        per = {c: m[("underactuated", scen, c)] for c in ("cngftsm", "ngftsm", "sm", "smpid")}
+        assert not any(v["diverged"] for v in per.values())
+        assert all(v["invalid_steps"] == 0 for v in per.values())
+        best = min(per, key=lambda c: per[c]["steady_state_error_m"])
+        assert best == "cngftsm", (scen, {c: v["steady_state_error_m"] for c, v in per.items()})
+    assert info["runs"] == 48
+
+
+def test_reproduce_cli_quick_writes_the_documented_json(tmp_path, capsys):
+    path = tmp_path / "r.json"
+    assert main(["reproduce", "--quick", "--only", "hover", "--json", str(path), "--jobs", "1"]) == 0
+    data = json.loads(path.read_text())
+    for variant in ("full", "underactuated"):
+        for c in ("cngftsm", "ngftsm", "sm", "smpid"):
+            m = data["variants"][variant]["hover"][c]
+            assert set(m) >= {"convergence_time_s", "steady_state_error_m", "robustness_error_m", "per_axis"}
+            assert set(m["per_axis"]) == {"x", "y", "z"}
+    assert data["settings"]["quick"] is True and data["settings"]["duration_s"] == 3.0
+    assert "Table 4" in capsys.readouterr().out

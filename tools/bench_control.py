@@ -1,0 +1,61 @@
+"""Benchmarks of the control library (issue #3 target: one full CNGFTSM step - position law,
+extraction, attitude law, RBF updates, excluding the plant - <= 20 us on one core) and of the
+study (issue #4 target: 48 runs of 30 s at 1 kHz <= 30 s wall on 2 cores).
+Run: python tools/bench.py --only control --only study"""
+
+from __future__ import annotations
+
+import statistics
+import time
+
+import numpy as np
+
+
+def bench_control_step():
+    from uam_offboard.control import Reference, UamController, VehicleState, default_config
+    from uam_offboard.control import kernels as K
+
+    out = {}
+    for variant in ("full", "underactuated"):
+        ctl = UamController(default_config("cngftsm", variant))
+        rng = np.random.default_rng(0)
+        q = rng.normal(scale=0.1, size=8)
+        qd = rng.normal(scale=0.1, size=8)
+        ref = np.zeros(K.N_REF)
+        ctl.step_raw(0.0, 1e-3, q, qd, ref)
+        runs = []
+        for _ in range(7):
+            n = 20000
+            t0 = time.perf_counter()
+            for k in range(n):
+                ctl.step_raw(k * 1e-3, 1e-3, q, qd, ref)
+            runs.append((time.perf_counter() - t0) / n)
+        out[f"cngftsm_step_raw_{variant}_us"] = round(statistics.median(runs) * 1e6, 2)
+    # the object API the flying app uses (dataclasses in and out)
+    ctl = UamController(default_config("cngftsm", "underactuated"), attitude_loop=False)
+    st, ref = VehicleState(), Reference()
+    ctl.step(0.0, st, ref, 0.01)
+    runs = []
+    for _ in range(5):
+        n = 5000
+        t0 = time.perf_counter()
+        for k in range(n):
+            ctl.step(k * 0.01, st, ref, 0.01)
+        runs.append((time.perf_counter() - t0) / n)
+    out["cngftsm_step_object_api_us"] = round(statistics.median(runs) * 1e6, 2)
+    return out
+
+
+def bench_study_reproduce():
+    from uam_offboard.study.study import run_study
+
+    walls = []
+    for _ in range(3):
+        _, info = run_study(jobs=2)
+        walls.append(info["wall_s"])
+    return {"study_48_runs_wall_s_median": round(statistics.median(walls), 2),
+            "study_runs": info["runs"], "study_jobs": info["jobs"],
+            "study_sum_of_run_times_s": round(info["cpu_s"], 2)}
+
+
+BENCHES = {"control_step": bench_control_step, "study_reproduce": bench_study_reproduce}

@@ -1,0 +1,89 @@
+"""``uam-offboard reproduce``: the paper's simulation study, Tables 3-5 and Figures 3-11."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from uam_offboard.control.config import CONTROLLERS, VARIANTS
+
+TABLES = (("convergence_time_s", "Table 3: average convergence time (s)", "{:.3f}"),
+          ("steady_state_error_m", "Table 4: average steady-state error (m)", "{:.2e}"),
+          ("robustness_error_m", "Table 5: average robustness error (m)", "{:.2e}"))
+
+
+def register(sub) -> None:
+    p = sub.add_parser("reproduce", help="reproduce the paper's simulation study (Tables 3-5)")
+    p.add_argument("--out", metavar="DIR", help="write PNG figures and a markdown report here")
+    p.add_argument("--json", metavar="PATH", help="write the results as JSON")
+    p.add_argument("--quick", action="store_true", help="short smoke run (3 s per run)")
+    p.add_argument("--only", metavar="SCENARIO", choices=("hover", "square", "spiral"),
+                   action="append", help="run only this scenario (repeatable)")
+    p.add_argument("--variant", choices=VARIANTS, action="append",
+                   help="run only this actuation variant (repeatable)")
+    p.add_argument("--jobs", type=int, default=None, metavar="N",
+                   help="worker processes (default: all cores)")
+    p.set_defaults(func=run)
+
+
+def _table(results, variant, key, title, fmt):
+    from rich.table import Table
+
+    from uam_offboard.study.study import PAPER_TABLES
+
+    t = Table(title=f"{title} - {variant}", title_justify="left")
+    t.add_column("scenario")
+    for c in CONTROLLERS:
+        t.add_column(c.upper(), justify="right")
+    for scen, per in results.items():
+        row = [scen]
+        for c in CONTROLLERS:
+            m = per.get(c)
+            ours = "-" if m is None else ("DIVERGED" if m["diverged"] else fmt.format(m[key]))
+            paper = PAPER_TABLES[key][scen][c]
+            row.append(ours if paper is None else f"{ours} [dim]({fmt.format(paper)})[/dim]")
+        t.add_row(*row)
+    return t
+
+
+def run(args) -> int:
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from uam_offboard.study.study import results_json, run_study
+
+    console = Console(stderr=False)
+    scenarios = tuple(args.only) if args.only else ("hover", "square", "spiral")
+    variants = tuple(args.variant) if args.variant else VARIANTS
+    duration = 3.0 if args.quick else 30.0
+    n_tasks = len(scenarios) * len(variants) * len(CONTROLLERS)
+    with Progress(TextColumn("[bold]reproduce"), BarColumn(), TextColumn("{task.completed}/{task.total} runs"),
+                  TimeElapsedColumn(), console=console, transient=True) as prog:
+        bar = prog.add_task("runs", total=2 * n_tasks)
+        results, info = run_study(scenarios=scenarios, variants=variants, duration_s=duration,
+                                  jobs=args.jobs, progress=lambda r: prog.advance(bar, 2))
+    data = results_json(results, info, quick=args.quick)
+    for variant, per in data["variants"].items():
+        for key, title, fmt in TABLES:
+            console.print(_table(per, variant, key, title, fmt))
+    console.print(f"{info['runs']} runs of {duration:g} s at 1 kHz in {info['wall_s']:.1f} s wall "
+                  f"on {info['jobs']} process(es) (sum of run times {info['cpu_s']:.1f} s); "
+                  "paper's values in parentheses")
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(data, indent=2))
+        console.print(f"results: {args.json}")
+    if args.out:
+        from uam_offboard.study.figures import write_figures
+        from uam_offboard.study.report import write_report
+
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        figs = write_figures(results, out)
+        rep = write_report(data, figs, out)
+        console.print(f"figures and report: {rep}")
+    bad = [f"{r.task.variant}/{r.task.scenario}/{r.task.controller}" for r in results if r.diverged]
+    if bad:
+        console.print(f"[red]diverged: {', '.join(bad)}[/red]")
+        return 1
+    return 0

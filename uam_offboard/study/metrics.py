@@ -1,0 +1,83 @@
+"""The metrics of the paper's Section 4, defined precisely (docs/reproduce.md repeats this).
+
+Per axis i in (x, y, z) and per set-point segment [t0, t1) (the square has six, hover and
+spiral one), on the 1 kHz position error e_i(t) = p_d,i(t) - p_i(t):
+
+- **settling window** W = [t0, min(t1, next switch of the Eq. 39-40 disturbance after t0));
+  the square's segments are their own windows, hover and spiral use [0, 10) s.
+- **convergence time** ("the time to reach the steady-state error", Section 5): a 5 %
+  settling time of e_i within W around its steady state: e_ss = median of e_i over the last
+  20 % of W; the band is max(5 % of the peak |e_i - e_ss| in W, 0.1 mm, the p95 - p5 spread
+  of that tail, so that a steady state that oscillates with the disturbance or the arm swing
+  counts as settled); T_i = (last instant in W with |e_i - e_ss| > band) - t0. Averaged over
+  axes and segments: ``convergence_time_s``.
+- **steady-state error**: mean |e_i(t)| over t in [t0 + max(T_i, 1 s), t1) of every segment
+  (the transient excluded, at least 1 s). Averaged over axes: ``steady_state_error_m``.
+- **robustness error**: mean |p_i,disturbed(t) - p_i,undisturbed(t)| over the whole run,
+  the same controller in both. Averaged over axes: ``robustness_error_m``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["AXES", "segment_metrics", "run_metrics", "robustness"]
+
+AXES = ("x", "y", "z")
+DISTURBANCE_SWITCHES_S = (10.0, 20.0, 30.0)
+SETTLE_FRACTION = 0.05
+BAND_FLOOR_M = 1e-4
+TAIL_FRACTION = 0.2
+MIN_TRANSIENT_S = 1.0
+
+
+def settling_window(t0: float, t1: float) -> tuple[float, float]:
+    nxt = min([s for s in DISTURBANCE_SWITCHES_S if s > t0 + 1e-9] + [t1])
+    return t0, min(t1, nxt)
+
+
+def segment_metrics(e: np.ndarray, dt: float, t0: float, t1: float):
+    """(convergence time, steady-state samples |e|, band) of one axis over one segment."""
+    w0, w1 = settling_window(t0, t1)
+    i0, i1 = int(round(w0 / dt)), int(round(w1 / dt))
+    win = e[i0:i1]
+    n = win.shape[0]
+    tail = win[int(n * (1.0 - TAIL_FRACTION)):]
+    e_ss = float(np.median(tail))
+    spread = float(np.percentile(tail, 95) - np.percentile(tail, 5))  # oscillating steady state
+    dev = np.abs(win - e_ss)
+    band = max(SETTLE_FRACTION * float(dev.max()), BAND_FLOOR_M, spread)
+    out = np.nonzero(dev > band)[0]
+    conv = 0.0 if out.size == 0 else (out[-1] + 1) * dt
+    start = int(round((t0 + max(conv, MIN_TRANSIENT_S)) / dt))
+    return conv, np.abs(e[start:int(round(t1 / dt))]), band
+
+
+def run_metrics(err_pos: np.ndarray, dt: float, segments) -> dict:
+    """Per-axis and averaged convergence time and steady-state error of one run."""
+    per_axis = {}
+    for a, name in enumerate(AXES):
+        convs, samples = [], []
+        for t0, t1 in segments:
+            c, ss, _ = segment_metrics(err_pos[:, a], dt, t0, t1)
+            convs.append(c)
+            samples.append(ss)
+        allss = np.concatenate(samples) if samples else np.zeros(0)
+        per_axis[name] = {
+            "convergence_time_s": float(np.mean(convs)),
+            "convergence_times_s": [float(c) for c in convs],
+            "steady_state_error_m": float(np.mean(allss)) if allss.size else float("nan"),
+            "max_abs_error_m": float(np.max(np.abs(err_pos[:, a]))),
+        }
+    return {
+        "convergence_time_s": float(np.mean([per_axis[a]["convergence_time_s"] for a in AXES])),
+        "steady_state_error_m": float(np.mean([per_axis[a]["steady_state_error_m"] for a in AXES])),
+        "per_axis": per_axis,
+    }
+
+
+def robustness(err_dist: np.ndarray, err_nodist: np.ndarray) -> tuple[float, dict]:
+    """Mean |p_dist - p_nodist| per axis over the run (errors share p_d, so this is
+    mean |e_nodist - e_dist|)."""
+    d = np.abs(err_dist[:, 0:3] - err_nodist[:, 0:3]).mean(axis=0)
+    return float(d.mean()), {a: float(d[i]) for i, a in enumerate(AXES)}

@@ -1,0 +1,177 @@
+"""Closed-loop runs of the paper's simulation study (Section 5), compiled end to end.
+
+One run = one controller x one scenario x one actuation variant x disturbance on/off:
+30 s at 1 kHz, plant and controller stepping together inside one numba loop (the Python
+controller object and the plant share the same kernels, so this is the same code path as
+``UamController.step_raw`` + ``Plant.step``, minus the interpreter).
+
+Scenarios (Section 5; start at rest, level, at the origin; desired yaw 0; the arm swings
+phi1 = sin(0.5 t) in +-pi/3, phi2 = cos(0.5 t) in +-pi/6 throughout):
+- ``hover``: p_d = (0, 0, 0);
+- ``square``: Eq. (41), its last row "20 < t <= 30" read as 25 < t <= 30;
+- ``spiral``: p_d = (0.5 sin t, 0.5 cos t, 0.5 t).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from uam_offboard.control import kernels as K
+from uam_offboard.control.config import ControllerConfig, default_config
+from uam_offboard.control.controller import pack_gains
+from uam_offboard.model.params import UamParams
+from uam_offboard.model.plant import ACTUATION, ARM_MODES, PAPER_SWING, _step, _swing_eval
+from uam_offboard.study.disturbances import paper_disturbance_into
+
+__all__ = ["SCENARIOS", "SQUARE_POINTS", "Run", "RunResult", "run_one", "reference_at",
+           "setpoint_changes"]
+
+SCENARIOS = ("hover", "square", "spiral")
+SQUARE_POINTS = np.array([[0, 0, 0], [0, 0, 5], [0, 5, 5], [5, 5, 5], [5, 0, 5], [0, 0, 5]],
+                         dtype=np.float64)  # Eq. (41), one row per 5 s segment
+DT_S = 1e-3
+DURATION_S = 30.0
+LOG_EVERY = 10  # decimation of the full trace (100 Hz); errors are kept at 1 kHz
+
+
+@njit(cache=True, nogil=True)
+def _reference(scen, t, ref, swing):
+    for i in range(K.N_REF):
+        ref[i] = 0.0
+    if scen == 1:  # square, Eq. (41): (0,0,0) for t <= 5, then one corner per 5 s
+        k = 0 if t <= 5.0 else min(int(math.ceil(t / 5.0)) - 1, 5)
+        for i in range(3):
+            ref[K.R_POS + i] = SQUARE_POINTS[k, i]
+    elif scen == 2:  # spiral
+        s, c = math.sin(t), math.cos(t)
+        ref[K.R_POS], ref[K.R_POS + 1], ref[K.R_POS + 2] = 0.5 * s, 0.5 * c, 0.5 * t
+        ref[K.R_VEL], ref[K.R_VEL + 1], ref[K.R_VEL + 2] = 0.5 * c, -0.5 * s, 0.5
+        ref[K.R_ACC], ref[K.R_ACC + 1] = -0.5 * s, -0.5 * c
+    tmp = np.empty(3)
+    for j in range(2):
+        _swing_eval(t, swing, j, tmp)
+        ref[K.R_ARM + j] = tmp[0]
+        ref[K.R_ARMRATE + j] = tmp[1]
+        ref[K.R_ARMACC + j] = tmp[2]
+
+
+@njit(cache=True, nogil=True)
+def _simulate(scen, act, n, dt, with_dist, prm, g, centers, arm_prm, err, full):
+    """err (n, 6): position and attitude errors at every step; full (n // LOG_EVERY, 22):
+    t, p (3), p_d (3), Phi (3), Phi_d (3), tau_p (3), s_pos (3), thrust. Returns #invalid."""
+    nc = centers.shape[1]
+    Wp = np.zeros((3, nc))
+    Wa = np.zeros((3, nc))
+    st = np.zeros(K.N_STATE)
+    out = np.empty(K.N_OUT)
+    ref = np.empty(K.N_REF)
+    x = np.zeros(16)
+    tmp = np.empty(3)
+    for j in range(2):  # arm on its profile at t = 0, body at rest at the origin
+        _swing_eval(0.0, arm_prm, j, tmp)
+        x[6 + j] = tmp[0]
+        x[14 + j] = tmp[1]
+    dist = np.zeros(8)
+    u = np.zeros(8)
+    nxt = np.empty(16)
+    bad = 0
+    for k in range(n):
+        t = k * dt
+        _reference(scen, t, ref, arm_prm)
+        ok = K.controller_step(t, dt, x[0:8], x[8:16], ref, prm, g, centers, Wp, Wa, st,
+                               True, True, out)
+        if not ok:
+            bad += 1
+        if act == 1:
+            for i in range(6):
+                u[i] = out[K.O_TAU_P + i]  # tau_p then tau_Phi: generalised forces
+        else:
+            u[0] = out[K.O_THRUST]
+            for i in range(3):
+                u[1 + i] = out[K.O_TAU_B + i]
+        if with_dist:
+            paper_disturbance_into(t, dist)
+        _step(t, x, dt, u, dist, prm, act, 1, arm_prm, arm_prm[0:2], nxt)
+        for i in range(16):
+            x[i] = nxt[i]
+        # errors after the step, against the reference at the new time
+        _reference(scen, t + dt, ref, arm_prm)
+        for i in range(3):
+            err[k, i] = ref[K.R_POS + i] - x[i]
+            e = out[K.O_EUL_DF + i] - x[3 + i]
+            err[k, 3 + i] = (e + math.pi) % (2.0 * math.pi) - math.pi
+        if k % LOG_EVERY == 0:
+            r = k // LOG_EVERY
+            full[r, 0] = t + dt
+            for i in range(3):
+                full[r, 1 + i] = x[i]
+                full[r, 4 + i] = ref[K.R_POS + i]
+                full[r, 7 + i] = x[3 + i]
+                full[r, 10 + i] = out[K.O_EUL_DF + i]
+                full[r, 13 + i] = out[K.O_TAU_P + i]
+                full[r, 16 + i] = out[K.O_S_POS + i]
+            full[r, 19] = out[K.O_THRUST]
+            full[r, 20] = out[K.O_FH_POS]
+            full[r, 21] = 1.0 if ok else 0.0
+        if not (abs(x[0]) < 1e3 and abs(x[1]) < 1e3 and abs(x[2]) < 1e3):
+            return -1  # diverged
+    return bad
+
+
+def reference_at(scenario: str, t_s: float) -> np.ndarray:
+    ref = np.empty(K.N_REF)
+    _reference(SCENARIOS.index(scenario), float(t_s), ref, PAPER_SWING.vector())
+    return ref[0:3].copy()
+
+
+def setpoint_changes(scenario: str, duration_s: float) -> list[tuple[float, float]]:
+    """(t_start, t_end) of each set-point segment: the square's corners, else one segment."""
+    if scenario == "square":
+        return [(5.0 * i, min(5.0 * (i + 1), duration_s)) for i in range(6) if 5.0 * i < duration_s]
+    return [(0.0, duration_s)]
+
+
+@dataclass(frozen=True)
+class Run:
+    controller: str
+    scenario: str
+    variant: str
+    disturbance: bool
+    duration_s: float = DURATION_S
+    dt_s: float = DT_S
+
+
+@dataclass
+class RunResult:
+    run: Run
+    diverged: bool
+    invalid_steps: int
+    err: np.ndarray      # (n, 6) position (m) and attitude (rad) errors, 1 kHz
+    trace: np.ndarray    # (n // 10, 22) decimated full trace
+    wall_s: float
+
+
+def run_one(run: Run, config: ControllerConfig | None = None,
+            params: UamParams | None = None) -> RunResult:
+    import time
+
+    params = params or UamParams.paper()
+    cfg = config or default_config(run.controller, run.variant)
+    g = pack_gains(cfg)
+    rbf = cfg.rbf_position
+    centers = np.array([rbf.centers_e, rbf.centers_edot], dtype=np.float64)
+    n = int(round(run.duration_s / run.dt_s))
+    err = np.zeros((n, 6))
+    full = np.zeros(((n + LOG_EVERY - 1) // LOG_EVERY, 22))
+    arm_prm = np.concatenate([PAPER_SWING.vector(), [12.0, 1.0]])
+    t0 = time.perf_counter()
+    res = _simulate(SCENARIOS.index(run.scenario), ACTUATION[run.variant], n, run.dt_s,
+                    run.disturbance, params.as_vector(), g, centers, arm_prm, err, full)
+    wall = time.perf_counter() - t0
+    assert ARM_MODES["swing"] == 1
+    return RunResult(run=run, diverged=res < 0, invalid_steps=max(res, 0), err=err,
+                     trace=full, wall_s=wall)
