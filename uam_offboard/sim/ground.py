@@ -76,15 +76,22 @@ def ground_contact_nb(x_prev, x, contact, f_up_n, f_h, m_tot, g, mu_s, mu_k, dt,
         if vp < 1e-6 and fh <= mu_s * N:
             x[0], x[1], x[8], x[9] = x_prev[0], x_prev[1], 0.0, 0.0  # static friction holds
             return 1.0
-        v = math.hypot(x[8], x[9])
+        # sliding: the level body translates under the applied horizontal force and Coulomb
+        # friction against its motion (the plant's horizontal result is replaced, because
+        # the gear's constraint torques, not modelled in the plant step, absorb the
+        # rotational part)
+        v0 = x_prev[8] + f_h[0] / m_tot * dt
+        v1 = x_prev[9] + f_h[1] / m_tot * dt
+        v = math.hypot(v0, v1)
         dv = mu_k * N / m_tot * dt
         if v <= dv:
-            x[8], x[9] = 0.0, 0.0
+            v0, v1 = 0.0, 0.0
         else:
-            x[8] -= dv * x[8] / v
-            x[9] -= dv * x[9] / v
-        x[0] = x_prev[0] + 0.5 * (x_prev[8] + x[8]) * dt
-        x[1] = x_prev[1] + 0.5 * (x_prev[9] + x[9]) * dt
+            v0 -= dv * v0 / v
+            v1 -= dv * v1 / v
+        x[0] = x_prev[0] + 0.5 * (x_prev[8] + v0) * dt
+        x[1] = x_prev[1] + 0.5 * (x_prev[9] + v1) * dt
+        x[8], x[9] = v0, v1
         return 1.0
     if x[2] >= z_ground:
         return 0.0

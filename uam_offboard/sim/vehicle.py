@@ -642,7 +642,26 @@ class SimVehicle:
 
     @property
     def thrust_setpoint_norm(self) -> float:
+        """Normalised thrust the controllers command (before the motor lag)."""
         return float(self._ctl[K_USP])
+
+    @property
+    def q_setpoint_ned(self) -> np.ndarray:
+        """Attitude setpoint in use (NED <- FRD): the command, or the position controller's
+        output (for ATTITUDE_TARGET)."""
+        return quat_zup_to_ned(self._ctl[K_QSP:K_QSP + 4])
+
+    @property
+    def rates_setpoint_frd_rad_s(self) -> np.ndarray:
+        """Body-rate setpoint of the rate loop (FRD)."""
+        return flu_to_frd(self._ctl[K_RATESP:K_RATESP + 3])
+
+    @property
+    def vel_setpoint_ned_m_s(self) -> np.ndarray:
+        """Velocity setpoint of the position controller (NaN outside position control)."""
+        if self._mode != _POS:
+            return np.full(3, np.nan)
+        return zup_to_ned(self._ctl[K_VELSP:K_VELSP + 3])
 
     @property
     def alt_amsl_m(self) -> float:
