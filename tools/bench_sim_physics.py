@@ -57,11 +57,11 @@ def bench_sim_physics_readouts():
     n = 2000
     t0 = time.perf_counter()
     for _ in range(n):
-        v.pos_ned_m, v.vel_ned_m_s, v.q_ned, v.euler_ned_rad, v.omega_frd_rad_s, v.landed
+        _ = (v.pos_ned_m, v.vel_ned_m_s, v.q_ned, v.euler_ned_rad, v.omega_frd_rad_s, v.landed)
     basic = (time.perf_counter() - t0) / n
     t0 = time.perf_counter()
     for _ in range(n // 4):
-        v.truth
+        _ = v.truth
     truth = (time.perf_counter() - t0) / (n // 4)
     return {"readouts_us": round(basic * 1e6, 2), "truth_us": round(truth * 1e6, 2)}
 
