@@ -59,11 +59,18 @@ def bench_sim_physics_readouts():
     for _ in range(n):
         _ = (v.pos_ned_m, v.vel_ned_m_s, v.q_ned, v.euler_ned_rad, v.omega_frd_rad_s, v.landed)
     basic = (time.perf_counter() - t0) / n
+    m = n // 4
     t0 = time.perf_counter()
-    for _ in range(n // 4):
-        _ = v.truth
-    truth = (time.perf_counter() - t0) / (n // 4)
-    return {"readouts_us": round(basic * 1e6, 2), "truth_us": round(truth * 1e6, 2)}
+    for _ in range(m):
+        v.step(1)
+        _ = v.truth  # fresh each step (it is cached within a step)
+    with_truth = (time.perf_counter() - t0) / m
+    t0 = time.perf_counter()
+    for _ in range(m):
+        v.step(1)
+    step_only = (time.perf_counter() - t0) / m
+    return {"readouts_us": round(basic * 1e6, 2),
+            "truth_us": round((with_truth - step_only) * 1e6, 2)}
 
 
 def bench_sim_physics_external_attitude():

@@ -16,7 +16,7 @@ from uam_offboard.errors import ConfigError
 from uam_offboard.model import UamParams
 from uam_offboard.model.dynamics import com_kernel
 from uam_offboard.model.params import load_vehicle_file
-from uam_offboard.rotations import euler_zyx_to_quat
+from uam_offboard.rotations import euler_rates_matrix_Q, euler_zyx_to_quat
 from uam_offboard.sim.propulsion import rel_thrust, thrust_norm_from_rel
 from uam_offboard.sim.vehicle import PropulsionParams, SimVehicle, WindParams
 from uam_offboard.study.disturbances import paper_disturbance
@@ -280,6 +280,20 @@ def test_paper_profile_is_applied_at_the_sample_times():
         np.testing.assert_allclose(tr.torque_ext_zup_nm, fphi, atol=1e-9)
         # NED: x same, y and z flipped (frames.S)
         np.testing.assert_allclose(tr.force_ext_ned_n, np.multiply(fp, [1, -1, -1]), atol=1e-9)
+        # on the ground the body is level: the body torque is tau_Phi itself, FRD = S tau
+        np.testing.assert_allclose(tr.torque_ext_frd_nm, np.multiply(fphi, [1, -1, -1]),
+                                   atol=1e-9)
+
+
+def test_disturbance_body_torque_truth_when_tilted():
+    v = airborne(disturbance="paper")
+    v.command_attitude(euler_zyx_to_quat(0.3, -0.2, 0.5), 0.5)
+    v.step(1500)
+    tr = v.truth
+    r, p_, _ = v.x_zup[3:6]
+    tau_b_flu = np.linalg.solve(euler_rates_matrix_Q(r, p_).T, tr.torque_ext_zup_nm)
+    np.testing.assert_allclose(tr.torque_ext_frd_nm, tau_b_flu * [1, -1, -1], atol=1e-12)
+    assert abs(r) > 0.2
 
 
 def test_disturbance_start_delays_the_profile():

@@ -82,6 +82,7 @@ __all__ = ["SimVehicle", "SimTruth", "PropulsionParams", "ArmServoParams", "Wind
 MODES = {"idle": 0, "attitude": 1, "rates": 2, "position": 3}
 _IDLE, _ATT, _RATES, _POS = 0, 1, 2, 3
 _SERVO = ARM_MODES["servo"]
+_S6 = np.array([1.0, -1.0, -1.0, 1.0, -1.0, -1.0])  # frames.S on (p, Phi): z-up <-> NED
 
 # cfg layout
 C_MTOT, C_G, C_I, C_TMAX, C_FAC, C_HOVER, C_TAU_M, C_TAUMAX, C_TILT = 0, 1, 2, 5, 6, 7, 8, 9, 12
@@ -437,6 +438,8 @@ class SimVehicle:
         self._noise = NoiseStream(self._seed)
         self._ws = np.zeros(WIND_STATE_LEN)
         self._ws[0] = self._wc[0]  # the fan is already at speed at t = 0
+        self._truth = None
+        self._truth_k = -1
 
     @property
     def t_s(self) -> float:
@@ -676,23 +679,30 @@ class SimVehicle:
 
     @property
     def truth(self) -> SimTruth:
+        """What was applied over the last step (cached per step)."""
+        if self._truth_k == self._k and self._truth is not None:
+            return self._truth
         te = self._ctl[K_TE:K_TE + 8]
         pd = np.zeros(8)
         if self._cfg[C_DIST] != 0.0:  # the profile at the last step's time
             paper_disturbance_into(self.t_s - self.dt_s - self._cfg[C_DIST_T0], pd)
+        # tau_Phi = Q^T tau_b  ->  tau_b = Q^-T tau_Phi (Q of Eq. 2, inverted in closed form)
         ph, th = self._x[3], self._x[4]
-        Q = euler_rates_matrix_Q(ph, th)
-        tau_b = np.linalg.solve(Q.T, te[3:6])
+        cph, sph, cth, sth = math.cos(ph), math.sin(ph), math.cos(th), math.sin(th)
+        t0, t1, t2 = te[3], te[4], te[5]
+        w = (t2 + sth * t0) / cth  # the plant's Euler angles keep |pitch| < 90 deg
+        tau_b = np.array([t0, cph * t1 + sph * w, cph * w - sph * t1])
         arm = self.plant.arm_coupling(self._x, self._arm_accel())
         drag = self._ctl[K_DRAG:K_DRAG + 3].copy()
         wind = self._ws[14:17].copy()
-        return SimTruth(
+        self._truth = SimTruth(
             t_s=self.t_s, force_ext_zup_n=te[0:3].copy(), torque_ext_zup_nm=te[3:6].copy(),
             force_ext_ned_n=zup_to_ned(te[0:3]), torque_ext_ned_nm=zup_to_ned(te[3:6]),
             torque_ext_frd_nm=flu_to_frd(tau_b), paper_force_zup_n=pd[0:3].copy(),
             paper_torque_zup_nm=pd[3:6].copy(), drag_force_zup_n=drag,
             drag_force_ned_n=zup_to_ned(drag), wind_zup_m_s=wind, wind_ned_m_s=zup_to_ned(wind),
-            arm_reaction_zup=arm, arm_reaction_ned=np.concatenate([zup_to_ned(arm[0:3]),
-                                                                   zup_to_ned(arm[3:6])]),
-            thrust_n=float(self._ctl[K_THR]), torque_b_frd_nm=flu_to_frd(self._ctl[K_TAU:K_TAU + 3]),
-            on_ground=self.on_ground)
+            arm_reaction_zup=arm, arm_reaction_ned=arm * _S6,
+            thrust_n=float(self._ctl[K_THR]),
+            torque_b_frd_nm=flu_to_frd(self._ctl[K_TAU:K_TAU + 3]), on_ground=self.on_ground)
+        self._truth_k = self._k
+        return self._truth
