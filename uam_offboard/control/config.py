@@ -132,13 +132,14 @@ def _underactuated_defaults(name: str) -> dict:
     controls the system COM with both surface poles at -10 rad/s (Kp = 100 s^-2,
     Kd = 20 s^-1), the attitude loop keeps Table 2 (poles at -20 and -50 rad/s), every
     baseline gets the same linear position gains so that only the law differs, and
-    delta_p = 0.02 (Table 2: 0.01) gives the RBF an adaptation gain sum(h^2)/delta ~ 230 s^-2."""
+    delta_p = 0.05 (Table 2: 0.01) gives the RBF an adaptation gain sum(h^2)/delta ~ 92 s^-2,
+    which keeps every closed-loop pole damped (zeta >= 0.45, tools/linear_analysis.py)."""
     pos = SurfaceGains(alpha=(10.0,) * 3, beta=(400.0,) * 3, lam=(10.0,) * 3, eta=(0.01,) * 3,
                        boundary_layer=0.05)
     att = SurfaceGains(boundary_layer=0.05)
     return dict(
         position=pos, attitude=att,
-        rbf_position=RbfGains(delta=0.02, w_max=20.0),
+        rbf_position=RbfGains(delta=0.05, w_max=20.0),
         rbf_attitude=RbfGains(delta=15.0, w_max=20.0),
         sm_position=SmGains(c=(10.0,) * 3, k=(10.0,) * 3, eps=(0.01,) * 3, boundary_layer=0.05),
         sm_attitude=SmGains(c=(50.0,) * 3, k=(20.0,) * 3, boundary_layer=0.05),
