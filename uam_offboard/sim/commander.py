@@ -352,8 +352,8 @@ class Commander:
             # Legacy mode message (no COMMAND_ACK): base_mode + custom_mode.
             main = (msg.custom_mode >> 16) & 0xFF
             sub = (msg.custom_mode >> 24) & 0xFF
-            result, out = self._set_mode(float(msg.base_mode), main, sub, t_s)
-            return out
+            _result, out = self._set_mode(float(msg.base_mode), main, sub, t_s)
+            return _wrap(out)
         return []
 
     def handles(self, msg_type: str) -> bool:
@@ -382,6 +382,7 @@ class Commander:
             return [Outgoing(self._ack(command, mavlink.MAV_RESULT_UNSUPPORTED, src_sys,
                                        src_comp))]
         result, extra = handler(self, p, t_s)
+        extra = _wrap(extra)
         if command in _STATEFUL:
             if result == mavlink.MAV_RESULT_ACCEPTED:
                 self._last_cmd[(src_sys, src_comp)] = (key, t_s, (self.armed, self.mode))
@@ -737,6 +738,11 @@ class Commander:
             return out
         out += self._enter(mode, t_s)
         return out
+
+
+def _wrap(items) -> list[Outgoing]:
+    """Handlers may return bare messages (answered on the origin link) or Outgoing items."""
+    return [x if isinstance(x, Outgoing) else Outgoing(x) for x in items]
 
 
 def _param_name(raw) -> str:

@@ -14,7 +14,7 @@ raise out of :meth:`MavlinkLink.receive`.
 SI) and the commander's state. Side channels (documented in docs/simulator.md):
 
 - NAMED_VALUE_FLOAT ``ARM_Q1``, ``ARM_Q2`` (joint angles, rad), ``ARM_DQ1``, ``ARM_DQ2``
-  (joint rates, rad/s), ``ARM_Q1_SP``, ``ARM_Q2_SP`` (commanded joint angles, rad);
+  (joint rates, rad/s), all four at the fast telemetry rate;
 - DEBUG_VECT (truth from ``SimVehicle.truth``): ``DIST_F`` external force on the body
   (Eq. 39 profile + wind drag; NED, N), ``DIST_T`` external torque (Eq. 40) as a body torque
   (FRD, N m), ``ARM_RF`` the arm's reaction force on the body (NED, N), ``ARM_RT`` its
@@ -64,7 +64,7 @@ STREAMABLE = {
     ID.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: "NAMED_VALUE_FLOAT",
     ID.MAVLINK_MSG_ID_DEBUG_VECT: "DEBUG_VECT",
 }
-ARM_VALUE_NAMES = ("ARM_Q1", "ARM_Q2", "ARM_DQ1", "ARM_DQ2", "ARM_Q1_SP", "ARM_Q2_SP")
+ARM_VALUE_NAMES = ("ARM_Q1", "ARM_Q2", "ARM_DQ1", "ARM_DQ2")
 TRUTH_NAMES = ("DIST_F", "DIST_T", "ARM_RF", "ARM_RT", "WIND")
 
 
@@ -81,7 +81,7 @@ def OFFBOARD_STREAMS_HZ(telemetry_hz: float) -> dict[int, float]:
         ID.MAVLINK_MSG_ID_ODOMETRY: h,
         ID.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: h,
         ID.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: min(h, 20.0),
-        ID.MAVLINK_MSG_ID_DEBUG_VECT: min(h, 50.0),
+        ID.MAVLINK_MSG_ID_DEBUG_VECT: min(h, 20.0),
         ID.MAVLINK_MSG_ID_GPS_RAW_INT: 5.0,
         ID.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
         ID.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
@@ -472,8 +472,7 @@ class Telemetry:
         if msg_id == ID.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:
             q = v.arm_rad
             dq = v.arm_rate_rad_s
-            sp = cmd.arm_targets_rad
-            vals = (q[0], q[1], dq[0], dq[1], sp[0], sp[1])
+            vals = (q[0], q[1], dq[0], dq[1])
             return [mavlink.MAVLink_named_value_float_message(t_ms, n.encode(), float(x))
                     for n, x in zip(ARM_VALUE_NAMES, vals, strict=True)]
         if msg_id == ID.MAVLINK_MSG_ID_DEBUG_VECT:

@@ -6,6 +6,10 @@
         ...  # MAVSDK: udpin://127.0.0.1:{port}; sim.ready["offboard_local"][0] etc.
     sim.stats  # the child's final STATS (counters), once it has stopped
 
+:class:`ScriptClient` is a small pymavlink client for scripts, tests and benchmarks: it listens
+where the sim sends (``udpin``), waits for messages and acks, and drives lockstep
+(``release(t_ms)`` sends the SYSTEM_TIME that lets the sim run to ``t_ms``).
+
 The child is ``python -m uam_offboard sim --offboard-port P --gcs-port G
 --offboard-local-port 0 --gcs-local-port 0 --quiet ARGS...`` (local ports are left to the OS
 unless ``args`` sets them). Leaving the block stops it: SIGINT, then SIGKILL after
@@ -17,10 +21,12 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import queue
 import signal
 import socket
+import struct
 import subprocess
 import sys
 import tempfile
@@ -31,7 +37,7 @@ from pathlib import Path
 
 from uam_offboard.errors import LinkError
 
-__all__ = ["free_udp_port", "run_sim_process", "SimProcess", "parse_ready_line"]
+__all__ = ["free_udp_port", "run_sim_process", "SimProcess", "parse_ready_line", "ScriptClient"]
 
 _PACKAGE_ROOT = str(Path(__file__).resolve().parents[2])
 
@@ -166,3 +172,141 @@ def run_sim_process(*, offboard_port: int, gcs_port: int, args: Sequence[str] = 
         handle.stop(stop_timeout_s)
         with contextlib.suppress(OSError):
             err_path.unlink()
+
+
+# --------------------------------------------------------------------------- script client
+class ScriptClient:
+    """A pymavlink client bound where the sim sends (like ``udpin://host:port``).
+
+    Not thread-safe; one per link. Every received message goes to :attr:`log` (type ->
+    last message) and to the caller of :meth:`recv` / :meth:`wait`.
+    """
+
+    def __init__(self, port: int, *, host: str = "127.0.0.1", sysid: int = 245,
+                 compid: int = 190, target_system: int = 1):
+        os.environ.setdefault("MAVLINK20", "1")
+        from pymavlink.dialects.v20 import common as mavlink
+
+        self.mavlink = mavlink
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind((host, port))
+        self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self._decoder = mavlink.MAVLink(None)
+        self.target_system = target_system
+        self.remote: tuple[str, int] | None = None
+        self.last: dict[str, object] = {}
+
+    def close(self) -> None:
+        self.sock.close()
+
+    def __enter__(self) -> ScriptClient:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def recv(self, timeout_s: float = 0.0) -> list:
+        """Messages that arrive within ``timeout_s`` (at least one datagram if any)."""
+        self.sock.settimeout(timeout_s if timeout_s > 0 else 0.0)
+        out = []
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, TimeoutError):
+                return out
+            self.remote = addr
+            msgs = self._decoder.parse_buffer(data) or []
+            for m in msgs:
+                if m.get_type() in ("BAD_DATA", "UNKNOWN"):
+                    continue
+                if m.get_srcSystem() != self.target_system:
+                    continue
+                self.last[m.get_type()] = m
+                out.append(m)
+            self.sock.settimeout(0.0)
+
+    def wait(self, predicate, timeout_s: float = 5.0):
+        """The first message for which ``predicate(msg)`` holds, or LinkError."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise LinkError(f"no matching message within {timeout_s:g} s")
+            for m in self.recv(min(left, 0.2)):
+                if predicate(m):
+                    return m
+
+    def wait_type(self, msg_type: str, timeout_s: float = 5.0):
+        return self.wait(lambda m: m.get_type() == msg_type, timeout_s)
+
+    def send(self, msg) -> None:
+        if self.remote is None:
+            self.wait_type("HEARTBEAT")
+        self.sock.sendto(msg.pack(self.mav), self.remote)
+        self.mav.seq = (self.mav.seq + 1) & 0xFF
+
+    def send_bytes(self, data: bytes) -> None:
+        if self.remote is None:
+            self.wait_type("HEARTBEAT")
+        self.sock.sendto(data, self.remote)
+
+    def command(self, command: int, *params: float, timeout_s: float = 3.0) -> int:
+        """COMMAND_LONG with up to 7 params; returns the COMMAND_ACK result."""
+        p = list(params) + [0.0] * (7 - len(params))
+        self.send(self.mavlink.MAVLink_command_long_message(
+            self.target_system, 1, command, 0, *p))
+        ack = self.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == command,
+                        timeout_s)
+        return ack.result
+
+    def set_mode(self, main: int, sub: int = 0) -> int:
+        return self.command(self.mavlink.MAV_CMD_DO_SET_MODE,
+                            self.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub)
+
+    def arm(self, arm: bool = True) -> int:
+        return self.command(self.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0)
+
+    def attitude_setpoint(self, q_ned_frd=(1.0, 0.0, 0.0, 0.0), thrust_norm: float = 0.5,
+                          t_ms: int = 0) -> None:
+        self.send(self.mavlink.MAVLink_set_attitude_target_message(
+            int(t_ms), self.target_system, 1, 7, [float(x) for x in q_ned_frd], 0.0, 0.0, 0.0,
+            float(thrust_norm)))
+
+    def position_setpoint(self, pos_ned_m, yaw_rad: float = math.nan, t_ms: int = 0) -> None:
+        mask = 0xDF8 if math.isnan(yaw_rad) else 0x9F8
+        self.send(self.mavlink.MAVLink_set_position_target_local_ned_message(
+            int(t_ms), self.target_system, 1, self.mavlink.MAV_FRAME_LOCAL_NED, mask,
+            *[float(x) for x in pos_ned_m], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+            0.0 if math.isnan(yaw_rad) else float(yaw_rad), 0.0))
+
+    def release(self, t_ms: int) -> None:
+        """Lockstep: let the sim run to ``t_ms`` (SYSTEM_TIME.time_boot_ms)."""
+        self.send(self.mavlink.MAVLink_system_time_message(0, int(t_ms)))
+
+    def param(self, name: str, timeout_s: float = 3.0) -> float:
+        """PARAM_REQUEST_READ -> the value (int params decoded from PX4's byte-wise form)."""
+        self.send(self.mavlink.MAVLink_param_request_read_message(
+            self.target_system, 1, name.encode(), -1))
+        pv = self.wait(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name,
+                       timeout_s)
+        return _decode_param(pv, self.mavlink)
+
+    def set_param(self, name: str, value: float, *, integer: bool = False,
+                  timeout_s: float = 3.0) -> float:
+        mav = self.mavlink
+        if integer:
+            wire = struct.unpack("<f", struct.pack("<i", int(value)))[0]
+            typ = mav.MAV_PARAM_TYPE_INT32
+        else:
+            wire, typ = float(value), mav.MAV_PARAM_TYPE_REAL32
+        self.send(mav.MAVLink_param_set_message(self.target_system, 1, name.encode(), wire,
+                                                typ))
+        pv = self.wait(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name,
+                       timeout_s)
+        return _decode_param(pv, mav)
+
+
+def _decode_param(pv, mav) -> float:
+    if pv.param_type == mav.MAV_PARAM_TYPE_INT32:
+        return float(struct.unpack("<i", struct.pack("<f", pv.param_value))[0])
+    return float(pv.param_value)

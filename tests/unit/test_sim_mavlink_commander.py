@@ -1,0 +1,469 @@
+"""The sim's commander: PX4 modes, arming, offboard rules, failsafes and parameters.
+
+The vehicle here is a recorder of ``command_*`` calls whose read-outs the test sets (the
+commander's contract with SimVehicle); the messages are real pymavlink objects.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+
+import numpy as np
+import pytest
+
+from uam_offboard.sim.commander import (
+    ARM_JOINT_RAD_PER_UNIT,
+    FORCE_DISARM_MAGIC,
+    Commander,
+    ParamStore,
+    mavlink,
+    px4_custom_mode,
+)
+
+ACC, DEN, UNS = mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_DENIED, mavlink.MAV_RESULT_UNSUPPORTED
+CUSTOM = float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
+
+
+class RecordedVehicle:
+    def __init__(self):
+        self.t_s = 0.0
+        self.pos_ned_m = np.zeros(3)
+        self.vel_ned_m_s = np.zeros(3)
+        self.euler_ned_rad = np.zeros(3)
+        self.landed = True
+        self.last = None
+        self.arm = None
+
+    def command_idle(self):
+        self.last = ("idle",)
+
+    def command_attitude(self, q, thrust, rates=None):
+        self.last = ("attitude", tuple(q), thrust, None if rates is None else tuple(rates))
+
+    def command_rates(self, rates, thrust):
+        self.last = ("rates", tuple(rates), thrust)
+
+    def command_position(self, pos, vel=None, yaw=None, max_speed=None):
+        self.last = ("position", tuple(pos), None if vel is None else tuple(vel), yaw)
+
+    def command_velocity(self, vel, yaw=None):
+        self.last = ("velocity", tuple(vel), yaw)
+
+    def command_arm(self, joints):
+        self.arm = tuple(joints)
+
+
+def acks(outs):
+    return [o.msg.result for o in outs if isinstance(o.msg, mavlink.MAVLink_command_ack_message)]
+
+
+def texts(outs):
+    out = []
+    for o in outs:
+        if isinstance(o.msg, mavlink.MAVLink_statustext_message):
+            t = o.msg.text
+            out.append(t.decode() if isinstance(t, bytes) else t)
+    return out
+
+
+def att_sp(thrust=0.5, q=(1.0, 0.0, 0.0, 0.0), t_ms=0, mask=7):
+    return mavlink.MAVLink_set_attitude_target_message(t_ms, 1, 1, mask, list(q), 0.1, 0.2, 0.3,
+                                                       thrust)
+
+
+@pytest.fixture
+def veh():
+    return RecordedVehicle()
+
+
+@pytest.fixture
+def cmd(veh):
+    return Commander(veh, sysid=1, hover_thrust_norm=0.42, thr_mdl_fac=0.3,
+                     home_alt_amsl_m=488.0)
+
+
+def stream(cmd, t0, t1, rate_hz=20.0, thrust=0.5, changing=False):
+    """Setpoints from t0 to t1 (inclusive) at rate_hz; returns the last time."""
+    n = int(round((t1 - t0) * rate_hz))
+    for i in range(n + 1):
+        t = t0 + i / rate_hz
+        cmd.handle_message(att_sp(thrust + (1e-3 * i if changing else 0.0)), t)
+        cmd.update(t)
+    return t0 + n / rate_hz
+
+
+def offboard(cmd, t):
+    return acks(cmd.handle_command(mavlink.MAV_CMD_DO_SET_MODE, (CUSTOM, 6, 0, 0, 0, 0, 0), t))
+
+
+# ------------------------------------------------------------------ modes and heartbeat
+def test_custom_mode_encoding_matches_px4():
+    # Given PX4's layout main << 16 | sub << 24 (MAVLINK_NOTES: offboard = 393216)
+    assert px4_custom_mode(6) == 393216
+    assert px4_custom_mode(4, 3) == (4 << 16) | (3 << 24)
+
+
+def test_boots_disarmed_in_hold_and_heartbeat_says_so(cmd, veh):
+    hb = cmd.heartbeat()
+    assert hb.custom_mode == px4_custom_mode(4, 3)
+    assert hb.base_mode == mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    assert hb.system_status == mavlink.MAV_STATE_STANDBY
+    assert hb.autopilot == mavlink.MAV_AUTOPILOT_PX4 and hb.type == mavlink.MAV_TYPE_QUADROTOR
+    assert veh.last == ("idle",)
+
+
+def test_arm_sets_armed_bit_active_status_and_requests_a_heartbeat(cmd):
+    cmd.heartbeat_due = False
+    outs = cmd.handle_command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0, 0, 0, 0, 0, 0), 0.0)
+    assert acks(outs) == [ACC]
+    assert cmd.heartbeat_due
+    hb = cmd.heartbeat()
+    assert hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    assert hb.system_status == mavlink.MAV_STATE_ACTIVE
+
+
+def test_unknown_command_is_acked_unsupported(cmd):
+    assert acks(cmd.handle_command(31337, (0,) * 7, 0.0)) == [UNS]
+
+
+def test_modes_that_need_rc_are_denied(cmd):
+    for main in (1, 2, 5, 7):   # MANUAL, ALTCTL, ACRO, STABILIZED
+        assert acks(cmd.handle_command(mavlink.MAV_CMD_DO_SET_MODE,
+                                       (CUSTOM, main, 0, 0, 0, 0, 0), 0.0)) == [DEN]
+
+
+def test_set_mode_without_custom_flag_is_unsupported(cmd):
+    assert acks(cmd.handle_command(mavlink.MAV_CMD_DO_SET_MODE, (0, 6, 0, 0, 0, 0, 0), 0)) == [UNS]
+
+
+# ------------------------------------------------------------------ offboard entry
+def test_offboard_denied_without_any_setpoint(cmd):
+    assert offboard(cmd, 5.0) == [DEN]
+    assert cmd.mode.name == "HOLD"
+
+
+def test_offboard_denied_until_the_stream_has_lasted_one_second(cmd):
+    # Given setpoints at 20 Hz from t = 0
+    stream(cmd, 0.0, 0.9)
+    # Then 0.9 s of stream is not enough (PX4 v1.16: more than a second) ...
+    assert offboard(cmd, 0.9) == [DEN]
+    stream(cmd, 0.95, 1.05)
+    # ... and 1.05 s is
+    assert offboard(cmd, 1.05) == [ACC]
+    assert cmd.heartbeat().custom_mode == 393216
+
+
+def test_offboard_denied_when_the_stream_is_slower_than_2hz(cmd):
+    stream(cmd, 0.0, 3.0, rate_hz=1.5)
+    assert offboard(cmd, 3.0) == [DEN]
+
+
+def test_offboard_denied_when_the_stream_stopped(cmd):
+    stream(cmd, 0.0, 2.0)
+    assert offboard(cmd, 2.6) == [DEN]       # last setpoint 0.6 s ago: a gap > 0.5 s
+
+
+def test_entry_time_zero_accepts_a_single_recent_setpoint(cmd):
+    cmd.params.set("UAM_OF_ENTRY_T", 0.0)
+    cmd.handle_message(att_sp(), 1.0)
+    assert offboard(cmd, 1.1) == [ACC]
+
+
+def test_armed_offboard_applies_each_setpoint_to_the_vehicle(cmd, veh):
+    stream(cmd, 0.0, 1.2)
+    assert offboard(cmd, 1.2) == [ACC]
+    cmd.handle_command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0, 0, 0, 0, 0, 0), 1.2)
+    cmd.handle_message(att_sp(0.7, q=(0.0, 0.0, 0.0, 2.0), mask=1 | 2), 1.25)
+    # quaternion normalised; yaw-rate feed-forward kept, roll/pitch rates ignored (mask 3)
+    assert veh.last == ("attitude", (0.0, 0.0, 0.0, 1.0), pytest.approx(0.7),
+                        (0.0, 0.0, pytest.approx(0.3)))
+
+
+def test_body_rate_setpoint_when_attitude_is_ignored(cmd, veh):
+    stream(cmd, 0.0, 1.2)
+    offboard(cmd, 1.2)
+    cmd.handle_command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0, 0, 0, 0, 0, 0), 1.2)
+    cmd.handle_message(att_sp(0.55, mask=mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE), 1.3)
+    assert veh.last[0] == "rates"
+    assert veh.last[1] == pytest.approx((0.1, 0.2, 0.3), rel=1e-6)
+
+
+def test_invalid_setpoints_are_not_proof_of_life(cmd):
+    for i in range(30):
+        cmd.handle_message(att_sp(math.nan), i * 0.05)
+        cmd.handle_message(att_sp(0.5, q=(0.0, 0.0, 0.0, 0.0)), i * 0.05)
+    assert offboard(cmd, 1.5) == [DEN]
+
+
+def test_position_setpoint_with_mavsdk_type_mask_commands_position_and_yaw(cmd, veh):
+    # MAVSDK set_position_ned: frame LOCAL_NED, type_mask 0x9F8 (position + yaw)
+    msg = mavlink.MAVLink_set_position_target_local_ned_message(
+        0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0x9F8, 1.0, 2.0, -3.0, 0, 0, 0, 0, 0, 0, 0.5, 0)
+    for i in range(25):
+        cmd.handle_message(msg, i * 0.05)
+    assert offboard(cmd, 1.2) == [ACC]
+    cmd.handle_command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0, 0, 0, 0, 0, 0), 1.2)
+    assert veh.last == ("position", (1.0, 2.0, -3.0), None, 0.5)
+
+
+def test_velocity_setpoint_in_body_frame_is_rotated_by_yaw(cmd, veh):
+    veh.euler_ned_rad = np.array([0.0, 0.0, math.pi / 2])
+    # velocity only (positions and accelerations ignored), yaw ignored
+    mask = 0x7 | 0x1C0 | 0x400
+    msg = mavlink.MAVLink_set_position_target_local_ned_message(
+        0, 1, 1, mavlink.MAV_FRAME_BODY_NED, mask, 0, 0, 0, 1.0, 0.0, 0.0, 0, 0, 0, 0, 0)
+    for i in range(25):
+        cmd.handle_message(msg, i * 0.05)
+    offboard(cmd, 1.2)
+    cmd.handle_command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0, 0, 0, 0, 0, 0), 1.2)
+    kind, vel, yaw = veh.last
+    assert kind == "velocity" and yaw is None
+    assert vel == pytest.approx((0.0, 1.0, 0.0), abs=1e-12)   # forward at yaw 90 deg = east
+
+
+# ------------------------------------------------------------------ loss failsafes
+def _fly_offboard(cmd, veh, t_end=1.2):
+    stream(cmd, 0.0, t_end, changing=True)
+    cmd.handle_command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0, 0, 0, 0, 0, 0), t_end)
+    assert offboard(cmd, t_end) == [ACC]
+    veh.landed = False
+    veh.pos_ned_m = np.array([1.0, 2.0, -3.0])
+    cmd.update(t_end)
+    return t_end
+
+
+@pytest.mark.parametrize("action, mode, armed", [
+    (0, "POSCTL", True), (3, "RTL", True), (4, "LAND", True), (5, "HOLD", True),
+    (6, "HOLD", False), (7, "HOLD", False)])
+def test_loss_failsafe_runs_com_obl_rc_act_after_com_of_loss_t(cmd, veh, action, mode, armed):
+    cmd.params.set("COM_OBL_RC_ACT", action)
+    cmd.params.set("COM_OF_LOSS_T", 0.7)
+    t = _fly_offboard(cmd, veh)
+    # Given no setpoint after t: still offboard 0.65 s later ...
+    cmd.update(t + 0.65)
+    assert cmd.mode.name == "OFFBOARD"
+    # ... and the action 0.75 s later, with a STATUSTEXT naming it
+    outs = cmd.update(t + 0.75)
+    assert cmd.mode.name == mode and cmd.armed is armed
+    assert any("Failsafe: offboard setpoints lost" in x for x in texts(outs))
+
+
+def test_hold_failsafe_holds_where_the_vehicle_was(cmd, veh):
+    cmd.params.set("COM_OBL_RC_ACT", 5)
+    t = _fly_offboard(cmd, veh)
+    cmd.update(t + 1.1)
+    assert veh.last[0] == "position" and veh.last[1] == (1.0, 2.0, -3.0)
+
+
+def test_land_failsafe_descends_at_mpc_land_speed(cmd, veh):
+    cmd.params.set("COM_OBL_RC_ACT", 4)
+    cmd.params.set("MPC_LAND_SPEED", 0.9)
+    t = _fly_offboard(cmd, veh)
+    cmd.update(t + 1.1)
+    assert veh.last[0] == "velocity" and veh.last[1] == (0.0, 0.0, 0.9)
+
+
+def test_staleness_rule_off_by_default_unchanged_stream_keeps_offboard(cmd, veh):
+    t = _fly_offboard(cmd, veh)
+    t = stream(cmd, t, t + 5.0)                # MAVSDK-style re-sent identical setpoints
+    assert cmd.mode.name == "OFFBOARD"
+
+
+def test_staleness_rule_catches_resent_unchanged_setpoints(cmd, veh):
+    cmd.params.set("UAM_OF_STALE_T", 0.5)
+    cmd.params.set("COM_OBL_RC_ACT", 5)
+    t = _fly_offboard(cmd, veh)
+    # a changing stream is fine ...
+    t = stream(cmd, t, t + 1.0, changing=True)
+    assert cmd.mode.name == "OFFBOARD"
+    # ... the same setpoint re-sent at 20 Hz for more than 0.5 s is not
+    outs = []
+    for i in range(1, 10):
+        cmd.handle_message(att_sp(0.5), t + 0.05 * i)
+        outs += cmd.update(t + 0.05 * i)
+    assert cmd.mode.name == "OFFBOARD"          # unchanged for 0.4 s
+    for i in range(10, 14):
+        cmd.handle_message(att_sp(0.5), t + 0.05 * i)
+        outs += cmd.update(t + 0.05 * i)
+    assert cmd.mode.name == "HOLD"
+    assert any("stale" in x for x in texts(outs))
+
+
+def test_stale_stream_does_not_allow_offboard_entry(cmd):
+    cmd.params.set("UAM_OF_STALE_T", 0.5)
+    stream(cmd, 0.0, 1.5)                      # 1.5 s of one unchanged setpoint
+    assert offboard(cmd, 1.5) == [DEN]
+
+
+# ------------------------------------------------------------------ arming rules
+def test_preflight_disarm_after_com_disarm_prflt_when_not_taken_off(cmd):
+    cmd.params.set("COM_DISARM_PRFLT", 3.0)
+    cmd.handle_command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0, 0, 0, 0, 0, 0), 10.0)
+    cmd.update(12.9)
+    assert cmd.armed
+    outs = cmd.update(13.0)
+    assert not cmd.armed and any("no takeoff" in x for x in texts(outs))
+
+
+def test_preflight_disarm_off_when_zero(cmd):
+    cmd.params.set("COM_DISARM_PRFLT", 0.0)
+    cmd.handle_command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0, 0, 0, 0, 0, 0), 0.0)
+    cmd.update(100.0)
+    assert cmd.armed
+
+
+def test_landing_ends_disarmed_after_com_disarm_land(cmd, veh):
+    t = _fly_offboard(cmd, veh)
+    assert acks(cmd.handle_command(mavlink.MAV_CMD_NAV_LAND, (0,) * 7, t)) == [ACC]
+    assert veh.last == ("velocity", (0.0, 0.0, 0.7), 0.0)
+    assert cmd.landed_state == mavlink.MAV_LANDED_STATE_LANDING
+    veh.landed = True
+    cmd.update(t + 1.0)
+    cmd.update(t + 2.9)
+    assert cmd.armed
+    cmd.update(t + 3.0)
+    assert not cmd.armed and cmd.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
+    assert veh.last == ("idle",)
+
+
+def test_land_mode_prevents_arming(cmd):
+    cmd.handle_command(mavlink.MAV_CMD_NAV_LAND, (0,) * 7, 0.0)
+    assert acks(cmd.handle_command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1,) + (0,) * 6, 0.1)) \
+        == [DEN]
+    assert not cmd.prearm_ok
+
+
+def test_disarm_in_air_needs_the_force_code(cmd, veh):
+    _fly_offboard(cmd, veh)
+    assert acks(cmd.handle_command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (0,) * 7, 2.0)) == [DEN]
+    assert cmd.armed
+    outs = cmd.handle_command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+                              (0, FORCE_DISARM_MAGIC, 0, 0, 0, 0, 0), 2.1)
+    assert acks(outs) == [ACC] and not cmd.armed
+
+
+def test_takeoff_climbs_to_mis_takeoff_alt_then_holds(cmd, veh):
+    cmd.handle_command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1,) + (0,) * 6, 0.0)
+    assert acks(cmd.handle_command(mavlink.MAV_CMD_NAV_TAKEOFF, (0,) * 6 + (math.nan,), 0.1)) \
+        == [ACC]
+    assert cmd.mode.name == "TAKEOFF"
+    assert veh.last[0] == "position" and veh.last[1] == (0.0, 0.0, -2.5)
+    veh.landed = False
+    veh.pos_ned_m = np.array([0.0, 0.0, -2.45])
+    cmd.update(3.0)
+    assert cmd.mode.name == "HOLD" and veh.last[1] == (0.0, 0.0, -2.5)
+
+
+def test_takeoff_altitude_param7_is_amsl(cmd, veh):
+    cmd.handle_command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1,) + (0,) * 6, 0.0)
+    cmd.handle_command(mavlink.MAV_CMD_NAV_TAKEOFF, (0,) * 6 + (488.0 + 4.0,), 0.1)
+    assert veh.last[1] == pytest.approx((0.0, 0.0, -4.0))
+
+
+def test_takeoff_denied_when_disarmed(cmd):
+    assert acks(cmd.handle_command(mavlink.MAV_CMD_NAV_TAKEOFF, (0,) * 6 + (math.nan,), 0)) == [DEN]
+
+
+# ------------------------------------------------------------------ duplicates
+def test_resent_takeoff_is_acked_again_without_moving_the_target(cmd, veh):
+    cmd.handle_command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1,) + (0,) * 6, 0.0)
+    p = (0,) * 6 + (math.nan,)
+    cmd.handle_command(mavlink.MAV_CMD_NAV_TAKEOFF, p, 0.1, 245, 190)
+    target = veh.last
+    veh.pos_ned_m = np.array([0.0, 0.0, -1.0])    # climbing when the resend arrives
+    veh.landed = False
+    outs = cmd.handle_command(mavlink.MAV_CMD_NAV_TAKEOFF, p, 0.6, 245, 190)
+    assert acks(outs) == [ACC] and veh.last == target
+
+
+def test_arm_again_after_an_auto_disarm_really_arms(cmd):
+    cmd.params.set("COM_DISARM_PRFLT", 1.0)
+    arm = (1,) + (0,) * 6
+    cmd.handle_command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, arm, 0.0, 245, 190)
+    cmd.update(1.0)
+    assert not cmd.armed
+    assert acks(cmd.handle_command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, arm, 1.5, 245, 190)) \
+        == [ACC]
+    assert cmd.armed
+
+
+def test_denied_command_is_evaluated_again(cmd):
+    assert offboard(cmd, 0.0) == [DEN]
+    stream(cmd, 0.0, 1.2)
+    assert offboard(cmd, 1.2) == [ACC]
+
+
+# ------------------------------------------------------------------ arm joints
+def test_set_actuator_maps_minus_one_one_to_joint_angles(cmd, veh):
+    outs = cmd.handle_command(mavlink.MAV_CMD_DO_SET_ACTUATOR,
+                              (0.5, -1.0, math.nan, math.nan, math.nan, math.nan, 0.0), 0)
+    assert acks(outs) == [ACC]
+    assert veh.arm == pytest.approx((0.5 * ARM_JOINT_RAD_PER_UNIT, -math.pi / 2))
+    # NaN leaves a joint where it was
+    cmd.handle_command(mavlink.MAV_CMD_DO_SET_ACTUATOR,
+                       (math.nan, 0.25, math.nan, math.nan, math.nan, math.nan, 0.0), 1)
+    assert veh.arm == pytest.approx((math.pi / 4, math.pi / 8))
+
+
+def test_set_actuator_out_of_range_is_denied_and_changes_nothing(cmd, veh):
+    outs = cmd.handle_command(mavlink.MAV_CMD_DO_SET_ACTUATOR,
+                              (1.5, 0.0, math.nan, math.nan, math.nan, math.nan, 0.0), 0)
+    assert acks(outs) == [DEN] and veh.arm is None
+    assert "outside -1..1" in texts(outs)[0]
+
+
+# ------------------------------------------------------------------ parameters
+def test_params_initialised_from_the_vehicle_propulsion(cmd):
+    assert cmd.params["MPC_THR_HOVER"] == pytest.approx(0.42)
+    assert cmd.params["THR_MDL_FAC"] == pytest.approx(0.3)
+
+
+def test_int_param_uses_px4_bytewise_encoding(cmd):
+    cmd.params.set("COM_OBL_RC_ACT", 4)
+    pv = cmd.params.param_value("COM_OBL_RC_ACT")
+    assert pv.param_type == mavlink.MAV_PARAM_TYPE_INT32
+    # the int32 bits travel in the float field (4 as a float would be 4.0)
+    assert struct.unpack("<i", struct.pack("<f", pv.param_value))[0] == 4
+    assert pv.param_value != 4.0
+
+
+def test_param_set_int_decodes_bytewise_and_echoes_param_value(cmd):
+    wire = struct.unpack("<f", struct.pack("<i", 7))[0]
+    msg = mavlink.MAVLink_param_set_message(1, 1, b"COM_OBL_RC_ACT", wire,
+                                            mavlink.MAV_PARAM_TYPE_INT32)
+    outs = cmd.handle_message(msg, 0.0)
+    assert cmd.params["COM_OBL_RC_ACT"] == 7
+    assert outs[0].to == "all" and outs[0].msg.param_id == "COM_OBL_RC_ACT"
+
+
+def test_param_set_out_of_range_keeps_the_value_and_says_why(cmd):
+    msg = mavlink.MAVLink_param_set_message(1, 1, b"COM_OF_LOSS_T", -2.0,
+                                            mavlink.MAV_PARAM_TYPE_REAL32)
+    outs = cmd.handle_message(msg, 0.0)
+    assert cmd.params["COM_OF_LOSS_T"] == 1.0
+    assert outs[0].msg.param_value == pytest.approx(1.0)
+    assert texts(outs) == ["COM_OF_LOSS_T: expected 0..60 [s], got -2"]
+
+
+def test_param_list_has_index_and_count(cmd):
+    outs = cmd.handle_message(mavlink.MAVLink_param_request_list_message(1, 1), 0.0)
+    names = [o.msg.param_id for o in outs]
+    for required in ("MPC_THR_HOVER", "COM_OF_LOSS_T", "COM_OBL_RC_ACT", "COM_DISARM_PRFLT",
+                     "THR_MDL_FAC", "UAM_OF_STALE_T"):
+        assert required in names
+    assert [o.msg.param_index for o in outs] == list(range(len(outs)))
+    assert {o.msg.param_count for o in outs} == {len(outs)}
+
+
+def test_param_read_by_index_and_unknown_name(cmd):
+    out = cmd.handle_message(mavlink.MAVLink_param_request_read_message(1, 1, b"", 0), 0.0)
+    assert out[0].msg.param_index == 0
+    assert cmd.handle_message(mavlink.MAVLink_param_request_read_message(1, 1, b"NOPE", -1), 0) \
+        == []
+
+
+def test_read_only_param_cannot_be_set():
+    store = ParamStore(MAV_SYS_ID=3)
+    assert store.set("MAV_SYS_ID", 5) == "MAV_SYS_ID is read-only"
+    assert store["MAV_SYS_ID"] == 3
