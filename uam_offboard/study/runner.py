@@ -152,13 +152,10 @@ class RunResult:
     invalid_steps: int
     err: np.ndarray      # (n, 6) position (m) and attitude (rad) errors, 1 kHz
     trace: np.ndarray    # (n // 10, 22) decimated full trace
-    wall_s: float
 
 
 def run_one(run: Run, config: ControllerConfig | None = None,
             params: UamParams | None = None) -> RunResult:
-    import time
-
     params = params or UamParams.paper()
     cfg = config or default_config(run.controller, run.variant)
     g = pack_gains(cfg)
@@ -168,10 +165,8 @@ def run_one(run: Run, config: ControllerConfig | None = None,
     err = np.zeros((n, 6))
     full = np.zeros(((n + LOG_EVERY - 1) // LOG_EVERY, 22))
     arm_prm = np.concatenate([PAPER_SWING.vector(), [12.0, 1.0]])
-    t0 = time.perf_counter()
     res = _simulate(SCENARIOS.index(run.scenario), ACTUATION[run.variant], n, run.dt_s,
                     run.disturbance, params.as_vector(), g, centers, arm_prm, err, full)
-    wall = time.perf_counter() - t0
     assert ARM_MODES["swing"] == 1
     return RunResult(run=run, diverged=res < 0, invalid_steps=max(res, 0), err=err,
-                     trace=full, wall_s=wall)
+                     trace=full)
