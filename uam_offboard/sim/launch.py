@@ -32,6 +32,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections import deque
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
@@ -178,8 +179,9 @@ def run_sim_process(*, offboard_port: int, gcs_port: int, args: Sequence[str] = 
 class ScriptClient:
     """A pymavlink client bound where the sim sends (like ``udpin://host:port``).
 
-    Not thread-safe; one per link. Every received message goes to :attr:`log` (type ->
-    last message) and to the caller of :meth:`recv` / :meth:`wait`.
+    Not thread-safe; one per link. Every received message goes to :attr:`last` (type ->
+    last message), to :attr:`recent` (the last 5000, for :meth:`find`) and to the caller of
+    :meth:`recv` / :meth:`wait`.
     """
 
     def __init__(self, port: int, *, host: str = "127.0.0.1", sysid: int = 245,
@@ -195,6 +197,7 @@ class ScriptClient:
         self.target_system = target_system
         self.remote: tuple[str, int] | None = None
         self.last: dict[str, object] = {}
+        self.recent: deque = deque(maxlen=5000)
 
     def close(self) -> None:
         self.sock.close()
@@ -222,6 +225,7 @@ class ScriptClient:
                 if m.get_srcSystem() != self.target_system:
                     continue
                 self.last[m.get_type()] = m
+                self.recent.append(m)
                 out.append(m)
             self.sock.settimeout(0.0)
 
@@ -235,6 +239,13 @@ class ScriptClient:
             for m in self.recv(min(left, 0.2)):
                 if predicate(m):
                     return m
+
+    def find(self, predicate):
+        """The latest already received message for which ``predicate(msg)`` holds, or None."""
+        for m in reversed(self.recent):
+            if predicate(m):
+                return m
+        return None
 
     def wait_type(self, msg_type: str, timeout_s: float = 5.0):
         return self.wait(lambda m: m.get_type() == msg_type, timeout_s)

@@ -185,7 +185,12 @@ class SimInstance:
         if typ in ("COMMAND_LONG", "COMMAND_INT") and msg.command in _LINK_COMMANDS:
             self._link_command(link, msg, t_s)
         elif self.commander.handles(typ):
-            self.send_out(self.commander.handle_message(msg, t_s), link)
+            outs = self.commander.handle_message(msg, t_s)
+            if self.commander.heartbeat_due:
+                # the new arming/mode state goes out before the ACK, so a client that sees
+                # the ACK already has the state (PX4 sends both at once too)
+                self.send_heartbeat(t_s, self._hb_wall)
+            self.send_out(outs, link)
         elif typ == "PING":
             if msg.target_system == 0:
                 link.send(mavlink.MAVLink_ping_message(msg.time_usec, msg.seq,
@@ -245,11 +250,7 @@ class SimInstance:
         hb_iv = self.offboard.streams.interval_s.get(mavlink.MAVLINK_MSG_ID_HEARTBEAT, 1.0) or 1.0
         if cmd.heartbeat_due or t_s - self._hb_sim >= hb_iv - 1e-9 or \
                 wall_s - self._hb_wall >= HEARTBEAT_WALL_S:
-            cmd.heartbeat_due = False
-            self._hb_sim, self._hb_wall = t_s, wall_s
-            hb = cmd.heartbeat()
-            for link in self.links:
-                link.send(hb)
+            self.send_heartbeat(t_s, wall_s)
         tel = self.telemetry
         for link in self.links:
             for msg_id in link.streams.due(t_s):
@@ -257,6 +258,13 @@ class SimInstance:
                     continue
                 for m in tel.build(msg_id, t_s):
                     link.send(m)
+
+    def send_heartbeat(self, t_s: float, wall_s: float) -> None:
+        self.commander.heartbeat_due = False
+        self._hb_sim, self._hb_wall = t_s, wall_s
+        hb = self.commander.heartbeat()
+        for link in self.links:
+            link.send(hb)
 
     def next_due_s(self) -> float:
         return min(min(link.streams.next_due() for link in self.links), self._hb_sim + 1.0)
