@@ -37,7 +37,9 @@ def build_parser() -> argparse.ArgumentParser:
         try:
             mod = importlib.import_module(name)
         except ModuleNotFoundError as exc:
-            if exc.name == name:  # the subcommand is not part of this build
+            parts = name.split(".")
+            owners = {".".join(parts[:i]) for i in range(2, len(parts) + 1)}
+            if exc.name in owners:  # the subcommand (or its package) is not in this build
                 continue
             raise
         mod.register(sub)
