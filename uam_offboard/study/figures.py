@@ -34,50 +34,18 @@ def write_figures(results, out: Path) -> list[Path]:
         groups.setdefault((r.task.variant, r.task.scenario), []).append(r)
     for (variant, scen), rs in groups.items():
         stem = f"{variant}_{scen}"
-        # position error per axis (Figures 3, 5, 8)
-        fig, axs = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
-        for r in rs:
-            t = _time(r)
-            for i in range(3):
-                axs[i].plot(t, r.err[:, i], color=COLORS[r.task.controller], lw=0.9,
-                            label=r.task.controller.upper())
-        for i in range(3):
-            axs[i].set_ylabel(f"e_{AX_NAMES[i]} (m)")
-            axs[i].grid(alpha=0.3)
-            axs[i].set_ylim(*_robust_ylim([r.err[:, i] for r in rs]))
-        axs[0].legend(ncol=4, fontsize=8)
-        axs[-1].set_xlabel("t (s)")
-        fig.suptitle(f"Position error - {scen}, {variant} actuation (paper Fig. 3/5/8)")
-        files.append(_save(fig, out / f"{stem}_position_error.png", plt))
-        # attitude error (Figures 4, 6, 9)
-        fig, axs = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
-        for r in rs:
-            t = _time(r)
-            for i in range(3):
-                axs[i].plot(t, np.degrees(r.err[:, 3 + i]), color=COLORS[r.task.controller],
-                            lw=0.9, label=r.task.controller.upper())
-        for i in range(3):
-            axs[i].set_ylabel(f"{ATT_NAMES[i]} error (deg)")
-            axs[i].grid(alpha=0.3)
-        axs[0].legend(ncol=4, fontsize=8)
-        axs[-1].set_xlabel("t (s)")
-        fig.suptitle(f"Euler-angle tracking error - {scen}, {variant} (paper Fig. 4/6/9)")
-        files.append(_save(fig, out / f"{stem}_attitude_error.png", plt))
-        # robustness error: disturbed minus undisturbed (Figures 7, 10)
-        fig, axs = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
-        for r in rs:
-            t = _time(r)
-            d = r.err_nodist - r.err[:, 0:3]
-            for i in range(3):
-                axs[i].plot(t, d[:, i], color=COLORS[r.task.controller], lw=0.9,
-                            label=r.task.controller.upper())
-        for i in range(3):
-            axs[i].set_ylabel(f"d{AX_NAMES[i]} (m)")
-            axs[i].grid(alpha=0.3)
-        axs[0].legend(ncol=4, fontsize=8)
-        axs[-1].set_xlabel("t (s)")
-        fig.suptitle(f"Disturbed minus undisturbed position - {scen}, {variant} (Fig. 7/10)")
-        files.append(_save(fig, out / f"{stem}_robustness.png", plt))
+        panels = (
+            ("position_error", lambda r: r.err[:, 0:3], [f"e_{a} (m)" for a in AX_NAMES],
+             f"Position error - {scen}, {variant} actuation (paper Fig. 3/5/8)", True),
+            ("attitude_error", lambda r: np.degrees(r.err[:, 3:6]),
+             [f"{a} error (deg)" for a in ATT_NAMES],
+             f"Euler-angle tracking error - {scen}, {variant} (paper Fig. 4/6/9)", False),
+            ("robustness", lambda r: r.err_nodist - r.err[:, 0:3], [f"d{a} (m)" for a in AX_NAMES],
+             f"Disturbed minus undisturbed position - {scen}, {variant} (Fig. 7/10)", False),
+        )
+        for name, series, ylabels, title, clip in panels:
+            files.append(_three_axes(plt, rs, series, ylabels, title, clip,
+                                     out / f"{stem}_{name}.png"))
         # 3-D trajectory (Figures 5d, 8d)
         fig = plt.figure(figsize=(6, 5))
         ax = fig.add_subplot(projection="3d")
@@ -100,6 +68,26 @@ def write_figures(results, out: Path) -> list[Path]:
     for variant, rs in by_variant.items():
         files.append(_radar(plt, rs, out / f"{variant}_radar.png", variant))
     return files
+
+
+def _three_axes(plt, rs, series, ylabels, title, clip, path: Path) -> Path:
+    """One figure, three stacked axes, one line per controller."""
+    fig, axs = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+    data = {r.task.controller: series(r) for r in rs}
+    for r in rs:
+        t = _time(r)
+        for i in range(3):
+            axs[i].plot(t, data[r.task.controller][:, i], color=COLORS[r.task.controller],
+                        lw=0.9, label=r.task.controller.upper())
+    for i in range(3):
+        axs[i].set_ylabel(ylabels[i])
+        axs[i].grid(alpha=0.3)
+        if clip:  # the square's 5 m steps would hide the steady errors (the paper clips too)
+            axs[i].set_ylim(*_robust_ylim([d[:, i] for d in data.values()]))
+    axs[0].legend(ncol=4, fontsize=8)
+    axs[-1].set_xlabel("t (s)")
+    fig.suptitle(title)
+    return _save(fig, path, plt)
 
 
 def _robust_ylim(series):
