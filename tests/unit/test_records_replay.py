@@ -1,0 +1,153 @@
+"""`uam-offboard replay` on a log made without the app (see test_records_report.fly_log):
+the same controller and gains reproduce the recorded commands within the stated tolerance,
+from the CSV and from the ULog; other gains or another law are reported as different."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from test_records_report import DROPOUT_TICKS, HOVER, SWING, THR_FAC, fly_log
+
+from uam_offboard.cli import main
+from uam_offboard.errors import ConfigError
+from uam_offboard.records.reader import read_flight_log
+from uam_offboard.records.replay import (
+    TOLERANCE,
+    quat_angle_deg,
+    recorded_inputs,
+    replay,
+    setup_from_log,
+    write_replay,
+)
+from uam_offboard.rotations import euler_zyx_to_quat
+
+
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory):
+    return fly_log(tmp_path_factory.mktemp("flight") / "f")
+
+
+@pytest.fixture(scope="module")
+def csv_data(flight):
+    return read_flight_log(f"{flight['stem']}.csv")
+
+
+@pytest.fixture(scope="module")
+def same(csv_data):
+    return replay(csv_data, setup_from_log(csv_data, "cngftsm"))
+
+
+def test_quaternion_angle_is_the_rotation_between_attitudes():
+    q1 = euler_zyx_to_quat(0.1, -0.2, 0.3)
+    q2 = euler_zyx_to_quat(0.1, -0.2, 0.3 + np.radians(2.0))  # 2 deg more yaw
+    assert quat_angle_deg(q1, q2) == pytest.approx(2.0, rel=1e-9)
+    assert quat_angle_deg(q1, -q1) == pytest.approx(0.0, abs=1e-6)  # q and -q: one attitude
+
+
+def test_setup_comes_from_the_logs_meta_and_params(same):
+    src = same.setup.sources
+    assert src["controller"] == "cngftsm underactuated, gains recorded in the log"
+    assert src["vehicle"] == "log meta vehicle_params"
+    assert src["thrust_model"].startswith("log params MPC_THR_HOVER")
+    assert same.setup.thrust.hover_thrust_norm == HOVER
+    assert same.setup.thrust.thr_mdl_fac == THR_FAC
+    assert src["log_lacks"] == []
+
+
+def test_same_controller_reproduces_the_recorded_commands_within_tolerance(flight, same):
+    s = same.summary
+    n = len(flight["t"])
+    assert s["records"] == n
+    assert s["ticks_stepped"] == n - len(DROPOUT_TICKS)  # the dropout is skipped as flown
+    assert s["ticks_compared"] == s["ticks_stepped"] and s["replay_invalid_ticks"] == 0
+    assert s["within_tolerance"]
+    assert s["attitude_angle_deg"]["max"] <= TOLERANCE["angle_max_deg"]
+    assert s["thrust_n"]["max"] <= TOLERANCE["thrust_max_n"]
+    assert s["thrust_norm"]["max"] <= TOLERANCE["thrust_norm_max"]
+    # much closer than the tolerance where the arm's reference rates are exact (the arm's
+    # rates come from differentiating its angles: O(dt^2))
+    assert s["attitude_angle_deg"]["rms"] < 0.1 * TOLERANCE["angle_max_deg"]
+    np.testing.assert_allclose(same.thrust_new_n[same.compared], flight["thrust"][same.compared],
+                               atol=TOLERANCE["thrust_max_n"])
+
+
+def test_inputs_are_the_runs_in_z_up_with_the_arm_rates_differentiated(flight, csv_data):
+    inp = recorded_inputs(csv_data)
+    np.testing.assert_allclose(inp.pos_m, flight["pos"], atol=1e-15)
+    np.testing.assert_allclose(inp.ref_pos_m, flight["ref"], atol=1e-15)
+    assert np.all(inp.ref_yaw_rad == pytest.approx(0.3))
+    # dt: the time since the previous tick the controller ran (the integrators' interval)
+    skipped = np.array(DROPOUT_TICKS)
+    after = skipped[-1] + 1
+    assert np.all(np.isnan(inp.dt_s[skipped]))
+    assert inp.dt_s[after] == pytest.approx((len(skipped) + 1) * 0.01, rel=1e-9)
+    rest = np.setdiff1d(np.arange(len(inp.dt_s)), np.r_[skipped, after])
+    np.testing.assert_allclose(inp.dt_s[rest], 0.01, rtol=1e-9)
+    # the reference's arm rates and accelerations, differentiated: phi1 = A sin(w t)
+    t = inp.t_s
+    a, w = SWING.amp1_rad, SWING.omega1_rad_s
+    np.testing.assert_allclose(inp.ref_arm_rate_rad_s[:, 0], a * w * np.cos(w * t), atol=2e-5)
+    np.testing.assert_allclose(inp.ref_arm_acc_rad_s2[:, 0], -a * w * w * np.sin(w * t),
+                               atol=1e-4)
+
+
+def test_ulog_float32_values_replay_within_the_same_tolerance(flight):
+    data = read_flight_log(f"{flight['stem']}.ulg")
+    res = replay(data, setup_from_log(data, "cngftsm"))
+    assert res.summary["format"] == "ulog"
+    assert res.summary["within_tolerance"], res.summary["attitude_angle_deg"]
+
+
+def test_other_gains_or_another_law_are_reported_as_different(csv_data, same, tmp_path):
+    gains = tmp_path / "gains.yaml"
+    gains.write_text("gains:\n  position:\n    alpha: [20.0, 20.0, 20.0]\n")
+    stiffer = replay(csv_data, setup_from_log(csv_data, "cngftsm", gains_file=gains))
+    assert stiffer.setup.sources["controller"].endswith(f"gains of {gains}")
+    assert not stiffer.summary["within_tolerance"]
+    assert stiffer.summary["attitude_angle_deg"]["max"] > 20 * TOLERANCE["angle_max_deg"]
+    sm = replay(csv_data, setup_from_log(csv_data, "sm"))
+    assert not sm.summary["within_tolerance"]
+    assert sm.summary["thrust_n"]["rms"] > 10 * same.summary["thrust_n"]["rms"]
+
+
+def test_a_mission_file_gives_its_gains_and_bad_gains_name_file_and_key(csv_data, tmp_path):
+    res = setup_from_log(csv_data, "cngftsm", gains_file="missions/polygon_1m8.yaml")
+    assert "gains of missions/polygon_1m8.yaml" in res.sources["controller"]
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("gains:\n  position:\n    alpah: [1, 1, 1]\n")
+    with pytest.raises(ConfigError, match=r"bad.yaml:3: gains.position.alpah: unknown key"):
+        setup_from_log(csv_data, "cngftsm", gains_file=bad)
+
+
+def test_without_thrust_params_the_thrust_model_is_fitted_from_the_log(tmp_path):
+    flight = fly_log(tmp_path / "np", formats=("csv",), params={}, seconds=1.5)
+    data = read_flight_log(tmp_path / "np.csv")
+    setup = setup_from_log(data, "cngftsm")
+    assert setup.sources["thrust_model"].startswith("fitted")
+    assert setup.thrust.hover_thrust_norm == pytest.approx(HOVER, rel=1e-6)
+    assert setup.thrust.thr_mdl_fac == pytest.approx(THR_FAC, abs=1e-6)
+    assert set(setup.sources["log_lacks"]) == {"MPC_THR_HOVER", "THR_MDL_FAC"}
+    assert replay(data, setup).summary["within_tolerance"]
+    assert len(flight["t"]) == 150
+
+
+def test_outputs_and_cli(flight, same, tmp_path, capsys):
+    files = write_replay(same, tmp_path / "out", tmp_path / "s.json")
+    assert {p.name for p in files.values()} == {"replay.md", "replay.csv", "replay_attitude.png",
+                                               "replay_thrust.png", "s.json"}
+    rows = (tmp_path / "out" / "replay.csv").read_text().splitlines()
+    assert len(rows) == 1 + len(flight["t"])
+    js = json.loads((tmp_path / "s.json").read_text())
+    assert js["within_tolerance"] is True and js["ticks_compared"] == same.summary["ticks_compared"]
+    stem = str(flight["stem"])
+    assert main(["replay", stem, "--controller", "cngftsm", "--check",
+                 "--json", str(tmp_path / "c.json")]) == 0
+    assert "REPRODUCES" in capsys.readouterr().out
+    assert main(["replay", stem, "--controller", "ngftsm", "--check"]) == 1
+    assert "DIFFERS" in capsys.readouterr().out
+    assert main(["replay", stem, "--controller", "ngftsm"]) == 0  # no --check: a report only
+    capsys.readouterr()
+    assert main(["replay", str(tmp_path / "none.csv"), "--controller", "sm"]) == 2
+    assert "none.csv" in capsys.readouterr().err
