@@ -211,7 +211,7 @@ class StreamTable:
             d = nd.get(msg_id, 0.0)
             if t_s + 1e-9 >= d:
                 out.append(msg_id)
-                k = math.floor((t_s - d) / iv) + 1
+                k = max(1, math.floor((t_s - d) / iv + 1e-9) + 1)
                 nd[msg_id] = d + k * iv
         return out
 
@@ -401,8 +401,8 @@ class Telemetry:
 
     def _build(self, msg_id: int, t_s: float) -> list:
         v, cmd = self.vehicle, self.commander
-        t_ms = int(t_s * 1e3) & 0xFFFFFFFF
-        t_us = int(t_s * 1e6)
+        t_ms = int(round(t_s * 1e3)) & 0xFFFFFFFF
+        t_us = int(round(t_s * 1e6))
         if msg_id == ID.MAVLINK_MSG_ID_HEARTBEAT:
             return [cmd.heartbeat()]
         if msg_id == ID.MAVLINK_MSG_ID_ATTITUDE:

@@ -191,6 +191,8 @@ class ScriptClient:
 
         self.mavlink = mavlink
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        with contextlib.suppress(OSError):     # best effort; the kernel caps it at rmem_max
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
         self.sock.bind((host, port))
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self._decoder = mavlink.MAVLink(None)
@@ -198,6 +200,7 @@ class ScriptClient:
         self.remote: tuple[str, int] | None = None
         self.last: dict[str, object] = {}
         self.recent: deque = deque(maxlen=5000)
+        self._pending: deque = deque(maxlen=50_000)
 
     def close(self) -> None:
         self.sock.close()
@@ -210,6 +213,10 @@ class ScriptClient:
 
     def recv(self, timeout_s: float = 0.0) -> list:
         """Messages that arrive within ``timeout_s`` (at least one datagram if any)."""
+        if self._pending:
+            out = list(self._pending)
+            self._pending.clear()
+            return out
         self.sock.settimeout(timeout_s if timeout_s > 0 else 0.0)
         out = []
         while True:
@@ -236,8 +243,10 @@ class ScriptClient:
             left = deadline - time.monotonic()
             if left <= 0:
                 raise LinkError(f"no matching message within {timeout_s:g} s")
-            for m in self.recv(min(left, 0.2)):
+            batch = self.recv(min(left, 0.2))
+            for i, m in enumerate(batch):
                 if predicate(m):
+                    self._pending.extend(batch[i + 1:])   # not lost for the next call
                     return m
 
     def find(self, predicate):
@@ -250,9 +259,17 @@ class ScriptClient:
     def wait_type(self, msg_type: str, timeout_s: float = 5.0):
         return self.wait(lambda m: m.get_type() == msg_type, timeout_s)
 
+    def drain(self) -> None:
+        """Read what the socket holds into the pending queue, so that a full receive buffer
+        cannot drop the reply to what is sent next (telemetry keeps arriving meanwhile)."""
+        pending = list(self._pending)
+        self._pending.clear()
+        self._pending.extend(pending + self.recv(0.0))
+
     def send(self, msg) -> None:
         if self.remote is None:
             self.wait_type("HEARTBEAT")
+        self.drain()
         self.sock.sendto(msg.pack(self.mav), self.remote)
         self.mav.seq = (self.mav.seq + 1) & 0xFF
 

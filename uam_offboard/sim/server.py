@@ -435,6 +435,7 @@ class SimServer:
         wall0 = clock()
         start_wall = wall0
         max_chunk = max(1, int(round(MAX_CHUNK_SIM_S / dt)))
+        end_k = (int(round(cfg.duration_s / dt)) if cfg.duration_s is not None else 2**62)
         self._idle_s = 0.0
         next_status = wall0
         load_t0, load_idle0 = wall0, 0.0
@@ -445,7 +446,7 @@ class SimServer:
                 self.overruns += 1               # fell behind: re-anchor, keep running
                 wall0 = now - k * dt / speed
                 target_k = k
-            n = min(target_k - k, max_chunk)
+            n = min(target_k - k, max_chunk, end_k - k)
             if n > 0:
                 for inst in insts:
                     inst.vehicle.step(n)
@@ -456,7 +457,7 @@ class SimServer:
                     inst.dispatch(link, msg, t)
                 inst.update_and_emit(t, now)
             self.iterations += 1
-            if cfg.duration_s is not None and t >= cfg.duration_s - 1e-9:
+            if k >= end_k:
                 break
             if now - load_t0 >= 1.0:
                 load = 1.0 - (self._idle_s - load_idle0) / (now - load_t0)
@@ -466,7 +467,7 @@ class SimServer:
             if self.status_callback is not None and now >= next_status:
                 next_status = now + self.status_period_s
                 self.status_callback(self.status_text(now - start_wall))
-            if target_k - k > 0:
+            if target_k > k:
                 continue                          # still catching up: no wait
             next_t = min(min(inst.next_due_s() for inst in insts), t + MAX_IDLE_SIM_S)
             if cfg.duration_s is not None:
