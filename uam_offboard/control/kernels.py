@@ -261,6 +261,90 @@ def _arm_offset(prm, a1, a2, a1d, a2d, a1dd, a2dd, r, rd, rdd):
 
 
 @njit(cache=True, nogil=True)
+def _attitude_block(kind, dt, q, qd, eul, acc, g, centers, Wa, st, adapt, att_loop, M, C, G, out):
+    """Command filter on Phi_d and the attitude law of Eq. (24)-(25) (body torques out)."""
+    # ---- command filter: Phi_d -> (Phi_d, Phidot_d, Phiddot_d), 2nd order, wn, zeta
+    wn = g[G_WN]
+    z = g[G_ZETA]
+    if st[S_FILT_INIT] < 0.5:
+        for i in range(3):
+            st[S_FILT_X + i] = eul[i]
+            st[S_FILT_V + i] = 0.0
+        st[S_FILT_INIT] = 1.0
+    nsub = int(math.ceil(dt * wn / 0.2))
+    hsub = dt / nsub
+    target = np.empty(3)
+    for i in range(3):
+        target[i] = eul[i]
+    target[2] = st[S_FILT_X + 2] + wrap_pi(eul[2] - st[S_FILT_X + 2])  # unwrap the yaw
+    phi_dd = np.empty(3)
+    for _ in range(nsub):
+        for i in range(3):
+            a = wn * wn * (target[i] - st[S_FILT_X + i]) - 2.0 * z * wn * st[S_FILT_V + i]
+            st[S_FILT_V + i] += hsub * a
+            st[S_FILT_X + i] += hsub * st[S_FILT_V + i]
+            phi_dd[i] = a
+    for i in range(3):
+        out[O_EUL_DF + i] = st[S_FILT_X + i]
+
+    if not att_loop:
+        for i in range(3):
+            out[O_TAU_PHI + i] = 0.0
+            out[O_TAU_B + i] = 0.0
+            out[O_S_ATT + i] = 0.0
+            out[O_E_ATT + i] = 0.0
+            out[O_FH_ATT + i] = 0.0
+        return
+
+    # ---- attitude law, Eq. (24)-(25), with Eq. (38) read as tau_hat_Phi = M22 F_hat_Phi
+    base = LOOP
+    inv_b2 = 1.0 / (g[base + G_RBF_B] ** 2)
+    nc = centers.shape[1]
+    h = np.empty(nc)
+    aacc = np.empty(3)
+    fha = np.zeros(3)
+    for i in range(3):
+        ea = st[S_FILT_X + i] - q[3 + i]
+        if i == 2:
+            ea = wrap_pi(ea)
+        eda = st[S_FILT_V + i] - qd[3 + i]
+        s, u = channel_law(kind, g, base, i, ea, eda, st[S_INT_ATT + i])
+        aacc[i] = phi_dd[i] + u
+        out[O_S_ATT + i] = s
+        out[O_E_ATT + i] = ea
+        if kind == KIND_CNGFTSM:
+            rbf_features(ea, eda, centers, inv_b2, h)
+            f = 0.0
+            for j in range(nc):
+                f += Wa[i, j] * h[j]
+            fha[i] = f
+            if adapt:
+                rbf_update(Wa, i, h, s, dt, g[base + G_RBF_INV_DELTA], g[base + G_RBF_SIGMA],
+                           g[base + G_RBF_WMAX])
+        if kind == KIND_SMPID and adapt:
+            v = st[S_INT_ATT + i] + ea * dt
+            im = g[base + G_PID_IMAX]
+            st[S_INT_ATT + i] = im if v > im else (-im if v < -im else v)
+        out[O_FH_ATT + i] = fha[i]
+    tphi = np.empty(3)
+    for i in range(3):
+        v = G[3 + i]
+        for j in range(3):
+            v += (M[3 + i, j] * acc[j] + M[3 + i, 3 + j] * (aacc[j] - fha[j])
+                  + C[3 + i, j] * qd[j] + C[3 + i, 3 + j] * qd[3 + j])
+        tphi[i] = v
+        out[O_TAU_PHI + i] = v
+    # body torques from tau_Phi = Q^T tau_b (Eq. 2): solve the 3 x 3 system in closed form
+    cph, sph = math.cos(q[3]), math.sin(q[3])
+    cth, sth = math.cos(q[4]), math.sin(q[4])
+    tbx = tphi[0]
+    rr = (tphi[2] + sth * tbx) / cth
+    out[O_TAU_B] = tbx
+    out[O_TAU_B + 1] = cph * tphi[1] + sph * rr
+    out[O_TAU_B + 2] = -sph * tphi[1] + cph * rr
+
+
+@njit(cache=True, nogil=True)
 def controller_step(t, dt, q, qd, ref, prm, g, centers, Wp, Wa, st, adapt, att_loop, out):
     """One step of the composite controller: position law, desired attitude, command
     filter, attitude law, RBF updates. Returns True when the output is valid.
@@ -401,83 +485,32 @@ def controller_step(t, dt, q, qd, ref, prm, g, centers, Wp, Wa, st, adapt, att_l
     for i in range(4):
         out[O_QUAT_D + i] = qq[i]
 
-    # ---- command filter: Phi_d -> (Phi_d, Phidot_d, Phiddot_d), 2nd order, wn, zeta
-    wn = g[G_WN]
-    z = g[G_ZETA]
-    if st[S_FILT_INIT] < 0.5:
-        for i in range(3):
-            st[S_FILT_X + i] = eul[i]
-            st[S_FILT_V + i] = 0.0
-        st[S_FILT_INIT] = 1.0
-    nsub = int(math.ceil(dt * wn / 0.2))
-    hsub = dt / nsub
-    target = np.empty(3)
-    for i in range(3):
-        target[i] = eul[i]
-    target[2] = st[S_FILT_X + 2] + wrap_pi(eul[2] - st[S_FILT_X + 2])  # unwrap the yaw
-    phi_dd = np.empty(3)
-    for _ in range(nsub):
-        for i in range(3):
-            a = wn * wn * (target[i] - st[S_FILT_X + i]) - 2.0 * z * wn * st[S_FILT_V + i]
-            st[S_FILT_V + i] += hsub * a
-            st[S_FILT_X + i] += hsub * st[S_FILT_V + i]
-            phi_dd[i] = a
-    for i in range(3):
-        out[O_EUL_DF + i] = st[S_FILT_X + i]
+    _attitude_block(kind, dt, q, qd, eul, acc, g, centers, Wa, st, adapt, att_loop, M, C, G, out)
+    out[O_VALID] = 1.0
+    return True
 
-    if not att_loop:
-        for i in range(3):
-            out[O_TAU_PHI + i] = 0.0
-            out[O_TAU_B + i] = 0.0
-            out[O_S_ATT + i] = 0.0
-            out[O_E_ATT + i] = 0.0
-            out[O_FH_ATT + i] = 0.0
-        out[O_VALID] = 1.0
-        return True
 
-    # ---- attitude law, Eq. (24)-(25), with Eq. (38) read as tau_hat_Phi = M22 F_hat_Phi
-    base = LOOP
-    inv_b2 = 1.0 / (g[base + G_RBF_B] ** 2)
-    aacc = np.empty(3)
-    fha = np.zeros(3)
+@njit(cache=True, nogil=True)
+def attitude_step(t, dt, q, qd, eul_target, prm, g, centers, Wa, st, adapt, out):
+    """The attitude loop alone (Eq. 24-25) for an externally given Phi_d, e.g. the attitude
+    setpoint a PX4-like simulator receives; p_ddot of Eq. (25) is taken as 0 (the attitude
+    loop does not know the position command). Returns True when the output is valid."""
+    ok = dt > 0.0 and math.isfinite(dt)
+    for i in range(8):
+        ok = ok and math.isfinite(q[i]) and math.isfinite(qd[i])
     for i in range(3):
-        ea = st[S_FILT_X + i] - q[3 + i]
-        if i == 2:
-            ea = wrap_pi(ea)
-        eda = st[S_FILT_V + i] - qd[3 + i]
-        s, u = channel_law(kind, g, base, i, ea, eda, st[S_INT_ATT + i])
-        aacc[i] = phi_dd[i] + u
-        out[O_S_ATT + i] = s
-        out[O_E_ATT + i] = ea
-        if kind == KIND_CNGFTSM:
-            rbf_features(ea, eda, centers, inv_b2, h)
-            f = 0.0
-            for j in range(nc):
-                f += Wa[i, j] * h[j]
-            fha[i] = f
-            if adapt:
-                rbf_update(Wa, i, h, s, dt, g[base + G_RBF_INV_DELTA], g[base + G_RBF_SIGMA],
-                           g[base + G_RBF_WMAX])
-        if kind == KIND_SMPID and adapt:
-            v = st[S_INT_ATT + i] + ea * dt
-            im = g[base + G_PID_IMAX]
-            st[S_INT_ATT + i] = im if v > im else (-im if v < -im else v)
-        out[O_FH_ATT + i] = fha[i]
-    tphi = np.empty(3)
-    for i in range(3):
-        v = G[3 + i]
-        for j in range(3):
-            v += (M[3 + i, j] * acc[j] + M[3 + i, 3 + j] * (aacc[j] - fha[j])
-                  + C[3 + i, j] * qd[j] + C[3 + i, 3 + j] * qd[3 + j])
-        tphi[i] = v
-        out[O_TAU_PHI + i] = v
-    # body torques from tau_Phi = Q^T tau_b (Eq. 2): solve the 3 x 3 system in closed form
-    cph, sph = math.cos(q[3]), math.sin(q[3])
-    cth, sth = math.cos(q[4]), math.sin(q[4])
-    tbx = tphi[0]
-    rr = (tphi[2] + sth * tbx) / cth
-    out[O_TAU_B] = tbx
-    out[O_TAU_B + 1] = cph * tphi[1] + sph * rr
-    out[O_TAU_B + 2] = -sph * tphi[1] + cph * rr
+        ok = ok and math.isfinite(eul_target[i])
+    if not ok:
+        out[O_VALID] = 0.0
+        return False
+    M = np.empty((8, 8))
+    C = np.empty((8, 8))
+    G = np.empty(8)
+    qd0 = qd.copy()
+    qd0[6] = 0.0
+    qd0[7] = 0.0
+    mcg_into(q, qd0, prm, M, C, G)
+    _attitude_block(int(g[G_KIND]), dt, q, qd, eul_target, np.zeros(3), g, centers, Wa, st,
+                    adapt, True, M, C, G, out)
     out[O_VALID] = 1.0
     return True
