@@ -13,6 +13,7 @@ import time
 import numpy as np
 import pytest
 
+from uam_offboard.rotations import euler_zyx_to_quat
 from uam_offboard.sim.launch import ScriptClient, free_udp_port, run_sim_process
 
 pytestmark = pytest.mark.integration
@@ -243,6 +244,19 @@ def test_lockstep_same_seed_same_trajectory_other_seed_differs():
     assert [r[0] for r in a] == list(range(20, 20 * 121, 20))
     assert min(r[3] for r in a) < -0.5              # it flew (climbed towards 1.5 m)
     assert a != c and max(abs(x[1] - y[1]) for x, y in zip(a, c, strict=True)) > 1e-4
+
+
+# ------------------------------------------------------------------ the paper's attitude loop
+def test_paper_attitude_loop_tracks_an_offboard_roll_setpoint():
+    with sim_clients("--speed", "2", "--attitude", "ngftsm") as (sim, off, gcs):
+        take_off_and_hold_offboard(off)
+        q = euler_zyx_to_quat(math.radians(5.0), 0.0, 0.0)
+        stream_for(off, 1.5, lambda: off.attitude_setpoint(q, 0.5))
+        rolls = []
+        off.wait(lambda x: x.get_type() == "ATTITUDE" and rolls.append(math.degrees(x.roll))
+                 is None and len(rolls) >= 10, 2.0)
+        assert np.mean(rolls) == pytest.approx(5.0, abs=0.5)
+        assert off.last["HEARTBEAT"].custom_mode == OFFBOARD
 
 
 # ------------------------------------------------------------------ instances, shutdown

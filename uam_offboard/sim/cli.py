@@ -18,7 +18,8 @@ __all__ = ["register", "run", "build_config"]
 
 _FLAG_TO_FIELD = {
     "vehicle": "vehicle_file", "wind": "wind_gear", "disturbance": "disturbance",
-    "turbulence": "turbulence", "arm_mode": "arm_mode", "speed": "speed",
+    "turbulence": "turbulence", "arm_mode": "arm_mode", "attitude": "attitude",
+    "speed": "speed",
     "lockstep": "lockstep", "lockstep_quantum_ms": "lockstep_quantum_ms",
     "instances": "instances", "seed": "seed", "offboard_port": "offboard_port",
     "gcs_port": "gcs_port", "offboard_local_port": "offboard_local_port",
@@ -40,6 +41,8 @@ def register(subparsers) -> None:
                    help="Dryden turbulence on top of the wind")
     p.add_argument("--arm-mode", choices=("servo", "swing"),
                    help="joints follow DO_SET_ACTUATOR (servo, default) or the paper's swing")
+    p.add_argument("--attitude", choices=("px4", "ngftsm", "cngftsm"),
+                   help="inner attitude loop: PX4-like (default) or the paper's Eq. (24)-(25)")
     p.add_argument("--speed", type=float, metavar="X",
                    help="sim time runs X times wall time (default 1)")
     p.add_argument("--lockstep", action="store_true", default=None,

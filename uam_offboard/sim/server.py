@@ -73,6 +73,8 @@ class SimConfig:
     turbulence: bool = param(False, unit="-", doc="Dryden turbulence on top of the wind")
     arm_mode: str = param("servo", unit="-", doc="joints follow DO_SET_ACTUATOR (servo) or "
                           "the paper's swing profile", choices=("servo", "swing"))
+    attitude: str = param("px4", unit="-", doc="inner attitude loop: PX4-like (P + rate PID) "
+                          "or the paper's Eq. (24)-(25) loop", choices=("px4", "ngftsm", "cngftsm"))
     speed: float = param(1.0, unit="x", doc="sim time runs this many times wall time",
                          lo=0.01, hi=1000.0)
     lockstep: bool = param(False, unit="-", doc="advance only as far as the client releases "
@@ -134,7 +136,8 @@ class SimInstance:
         self.vehicle = SimVehicle(model, prop, dt_s=self.dt_s, seed=cfg.seed + index,
                                   wind_gear=cfg.wind_gear, disturbance=cfg.disturbance,
                                   turbulence=cfg.turbulence, home_alt_m=cfg.home_alt_m,
-                                  arm_mode=cfg.arm_mode)
+                                  arm_mode=cfg.arm_mode,
+                                  attitude_controller=_attitude_loop(cfg.attitude, model))
         self.commander = Commander(self.vehicle, sysid=self.sysid,
                                    hover_thrust_norm=prop.hover_thrust_norm,
                                    thr_mdl_fac=prop.thr_mdl_fac, home_alt_amsl_m=cfg.home_alt_m)
@@ -292,6 +295,16 @@ _LINK_COMMANDS = frozenset({mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
                             mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES})
 
 
+def _attitude_loop(name: str, model: UamParams):
+    """None (the sim's PX4-like loops) or the paper's attitude loop as the sim's plug-in."""
+    if name == "px4":
+        return None
+    from uam_offboard.control.attitude import NgftsmAttitude
+    from uam_offboard.control.config import default_config
+
+    return NgftsmAttitude(model, default_config(name, "underactuated"))
+
+
 # --------------------------------------------------------------------------- server
 def load_vehicle(path: str | None) -> tuple[UamParams, PropulsionParams]:
     if path is None:
@@ -337,6 +350,7 @@ class SimServer:
                 self.instances.append(SimInstance(i, self.cfg, model, prop))
         except OSError as exc:
             self.close()
+            self.instances = []
             raise ConfigError("<command line>", "bind", f"cannot bind the MAVLink ports "
                               f"({exc.strerror or exc}); choose free ports with "
                               "--offboard-local-port/--gcs-local-port (0 = any)",
@@ -361,9 +375,9 @@ class SimServer:
         return f"READY {' '.join(parts)} instances={len(self.instances)} mode={mode}"
 
     def close(self) -> None:
+        """Close every socket (the figures in :meth:`stats` stay readable)."""
         for inst in self.instances:
             inst.close()
-        self.instances = []
         for s in (self._wake_r, self._wake_w):
             s.close()
 

@@ -1,0 +1,90 @@
+"""The sim's server in process: config errors, the READY line, start/stop from a thread,
+and the lockstep rule that inputs act at the released times only."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from uam_offboard.cli import main
+from uam_offboard.errors import ConfigError
+from uam_offboard.sim.launch import ScriptClient, free_udp_port, parse_ready_line
+from uam_offboard.sim.server import SimServer, config_from_mapping
+
+
+def cfg(**kw):
+    base = dict(offboard_port=free_udp_port(), gcs_port=free_udp_port(), offboard_local_port=0,
+                gcs_local_port=0)
+    base.update(kw)
+    return config_from_mapping(base)
+
+
+def test_config_errors_name_the_key_and_the_range():
+    with pytest.raises(ConfigError, match=r"<command line>: speed: expected a value >= 0.01"):
+        cfg(speed=0.0)
+    with pytest.raises(ConfigError, match=r"disturbance: expected one of \['none', 'paper'\]"):
+        cfg(disturbance="gusty")
+    with pytest.raises(ConfigError, match="--speed has no meaning with --lockstep"):
+        cfg(lockstep=True, speed=4.0)
+    with pytest.raises(ConfigError, match=r"telemetry_hz: expected at most physics_hz"):
+        cfg(telemetry_hz=500.0, physics_hz=200.0)
+
+
+def test_cli_error_is_one_line_and_exit_2(capsys):
+    assert main(["sim", "--home", "47,8"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["uam-offboard sim: error: <command line>: --home: expected LAT,LON,ALT "
+                   "(three numbers), got '47,8'"]
+
+
+def test_a_taken_port_is_a_config_error_not_a_traceback():
+    import socket
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        taken = s.getsockname()[1]
+        server = SimServer(cfg(offboard_local_port=taken))
+        with pytest.raises(ConfigError, match="cannot bind the MAVLink ports"):
+            server.open()
+        server.close()
+
+
+def test_ready_line_lists_ports_of_every_instance():
+    server = SimServer(cfg(instances=3, offboard_port=30000)).open()
+    try:
+        ready = parse_ready_line(server.ready_line())
+        assert ready["offboard"] == [30000, 30001, 30002]
+        assert ready["sysid"] == [1, 2, 3]
+        assert len(set(ready["gcs_local"])) == 3 and ready["instances"] == [3]
+    finally:
+        server.close()
+
+
+def test_in_process_server_answers_and_stops_from_another_thread():
+    c = cfg()
+    with ScriptClient(c.offboard_port) as client, SimServer(c) as server:
+        client.wait_type("HEARTBEAT", 5.0)
+        assert client.arm() == 0
+        assert server.instances[0].commander.armed
+    assert server.stats()["links"][0]["offboard"]["rx_messages"] >= 1
+
+
+def test_lockstep_inputs_act_at_the_released_time_only():
+    c = cfg(lockstep=True, lockstep_quantum_ms=4)
+    with ScriptClient(c.offboard_port) as client, SimServer(c) as server:
+        inst = server.instances[0]
+        client.wait_type("HEARTBEAT", 5.0)
+        assert inst.t_s == 0.0                      # frozen until released
+        client.release(100)
+        client.wait(lambda m: m.get_type() == "ATTITUDE" and m.time_boot_ms == 100, 5.0)
+        # the arm command sent now is applied at t = 100 ms, however long we wait here
+        assert client.arm() == 0
+        assert inst.t_s == pytest.approx(0.1)
+        client.release(102)                         # not a whole quantum further: no step
+        client.release(110)                         # 108 ms is the last whole quantum
+        deadline = time.monotonic() + 5.0
+        while inst.releases < 3 and time.monotonic() < deadline:
+            client.recv(0.01)
+        client.recv(0.05)
+        assert inst.releases == 3
+        assert inst.t_s == pytest.approx(0.108)
