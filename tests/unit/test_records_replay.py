@@ -4,6 +4,8 @@ from the CSV and from the ULog; other gains or another law are reported as diffe
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import json
 
 import numpy as np
@@ -11,10 +13,13 @@ import pytest
 from test_records_report import DROPOUT_TICKS, HOVER, SWING, THR_FAC, fly_log
 
 from uam_offboard.cli import main
+from uam_offboard.control import default_config
 from uam_offboard.errors import ConfigError
+from uam_offboard.model.params import UamParams
 from uam_offboard.records.reader import read_flight_log
 from uam_offboard.records.replay import (
     TOLERANCE,
+    controller_ran,
     quat_angle_deg,
     recorded_inputs,
     replay,
@@ -50,10 +55,12 @@ def test_setup_comes_from_the_logs_meta_and_params(same):
     src = same.setup.sources
     assert src["controller"] == "cngftsm underactuated, gains recorded in the log"
     assert src["vehicle"] == "log meta vehicle_params"
-    assert src["thrust_model"].startswith("log params MPC_THR_HOVER")
+    assert src["thrust_model"] == "the log's MPC_THR_HOVER, THR_MDL_FAC 0.3"
     assert same.setup.thrust.hover_thrust_norm == HOVER
     assert same.setup.thrust.thr_mdl_fac == THR_FAC
-    assert src["log_lacks"] == []
+    assert same.setup.nominal_period_s == pytest.approx(0.01)
+    assert src["log_lacks"] == ["controller_config"]
+    assert same.summary["adaptation"] == "adaptation events" and same.summary["resets"] == 1
 
 
 def test_same_controller_reproduces_the_recorded_commands_within_tolerance(flight, same):
@@ -73,18 +80,32 @@ def test_same_controller_reproduces_the_recorded_commands_within_tolerance(fligh
                                atol=TOLERANCE["thrust_max_n"])
 
 
+def test_the_flights_resets_and_adaptation_switches_matter(csv_data, same):
+    blind = copy.copy(csv_data)
+    blind.events = []  # no "controller reset", no "adaptation on": adapt always, never reset
+    res = replay(blind, setup_from_log(blind, "cngftsm"))
+    assert res.summary["adaptation"].startswith("OFFBOARD flag") and res.summary["resets"] == 0
+    assert not res.summary["within_tolerance"]
+    assert res.summary["attitude_angle_deg"]["max"] > 10 * TOLERANCE["angle_max_deg"]
+
+
 def test_inputs_are_the_runs_in_z_up_with_the_arm_rates_differentiated(flight, csv_data):
     inp = recorded_inputs(csv_data)
     np.testing.assert_allclose(inp.pos_m, flight["pos"], atol=1e-15)
     np.testing.assert_allclose(inp.ref_pos_m, flight["ref"], atol=1e-15)
     assert np.all(inp.ref_yaw_rad == pytest.approx(0.3))
-    # dt: the time since the previous tick the controller ran (the integrators' interval)
-    skipped = np.array(DROPOUT_TICKS)
-    after = skipped[-1] + 1
-    assert np.all(np.isnan(inp.dt_s[skipped]))
-    assert inp.dt_s[after] == pytest.approx((len(skipped) + 1) * 0.01, rel=1e-9)
-    rest = np.setdiff1d(np.arange(len(inp.dt_s)), np.r_[skipped, after])
-    np.testing.assert_allclose(inp.dt_s[rest], 0.01, rtol=1e-9)
+    # dt: the time since the previous record (the app runs the law every tick, refused or
+    # not), clamped to 0.25..4 loop periods as the app clamps it
+    np.testing.assert_allclose(inp.dt_s, 0.01, rtol=1e-9)
+    t_jump = csv_data.t_s.copy()
+    t_jump[300:] += 1.0  # a one-second stall of the loop
+    jumped = copy.copy(csv_data)
+    jumped.records = copy.copy(csv_data.records)
+    jumped.records.columns = dict(csv_data.records.columns, t_s=t_jump)
+    dt = recorded_inputs(jumped, nominal_period_s=0.01).dt_s
+    assert dt[300] == pytest.approx(0.04) and dt[301] == pytest.approx(0.01)
+    assert recorded_inputs(jumped).dt_s[300] == pytest.approx(1.01)  # no nominal: no clamp
+    assert controller_ran(csv_data).sum() == len(flight["t"]) - len(DROPOUT_TICKS)
     # the reference's arm rates and accelerations, differentiated: phi1 = A sin(w t)
     t = inp.t_s
     a, w = SWING.amp1_rad, SWING.omega1_rad_s
@@ -121,14 +142,20 @@ def test_a_mission_file_gives_its_gains_and_bad_gains_name_file_and_key(csv_data
         setup_from_log(csv_data, "cngftsm", gains_file=bad)
 
 
-def test_without_thrust_params_the_thrust_model_is_fitted_from_the_log(tmp_path):
-    flight = fly_log(tmp_path / "np", formats=("csv",), params={}, seconds=1.5)
+def test_a_recorded_config_and_no_thrust_params_fitted_from_the_log(tmp_path):
+    cfg = dataclasses.asdict(default_config("cngftsm", "underactuated"))
+    meta = {"controller_config": cfg, "vehicle_params": dataclasses.asdict(UamParams.paper()),
+            "loop_rate_hz": 100}
+    flight = fly_log(tmp_path / "np", formats=("csv",), meta=meta, params={}, seconds=1.5)
     data = read_flight_log(tmp_path / "np.csv")
     setup = setup_from_log(data, "cngftsm")
-    assert setup.sources["thrust_model"].startswith("fitted")
+    assert setup.sources["controller"] == ("cngftsm underactuated, the configuration "
+                                           "recorded in the log; envelope recorded in the log")
+    assert setup.config == default_config("cngftsm", "underactuated")
+    assert setup.sources["thrust_model"].startswith("fitted exactly")
     assert setup.thrust.hover_thrust_norm == pytest.approx(HOVER, rel=1e-6)
     assert setup.thrust.thr_mdl_fac == pytest.approx(THR_FAC, abs=1e-6)
-    assert set(setup.sources["log_lacks"]) == {"MPC_THR_HOVER", "THR_MDL_FAC"}
+    assert setup.sources["log_lacks"] == ["MPC_THR_HOVER", "THR_MDL_FAC"]
     assert replay(data, setup).summary["within_tolerance"]
     assert len(flight["t"]) == 150
 

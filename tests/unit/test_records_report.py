@@ -32,6 +32,8 @@ DIST_F_N = np.array([3.0, -2.0, 1.0])        # injected force on p, z-up [N]
 DIST_T_NM = np.array([0.1, -0.1, 0.05])      # injected generalised torque on Phi [N m]
 DROPOUT_TICKS = range(400, 404)              # telemetry stale: the controller is not run
 LATE_TICKS = (150, 350, 650)                 # these ticks run 6 ms late
+ADAPT_ON_TICK = 50                           # the RBF adapts from here on
+RESET_TICK = 120                             # the controller is reset here
 HOVER, THR_FAC = 0.45, 0.3                   # the log's thrust model (MPC_THR_HOVER, THR_MDL_FAC)
 # a smooth swing (no clipping) so that the reference's arm rates follow from its angles
 SWING = SwingProfile(amp1_rad=0.6, omega1_rad_s=1.0, clip1_rad=1.2, amp2_rad=0.4,
@@ -68,7 +70,7 @@ def fly_log(stem, *, formats=("csv", "ulog"), meta: dict | None = None,
                                mass_kg=params_model.total_mass_kg)
     if meta is None:
         meta = {"mission": "test_circle", "controller": "cngftsm",
-                "controller_variant": "underactuated", "controller_gains": {},
+                "controller_variant": "underactuated", "gains": {},
                 "vehicle_params": dataclasses.asdict(params_model), "loop_rate_hz": 100}
     if params is None:
         params = {"MPC_THR_HOVER": HOVER, "THR_MDL_FAC": THR_FAC}
@@ -100,17 +102,23 @@ def fly_log(stem, *, formats=("csv", "ulog"), meta: dict | None = None,
             if k == DROPOUT_TICKS[0]:
                 log.event("telemetry stale: holding the last command", "warning", t_s=t,
                           timestamp_us=int(ts_us[k]))
-            if stale:
-                valid = False  # the app does not run the controller on stale telemetry
-            else:
-                st = VehicleState(t_s=t, pos_m=x[0:3], vel_m_s=x[8:11], euler_rad=x[3:6],
-                                  omega_b_rad_s=omega_b, arm_rad=x[6:8],
-                                  arm_rate_rad_s=x[14:16])
-                dt = DT_S if t_prev is None else t - t_prev
-                out = ctl.step(t, st, ref, dt)
-                valid = out.valid
+            # how the app runs the law: no adaptation until airborne, a reset at a hand-over;
+            # each change is logged when made (stamped with the last record's time)
+            if k == ADAPT_ON_TICK:
+                log.event("adaptation on")
+            if k == RESET_TICK:
+                ctl.reset()
+                log.event("controller reset")
+            st = VehicleState(t_s=t, pos_m=x[0:3], vel_m_s=x[8:11], euler_rad=x[3:6],
+                              omega_b_rad_s=omega_b, arm_rad=x[6:8], arm_rate_rad_s=x[14:16])
+            dt = DT_S if t_prev is None else t - t_prev
+            t_prev = t
+            # stale telemetry: the law refuses it (and freezes), the last command is held
+            out = ctl.step(t, st, ref, dt, adapt=k >= ADAPT_ON_TICK,
+                           state_age_s=0.5 if stale else 0.0, max_state_age_s=0.3)
+            valid = out.valid
+            if valid:
                 u[0], u[1:4] = out.thrust_n, out.torque_b_nm
-                t_prev = t
             period_ms = 10.0 if k == 0 else (ts_us[k] - ts_us[k - 1]) * 1e-3
             if period_ms > 15.0:
                 overruns += 1
@@ -222,11 +230,23 @@ def test_tracking_metrics_equal_those_of_the_run_itself(flight, report):
     # the 0.2 m step at the start of tracking is in x: x settles last, after a transient
     assert tr["per_axis"]["x"]["max_abs_error_m"] == pytest.approx(0.2, abs=0.01)
     conv = {a: tr["per_axis"][a]["convergence_time_s"] for a in "xyz"}
-    assert tr["convergence_time_s"] == max(conv.values())
+    assert tr["convergence_time_s"] == pytest.approx(np.mean(list(conv.values())))
     assert 0.3 < conv["x"] < T_DIST_S - T_TRACK_S  # the step, settled before the disturbance
     assert conv["z"] > T_DIST_S - T_TRACK_S         # the disturbance's onset disturbs z
     for a in "xyz":
         assert tr["per_axis"][a]["mean_abs_error_after_convergence_m"] < 1e-3
+
+
+def test_handover_convergence_from_engagement_to_tracking(flight, report):
+    ho = report.metrics["handover"]
+    assert ho["t_engaged_s"] == 0.0 and ho["t_end_s"] == pytest.approx(T_TRACK_S - DT_S)
+    hand = flight["t"] < T_TRACK_S
+    t = flight["t"][hand]
+    e = (flight["ref"] - flight["pos"])[hand]
+    per = [convergence(t, e[:, j])["time_s"] for j in range(3)]
+    assert ho["convergence_time_s"] == pytest.approx(np.mean(per))
+    assert 0.0 < ho["convergence_time_s"] < T_TRACK_S  # from a 0.17 m offset at t = 0
+    assert "Hand-over: from offboard engagement" in report.markdown.read_text()
 
 
 def test_convergence_time_is_where_the_error_enters_its_band_for_good(flight):
@@ -265,7 +285,9 @@ def test_phases_failsafes_and_events(report):
     assert fs["TELEMETRY_STALE"]["spans"] == 1
     assert m["controller"]["invalid_ticks"] == len(DROPOUT_TICKS)
     assert m["warnings"] == 1
-    assert [e["text"] for e in m["events"]][:2] == ["phase TAKEOFF", "phase TRACKING"]
+    assert [e["text"] for e in m["events"]] == [
+        "phase TAKEOFF", "adaptation on", "phase TRACKING", "controller reset",
+        "telemetry stale: holding the last command", "phase HOLD"]
     md = report.markdown.read_text()
     assert "TELEMETRY_STALE" in md and "telemetry stale: holding the last command" in md
 

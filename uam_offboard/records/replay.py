@@ -1,24 +1,26 @@
 """Offline replay: re-run a controller on a recorded flight's states and references and
 compare its commands with the ones the flight sent - a regression tool for tuning.
 
-For every record whose controller output was valid (``ctrl_valid`` = 1) the recorded NED/FRD
-state and reference are converted to the controller's z-up ``VehicleState`` / ``Reference``
-(with :mod:`uam_offboard.frames` only) and passed to ``UamController.step`` with the recorded
-time step; the new attitude setpoint (quaternion) and thrust are compared with the recorded
-``q_d_ned``, ``thrust_n`` and ``thrust_norm``. Records the flight skipped (invalid output:
-the controller froze, see control/controller.py) are skipped here too, so the controller's
-internal state (RBF weights, command filter, integrators) evolves as in the flight.
+At every record where the flight's law produced an output (a finite ``thrust_n``: the law
+updated its RBF weights, command filter and integrators there) the recorded NED/FRD state
+and reference are converted to the controller's z-up ``VehicleState`` / ``Reference`` (with
+:mod:`uam_offboard.frames` only) and passed to ``UamController.step`` with the recorded time
+step (clamped as the app clamps it), the flight's resets and adaptation switches
+(:func:`run_schedule`). Records where the law refused its input (stale or non-finite state)
+are skipped: the law froze there too. The new attitude setpoint (quaternion) and thrust are
+compared with the recorded ``q_d_ned``, ``thrust_n`` and ``thrust_norm`` where the flight
+sent a command (``ctrl_valid`` = 1).
 
 What the log does not hold is reconstructed: the reference's arm joint rates and
 accelerations (and yaw rate) are differentiated from ``ref_arm_rad`` (``ref_yaw_ned_rad``) by
 central differences (three-point stencils), exact for a fixed arm and O(dt^2) for a smooth
-arm trajectory.
-The tolerance this gives and its test: docs/report_replay.md.
+arm trajectory. The tolerance this gives and its test: docs/report_replay.md.
 """
 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 import os
@@ -40,6 +42,7 @@ from uam_offboard.frames import (
     quat_zup_to_ned,
 )
 from uam_offboard.model.params import UamParams, load_vehicle_file
+from uam_offboard.records.flightlog import Flag
 from uam_offboard.records.reader import FlightData, read_flight_log
 from uam_offboard.rotations import quat_conj, quat_mul, quat_to_euler_zyx
 
@@ -58,24 +61,32 @@ TOLERANCE = {
     "thrust_norm_max": 1e-4,     # normalised thrust (0..1)
 }
 
-# Where a flight's settings are looked up in its log (``S.meta.json`` "meta" / "params").
+# Where a flight's settings are looked up in its log (``S.meta.json`` "meta" / "params"),
+# first found wins; what is missing is listed in ``ReplaySetup.sources["log_lacks"]``.
 META_KEYS = {
-    "controller": "meta['controller']: the law's name, or {name, variant, gains}",
-    "controller_gains": "meta['controller_gains']: the gains mapping as in the mission",
-    "controller_variant": "meta['controller_variant']: full | underactuated",
-    "vehicle_params": "meta['vehicle_params']: UamParams fields (body_mass_kg, ...)",
-    "vehicle_file": "meta['vehicle_file']: path of the vehicle YAML",
-    "mission_file": "meta['mission_file']: path of the mission YAML (its controller gains)",
-    "MPC_THR_HOVER": "params['MPC_THR_HOVER']: hover thrust used by the thrust model",
-    "THR_MDL_FAC": "params['THR_MDL_FAC']: PX4 thrust curve factor",
+    "controller_config": "meta: the ControllerConfig flown, as a mapping (dataclasses.asdict)",
+    "controller": "meta: the law's name (or {name, variant, gains})",
+    "gains": "meta: the gains mapping as in the mission (also 'controller_gains')",
+    "controller_variant": "meta: full | underactuated (default underactuated)",
+    "vehicle_params": "meta: UamParams fields as a mapping (else 'vehicle_file' / 'vehicle': "
+                      "a vehicle YAML path or 'paper')",
+    "mission_file": "meta: the mission YAML (its gains, safety.max_tilt_deg and thrust limits)",
+    "MPC_THR_HOVER": "params (or meta hover_thrust_norm): hover thrust of the thrust model",
+    "THR_MDL_FAC": "params (or meta thr_mdl_fac): PX4's thrust curve factor",
+    "loop_rate_hz": "meta: nominal loop rate (the dt clamp)",
 }
+DT_CLAMP_PERIODS = (0.25, 4.0)  # the flying app clamps dt to this many loop periods
+# events that change how the controller was run (effective from the next record)
+EVENT_RESET = "controller reset"
+EVENT_ADAPT_ON = "adaptation on"
+EVENT_ADAPT_OFF = "adaptation off"
 
 
 # ---------------------------------------------------------------------------- the log's setup
 def log_vehicle(data: FlightData, vehicle_file: str | os.PathLike | None = None
                 ) -> tuple[UamParams, str]:
     """Vehicle parameters of a flight: ``vehicle_file`` if given, else the log's
-    ``vehicle_params`` or ``vehicle_file`` meta, else the paper's Table 1 (said so)."""
+    ``vehicle_params``, ``vehicle_file`` or ``vehicle`` meta, else the paper's Table 1."""
     if vehicle_file is not None:
         return load_vehicle_file(vehicle_file)[0], f"file {vehicle_file}"
     vp = data.meta.get("vehicle_params")
@@ -84,140 +95,233 @@ def log_vehicle(data: FlightData, vehicle_file: str | os.PathLike | None = None
 
         return (from_mapping(UamParams, dict(vp), file=f"{data.path} meta",
                              prefix="vehicle_params"), "log meta vehicle_params")
-    vf = data.meta.get("vehicle_file")
-    if isinstance(vf, str) and Path(vf).is_file():
-        return load_vehicle_file(vf)[0], f"log meta vehicle_file {vf}"
+    for key in ("vehicle_file", "vehicle"):
+        vf = data.meta.get(key)
+        if vf == "paper":
+            return UamParams.paper(), f"log meta {key} = paper (Table 1)"
+        if isinstance(vf, str) and Path(vf).is_file():
+            return load_vehicle_file(vf)[0], f"log meta {key} {vf}"
     return UamParams.paper(), "assumed: paper Table 1 (the log names no vehicle)"
 
 
-def _load_gains_file(path: str | os.PathLike) -> tuple[dict, str, dict, str | None]:
-    """(gains mapping, key prefix, line map, the file's controller name) of a mission file
-    (``controller: {name, gains}``) or a gains file (``gains: {...}``)."""
+def _load_gains_file(path: str | os.PathLike) -> tuple[dict, str, dict]:
+    """(gains mapping, key prefix, line map) of a mission file (``controller: {name,
+    gains}``) or a gains file (``gains: {...}``)."""
     from uam_offboard.config import load_yaml
 
     data, lines = load_yaml(path)
     if isinstance(data, Mapping) and isinstance(data.get("controller"), Mapping):
-        c = data["controller"]
-        gains = c.get("gains") or {}
+        gains = data["controller"].get("gains") or {}
         if not isinstance(gains, Mapping):
             raise ConfigError(str(path), "controller.gains", "expected a mapping", gains,
                               lines.get("controller.gains"))
-        return dict(gains), "controller.gains", lines, c.get("name")
+        return dict(gains), "controller.gains", lines
     if isinstance(data, Mapping) and "gains" in data:
         gains = data["gains"] or {}
         if not isinstance(gains, Mapping) or set(data) != {"gains"}:
             raise ConfigError(str(path), None, "expected a mission file (with controller: "
                               "{name, gains}) or a gains file holding only 'gains:'",
                               has_got=False)
-        return dict(gains), "gains", lines, None
+        return dict(gains), "gains", lines
     raise ConfigError(str(path), None, "expected a mission file (controller: {name, gains}) "
                       "or a gains file (gains: {...})", has_got=False)
 
 
-def _flight_controller(data: FlightData) -> tuple[str | None, str | None, Mapping | None]:
-    """(name, variant, gains) the log says the flight used (None where it says nothing)."""
-    c = data.meta.get("controller")
-    name = variant = gains = None
-    if isinstance(c, str):
-        name = c
-    elif isinstance(c, Mapping):
-        name, variant, gains = c.get("name"), c.get("variant"), c.get("gains")
-    g = data.meta.get("controller_gains")
-    if isinstance(g, Mapping):
-        gains = g
-    v = data.meta.get("controller_variant")
-    if isinstance(v, str):
-        variant = v
-    return name, variant, gains
+def _log_mission(data: FlightData):
+    """The mission the log names (meta mission_file), or None."""
+    mf = data.meta.get("mission_file")
+    if not (isinstance(mf, str) and Path(mf).is_file()):
+        return None
+    from uam_offboard.mission import load_mission
+
+    return load_mission(mf)
+
+
+_ENVELOPE = ("max_tilt_deg", "thrust_min_n", "thrust_max_n")
 
 
 def controller_from_log(data: FlightData, name: str, *, gains_file=None,
-                        variant: str | None = None) -> tuple[ControllerConfig, str]:
+                        variant: str | None = None, mission=None,
+                        thrust: ThrustModel | None = None) -> tuple[ControllerConfig, str]:
     """The controller ``name`` with the gains of ``gains_file`` (mission or gains YAML), else
-    those the log records, else the defaults. Returns (config, where the gains came from)."""
-    flight_name, flight_variant, flight_gains = _flight_controller(data)
-    variant = variant or flight_variant or "underactuated"
+    the flight's (meta controller_config, gains, controller_gains, the mission's), else the
+    defaults; then the flight's envelope (tilt and thrust limits: from controller_config, or
+    as the app derives them from the mission's safety section and the thrust model).
+    Returns (config, a sentence saying where it came from)."""
+    meta = data.meta
+    full = meta.get("controller_config") if isinstance(meta.get("controller_config"),
+                                                       Mapping) else None
+    c = meta.get("controller")
+    flight_variant = meta.get("controller_variant")
+    flight_gains = None
+    if isinstance(c, Mapping):
+        flight_variant = c.get("variant", flight_variant)
+        flight_gains = c.get("gains")
+    for key in ("gains", "controller_gains"):
+        if isinstance(meta.get(key), Mapping):
+            flight_gains = meta[key]
+    if full is not None:
+        flight_variant = full.get("variant", flight_variant)
+    variant = variant or (flight_variant if isinstance(flight_variant, str) else None) \
+        or "underactuated"
     if variant not in VARIANTS:
         raise ConfigError(str(data.path), "controller_variant", f"expected one of "
                           f"{list(VARIANTS)}", variant)
+    where = f"{data.path} meta"
     if gains_file is not None:
-        gains, prefix, lines, _ = _load_gains_file(gains_file)
+        gains, prefix, lines = _load_gains_file(gains_file)
         cfg = gains_from_mapping(name, gains, file=str(gains_file), prefix=prefix,
                                  lines=lines, variant=variant)
-        return cfg, f"{name} {variant}, gains of {gains_file}"
-    if flight_gains is not None:
-        cfg = gains_from_mapping(name, dict(flight_gains), file=f"{data.path} meta",
+        src = f"gains of {gains_file}"
+    elif full is not None:
+        body = {k: v for k, v in full.items() if k not in ("name", "variant")}
+        cfg = gains_from_mapping(name, body, file=where, prefix="controller_config",
                                  variant=variant)
-        return cfg, f"{name} {variant}, gains recorded in the log"
-    mf = data.meta.get("mission_file")
-    if isinstance(mf, str) and Path(mf).is_file():
-        gains, prefix, lines, _ = _load_gains_file(mf)
-        cfg = gains_from_mapping(name, gains, file=mf, prefix=prefix, lines=lines,
+        src = "the configuration recorded in the log"
+    elif flight_gains is not None:
+        cfg = gains_from_mapping(name, dict(flight_gains), file=where, prefix="gains",
                                  variant=variant)
-        return cfg, f"{name} {variant}, gains of the log's mission file {mf}"
-    return (gains_from_mapping(name, None, variant=variant),
-            f"{name} {variant}, default gains (the log records none)")
+        src = "gains recorded in the log"
+    elif mission is not None:
+        cfg = gains_from_mapping(name, dict(mission.controller.gains),
+                                 file=mission.source_file, variant=variant)
+        src = f"gains of the log's mission {mission.source_file}"
+    else:
+        cfg = gains_from_mapping(name, None, variant=variant)
+        src = "default gains (the log records none)"
+    # the flight envelope, whatever the gains
+    if full is not None and all(k in full for k in _ENVELOPE):
+        cfg = dataclasses.replace(cfg, **{k: float(full[k]) for k in _ENVELOPE})
+        src += "; envelope recorded in the log"
+    elif mission is not None and thrust is not None:
+        s = mission.safety
+        cfg = dataclasses.replace(cfg, max_tilt_deg=s.max_tilt_deg,
+                                  thrust_min_n=thrust.thrust_n(s.thrust_min_norm),
+                                  thrust_max_n=thrust.thrust_n(s.thrust_max_norm))
+        src += "; envelope from the mission's safety limits and the thrust model"
+    return cfg, f"{name} {variant}, {src}"
+
+
+def _event_thrust_model(data: FlightData) -> tuple[float, float] | None:
+    """(hover, THR_MDL_FAC) from the app's 'thrust model: hover H, THR_MDL_FAC F' event."""
+    import re
+
+    pat = re.compile(r"thrust model: hover ([0-9.eE+-]+), THR_MDL_FAC ([0-9.eE+-]+)")
+    for ev in data.events:
+        m = pat.search(ev.text)
+        if m:
+            return float(m.group(1)), float(m.group(2))
+    return None
 
 
 def thrust_model_from_log(data: FlightData, params: UamParams, *, hover: float | None = None,
                           thr_mdl_fac: float | None = None) -> tuple[ThrustModel | None, str]:
     """PX4's thrust model of the flight: the flags, else the log's MPC_THR_HOVER and
-    THR_MDL_FAC, else fitted to the log's own (thrust_n, thrust_norm) pairs."""
+    THR_MDL_FAC (params or meta), else fitted to the log's own (thrust_n, thrust_norm)
+    pairs when they fit exactly, else the app's 'thrust model:' event."""
     mass_kg, g = params.total_mass_kg, params.gravity_m_s2
-    p = data.params
-    h = hover if hover is not None else p.get("MPC_THR_HOVER")
-    f = thr_mdl_fac if thr_mdl_fac is not None else p.get("THR_MDL_FAC")
-    if h is not None:
-        src = "flags" if hover is not None else "log params MPC_THR_HOVER"
-        return (ThrustModel(hover_thrust_norm=float(h), thr_mdl_fac=float(f or 0.0),
-                            mass_kg=mass_kg, gravity_m_s2=g),
-                f"{src}, THR_MDL_FAC {'given' if f is not None else 'assumed 0'}")
-    # thrust_n = T_max (f u^2 + (1 - f) u) = a u^2 + b u: linear least squares in (a, b)
-    u = data["thrust_norm"] if len(data) else np.zeros(0)
-    T = data["thrust_n"] if len(data) else np.zeros(0)
-    ok = np.isfinite(u) & np.isfinite(T) & (u > 1e-3) & (u < 1.0 - 1e-3)
-    if ok.sum() >= 3 and np.ptp(u[ok]) > 1e-6:
-        A = np.column_stack([u[ok] ** 2, u[ok]])
-        (a, b), *_ = np.linalg.lstsq(A, T[ok], rcond=None)
-        t_max = a + b
-        fac = float(thr_mdl_fac) if thr_mdl_fac is not None else a / t_max
-        if -1e-6 < fac < 0.0:  # a linear curve fitted with rounding noise
-            fac = 0.0
-        if t_max > 0 and 0.0 <= fac <= 1.0:
-            r = mass_kg * g / t_max  # rel(hover) = m g / T_max; solve f u^2 + (1-f) u = r
-            hov = r if fac < 1e-9 else ((-(1 - fac) + math.sqrt((1 - fac) ** 2 + 4 * fac * r))
-                                        / (2 * fac))
-            if 0.05 <= hov <= 0.95:
-                return (ThrustModel(hover_thrust_norm=hov, thr_mdl_fac=fac, mass_kg=mass_kg,
-                                    gravity_m_s2=g),
-                        f"fitted to the log's thrust_n/thrust_norm (hover {hov:.4f}, "
-                        f"THR_MDL_FAC {fac:.3f}); the log has no MPC_THR_HOVER")
+
+    def model(h, f):
+        return ThrustModel(hover_thrust_norm=float(h), thr_mdl_fac=float(f), mass_kg=mass_kg,
+                           gravity_m_s2=g)
+
+    p, meta = data.params, data.meta
+    h = hover if hover is not None else p.get("MPC_THR_HOVER", meta.get("hover_thrust_norm"))
+    f = thr_mdl_fac if thr_mdl_fac is not None else p.get("THR_MDL_FAC",
+                                                           meta.get("thr_mdl_fac"))
+    if isinstance(h, (int, float)) and math.isfinite(h):
+        src = "flags" if hover is not None else "the log's MPC_THR_HOVER"
+        fac = float(f) if isinstance(f, (int, float)) and math.isfinite(f) else 0.0
+        return model(h, fac), f"{src}, THR_MDL_FAC {fac:g}"
+    fit = _fit_thrust_model(data, mass_kg, g, thr_mdl_fac)
+    if fit is not None:
+        return model(*fit), (f"fitted exactly to the log's thrust_n/thrust_norm (hover "
+                             f"{fit[0]:.5f}, THR_MDL_FAC {fit[1]:.4f})")
+    ev = _event_thrust_model(data)
+    if ev is not None:
+        fac = thr_mdl_fac if thr_mdl_fac is not None else ev[1]
+        return model(ev[0], fac), (f"the log's 'thrust model' event (hover {ev[0]:g}, "
+                                   f"THR_MDL_FAC {fac:g}, rounded)")
     return None, "none: the log has no MPC_THR_HOVER and no usable thrust pairs"
+
+
+def _fit_thrust_model(data: FlightData, mass_kg: float, g: float,
+                      thr_mdl_fac: float | None) -> tuple[float, float] | None:
+    """thrust_n = T_max (f u^2 + (1 - f) u) = a u^2 + b u, least squares in (a, b) over the
+    samples not at a clip (0, 1, or a repeated extreme); accepted only when it fits to 1e-6."""
+    if len(data) < 3:
+        return None
+    u, T = data["thrust_norm"], data["thrust_n"]
+    ok = np.isfinite(u) & np.isfinite(T) & (u > 1e-6) & (u < 1.0 - 1e-6)
+    for ext in (np.min, np.max):  # a limit the app clipped to shows as a repeated value
+        if ok.sum() >= 3:
+            v = ext(u[ok])
+            if np.sum(u[ok] == v) > 2:
+                ok &= u != v
+    if ok.sum() < 3 or np.ptp(u[ok]) < 1e-6:
+        return None
+    A = np.column_stack([u[ok] ** 2, u[ok]])
+    (a, b), *_ = np.linalg.lstsq(A, T[ok], rcond=None)
+    t_max = a + b
+    if not t_max > 0.0:
+        return None
+    resid = np.max(np.abs(A @ (a, b) - T[ok]))
+    if resid > 1e-6 * t_max:
+        return None
+    fac = float(thr_mdl_fac) if thr_mdl_fac is not None else a / t_max
+    if -1e-6 < fac < 0.0:  # a linear curve, fitted with rounding noise
+        fac = 0.0
+    if not 0.0 <= fac <= 1.0:
+        return None
+    r = mass_kg * g / t_max  # rel(hover) = m g / T_max; solve f u^2 + (1 - f) u = r
+    hov = r if fac < 1e-9 else (-(1 - fac) + math.sqrt((1 - fac) ** 2 + 4 * fac * r)) / (2 * fac)
+    return (hov, fac) if 0.05 <= hov <= 0.95 else None
 
 
 @dataclass
 class ReplaySetup:
-    """Everything a replay needs, with where each piece came from."""
+    """Everything a replay needs, with where each piece came from.
+
+    ``thrust_norm_limits``: the clip the app applies to the normalised thrust it sends;
+    ``nominal_period_s``: the loop period (dt is clamped to DT_CLAMP_PERIODS of it)."""
 
     config: ControllerConfig
     params: UamParams
     thrust: ThrustModel | None
+    thrust_norm_limits: tuple[float, float] = (0.0, 1.0)
+    nominal_period_s: float = math.nan
     sources: dict = field(default_factory=dict)
 
 
 def setup_from_log(data: FlightData, name: str, *, gains_file=None, variant=None,
                    vehicle_file=None, hover=None, thr_mdl_fac=None) -> ReplaySetup:
     """Controller, vehicle and thrust model for replaying ``data`` with law ``name``."""
-    cfg, csrc = controller_from_log(data, name, gains_file=gains_file, variant=variant)
     params, vsrc = log_vehicle(data, vehicle_file)
-    thrust, tsrc = thrust_model_from_log(data, params, hover=hover,
-                                         thr_mdl_fac=thr_mdl_fac)
-    missing = [k for k in ("controller", "controller_gains", "vehicle_params")
-               if k not in data.meta]
-    missing += [k for k in ("MPC_THR_HOVER", "THR_MDL_FAC") if k not in data.params]
-    return ReplaySetup(cfg, params, thrust, {"controller": csrc, "vehicle": vsrc,
-                                             "thrust_model": tsrc,
-                                             "log_lacks": missing})
+    thrust, tsrc = thrust_model_from_log(data, params, hover=hover, thr_mdl_fac=thr_mdl_fac)
+    mission = _log_mission(data)
+    cfg, csrc = controller_from_log(data, name, gains_file=gains_file, variant=variant,
+                                    mission=mission, thrust=thrust)
+    limits = (0.0, 1.0)
+    if mission is not None:
+        limits = (mission.safety.thrust_min_norm, mission.safety.thrust_max_norm)
+    rate = data.meta.get("loop_rate_hz")
+    period = 1.0 / rate if isinstance(rate, (int, float)) and rate > 0 else math.nan
+    meta, prm = data.meta, data.params
+    lacks = []
+    if "controller_config" not in meta:
+        lacks.append("controller_config")
+    if "vehicle_params" not in meta:
+        lacks.append("vehicle_params")
+    if "MPC_THR_HOVER" not in prm and "hover_thrust_norm" not in meta:
+        lacks.append("MPC_THR_HOVER")
+    if "THR_MDL_FAC" not in prm and "thr_mdl_fac" not in meta:
+        lacks.append("THR_MDL_FAC")
+    if "loop_rate_hz" not in meta:
+        lacks.append("loop_rate_hz")
+    return ReplaySetup(cfg, params, thrust, limits, period,
+                       {"controller": csrc, "vehicle": vsrc, "thrust_model": tsrc,
+                        "mission": mission.source_file if mission is not None else None,
+                        "log_lacks": lacks})
 
 
 # ---------------------------------------------------------------------------- inputs
@@ -295,28 +399,41 @@ def _euler_from_quats(q_ned: np.ndarray, fallback_euler_ned: np.ndarray) -> np.n
     return out
 
 
-def recorded_inputs(data: FlightData, *, dt_source: str = "t_s") -> RecordedInputs:
+def controller_ran(data: FlightData) -> np.ndarray:
+    """Records at which the flight's controller produced an output (and so updated its
+    state): a finite ``thrust_n`` (the app logs the law's output even when it does not send
+    it, NaN when the law refused the input); logs without thrust_n: ``ctrl_valid``."""
+    thrust = np.asarray(data["thrust_n"], dtype=float)
+    if np.any(np.isfinite(thrust)):
+        return np.isfinite(thrust) & np.all(np.isfinite(data["tau_p_zup_n"]), axis=1)
+    return np.asarray(data["ctrl_valid"]) == 1
+
+
+def recorded_inputs(data: FlightData, *, dt_source: str = "t_s",
+                    nominal_period_s: float = math.nan) -> RecordedInputs:
     """States and references of the log in the controller's frames.
 
-    ``dt_source``: ``t_s`` - the mission time since the previous record whose controller
-    output was valid (the interval the controller's integrators and RBF weights span; the
-    first such record uses its ``period_ms``, else the median step), or ``period`` - the
-    ``period_ms`` column as it is.
+    ``dt_source``: ``t_s`` - the mission time since the previous record (the app runs the
+    law on every tick once it has a reference; the first record uses its ``period_ms``) or
+    ``period`` - the ``period_ms`` column. Either is clamped to DT_CLAMP_PERIODS nominal
+    periods when ``nominal_period_s`` is known, as the app clamps it.
     """
     t = np.asarray(data.t_s, dtype=float)
     n = t.size
+    period = np.asarray(data["period_ms"], dtype=float) * 1e-3
     if dt_source == "t_s":
-        dt = np.full(n, np.nan)
-        stepped = np.flatnonzero(np.asarray(data["ctrl_valid"]) == 1)
-        if stepped.size:
-            dt[stepped[1:]] = np.diff(t[stepped])
-            p0 = float(data["period_ms"][stepped[0]]) * 1e-3
+        dt = np.empty(n)
+        dt[1:] = np.diff(t)
+        if n:
             med = float(np.median(np.diff(t))) if n > 1 else math.nan
-            dt[stepped[0]] = p0 if math.isfinite(p0) and p0 > 0 else med
+            dt[0] = period[0] if math.isfinite(period[0]) and period[0] > 0 else med
     elif dt_source == "period":
-        dt = np.asarray(data["period_ms"], dtype=float) * 1e-3
+        dt = period.copy()
     else:
         raise ValueError(f"dt_source {dt_source!r}: expected 't_s' or 'period'")
+    if math.isfinite(nominal_period_s) and nominal_period_s > 0:
+        lo, hi = DT_CLAMP_PERIODS
+        dt = np.clip(dt, lo * nominal_period_s, hi * nominal_period_s)
     ref_yaw = -np.asarray(data["ref_yaw_ned_rad"], dtype=float)  # yaw_zup = -yaw_ned
     yaw_unwrapped = ref_yaw.copy()
     fin = np.isfinite(ref_yaw)
@@ -377,17 +494,62 @@ def _stats(x: np.ndarray, t: np.ndarray) -> dict:
             "p99": float(np.percentile(a, 99)), "t_of_max_s": float(t[ok][k])}
 
 
+def run_schedule(data: FlightData) -> tuple[np.ndarray, np.ndarray, str]:
+    """(reset before record i, adapt at record i, how adapt was found) for a replay.
+
+    Events "controller reset", "adaptation on", "adaptation off" (logged when the change is
+    made, stamped with the last record's time) take effect from the next record. Without
+    adaptation events, adaptation is taken to be on while the OFFBOARD flag is set (how the
+    app runs an 'action' takeoff: adaptation starts when offboard engages), or always.
+    """
+    n = len(data)
+    ts = np.asarray(data["timestamp_us"], dtype=np.int64) if n else np.zeros(0, np.int64)
+    reset = np.zeros(n, dtype=bool)
+    adapt = np.ones(n, dtype=bool)
+    switches = []
+    for ev in data.events:
+        k = int(np.searchsorted(ts, ev.timestamp_us, side="right"))  # first record after it
+        if k >= n:
+            continue
+        text = ev.text.lower()
+        if text.startswith(EVENT_RESET):
+            reset[k] = True
+        elif text.startswith(EVENT_ADAPT_ON):
+            switches.append((k, True))
+        elif text.startswith(EVENT_ADAPT_OFF):
+            switches.append((k, False))
+    if switches:
+        switches.sort(key=lambda s: s[0])
+        adapt[:] = not switches[0][1]  # before the first switch: the opposite
+        for k, on in switches:
+            adapt[k:] = on
+        how = "adaptation events"
+    else:
+        off = (np.asarray(data["flags"], dtype=np.int64) & int(Flag.OFFBOARD)) != 0
+        if off.any():
+            adapt = off
+            how = "OFFBOARD flag (no adaptation events)"
+        else:
+            how = "always on (no adaptation events, no OFFBOARD flag)"
+    return reset, adapt, how
+
+
 def replay(data: FlightData, setup: ReplaySetup, *, dt_source: str = "t_s") -> ReplayResult:
     """Run ``setup.config`` over the log tick by tick (position loop and attitude
     extraction: ``attitude_loop=False``, as the flying app runs it) and compare."""
-    inp = recorded_inputs(data, dt_source=dt_source)
+    inp = recorded_inputs(data, dt_source=dt_source, nominal_period_s=setup.nominal_period_s)
     n = inp.t_s.size
     ctl = UamController(setup.config, setup.params, attitude_loop=False)
     q_new = np.full((n, 4), np.nan)
     thrust_new = np.full(n, np.nan)
-    stepped = np.asarray(data["ctrl_valid"]) == 1
+    stepped = controller_ran(data)
+    reset, adapt, adapt_how = run_schedule(data)
     replay_invalid = 0
-    for i in np.flatnonzero(stepped):
+    for i in range(n):
+        if reset[i]:
+            ctl.reset()
+        if not stepped[i]:
+            continue
         st = VehicleState(t_s=inp.t_s[i], pos_m=inp.pos_m[i], vel_m_s=inp.vel_m_s[i],
                           euler_rad=inp.euler_rad[i], omega_b_rad_s=inp.omega_b_rad_s[i],
                           arm_rad=inp.arm_rad[i], arm_rate_rad_s=inp.arm_rate_rad_s[i])
@@ -396,7 +558,7 @@ def replay(data: FlightData, setup: ReplaySetup, *, dt_source: str = "t_s") -> R
                         yaw_rate_rad_s=float(inp.ref_yaw_rate_rad_s[i]),
                         arm_rad=inp.ref_arm_rad[i], arm_rate_rad_s=inp.ref_arm_rate_rad_s[i],
                         arm_acc_rad_s2=inp.ref_arm_acc_rad_s2[i])
-        out = ctl.step(float(inp.t_s[i]), st, ref, float(inp.dt_s[i]))
+        out = ctl.step(float(inp.t_s[i]), st, ref, float(inp.dt_s[i]), adapt=bool(adapt[i]))
         if not out.valid:
             replay_invalid += 1
             continue
@@ -405,8 +567,9 @@ def replay(data: FlightData, setup: ReplaySetup, *, dt_source: str = "t_s") -> R
     q_rec = np.asarray(data["q_d_ned"], dtype=float) if n else np.zeros((0, 4))
     thrust_rec = np.asarray(data["thrust_n"], dtype=float) if n else np.zeros(0)
     norm_rec = np.asarray(data["thrust_norm"], dtype=float) if n else np.zeros(0)
-    compared = (stepped & np.all(np.isfinite(q_new), axis=1) & np.all(np.isfinite(q_rec), axis=1)
-                & np.isfinite(thrust_rec))
+    sent = np.asarray(data["ctrl_valid"]) == 1
+    compared = (stepped & sent & np.all(np.isfinite(q_new), axis=1)
+                & np.all(np.isfinite(q_rec), axis=1) & np.isfinite(thrust_rec))
     angle = np.full(n, np.nan)
     eul_rec = np.full((n, 3), np.nan)
     eul_new = np.full((n, 3), np.nan)
@@ -417,7 +580,9 @@ def replay(data: FlightData, setup: ReplaySetup, *, dt_source: str = "t_s") -> R
     eul_rec, eul_new = np.degrees(eul_rec), np.degrees(eul_new)
     d_eul = _wrap_deg(eul_new - eul_rec)
     if setup.thrust is not None:
-        norm_new = np.array([setup.thrust.thrust_norm(v) for v in thrust_new])
+        lo, hi = setup.thrust_norm_limits  # the app clips what it sends to these
+        norm_new = np.array([min(max(setup.thrust.thrust_norm(v), lo), hi) if v == v
+                             else math.nan for v in thrust_new])
     else:
         norm_new = np.full(n, np.nan)
     d_thrust = np.where(compared, thrust_new - thrust_rec, np.nan)
@@ -432,7 +597,8 @@ def replay(data: FlightData, setup: ReplaySetup, *, dt_source: str = "t_s") -> R
     summary = {
         "log": str(data.path), "format": data.format, "log_complete": bool(data.complete),
         "controller": setup.config.name, "variant": setup.config.variant,
-        "sources": setup.sources, "dt_source": dt_source,
+        "sources": setup.sources, "dt_source": dt_source, "adaptation": adapt_how,
+        "resets": int(reset.sum()),
         "records": n, "ticks_stepped": int(stepped.sum()), "ticks_compared": int(compared.sum()),
         "replay_invalid_ticks": replay_invalid,
         "attitude_angle_deg": s_ang,
@@ -474,12 +640,14 @@ def summary_text(res: ReplayResult) -> str:
         f"# Replay: {s['controller']} ({s['variant']}) on {Path(s['log']).name}", "",
         f"**{verdict}.**", "",
         f"Log: `{s['log']}` ({s['format']}, {'complete' if s['log_complete'] else 'TRUNCATED'}), "
-        f"{s['records']} records, {s['ticks_stepped']} with a valid recorded command, "
-        f"{s['ticks_compared']} compared ({s['replay_invalid_ticks']} invalid in the replay).", "",
+        f"{s['records']} records, the law ran on {s['ticks_stepped']}, "
+        f"{s['ticks_compared']} compared (sent commands; {s['replay_invalid_ticks']} invalid "
+        f"in the replay).", "",
         f"- controller: {s['sources']['controller']}",
         f"- vehicle: {s['sources']['vehicle']}",
         f"- thrust model: {s['sources']['thrust_model']}",
-        f"- time step: {s['dt_source']}", "",
+        f"- time step: {s['dt_source']}; adaptation: {s['adaptation']}; resets: "
+        f"{s['resets']}", "",
         "| command difference (replayed - recorded) | RMS | p99 | max | at t (s) | tolerance (max) |",
         "|---|---|---|---|---|---|",
         f"| attitude setpoint angle (deg) | {f(a['rms'])} | {f(a['p99'])} | {f(a['max'])} | "

@@ -208,7 +208,7 @@ def _tracking_convergence(data: FlightData, mask: np.ndarray) -> float:
     e = ned_to_zup(data["ref_pos_ned_m"] - data["pos_ned_m"])[mask]
     tw = data.t_s[mask]
     c = [convergence(tw, e[:, j])["time_s"] for j in range(3)]
-    return float(np.nanmax(c)) if np.any(np.isfinite(c)) else math.nan
+    return float(np.nanmax(c)) if np.any(np.isfinite(c)) else math.nan  # every axis settled
 
 
 def flight_metrics(data: FlightData) -> dict:
@@ -248,16 +248,17 @@ def flight_metrics(data: FlightData) -> dict:
                            "rms_error_m": st["rms"], "convergence_time_s": c["time_s"],
                            "convergence_band_m": c["band_m"],
                            "steady_error_m": c["steady_m"]}
-        t_conv = float(np.nanmax(convs)) if np.any(np.isfinite(convs)) else math.nan
-        after = tw >= tw[0] + (t_conv if math.isfinite(t_conv) else 0.0)
         for j, a in enumerate(AXES):
+            tc = convs[j] if math.isfinite(convs[j]) else 0.0
             per_axis[a]["mean_abs_error_after_convergence_m"] = \
-                _nan_stats(ew[after, j])["mean_abs"]
+                _nan_stats(ew[tw >= tw[0] + tc, j])["mean_abs"]
         norm = np.linalg.norm(ew, axis=1)
-        tr.update(per_axis=per_axis, convergence_time_s=t_conv,
+        tr.update(per_axis=per_axis,
+                  convergence_time_s=float(np.mean(convs)),  # mean over axes (as the study)
                   mean_error_norm_m=float(np.nanmean(norm)),
                   max_error_norm_m=float(np.nanmax(norm)))
     m["tracking"] = tr
+    m["handover"] = _handover(data, e)
     # ---------------------------------------------------------------- loop timing
     m["loop"] = _loop_metrics(data)
     # ---------------------------------------------------------------- phases, flags, events
@@ -283,6 +284,29 @@ def flight_metrics(data: FlightData) -> dict:
     # ---------------------------------------------------------------- RBF vs truth
     m["disturbance"] = _disturbance_metrics(data, mask)
     return m
+
+
+def _handover(data: FlightData, e: np.ndarray) -> dict:
+    """Convergence after the controller takes over: from the first record with the OFFBOARD
+    flag to the start of TRACKING (the approach and the settle hover), as the app's flight
+    summary defines it; empty when the log has no such window."""
+    t = data.t_s
+    off = (data["flags"].astype(np.int64) & int(Flag.OFFBOARD)) != 0
+    if not off.any():
+        return {}
+    i0 = int(np.argmax(off))
+    track = np.flatnonzero(data["phase"] == int(Phase.TRACKING))
+    i1 = int(track[0]) if track.size and track[0] > i0 else len(data)
+    w = np.zeros(len(data), dtype=bool)
+    w[i0:i1] = True
+    w &= np.all(np.isfinite(e), axis=1)
+    if w.sum() < 5:
+        return {}
+    tw = t[w]
+    per = {a: convergence(tw, e[w, j])["time_s"] for j, a in enumerate(AXES)}
+    return {"t_engaged_s": float(t[i0]), "t_end_s": float(tw[-1]),
+            "convergence_time_s": float(np.mean(list(per.values()))),
+            "convergence_time_axes_s": per}
 
 
 def _event_dict(ev) -> dict:
@@ -681,9 +705,16 @@ def _summary(data: FlightData, m: dict, figs: dict[str, Path]) -> _Doc:
     d.p(f"Window: {tr['window']}. Error e = p_d - p in the mission frame (x north, y west, "
         f"z up).")
     if "per_axis" in tr:
-        d.p(f"**Mean |e| {tr['mean_error_norm_m'] * 1e3:.1f} mm, max {tr['max_error_norm_m'] * 1e3:.1f} mm** "
-            f"(3-D norm); converged {_f(tr['convergence_time_s'], '{:.2f}')} s after the window's "
-            "start.")
+        d.p(f"**Mean |e| {tr['mean_error_norm_m'] * 1e3:.1f} mm, max "
+            f"{tr['max_error_norm_m'] * 1e3:.1f} mm** (3-D norm); within the window the error "
+            f"settles {_f(tr['convergence_time_s'], '{:.2f}')} s after its start (mean over "
+            "axes).")
+        ho = m.get("handover") or {}
+        if ho:
+            d.p(f"Hand-over: from offboard engagement (t = {ho['t_engaged_s']:.2f} s) the "
+                f"error converged in {_f(ho['convergence_time_s'], '{:.2f}')} s (mean over "
+                "axes; " + ", ".join(f"{a} {_f(v, '{:.2f}')}" for a, v in
+                                     ho["convergence_time_axes_s"].items()) + " s).")
         rows = []
         for a, pa in tr["per_axis"].items():
             rows.append([a, _f(pa["mean_abs_error_m"], "{:.2f}", 1e3),
