@@ -88,3 +88,22 @@ def test_lockstep_inputs_act_at_the_released_time_only():
         client.recv(0.05)
         assert inst.releases == 3
         assert inst.t_s == pytest.approx(0.108)
+
+
+def test_docs_list_every_parameter_and_every_flag():
+    import argparse
+    from pathlib import Path
+
+    from uam_offboard.sim import cli
+    from uam_offboard.sim.commander import PARAM_SPECS
+
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "simulator.md").read_text()
+    for spec in PARAM_SPECS:
+        assert f"| `{spec.name}` |" in doc, spec.name
+    parser = argparse.ArgumentParser()
+    cli.register(parser.add_subparsers())
+    sim = parser._subparsers._group_actions[0].choices["sim"]
+    for action in sim._actions:
+        for flag in action.option_strings:
+            if flag.startswith("--") and flag != "--help":
+                assert f"`{flag}" in doc, flag
