@@ -467,3 +467,59 @@ def test_read_only_param_cannot_be_set():
     store = ParamStore(MAV_SYS_ID=3)
     assert store.set("MAV_SYS_ID", 5) == "MAV_SYS_ID is read-only"
     assert store["MAV_SYS_ID"] == 3
+
+
+def test_absurd_takeoff_altitude_is_denied(cmd):
+    cmd.handle_command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1,) + (0,) * 6, 0.0)
+    for alt_amsl in (1e30, 488.0 - 5.0):
+        outs = cmd.handle_command(mavlink.MAV_CMD_NAV_TAKEOFF, (0,) * 6 + (alt_amsl,), 0.1)
+        assert acks(outs) == [DEN] and cmd.mode.name == "HOLD"
+        assert texts(outs)[0].startswith("Takeoff denied: altitude")
+
+
+def test_random_well_formed_messages_never_raise_nor_command_non_finite_values(veh):
+    # Given 5000 CRC-valid messages of the handled types with hostile field values
+    rng = np.random.default_rng(5)
+    cmd = Commander(veh)
+    specials = [math.nan, math.inf, -math.inf, 1e30, -1e30, 0.0, 1.0, -1.0, 21196.0, 6.0, 4.0]
+    commanded = []
+
+    def val():
+        return float(rng.choice(specials)) if rng.random() < 0.5 else float(rng.normal(0, 5))
+
+    cmds = [400, 22, 21, 20, 176, 187, 31337]
+    for i in range(5000):
+        t = i * 0.01
+        kind = i % 5
+        if kind == 0:
+            msg = mavlink.MAVLink_command_long_message(1, 1, int(rng.choice(cmds)), 0,
+                                                       *[val() for _ in range(7)])
+        elif kind == 1:
+            msg = mavlink.MAVLink_set_attitude_target_message(
+                0, 1, 1, int(rng.integers(0, 256)), [val() for _ in range(4)], val(), val(),
+                val(), val())
+        elif kind == 2:
+            msg = mavlink.MAVLink_set_position_target_local_ned_message(
+                0, 1, 1, int(rng.integers(0, 22)), int(rng.integers(0, 4096)),
+                *[val() for _ in range(11)])
+        elif kind == 3:
+            name = rng.choice([b"COM_OBL_RC_ACT", b"COM_OF_LOSS_T", b"MAV_SYS_ID", b"\xff\xfe"])
+            msg = mavlink.MAVLink_param_set_message(1, 1, bytes(name), val(),
+                                                    int(rng.integers(0, 11)))
+        else:
+            msg = mavlink.MAVLink_command_int_message(
+                1, 1, 0, int(rng.choice(cmds)), 0, 0, *[val() for _ in range(4)],
+                int(rng.integers(-2**31, 2**31)), int(rng.integers(-2**31, 2**31)), val())
+        veh.landed = bool(rng.random() < 0.5)
+        cmd.handle_message(msg, t)
+        cmd.update(t)
+        commanded.append(veh.last)
+    # Then every command the vehicle got was finite (None = "not set", NaN-free)
+    for c in commanded:
+        for part in c[1:]:
+            if part is not None:
+                assert np.all(np.isfinite(np.asarray(part, dtype=float))), c
+    for name in ("COM_OF_LOSS_T", "COM_OBL_RC_ACT"):
+        spec = cmd.params.spec(name)
+        assert spec.lo <= cmd.params[name] <= spec.hi
+    assert cmd.params["MAV_SYS_ID"] == 1

@@ -48,6 +48,7 @@ STREAM_MAX_GAP_S = 0.5                   # >= 2 Hz: a gap longer than this break
 DUPLICATE_WINDOW_S = 2.5                 # MAVSDK resends an unacked command for 2 s [s]
 TAKEOFF_REACHED_M = 0.2                  # |z - z_target| below which takeoff is done [m]
 RTL_ARRIVED_M = 0.5                      # horizontal distance to home to start landing [m]
+MAX_TAKEOFF_ALT_M = 500.0                # takeoff altitudes above home beyond this: DENIED [m]
 
 MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO, MAIN_ACRO, MAIN_OFFBOARD, MAIN_STABILIZED = (
     1, 2, 3, 4, 5, 6, 7)
@@ -408,6 +409,9 @@ class Commander:
             z = self.home_ned_m[2] - (alt_amsl - self.home_alt_amsl_m)
         else:
             z = self.home_ned_m[2] - self.params["MIS_TAKEOFF_ALT"]
+        if not -MAX_TAKEOFF_ALT_M <= z - self.home_ned_m[2] <= 0.0:
+            return mavlink.MAV_RESULT_DENIED, [_statustext(
+                4, f"Takeoff denied: altitude {self.home_ned_m[2] - z:g} m not in 0..{MAX_TAKEOFF_ALT_M:g}")]
         self._takeoff_target = np.array([pos[0], pos[1], min(z, pos[2])])
         return mavlink.MAV_RESULT_ACCEPTED, self._enter(TAKEOFF, t_s)
 
@@ -601,6 +605,9 @@ class Commander:
                             0.0 if m & 32 else msg.vz], dtype=float)
         if pos is None and vel is None:
             return   # acceleration/force-only setpoints are not supported by the sim
+        for arr in (pos, vel):
+            if arr is not None and not np.all(np.isfinite(arr)):
+                return
         if frame != mavlink.MAV_FRAME_LOCAL_NED:
             c, s = math.cos(v.euler_ned_rad[2]), math.sin(v.euler_ned_rad[2])
             rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
@@ -611,9 +618,6 @@ class Commander:
                 off = rz @ pos if frame == mavlink.MAV_FRAME_BODY_OFFSET_NED else pos
                 pos = np.asarray(v.pos_ned_m, dtype=float) + off
         yaw = None if m & mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE else float(msg.yaw)
-        for arr in (pos, vel):
-            if arr is not None and not np.all(np.isfinite(arr)):
-                return
         if yaw is not None and not math.isfinite(yaw):
             yaw = None
         if pos is not None:

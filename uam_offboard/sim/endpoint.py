@@ -121,6 +121,7 @@ class LinkCounters:
     rx_unknown: int = 0         # message id not in the dialect (CRC cannot be checked)
     rx_foreign: int = 0         # targeted at another system/component: ignored
     rx_unhandled: int = 0       # valid, for us, but nothing the sim acts on
+    rx_rejected: int = 0        # valid, for us, but with values no handler could use
     tx_messages: int = 0
     tx_errors: int = 0          # sendto failed (e.g. nobody listening on loopback)
 

@@ -33,6 +33,7 @@ from __future__ import annotations
 import math
 import select
 import socket
+import struct
 import threading
 import time
 from collections import deque
@@ -184,6 +185,18 @@ class SimInstance:
         return out
 
     def dispatch(self, link: MavlinkLink, msg, t_s: float) -> None:
+        """Act on one message. A well-formed message with values no handler can use (it would
+        raise) is refused, counted in ``rx_rejected`` and reported; it never ends the loop."""
+        try:
+            self._dispatch(link, msg, t_s)
+        except (ValueError, TypeError, OverflowError, ArithmeticError, IndexError,
+                struct.error) as exc:
+            link.counters.rx_rejected += 1
+            text = f"Rejected {msg.get_type()}: {type(exc).__name__}"
+            link.send(mavlink.MAVLink_statustext_message(mavlink.MAV_SEVERITY_WARNING,
+                                                         text[:50].encode("ascii", "replace")))
+
+    def _dispatch(self, link: MavlinkLink, msg, t_s: float) -> None:
         typ = msg.get_type()
         if typ in ("COMMAND_LONG", "COMMAND_INT") and msg.command in _LINK_COMMANDS:
             self._link_command(link, msg, t_s)
