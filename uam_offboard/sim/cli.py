@@ -124,8 +124,9 @@ class _StatusLine:
             from rich.text import Text
 
             self._text = Text
+            # stdout stays ours: READY and STATS are machine-read there
             self.live = Live(Text(""), console=self.console, auto_refresh=False,
-                             transient=False)
+                             transient=False, redirect_stdout=False, redirect_stderr=False)
             self.live.start()
 
     def __call__(self, line: str) -> None:

@@ -549,8 +549,8 @@ class SimServer:
         rate = v.t_s / wall_s if wall_s > 0 else 0.0
         more = f" (+{len(self.instances) - 1} more)" if len(self.instances) > 1 else ""
         fs = f" failsafe: {c.failsafe_reason}" if c.failsafe_reason else ""
-        return (f"sim t={v.t_s:8.2f}s x{rate:5.2f} | {'ARMED' if c.armed else 'disarmed'} "
-                f"{c.mode.name:<8} alt {-v.pos_ned_m[2]:6.2f} m{more} | rx {rx} bad {bad} | "
+        return (f"t {v.t_s:7.1f}s x{rate:4.1f} | {'ARMED' if c.armed else 'disarmed'} "
+                f"{c.mode.name} alt {-v.pos_ned_m[2]:5.1f} m{more} | rx {rx} bad {bad} | "
                 f"overruns {self.overruns}{fs}")
 
     def stats(self) -> dict:
