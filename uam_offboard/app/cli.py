@@ -1,0 +1,150 @@
+"""``uam-offboard fly MISSION``: fly a mission through MAVSDK (PX4, or the built-in sim).
+
+The mission (and every flag) is validated before anything connects: a bad file exits 2 with
+one line, without arming. ``--sim`` starts ``uam-offboard sim`` as a child process on free
+ports with the mission's sim settings, flies against it and stops it at the end.
+Exit codes: 0 mission completed and landed; 1 not completed (failsafe, link, error: the
+vehicle was left holding or landing); 2 bad mission or flags; 130 interrupted (Ctrl-C),
+after hold + land.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import logging
+import sys
+from pathlib import Path
+
+__all__ = ["register", "run"]
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "fly", help="fly a mission (PX4 over MAVSDK, or --sim)",
+        description="Fly a mission file with the CNGFTSM controller (or another one) through "
+        "PX4 attitude setpoints over MAVSDK: connect, health, arm, take off, offboard, track, "
+        "land, disarm. Ctrl-C: hold, land, disarm. See docs/flying.md.")
+    p.add_argument("mission", metavar="MISSION", help="mission YAML file (docs/missions.md)")
+    p.add_argument("--connect", metavar="URL", default=None,
+                   help="MAVSDK connection URL (default udpin://0.0.0.0:14540, PX4 SITL's; "
+                   "serial:///dev/ttyACM0:921600 for a Pixhawk)")
+    p.add_argument("--sim", action="store_true",
+                   help="start the built-in simulator on free ports and fly against it")
+    p.add_argument("--summary", metavar="PATH", help="write the flight summary JSON here")
+    p.add_argument("--log-dir", metavar="DIR", default="logs",
+                   help="directory of the flight logs (default ./logs, created)")
+    p.add_argument("--quiet", action="store_true",
+                   help="no live dashboard and no printed summary (scripts, CI)")
+    p.add_argument("--wind", type=int, metavar="GEAR",
+                   help="sim wind gear 0, 1, 2 (overrides the mission's sim.wind_gear)")
+    p.add_argument("--controller", metavar="NAME",
+                   help="cngftsm, ngftsm, sm or smpid (overrides controller.name)")
+    p.add_argument("--rate", type=float, metavar="HZ",
+                   help="control loop rate 10..250 Hz (overrides loop_rate_hz)")
+    p.add_argument("--vehicle", metavar="FILE",
+                   help="vehicle YAML for the controller's model (and the sim); default: "
+                   "the paper's vehicle")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a mission key (dotted, VALUE is YAML); repeatable")
+    p.set_defaults(func=run)
+
+
+def _setup_logging(log_dir: Path) -> logging.Handler:
+    """Our log (and MAVSDK's, routed into it) goes to ``LOG_DIR/uam-offboard.log``, never to
+    the terminal: the dashboard shows what matters."""
+    handler = logging.FileHandler(log_dir / "uam-offboard.log", encoding="utf-8")
+    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+    root = logging.getLogger("uam_offboard")
+    root.addHandler(handler)
+    root.setLevel(logging.INFO)
+    root.propagate = False
+    return handler
+
+
+def run(args: argparse.Namespace) -> int:
+    from uam_offboard.errors import ConfigError
+    from uam_offboard.mission import load_mission
+    from uam_offboard.mission.cli import parse_overrides
+
+    overrides = parse_overrides(args.overrides)
+    if args.wind is not None:
+        overrides["sim.wind_gear"] = args.wind
+    if args.controller is not None:
+        overrides["controller.name"] = args.controller
+    if args.rate is not None:
+        overrides["loop_rate_hz"] = args.rate
+    mission = load_mission(args.mission, overrides or None)
+    if args.sim and args.connect:
+        raise ConfigError("<command line>", "--connect", "give --connect or --sim, not both",
+                          args.connect)
+    if args.vehicle:
+        from uam_offboard.model.params import load_vehicle_file
+
+        params, _ = load_vehicle_file(args.vehicle)
+    else:
+        from uam_offboard.model.params import UamParams
+
+        params = UamParams.paper()
+    log_dir = Path(args.log_dir)
+    try:
+        log_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError("<command line>", "--log-dir", f"cannot create the directory "
+                          f"({exc.strerror})", str(log_dir)) from None
+    if args.summary:
+        parent = Path(args.summary).resolve().parent
+        if not parent.is_dir():
+            raise ConfigError("<command line>", "--summary", f"directory {parent} does not "
+                              "exist", args.summary)
+    handler = _setup_logging(log_dir)
+    try:
+        if args.sim:
+            return _fly_with_sim(args, mission, params, log_dir)
+        from uam_offboard.link import DEFAULT_URL
+
+        return _fly(args, mission, params, log_dir, args.connect or DEFAULT_URL, None)
+    finally:
+        logging.getLogger("uam_offboard").removeHandler(handler)
+        handler.close()
+
+
+def _fly_with_sim(args, mission, params, log_dir: Path) -> int:
+    from uam_offboard.sim.launch import free_udp_port, run_sim_process
+
+    s = mission.sim
+    sim_args = ["--wind", str(s.wind_gear), "--disturbance", s.disturbance, "--seed",
+                str(s.seed)]
+    if s.turbulence:
+        sim_args.append("--turbulence")
+    if args.vehicle:
+        sim_args += ["--vehicle", args.vehicle]
+    port, gcs = free_udp_port(), free_udp_port()
+    if not args.quiet:
+        print(f"starting the simulator (wind gear {s.wind_gear}, disturbance {s.disturbance})",
+              flush=True)
+    with run_sim_process(offboard_port=port, gcs_port=gcs, args=sim_args) as sim:
+        logging.getLogger(__name__).info("sim ready: %s", sim.ready)
+        return _fly(args, mission, params, log_dir, f"udpin://127.0.0.1:{port}", s.wind_gear)
+
+
+def _fly(args, mission, params, log_dir: Path, url: str, wind_gear) -> int:
+    from uam_offboard.app.dashboard import Dashboard
+    from uam_offboard.app.runner import FlightRunner, FlyOptions
+    from uam_offboard.app.summary import format_summary, write_summary
+
+    opts = FlyOptions(connect=url, log_dir=str(log_dir), summary_path=args.summary,
+                      quiet=args.quiet, sim_wind_gear=wind_gear)
+    dash = Dashboard(enabled=not args.quiet)
+    meta = {"vehicle": args.vehicle or "paper", "sim": bool(args.sim)}
+    if wind_gear is not None:
+        meta["sim_wind_gear"] = wind_gear
+    runner = FlightRunner(mission, opts, params=params, dashboard=dash, meta=meta)
+    summary = asyncio.run(runner.run())
+    if args.summary:
+        write_summary(args.summary, summary)
+    if not args.quiet:
+        print(format_summary(summary), flush=True)
+    elif summary["exit_code"] != 0:
+        print(f"uam-offboard fly: {summary['end']}", file=sys.stderr)
+    return int(summary["exit_code"])

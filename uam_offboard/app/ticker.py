@@ -1,0 +1,202 @@
+"""Fixed-rate ticks on absolute deadlines of the event loop's clock, with timing statistics.
+
+Deadlines are ``t0 + k T``: a late tick never shifts the ones after it (no drift). A tick that
+starts one period or more late counts the deadlines it missed as overruns, runs at once (as
+the tick of the latest deadline not after now) and the schedule continues on the grid. :class:`TickStats` keeps every tick's lateness (start minus
+deadline), period (start minus the previous start) and compute time in preallocated rings
+for the summary.
+
+Waiting: ``asyncio.sleep`` sleeps in ``epoll`` whose timeout Python rounds *up* to whole
+milliseconds, so a tick would start 0-1 ms late at random. With ``precise=True`` (default)
+the wait ends by a wake-up from a small timer thread that waits on a ``threading.Event``
+with microsecond resolution and then wakes the loop (``call_soon_threadsafe``); the loop
+itself still only awaits. Both modes use the same clock (``time.monotonic`` = ``loop.time``).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import threading
+import time
+
+import numpy as np
+
+__all__ = ["Ticker", "TickStats", "Tick"]
+
+
+class TickStats:
+    """Timing of the last ``capacity`` ticks (ring buffers) and running totals."""
+
+    def __init__(self, period_s: float, capacity: int = 1 << 16):
+        self.period_s = period_s
+        self.capacity = capacity
+        self.lateness_s = np.zeros(capacity)
+        self.period_meas_s = np.zeros(capacity)
+        self.compute_s = np.zeros(capacity)
+        self.ticks = 0
+        self.overruns = 0
+        self.first_start_s = math.nan
+        self.last_start_s = math.nan
+
+    def _slice(self, a: np.ndarray) -> np.ndarray:
+        n = min(self.ticks, self.capacity)
+        return a[:n]
+
+    def summary(self) -> dict:
+        """rate_hz (measured), p50/p99/max lateness, p99 |period - T|, overruns, compute."""
+        n = min(self.ticks, self.capacity)
+        if n < 2:
+            return {"rate_hz": 0.0, "target_rate_hz": 1.0 / self.period_s, "ticks": self.ticks,
+                    "overruns": self.overruns, "p99_jitter_ms": math.nan}
+        lat = self._slice(self.lateness_s) * 1e3
+        per = self._slice(self.period_meas_s)[1:]
+        comp = self._slice(self.compute_s) * 1e3
+        span = self.last_start_s - self.first_start_s
+        return {
+            "rate_hz": (self.ticks - 1) / span if span > 0 else 0.0,
+            "target_rate_hz": 1.0 / self.period_s,
+            "ticks": self.ticks,
+            "overruns": self.overruns,
+            "p99_jitter_ms": float(np.percentile(lat, 99)),
+            "p50_lateness_ms": float(np.percentile(lat, 50)),
+            "max_lateness_ms": float(lat.max()),
+            "p99_period_error_ms": float(np.percentile(np.abs(per - self.period_s) * 1e3, 99)),
+            "mean_compute_ms": float(comp.mean()),
+            "p99_compute_ms": float(np.percentile(comp, 99)),
+        }
+
+
+class Tick:
+    __slots__ = ("index", "deadline_s", "start_s", "lateness_s", "period_s", "missed")
+
+    def __init__(self):
+        self.index = -1
+        self.deadline_s = self.start_s = self.lateness_s = self.period_s = 0.0
+        self.missed = 0
+
+
+class _Alarm(threading.Thread):
+    """Wakes an asyncio future at an absolute monotonic time, with microsecond resolution."""
+
+    def __init__(self, loop: asyncio.AbstractEventLoop):
+        super().__init__(name="uam-tick-alarm", daemon=True)
+        self._loop = loop
+        self._cv = threading.Condition()
+        self._request: tuple[float, asyncio.Future] | None = None
+        self._quit = False
+        self._event = threading.Event()   # never set: its wait() is the precise timer
+
+    def request(self, when_s: float, fut: asyncio.Future) -> None:
+        with self._cv:
+            self._request = (when_s, fut)
+            self._cv.notify()
+
+    def close(self) -> None:
+        with self._cv:
+            self._quit = True
+            self._cv.notify()
+
+    def run(self) -> None:
+        while True:
+            with self._cv:
+                while self._request is None and not self._quit:
+                    self._cv.wait()
+                if self._quit:
+                    return
+                when, fut = self._request
+                self._request = None
+            while True:
+                left = when - time.monotonic()
+                if left <= 0.0:
+                    break
+                self._event.wait(left)
+            try:
+                self._loop.call_soon_threadsafe(_wake, fut)
+            except RuntimeError:   # loop closed
+                return
+
+
+def _wake(fut: asyncio.Future) -> None:
+    if not fut.done():
+        fut.set_result(None)
+
+
+class Ticker:
+    """``async for tick in Ticker(rate_hz)`` -> one :class:`Tick` per deadline.
+
+    Call :meth:`done` at the end of each tick's work to record its compute time.
+    """
+
+    def __init__(self, rate_hz: float, *, precise: bool = True):
+        if not 0.0 < rate_hz <= 1000.0:
+            raise ValueError(f"rate_hz: expected 0 < rate <= 1000, got {rate_hz!r}")
+        self.rate_hz = float(rate_hz)
+        self.period_s = 1.0 / self.rate_hz
+        self.precise = precise
+        self.stats = TickStats(self.period_s)
+        self._tick = Tick()
+        self._t0 = math.nan
+        self._k = 0
+        self._alarm: _Alarm | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self.clock = time.monotonic     # the event loop's clock (asyncio uses monotonic)
+
+    def close(self) -> None:
+        if self._alarm is not None:
+            self._alarm.close()
+            self._alarm = None
+
+    async def _sleep_until(self, when_s: float) -> None:
+        loop = self._loop
+        if not self.precise:
+            await asyncio.sleep(max(0.0, when_s - loop.time()))
+            return
+        if self._alarm is None:
+            self._alarm = _Alarm(loop)
+            self._alarm.start()
+        fut = loop.create_future()
+        self._alarm.request(when_s, fut)
+        await fut
+
+    def __aiter__(self):
+        return self
+
+    async def __anext__(self) -> Tick:
+        if self._loop is None:
+            self._loop = asyncio.get_running_loop()
+            self._t0 = self._loop.time()
+            self._k = 0
+        else:
+            self._k += 1
+        deadline = self._t0 + self._k * self.period_s
+        if self._loop.time() < deadline:
+            await self._sleep_until(deadline)
+        now = self._loop.time()
+        missed = 0
+        if now - deadline >= self.period_s:   # overran: the missed deadlines are dropped
+            missed = int((now - deadline) / self.period_s)
+            self._k += missed
+            deadline = self._t0 + self._k * self.period_s   # the latest one not after now
+        t = self._tick
+        st = self.stats
+        t.period_s = now - t.start_s if t.index >= 0 else self.period_s
+        t.index, t.deadline_s, t.start_s = self._k, deadline, now
+        t.lateness_s = now - deadline
+        t.missed = missed
+        st.overruns += missed
+        i = st.ticks % st.capacity
+        st.lateness_s[i] = t.lateness_s
+        st.period_meas_s[i] = t.period_s
+        if st.ticks == 0:
+            st.first_start_s = now
+        st.last_start_s = now
+        st.ticks += 1
+        return t
+
+    def done(self) -> float:
+        """End of the current tick's work: returns and records its compute time [s]."""
+        c = self._loop.time() - self._tick.start_s
+        st = self.stats
+        st.compute_s[(st.ticks - 1) % st.capacity] = c
+        return c

@@ -1,0 +1,268 @@
+"""The telemetry cache: the latest sample of every stream with its monotonic receive time.
+
+MAVSDK calls the subscription callbacks on its own threads; each callback stores one tuple
+``(t_rx_s, values)`` in one attribute (a single reference assignment, atomic under the GIL),
+so a reader never sees a half-written sample and no lock is needed on the hot path. The
+control loop takes a :class:`TelemetrySnapshot` each tick: copies of the latest values in
+MAVLink's frames (NED / FRD, as received) and the *age* of each stream on the same clock as
+the event loop (``time.monotonic``), so staleness is known exactly.
+
+Streams (MAVLink message -> MAVSDK subscription -> field here):
+
+- LOCAL_POSITION_NED -> ``position_velocity_ned`` -> ``pos_ned_m``, ``vel_ned_m_s``
+- ATTITUDE_QUATERNION -> ``attitude_quaternion`` -> ``q_ned`` (NED <- FRD, w first)
+- ATTITUDE / ATTITUDE_QUATERNION -> ``attitude_angular_velocity_body`` -> ``omega_frd_rad_s``
+- NAMED_VALUE_FLOAT ``ARM_Q1``, ``ARM_Q2``, ``ARM_DQ1``, ``ARM_DQ2`` (the built-in sim's
+  arm joints; MAVSDK's ``mavlink_direct``) -> ``arm_rad``, ``arm_rate_rad_s``
+- DEBUG_VECT ``DIST_F``, ``DIST_T``, ``ARM_RF``, ``ARM_RT``, ``WIND`` (the sim's truth side
+  channel) -> :meth:`TelemetryCache.truth`
+- HEARTBEAT / EXTENDED_SYS_STATE / SYS_STATUS -> ``armed``, ``flight_mode``,
+  ``landed_state``, ``in_air``, ``health``; STATUSTEXT -> :meth:`TelemetryCache.status_texts`
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["TelemetryCache", "TelemetrySnapshot", "TruthSample", "ARM_NAMES", "TRUTH_NAMES"]
+
+ARM_NAMES = ("ARM_Q1", "ARM_Q2", "ARM_DQ1", "ARM_DQ2")
+TRUTH_NAMES = ("DIST_F", "DIST_T", "ARM_RF", "ARM_RT", "WIND")
+_INF = math.inf
+_NAN2 = (math.nan, math.nan)
+
+
+def _vec(n: int):
+    return field(default_factory=lambda: np.full(n, np.nan))
+
+
+@dataclass(slots=True)
+class TelemetrySnapshot:
+    """What the vehicle last said, as of ``t_s`` (monotonic clock, seconds).
+
+    Frames as on the wire: world NED, body FRD. Ages are ``t_s`` minus the receive time of
+    the stream's latest sample (``inf`` if none ever came). ``*_seq`` count the samples
+    received, so a consumer can tell a new sample from a repeated one.
+    """
+
+    t_s: float = 0.0
+    pos_ned_m: np.ndarray = _vec(3)
+    vel_ned_m_s: np.ndarray = _vec(3)
+    q_ned: np.ndarray = _vec(4)
+    omega_frd_rad_s: np.ndarray = _vec(3)
+    arm_rad: np.ndarray = _vec(2)
+    arm_rate_rad_s: np.ndarray = _vec(2)
+    age_posvel_s: float = _INF
+    age_attitude_s: float = _INF
+    age_rates_s: float = _INF
+    age_arm_s: float = _INF
+    age_any_s: float = _INF           # since the last message of any stream
+    posvel_seq: int = 0
+    attitude_seq: int = 0
+    posvel_rx_s: float = -_INF        # receive time of the position sample
+    armed: bool = False
+    flight_mode: str = "UNKNOWN"
+    landed_state: str = "UNKNOWN"
+    in_air: bool = False
+    connected: bool = False
+
+    @property
+    def state_age_s(self) -> float:
+        """Age of the oldest of the streams the controller needs (position, attitude, rates)."""
+        return max(self.age_posvel_s, self.age_attitude_s, self.age_rates_s)
+
+
+@dataclass(frozen=True, slots=True)
+class TruthSample:
+    """The sim's truth side channel, as received (NED / FRD; see sim/endpoint.py)."""
+
+    t_rx_s: float
+    time_usec: int
+    dist_force_ned_n: tuple[float, float, float]
+    dist_torque_frd_nm: tuple[float, float, float]
+    arm_force_ned_n: tuple[float, float, float]
+    arm_torque_ned_nm: tuple[float, float, float]     # generalised, NED Euler angles
+    wind_ned_m_s: tuple[float, float, float]
+
+
+class TelemetryCache:
+    """Latest value + receive time of every stream (see the module docstring).
+
+    The ``on_*`` methods are MAVSDK subscription callbacks (``callback(value, user_data)``);
+    they run on MAVSDK's threads and only store. ``clock`` must be the event loop's clock.
+    """
+
+    def __init__(self, clock: Callable[[], float] = time.monotonic, *, status_lines: int = 50):
+        self._clock = clock
+        self._posvel = None            # (t_rx, (n, e, d, vn, ve, vd))
+        self._att = None               # (t_rx, (w, x, y, z))
+        self._rates = None             # (t_rx, (p, q, r))
+        self._arm = [None, None, None, None]   # per ARM_NAMES: (t_rx, value)
+        self._truth_parts: dict[str, tuple[int, tuple[float, float, float]]] = {}
+        self._truth: TruthSample | None = None
+        self.truth_seq = 0
+        self.posvel_seq = 0
+        self.attitude_seq = 0
+        self.rates_seq = 0
+        self.arm_seq = 0
+        self.last_rx_s = -_INF
+        self.armed = False
+        self.flight_mode = "UNKNOWN"
+        self.landed_state = "UNKNOWN"
+        self.in_air = False
+        self.health = None
+        self.connected = False
+        self.status_seq = 0
+        self._status: deque[tuple[float, str, str]] = deque(maxlen=status_lines)
+        self.bad_messages = 0          # mavlink_direct payloads we could not read
+
+    # ------------------------------------------------------------------ writers
+    def _touch(self) -> float:
+        t = self._clock()
+        self.last_rx_s = t
+        return t
+
+    def on_position_velocity_ned(self, pv, _ud=None) -> None:
+        p, v = pv.position, pv.velocity
+        self._posvel = (self._touch(), (p.north_m, p.east_m, p.down_m,
+                                        v.north_m_s, v.east_m_s, v.down_m_s))
+        self.posvel_seq += 1
+
+    def on_attitude_quaternion(self, q, _ud=None) -> None:
+        self._att = (self._touch(), (q.w, q.x, q.y, q.z))
+        self.attitude_seq += 1
+
+    def on_angular_velocity_body(self, w, _ud=None) -> None:
+        self._rates = (self._touch(), (w.roll_rad_s, w.pitch_rad_s, w.yaw_rad_s))
+        self.rates_seq += 1
+
+    def on_armed(self, armed, _ud=None) -> None:
+        self._touch()
+        self.armed = bool(armed)
+
+    def on_flight_mode(self, mode, _ud=None) -> None:
+        self._touch()
+        self.flight_mode = getattr(mode, "name", str(mode))
+
+    def on_landed_state(self, state, _ud=None) -> None:
+        self._touch()
+        self.landed_state = getattr(state, "name", str(state))
+
+    def on_in_air(self, in_air, _ud=None) -> None:
+        self._touch()
+        self.in_air = bool(in_air)
+
+    def on_health(self, health, _ud=None) -> None:
+        self._touch()
+        self.health = health
+
+    def on_connected(self, connected, _ud=None) -> None:
+        self.connected = bool(connected)
+
+    def on_status_text(self, st, _ud=None) -> None:
+        self._touch()
+        self._status.append((self._clock(), getattr(st.type, "name", str(st.type)), st.text))
+        self.status_seq += 1
+
+    def on_named_value_float(self, msg, _ud=None) -> None:
+        """MAVSDK ``mavlink_direct`` callback for NAMED_VALUE_FLOAT (fields as JSON)."""
+        t = self._touch()
+        try:
+            d = json.loads(msg.fields_json)
+            name, value = d["name"], float(d["value"])
+        except (ValueError, KeyError, TypeError):
+            self.bad_messages += 1
+            return
+        try:
+            i = ARM_NAMES.index(name)
+        except ValueError:
+            return
+        self._arm[i] = (t, value)
+        if i == 1:
+            self.arm_seq += 1
+
+    def on_debug_vect(self, msg, _ud=None) -> None:
+        """MAVSDK ``mavlink_direct`` callback for DEBUG_VECT: the sim's truth, one vector
+        per message; a sample is complete when all five of one ``time_usec`` are in."""
+        t = self._touch()
+        try:
+            d = json.loads(msg.fields_json)
+            name, tu = d["name"], int(d["time_usec"])
+            vec = (float(d["x"]), float(d["y"]), float(d["z"]))
+        except (ValueError, KeyError, TypeError):
+            self.bad_messages += 1
+            return
+        if name not in TRUTH_NAMES:
+            return
+        parts = self._truth_parts
+        parts[name] = (tu, vec)
+        if len(parts) == len(TRUTH_NAMES) and all(p[0] == tu for p in parts.values()):
+            self._truth = TruthSample(t, tu, parts["DIST_F"][1], parts["DIST_T"][1],
+                                      parts["ARM_RF"][1], parts["ARM_RT"][1], parts["WIND"][1])
+            self.truth_seq += 1
+            parts.clear()
+
+    # ------------------------------------------------------------------ readers
+    def snapshot(self, out: TelemetrySnapshot | None = None,
+                 now_s: float | None = None) -> TelemetrySnapshot:
+        """The latest of everything, as of ``now_s`` (default: the clock now). Fills ``out``
+        in place when given (the control loop reuses one snapshot)."""
+        s = out if out is not None else TelemetrySnapshot()
+        now = self._clock() if now_s is None else now_s
+        s.t_s = now
+        pv, att, rates = self._posvel, self._att, self._rates
+        if pv is not None:
+            s.pos_ned_m[:] = pv[1][0:3]
+            s.vel_ned_m_s[:] = pv[1][3:6]
+            s.age_posvel_s = now - pv[0]
+            s.posvel_rx_s = pv[0]
+        else:
+            s.age_posvel_s = _INF
+        if att is not None:
+            s.q_ned[:] = att[1]
+            s.age_attitude_s = now - att[0]
+        else:
+            s.age_attitude_s = _INF
+        if rates is not None:
+            s.omega_frd_rad_s[:] = rates[1]
+            s.age_rates_s = now - rates[0]
+        else:
+            s.age_rates_s = _INF
+        arm = self._arm
+        if arm[0] is not None and arm[1] is not None:
+            s.arm_rad[0], s.arm_rad[1] = arm[0][1], arm[1][1]
+            s.age_arm_s = now - min(arm[0][0], arm[1][0])
+            s.arm_rate_rad_s[0] = arm[2][1] if arm[2] is not None else 0.0
+            s.arm_rate_rad_s[1] = arm[3][1] if arm[3] is not None else 0.0
+        else:
+            s.arm_rad[:] = _NAN2
+            s.arm_rate_rad_s[:] = _NAN2
+            s.age_arm_s = _INF
+        s.age_any_s = now - self.last_rx_s
+        s.posvel_seq = self.posvel_seq
+        s.attitude_seq = self.attitude_seq
+        s.armed = self.armed
+        s.flight_mode = self.flight_mode
+        s.landed_state = self.landed_state
+        s.in_air = self.in_air
+        s.connected = self.connected
+        return s
+
+    def truth(self) -> TruthSample | None:
+        """The latest complete truth sample of the sim (None on a real vehicle)."""
+        return self._truth
+
+    def status_texts(self, since_seq: int = 0) -> list[tuple[float, str, str]]:
+        """STATUSTEXT lines (receive time, severity, text) after the ``since_seq``-th."""
+        n_new = self.status_seq - since_seq
+        if n_new <= 0:
+            return []
+        items = list(self._status)
+        return items[-min(n_new, len(items)):]
