@@ -303,3 +303,34 @@ def test_duration_ends_at_that_sim_time():
     assert sim.proc.returncode == 0
     assert sim.stats["sim_time_s"] == [pytest.approx(1.5, abs=1e-9)]
     assert math.isfinite(sim.stats["busy_s"])
+
+
+def test_live_status_on_a_terminal_leaves_stdout_to_ready_and_stats():
+    import os
+    import pty
+    import select
+
+    master, slave = pty.openpty()
+    port, gcs_port = free_udp_port(), free_udp_port()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "uam_offboard", "sim", "--offboard-port", str(port),
+         "--gcs-port", str(gcs_port), "--offboard-local-port", "0", "--gcs-local-port", "0",
+         "--speed", "4"], stdout=subprocess.PIPE, stderr=slave, text=True)
+    os.close(slave)
+    try:
+        assert select.select([proc.stdout], [], [], 10.0)[0], "no READY on stdout"
+        assert proc.stdout.readline().startswith("READY offboard=")
+        seen = b""
+        deadline = time.monotonic() + 10.0
+        while b"disarmed HOLD" not in seen and time.monotonic() < deadline:
+            if select.select([master], [], [], 0.2)[0]:
+                seen += os.read(master, 4096)
+        assert b"disarmed HOLD" in seen                 # the live line went to the terminal
+        proc.send_signal(signal.SIGINT)
+        rest, _ = proc.communicate(timeout=10)
+        assert proc.returncode == 0 and rest.startswith("STATS {")
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        os.close(master)
