@@ -283,7 +283,10 @@ def test_phases_failsafes_and_events(report):
     assert fs["TELEMETRY_STALE"]["first_t_s"] == pytest.approx(DROPOUT_TICKS[0] * DT_S)
     assert fs["TELEMETRY_STALE"]["ticks"] == len(DROPOUT_TICKS)
     assert fs["TELEMETRY_STALE"]["spans"] == 1
-    assert m["controller"]["invalid_ticks"] == len(DROPOUT_TICKS)
+    n = m["log"]["records"]
+    assert m["controller"] == {"ran_ticks": n - len(DROPOUT_TICKS),
+                               "sent_ticks": n - len(DROPOUT_TICKS),
+                               "invalid_ticks": len(DROPOUT_TICKS)}
     assert m["warnings"] == 1
     assert [e["text"] for e in m["events"]] == [
         "phase TAKEOFF", "adaptation on", "phase TRACKING", "controller reset",

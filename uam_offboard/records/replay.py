@@ -44,9 +44,11 @@ from uam_offboard.frames import (
 from uam_offboard.model.params import UamParams, load_vehicle_file
 from uam_offboard.records.flightlog import Flag
 from uam_offboard.records.reader import FlightData, read_flight_log
+from uam_offboard.records.report import controller_ran
 from uam_offboard.rotations import quat_conj, quat_mul, quat_to_euler_zyx
 
 __all__ = ["ReplaySetup", "ReplayResult", "setup_from_log", "replay", "log_vehicle",
+           "controller_ran", "run_schedule", "summary_text",
            "thrust_model_from_log", "recorded_inputs", "write_replay", "TOLERANCE",
            "quat_angle_deg"]
 
@@ -397,16 +399,6 @@ def _euler_from_quats(q_ned: np.ndarray, fallback_euler_ned: np.ndarray) -> np.n
         elif np.all(np.isfinite(fallback_euler_ned[i])):
             out[i] = euler_ned_to_zup(*fallback_euler_ned[i])
     return out
-
-
-def controller_ran(data: FlightData) -> np.ndarray:
-    """Records at which the flight's controller produced an output (and so updated its
-    state): a finite ``thrust_n`` (the app logs the law's output even when it does not send
-    it, NaN when the law refused the input); logs without thrust_n: ``ctrl_valid``."""
-    thrust = np.asarray(data["thrust_n"], dtype=float)
-    if np.any(np.isfinite(thrust)):
-        return np.isfinite(thrust) & np.all(np.isfinite(data["tau_p_zup_n"]), axis=1)
-    return np.asarray(data["ctrl_valid"]) == 1
 
 
 def recorded_inputs(data: FlightData, *, dt_source: str = "t_s",

@@ -28,7 +28,7 @@ from uam_offboard.records.reader import FlightData, read_flight_log
 from uam_offboard.rotations import quat_to_euler_zyx
 
 __all__ = ["write_report", "flight_metrics", "FlightReport", "tracking_mask", "log_status",
-           "truth_on_records", "euler_zup_rad", "AXES"]
+           "truth_on_records", "euler_zup_rad", "controller_ran", "convergence", "AXES"]
 
 AXES = ("x", "y", "z")             # z-up world: x north, y west, z up
 ATT = ("roll", "pitch", "yaw")
@@ -110,6 +110,30 @@ def tracking_mask(data: FlightData) -> tuple[np.ndarray, str]:
         return track, (f"phase TRACKING: t = {t[0]:.2f} .. {t[-1]:.2f} s, "
                        f"{int(track.sum())} ticks")
     return ok, "no TRACKING phase in the log: every tick with a reference"
+
+
+def controller_ran(data: FlightData) -> np.ndarray:
+    """Records at which the flight's law produced an output (and so updated its state).
+
+    The app logs the law's ``thrust_n`` whenever it ran (NaN when the law refused its input,
+    e.g. stale telemetry) and flags CONTROL_INVALID when the output was not sent; outside
+    the phases it flies (no reference) it leaves ``ctrl_valid`` 0 without that flag. So: a
+    finite ``thrust_n`` and either a sent command or the flag.
+    """
+    if len(data) == 0:
+        return np.zeros(0, dtype=bool)
+    thrust = np.asarray(data["thrust_n"], dtype=float)
+    sent = np.asarray(data["ctrl_valid"]) == 1
+    flagged = (np.asarray(data["flags"], dtype=np.int64) & int(Flag.CONTROL_INVALID)) != 0
+    return (np.isfinite(thrust) & np.all(np.isfinite(data["tau_p_zup_n"]), axis=1)
+            & (sent | flagged))
+
+
+def _live(x: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """x where mask, NaN elsewhere (for plots: no stale setpoint outside the flown phases)."""
+    out = np.array(x, dtype=float, copy=True)
+    out[~mask] = np.nan
+    return out
 
 
 def _runs(values: np.ndarray) -> list[tuple[int, int, int]]:
@@ -276,8 +300,10 @@ def flight_metrics(data: FlightData) -> dict:
             m["flags"].append({"flag": f.name, "failsafe": f not in QUIET_FLAGS,
                                "first_t_s": float(t[first]), "ticks": int(on.sum()),
                                "spans": sum(1 for v, _, _ in _runs(on.astype(np.int64)) if v)})
-    valid = data["ctrl_valid"].astype(np.int64)
-    m["controller"] = {"invalid_ticks": int((valid == 0).sum()), "valid_ticks": int(valid.sum())}
+    sent = data["ctrl_valid"].astype(np.int64) == 1
+    invalid = (flags & int(Flag.CONTROL_INVALID)) != 0
+    m["controller"] = {"ran_ticks": int(controller_ran(data).sum()),
+                       "sent_ticks": int(sent.sum()), "invalid_ticks": int(invalid.sum())}
     m["events"] = [_event_dict(ev) for ev in data.events]
     m["warnings"] = sum(1 for ev in data.events
                         if ev.level in ("emergency", "alert", "critical", "error", "warning"))
@@ -432,8 +458,10 @@ def write_figures(data: FlightData, out: Path, metrics: dict) -> dict[str, Path]
     if len(data) < 2:
         return files
     t = data.t_s
+    live = controller_ran(data)                        # the law ran: its reference is live
+    sent = np.asarray(data["ctrl_valid"]) == 1         # its setpoint was sent
     pos = ned_to_zup(data["pos_ned_m"])
-    ref = ned_to_zup(data["ref_pos_ned_m"])
+    ref = _live(ned_to_zup(data["ref_pos_ned_m"]), live)
     e = ref - pos
     mask = tracking_mask(data)[0]
 
@@ -485,7 +513,7 @@ def write_figures(data: FlightData, out: Path, metrics: dict) -> dict[str, Path]
 
     # attitude, actual vs setpoint
     eul = np.degrees(euler_zup_rad(data["q_ned"]))
-    eul_d = np.degrees(euler_zup_rad(data["q_d_ned"]))
+    eul_d = _live(np.degrees(euler_zup_rad(data["q_d_ned"])), sent)
     fig, axs = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
     for j, a in enumerate(ATT):
         axs[j].plot(t, eul_d[:, j], lw=1.0, color="tab:blue", label="setpoint")
@@ -500,7 +528,8 @@ def write_figures(data: FlightData, out: Path, metrics: dict) -> dict[str, Path]
 
     # thrust
     fig, ax = plt.subplots(figsize=(9, 4))
-    ax.plot(t, data["thrust_n"], color="tab:red", lw=0.9, label="thrust (N)")
+    ax.plot(t, _live(data["thrust_n"], live), color="tab:red", lw=0.9,
+            label="thrust (N)")
     ax.set_ylabel("collective thrust (N)")
     ax.set_xlabel("t (s)")
     weight = metrics.get("disturbance", {}).get("weight_n", math.nan)
@@ -519,8 +548,8 @@ def write_figures(data: FlightData, out: Path, metrics: dict) -> dict[str, Path]
     files["thrust"] = _save(fig, out / "thrust.png", plt)
 
     # sliding variables
-    s_pos = data["s_pos_zup_m_s"]
-    s_att = data["s_att_zup_rad_s"]
+    s_pos = _live(data["s_pos_zup_m_s"], live)
+    s_att = _live(data["s_att_zup_rad_s"], live)
     has_att = bool(np.any(np.isfinite(s_att)) and np.nanmax(np.abs(s_att)) > 0.0)
     fig, axs = plt.subplots(2 if has_att else 1, 1, figsize=(9, 6 if has_att else 3.5),
                             sharex=True, squeeze=False)
@@ -573,9 +602,10 @@ def write_figures(data: FlightData, out: Path, metrics: dict) -> dict[str, Path]
 def _rbf_figure(data: FlightData, dist: dict, out: Path, plt) -> Path:
     t = data.t_s
     mass = dist["mass_kg"]
-    est = mass * data["f_hat_pos_zup_m_s2"]
+    live = controller_ran(data)
+    est = mass * _live(data["f_hat_pos_zup_m_s2"], live)
     truth = truth_on_records(data) if dist.get("has_truth") else None
-    fh_att = data["f_hat_att_zup_rad_s2"]
+    fh_att = _live(data["f_hat_att_zup_rad_s2"], live)
     has_att = bool(np.any(np.isfinite(fh_att)) and np.nanmax(np.abs(fh_att)) > 0.0)
     rows = 2 if has_att else 1
     fig, axs = plt.subplots(rows, 3, figsize=(12, 3.6 * rows), sharex=True, squeeze=False)
@@ -780,8 +810,10 @@ def _events_section(d: _Doc, m: dict) -> None:
     else:
         d.p("No failsafe flag was ever set.")
     ctl = m.get("controller")
-    if ctl and ctl["invalid_ticks"]:
-        d.p(f"Controller output invalid (not sent) on {ctl['invalid_ticks']} ticks.")
+    if ctl:
+        d.p(f"The control law ran on {ctl['ran_ticks']} ticks and its command was sent on "
+            f"{ctl['sent_ticks']}; on {ctl['invalid_ticks']} ticks it gave no valid command "
+            "(CONTROL_INVALID).")
     evs = m.get("events", [])
     if evs:
         d.table(["t (s)", "level", "text"],
