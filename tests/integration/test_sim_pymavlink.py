@@ -114,7 +114,7 @@ def streams_per_link(off, gcs):
 
 # ------------------------------------------------------------------ loss failsafe, pymavlink
 def test_pymavlink_stream_stop_triggers_land_after_com_of_loss_t():
-    with sim_clients() as (sim, off, gcs):
+    with sim_clients("--speed", "3") as (sim, off, gcs):
         loss_then_land(off, gcs)
 
 
