@@ -19,8 +19,10 @@ arm:
   profile: paper_swing       # phi1 = sin(0.5 t) in +-pi/3, phi2 = cos(0.5 t) in +-pi/6 [rad]
 
 controller:
-  name: cngftsm              # NGFTSM + RBF (the paper's CNGFTSM); gains: control defaults
-  gains: {}
+  name: cngftsm              # NGFTSM + RBF (the paper's CNGFTSM)
+  gains:                     # tuned in the sim for PX4's slower attitude loop (docs/flying.md)
+    position: {alpha: [3.0, 3.0, 3.0], lam: [4.0, 4.0, 4.0], boundary_layer: 0.02}
+    rbf_position: {delta: 0.5, width: 2.0}
 
 loop_rate_hz: 100
 
