@@ -54,9 +54,10 @@ __all__ = ["ReplaySetup", "ReplayResult", "setup_from_log", "replay", "log_vehic
 
 # Same controller and gains as the flight: the replayed commands match the recorded ones
 # within these bounds when the reference's arm rates are continuous (tested in
-# tests/unit/test_records_replay.py on a 100 Hz flight with a swinging arm, CSV and ULog:
-# measured max 4e-4 deg, 9e-5 N, 1.3e-6 normalised, about 25x below the bounds). The residual
-# is the O(dt^2) differentiation of the reference's arm angles (and float32 in a ULog).
+# tests/unit/test_records_replay.py on a 100 Hz flight with a swinging arm; measured max
+# 7e-5 deg, 6e-5 N, 9e-7 normalised from the CSV, 3e-4 deg, 2e-4 N, 3e-6 from the ULog: at
+# least 25x below the bounds). The residual is the O(dt^2) differentiation of the
+# reference's arm angles (and float32 in a ULog).
 TOLERANCE = {
     "angle_max_deg": 0.01,       # attitude setpoint: largest rotation angle between them
     "thrust_max_n": 0.005,       # collective thrust [N]
