@@ -369,51 +369,40 @@ class FlightRunner:
     async def _abnormal_end(self) -> None:
         """Hold, then land, then disarm — whatever state the flight was in."""
         link = self.link
-        kind = self.failsafes[-1]["kind"] if self.failsafes else "error"
+        kind = self.failsafes[0]["kind"] if self.failsafes else "error"
         self.exit_code = 130 if kind == "interrupted" else 1
-        self.end_reason = self.failsafes[-1]["message"] if self.failsafes else "aborted"
+        self.end_reason = self.failsafes[0]["message"] if self.failsafes else "aborted"
         if self.watchdog is not None:
             self.watchdog.disarm()
         self._sending = False
         if link._system is None:   # never connected
             return
-        snap = self.cache.snapshot()
-        airborne = snap.in_air or snap.landed_state in ("IN_AIR", "TAKING_OFF", "LANDING")
         try:
-            if kind in ("link_lost",):
-                if self._offboard:
-                    await self._safe(link.stop_offboard())
-                self.dash.note("link lost: setpoints stopped, the vehicle's own failsafe is in "
-                               "charge (PX4: COM_OF_LOSS_T -> COM_OBL_RC_ACT, then NAV_DLL_ACT); "
-                               f"waiting {LINK_RETURN_WAIT_S:g} s for the link", "error")
-                await link.wait_for(lambda: self.cache.snapshot().age_any_s
-                                    < self.mission.safety.link_lost_s, LINK_RETURN_WAIT_S,
-                                    "the link to return")
-                self.dash.note("link back: landing", "warning")
-                snap = self.cache.snapshot()
-                airborne = snap.in_air
+            watchdog_done = self.watchdog is not None and self.watchdog.tripped
+            if watchdog_done:
+                self.dash.note(f"watchdog: {self.watchdog.action}", "error")
+            elif self._offboard and not link.setpoints_blocked:
+                await self._safe(link.stop_offboard())   # setpoints stop at once; Hold
+            await self._await_link()
+            snap = self.cache.snapshot()
+            airborne = snap.in_air or snap.landed_state in ("IN_AIR", "TAKING_OFF", "LANDING")
             if not snap.armed:
                 self._set_phase(Phase.LANDED, "on the ground, disarmed")
                 self.landed = True
                 return
             if not airborne:
                 self.dash.note("on the ground: disarming")
-                if self._offboard:
-                    await self._safe(link.stop_offboard())
                 await link.disarm()
                 self.landed = True
                 self._set_phase(Phase.LANDED, "disarmed on the ground")
                 return
             self._set_phase(Phase.HOLD, "holding")
-            if self.watchdog is not None and self.watchdog.tripped:
-                self.dash.note(f"watchdog: {self.watchdog.action}", "error")
-            elif self._offboard and not link.setpoints_blocked:
-                await self._safe(link.stop_offboard())
-            elif snap.flight_mode not in ("HOLD", "LAND"):
+            if snap.flight_mode not in ("HOLD", "LAND"):
                 await self._safe(link.hold())
             self._offboard = False
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self._hurry.wait(), HOLD_BEFORE_LAND_S)
+            await self._await_link()
             await self._land_and_disarm(timeout_s=None)
         except _Aborted:
             self.end_reason += "; left landing on its own (second Ctrl-C)"
@@ -421,6 +410,25 @@ class FlightRunner:
             self.end_reason += f"; {exc}"
             self.dash.note(f"could not finish the landing: {exc}. The vehicle's own failsafe "
                            "is in charge.", "error")
+
+    async def _await_link(self) -> None:
+        """If the link is lost: say so, and wait (bounded) for it to come back."""
+        limit = self.mission.safety.link_lost_s
+        age = self.cache.snapshot().age_any_s
+        if age <= limit:
+            return
+        if not any(f["kind"] == "link_lost" for f in self.failsafes):
+            self._record_failsafe("link_lost", f"link lost: no message from the vehicle for "
+                                  f"{age:.1f} s (> {limit:g} s)")
+        self.dash.note("link lost: our setpoints are stopped, so the vehicle's own failsafe "
+                       "is in charge (PX4: COM_OF_LOSS_T -> COM_OBL_RC_ACT, then NAV_DLL_ACT); "
+                       f"waiting up to {LINK_RETURN_WAIT_S:g} s for the link", "error")
+        await self.link.wait_for(lambda: self.cache.snapshot().age_any_s < limit
+                                 or self._hurry.is_set(), LINK_RETURN_WAIT_S,
+                                 "the link to come back")
+        if self._hurry.is_set():
+            raise _Aborted()
+        self.dash.note("link back: hold, then land", "warning")
 
     async def _safe(self, aw) -> None:
         try:
@@ -486,17 +494,21 @@ class FlightRunner:
         self.ticker = Ticker(self.rate_hz, precise=self.options.precise_timer)
         loop = asyncio.get_running_loop()
 
-        def tripped(stall_s: float, action: str) -> None:
-            loop.call_soon_threadsafe(self._abort_with, SafetyTrip(
-                "watchdog", f"control loop stalled {stall_s:.2f} s (> "
-                f"{self.mission.safety.watchdog_timeout_s:g} s): {action}", Flag.WATCHDOG,
-                self.mission_time()))
+        def tripped(stall_s: float, action: str) -> None:   # on the watchdog thread
+            loop.call_soon_threadsafe(self._watchdog_tripped, stall_s, action)
 
         self.watchdog = LoopWatchdog(self.mission.safety.watchdog_timeout_s,
                                      lambda stall: self.link.stop_offboard_blocking(),
                                      on_tripped=tripped)
         self.watchdog.start()
         self._loop_task = asyncio.ensure_future(self._control_loop())
+
+    def _watchdog_tripped(self, stall_s: float, action: str) -> None:
+        self._sending = False
+        self._abort_with(SafetyTrip(
+            "watchdog", f"control loop stalled {stall_s:.2f} s (> "
+            f"{self.mission.safety.watchdog_timeout_s:g} s): {action}", Flag.WATCHDOG,
+            self.mission_time()))
 
     # ================================================================== helpers
     def _now(self) -> float:
