@@ -82,10 +82,12 @@ def test_lockstep_inputs_act_at_the_released_time_only():
         assert inst.t_s == pytest.approx(0.1)
         client.release(102)                         # not a whole quantum further: no step
         client.release(110)                         # 108 ms is the last whole quantum
-        deadline = time.monotonic() + 5.0
-        while inst.releases < 3 and time.monotonic() < deadline:
+        # wait (on a loaded machine, as long as it takes) for the step to 108 ms to be done,
+        # then check that it stops there: 110 ms is not a whole quantum past 108 ms
+        deadline = time.monotonic() + 10.0
+        while (inst.releases < 3 or inst.t_s < 0.108 - 1e-9) and time.monotonic() < deadline:
             client.recv(0.01)
-        client.recv(0.05)
+        client.recv(0.2)
         assert inst.releases == 3
         assert inst.t_s == pytest.approx(0.108)
 

@@ -144,7 +144,7 @@ class SimProcess:
 
 @contextlib.contextmanager
 def run_sim_process(*, offboard_port: int, gcs_port: int, args: Sequence[str] = (),
-                    timeout_s: float = 10.0, stop_timeout_s: float = 5.0,
+                    timeout_s: float = 90.0, stop_timeout_s: float = 5.0,
                     python: str = sys.executable, quiet: bool = True) -> Iterator[SimProcess]:
     """Run ``uam-offboard sim`` as a child until the block ends (see the module docstring)."""
     args = [str(a) for a in args]

@@ -125,6 +125,32 @@ def config_from_mapping(values: dict, *, file: str = "<command line>") -> SimCon
     return from_mapping(SimConfig, values, file=file)
 
 
+def warm_kernels(cfg: SimConfig, model: UamParams, prop: PropulsionParams) -> None:
+    """Compile (or load from numba's on-disk cache) every physics path before READY.
+
+    On a fresh install the first physics step compiles for ~10 s; done inside the loop it
+    would stall heartbeats and MAVSDK clients would time out waiting for health. A throwaway
+    vehicle with the same options steps through idle, attitude, rates, position and
+    velocity commands and builds its truth once; with a warm cache this takes milliseconds.
+    """
+    v = SimVehicle(model, prop, dt_s=1.0 / cfg.physics_hz, seed=cfg.seed,
+                   wind_gear=cfg.wind_gear, disturbance=cfg.disturbance,
+                   turbulence=cfg.turbulence, home_alt_m=cfg.home_alt_m, arm_mode=cfg.arm_mode,
+                   attitude_controller=_attitude_loop(cfg.attitude, model))
+    v.command_idle()
+    v.step(2)
+    v.command_attitude((1.0, 0.0, 0.0, 0.0), prop.hover_thrust_norm)
+    v.step(2)
+    v.command_rates((0.0, 0.0, 0.0), prop.hover_thrust_norm)
+    v.step(2)
+    v.command_position((0.0, 0.0, -1.0), None, 0.0)
+    v.step(2)
+    v.command_velocity((0.0, 0.0, 0.5), 0.0)
+    v.command_arm((0.1, 0.1))
+    v.step(2)
+    _ = v.truth
+
+
 # --------------------------------------------------------------------------- instance
 class SimInstance:
     """One vehicle with its commander, its two links and its telemetry."""
@@ -358,6 +384,7 @@ class SimServer:
             raise ConfigError(self.cfg.vehicle_file, None, "vehicle file not found",
                               has_got=False)
         model, prop = load_vehicle(self.cfg.vehicle_file)
+        warm_kernels(self.cfg, model, prop)
         try:
             for i in range(self.cfg.instances):
                 self.instances.append(SimInstance(i, self.cfg, model, prop))
