@@ -1,0 +1,49 @@
+"""Ticks on absolute deadlines: no drift, overruns counted, statistics."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+
+import numpy as np
+import pytest
+
+from uam_offboard.app.ticker import Ticker
+
+
+@pytest.mark.parametrize("precise", [True, False])
+def test_deadlines_are_absolute_and_late_ticks_do_not_shift_the_grid(precise):
+    async def go():
+        tk = Ticker(200.0, precise=precise)
+        out = []
+        async for tick in tk:
+            out.append((tick.index, tick.deadline_s, tick.start_s, tick.missed))
+            if tick.index == 10:
+                time.sleep(0.023)  # noqa: ASYNC251 - blocks the loop on purpose: 11..14 missed
+            tk.done()
+            if tick.index >= 40:
+                break
+        tk.close()
+        return tk, out
+
+    tk, out = asyncio.run(go())
+    t0 = out[0][1]
+    for k, deadline, start, _ in out:
+        assert deadline == pytest.approx(t0 + k * 0.005, abs=1e-9)   # the grid never moves
+        assert start >= deadline
+    idx = [k for k, *_ in out]
+    after = idx[idx.index(10) + 1]
+    assert after >= 14                       # missed deadlines are dropped, not replayed
+    missed = [m for *_, m in out]
+    assert sum(missed) == after - 11 == tk.stats.overruns
+    s = tk.stats.summary()
+    assert s["ticks"] == len(out) and s["overruns"] == tk.stats.overruns
+    assert s["target_rate_hz"] == 200.0
+    assert 150.0 < s["rate_hz"] <= 201.0
+    assert s["p99_jitter_ms"] >= s["p50_lateness_ms"] >= 0.0
+    assert np.all(tk.stats.compute_s[10] > 0.02)
+
+
+def test_rate_is_checked():
+    with pytest.raises(ValueError, match="rate_hz"):
+        Ticker(0.0)
