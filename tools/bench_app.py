@@ -1,0 +1,215 @@
+#!/usr/bin/env python3
+"""Benchmarks of the flying app (issue #6 target: at 250 Hz the loop holds its rate with p99
+jitter <= 1 ms and uses <= 30 % of one core).
+
+- ``app_tick``: one control tick of ``FlightRunner._tick`` alone (snapshot, frames,
+  controller, setpoint, safety, flight-log record, dashboard view), fed synthetic telemetry,
+  no I/O wait: its cost against the 4 ms budget of 250 Hz.
+- ``app_machine_ticks_250hz``: the same deadline timer with no work at all on an otherwise
+  idle machine: the floor the machine (its scheduler, a VM's wake-up latency) sets.
+- ``app_loop_250hz`` / ``app_loop_100hz``: a real flight (MAVSDK against the built-in sim,
+  real time) hovering at 1 m with the loop at that rate and the telemetry asked at that rate;
+  over the tracking phase: measured rate, p99 lateness ("jitter": tick start minus its
+  absolute deadline), overruns, compute time, and the CPU the app process used (all its
+  threads: event loop, MAVSDK's, the log's disk thread, the watchdog) as % of one core. The
+  sim runs in its own process and is not counted.
+
+    python tools/bench_app.py [--json] [--seconds 20] [--rate 250] [--ticks 5000]
+    python tools/bench.py --only app
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import math
+import sys
+import tempfile
+import time
+from pathlib import Path
+from types import SimpleNamespace as NS
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+TICK_BUDGET_US = 4000.0   # 250 Hz
+
+
+def _hover_mission(tmp: Path, seconds: float, rate_hz: float) -> Path:
+    import yaml
+
+    data = yaml.safe_load((ROOT / "missions" / "polygon_1m8.yaml").read_text())
+    data.update(name="bench-hover", loop_rate_hz=rate_hz,
+                segments=[{"type": "hold", "duration_s": float(seconds)}])
+    data["takeoff"] = {"altitude_m": 1.0, "settle_s": 0.5}
+    data["sim"] = {"wind_gear": 0, "disturbance": "none", "seed": 1, "turbulence": False}
+    path = tmp / "bench-hover.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+def bench_app_tick(ticks: int = 5000) -> dict:
+    """The tick's own cost, in process, without sockets."""
+    from uam_offboard.app.runner import FlightRunner, FlyOptions
+    from uam_offboard.app.ticker import Tick, Ticker
+    from uam_offboard.app.watchdog import LoopWatchdog
+    from uam_offboard.mission import load_mission
+    from uam_offboard.model.params import UamParams
+    from uam_offboard.records import Phase
+
+    m = load_mission(ROOT / "missions" / "polygon_1m8.yaml")
+    out = {}
+
+    async def run(tmp: str) -> None:
+        loop = asyncio.get_running_loop()
+        r = FlightRunner(m, FlyOptions(log_dir=tmp, quiet=True, handle_sigint=False),
+                         params=UamParams.paper())
+        r._abort, r._hurry, r._t0 = asyncio.Event(), asyncio.Event(), loop.time()
+        r._warm_up()
+        r._open_log()
+        r.hover_thrust_norm, r.thr_mdl_fac = 0.5, 0.0
+        r._build_control()
+        r.ticker = Ticker(250.0)
+        r.watchdog = LoopWatchdog(0.25, lambda s: "")
+        c = r.cache
+        pv = NS(position=NS(north_m=0.01, east_m=0.0, down_m=-1.8),
+                velocity=NS(north_m_s=0.0, east_m_s=0.01, down_m_s=0.0))
+        att = NS(w=1.0, x=0.001, y=0.0, z=0.0)
+        rates = NS(roll_rad_s=0.0, pitch_rad_s=0.0, yaw_rad_s=0.0)
+        r._init_ticks()
+        t_tr = loop.time()
+        r._ref_fn = lambda t: m.reference(t - t_tr)
+        r._offboard, r._sending, r.phase, r.track_t0_s = True, True, Phase.TRACKING, 0.0
+        tk = Tick()
+        dt = np.empty(ticks)
+        for i in range(ticks):
+            c.on_position_velocity_ned(pv)
+            c.on_attitude_quaternion(att)
+            c.on_angular_velocity_body(rates)
+            tk.index, tk.start_s, tk.period_s, tk.lateness_s = i, time.monotonic(), 0.004, 0.0
+            a = time.perf_counter_ns()
+            r._tick(tk)
+            dt[i] = time.perf_counter_ns() - a
+        r.flight_log.close()
+        us = dt[ticks // 5:] / 1e3
+        out.update(median_us=round(float(np.median(us)), 1),
+                   p99_us=round(float(np.percentile(us, 99)), 1),
+                   max_us=round(float(us.max()), 1),
+                   median_pct_of_4ms=round(100 * float(np.median(us)) / TICK_BUDGET_US, 2),
+                   ticks=ticks)
+
+    with tempfile.TemporaryDirectory() as tmp:
+        asyncio.run(run(tmp))
+    return out
+
+
+def bench_app_loop(rate_hz: float = 250.0, seconds: float = 20.0, *,
+                   precise: bool = True) -> dict:
+    """A real flight against the sim; figures over the tracking phase."""
+    from uam_offboard.app.runner import FlightRunner, FlyOptions
+    from uam_offboard.mission import load_mission
+    from uam_offboard.model.params import UamParams
+    from uam_offboard.records import Phase
+    from uam_offboard.sim.launch import free_udp_port, run_sim_process
+
+    marks = {}
+
+    def hook(runner, t_s):
+        if runner.phase == Phase.TRACKING:
+            if "cpu0" not in marks:
+                marks.update(cpu0=time.process_time(), wall0=time.monotonic(),
+                             k0=runner.ticker.stats.ticks, ov0=runner.ticker.stats.overruns)
+            marks.update(cpu1=time.process_time(), wall1=time.monotonic(),
+                         k1=runner.ticker.stats.ticks, ov1=runner.ticker.stats.overruns)
+
+    with tempfile.TemporaryDirectory() as tmp:
+        mission = load_mission(_hover_mission(Path(tmp), seconds, rate_hz))
+        port, gcs = free_udp_port(), free_udp_port()
+        with run_sim_process(offboard_port=port, gcs_port=gcs):
+            runner = FlightRunner(mission, FlyOptions(connect=f"udpin://127.0.0.1:{port}",
+                                                      log_dir=tmp, quiet=True,
+                                                      handle_sigint=False,
+                                                      precise_timer=precise),
+                                  params=UamParams.paper(), tick_hook=hook)
+            summary = asyncio.run(runner.run())
+        st = runner.ticker.stats
+        k0, k1 = marks["k0"], marks["k1"]
+        idx = np.arange(k0, k1) % st.capacity
+        lat = st.lateness_s[idx] * 1e3
+        comp = st.compute_s[idx] * 1e3
+        wall = marks["wall1"] - marks["wall0"]
+        return {
+            "rate_target_hz": rate_hz,
+            "rate_hz": round((k1 - k0 - 1) / wall, 2) if wall > 0 else math.nan,
+            "p50_lateness_ms": round(float(np.percentile(lat, 50)), 3),
+            "p99_jitter_ms": round(float(np.percentile(lat, 99)), 3),
+            "p999_lateness_ms": round(float(np.percentile(lat, 99.9)), 2),
+            "max_lateness_ms": round(float(lat.max()), 2),
+            "overruns": int(marks["ov1"] - marks["ov0"]),
+            "compute_median_ms": round(float(np.median(comp)), 3),
+            "compute_p99_ms": round(float(np.percentile(comp, 99)), 3),
+            "cpu_pct_one_core": round(100.0 * (marks["cpu1"] - marks["cpu0"]) / wall, 1),
+            "tracking_s": round(wall, 1),
+            "completed": summary["completed"],
+            "mean_abs_error_mm": [round(1e3 * e, 2) for e in summary["mean_abs_error_m"]],
+        }
+
+
+def bench_machine_ticks(rate_hz: float = 250.0, seconds: float = 5.0) -> dict:
+    """The machine's own floor: a bare Ticker loop (no work, no app) at that rate."""
+    from uam_offboard.app.ticker import Ticker
+
+    async def run() -> Ticker:
+        tk = Ticker(rate_hz)
+        n = int(rate_hz * seconds)
+        async for tick in tk:
+            tk.done()
+            if tick.index >= n:
+                break
+        tk.close()
+        return tk
+
+    st = asyncio.run(run()).stats
+    n = min(st.ticks, st.capacity)
+    lat = st.lateness_s[:n] * 1e3
+    return {"rate_target_hz": rate_hz, "p50_lateness_ms": round(float(np.median(lat)), 3),
+            "p99_lateness_ms": round(float(np.percentile(lat, 99)), 3),
+            "max_lateness_ms": round(float(lat.max()), 2), "overruns": st.overruns}
+
+
+BENCHES = {
+    "app_machine_ticks_250hz": bench_machine_ticks,
+    "app_tick": bench_app_tick,
+    "app_loop_250hz": lambda: bench_app_loop(250.0),
+    "app_loop_100hz": lambda: bench_app_loop(100.0),
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description="Timing and CPU of the flying app's loop.")
+    ap.add_argument("--json", action="store_true")
+    ap.add_argument("--rate", type=float, default=250.0, help="loop rate of the flight (Hz)")
+    ap.add_argument("--seconds", type=float, default=20.0, help="tracking time of the flight")
+    ap.add_argument("--ticks", type=int, default=5000, help="ticks of app_tick")
+    ap.add_argument("--coarse-timer", action="store_true",
+                    help="wait with asyncio.sleep only (no microsecond alarm thread)")
+    args = ap.parse_args(argv)
+    res = {"app_machine_ticks": bench_machine_ticks(args.rate),
+           "app_tick": bench_app_tick(args.ticks),
+           f"app_loop_{args.rate:g}hz": bench_app_loop(args.rate, args.seconds,
+                                                        precise=not args.coarse_timer)}
+    if args.json:
+        print(json.dumps(res, indent=2))
+    else:
+        for name, figs in res.items():
+            print(f"{name}:")
+            for k, v in figs.items():
+                print(f"  {k:<24} {v}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
