@@ -39,19 +39,29 @@ def take_off_and_hold_offboard(off: ScriptClient, *, alt_m: float = 2.0):
     assert off.arm() == m.MAV_RESULT_ACCEPTED
     assert off.command(m.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 488.0 + alt_m) == 0
     off.wait(lambda x: x.get_type() == "LOCAL_POSITION_NED" and x.z < -(alt_m - 0.25), 15.0)
-    stream_for(off, 1.3, lambda: off.position_setpoint((0.0, 0.0, -alt_m)))
+    t_last_sp_ms = stream_for(off, 1.3, lambda: off.position_setpoint((0.0, 0.0, -alt_m)))
     assert off.set_mode(6) == m.MAV_RESULT_ACCEPTED
+    return t_last_sp_ms
 
 
-def stream_for(client: ScriptClient, wall_s: float, send, rate_hz: float = 20.0) -> None:
-    """Call ``send()`` at ``rate_hz`` (wall clock) for ``wall_s``, reading in between."""
+def stream_for(client: ScriptClient, wall_s: float, send, rate_hz: float = 20.0) -> int:
+    """Call ``send()`` at ``rate_hz`` (wall clock) for ``wall_s``, reading in between.
+    Returns the sim time (ms) of the first ATTITUDE received after the last ``send()``: an
+    upper bound of when the sim took that last message in."""
     start = time.monotonic()
     k = 0
+    first_att = None
     while time.monotonic() - start < wall_s:
         send()
+        first_att = None
         k += 1
         while time.monotonic() < start + k / rate_hz:
-            client.recv(0.01)
+            for m in client.recv(0.01):
+                if first_att is None and m.get_type() == "ATTITUDE":
+                    first_att = m.time_boot_ms
+    if first_att is None:
+        first_att = client.wait_type("ATTITUDE", 2.0).time_boot_ms
+    return first_att
 
 
 # ------------------------------------------------------------------ GCS link
@@ -121,17 +131,22 @@ def test_pymavlink_stream_stop_triggers_land_after_com_of_loss_t():
 def loss_then_land(off, gcs):
     assert off.set_param("COM_OF_LOSS_T", 0.8) == pytest.approx(0.8)
     assert off.set_param("COM_OBL_RC_ACT", 4, integer=True) == 4
-    take_off_and_hold_offboard(off)
+    last_sp = take_off_and_hold_offboard(off)
     hb0 = off.find(lambda x: x.get_type() == "HEARTBEAT" and x.custom_mode == OFFBOARD)
-    last_sp = off.last["ATTITUDE"].time_boot_ms       # about when the stream stopped
     land = (4 << 16) | (6 << 24)
-    hb = gcs.wait(lambda x: x.get_type() == "HEARTBEAT" and x.custom_mode == land, 5.0)
+    is_land = lambda x: x.get_type() == "HEARTBEAT" and x.custom_mode == land  # noqa: E731
+    hb = gcs.wait(is_land, 5.0)
     assert hb.base_mode & 128 and hb0 is not None
     text = gcs.find(lambda x: x.get_type() == "STATUSTEXT" and "Failsafe" in x.text)
     assert "lost > 0.8s" in text.text and "Land" in text.text
-    # the failsafe came COM_OF_LOSS_T (sim time) after the last setpoint, not before
-    att = gcs.find(lambda x: x.get_type() == "ATTITUDE")
-    assert att.time_boot_ms - last_sp >= 600
+    # the failsafe came COM_OF_LOSS_T (sim time) after the last setpoint, not before: on the
+    # offboard link (ATTITUDE at 50 Hz sim time) the last attitude sample received before
+    # the LAND heartbeat is a lower bound of the failsafe's time, within one period
+    hb_off = off.wait(is_land, 5.0)
+    recent = list(off.recent)
+    before = recent[:next(i for i, x in enumerate(recent) if x is hb_off)]
+    att = next(x for x in reversed(before) if x.get_type() == "ATTITUDE")
+    assert att.time_boot_ms - last_sp >= 800 - 2 * 20
     # and landing ends disarmed on the ground
     gcs.wait(lambda x: x.get_type() == "HEARTBEAT" and not x.base_mode & 128, 15.0)
     pos = gcs.wait_type("LOCAL_POSITION_NED", 2.0)
