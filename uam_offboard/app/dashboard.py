@@ -100,33 +100,39 @@ class Dashboard:
         self._live.update(self._render(), refresh=True)
 
     def _render(self):
-        from rich.table import Table
+        """A few fixed-width lines (a rich Text, no table layout: about 0.3 ms to render)."""
+        from rich.text import Text
 
         v = self.view
-        t = Table.grid(padding=(0, 2))
-        t.add_column(style="bold cyan", justify="right")
-        t.add_column()
-        t.add_column(style="bold cyan", justify="right")
-        t.add_column()
-        prog = ""
+        prog = "-"
         if math.isfinite(v.mission_t_s) and math.isfinite(v.mission_duration_s) and \
                 v.mission_duration_s > 0:
             frac = min(max(v.mission_t_s / v.mission_duration_s, 0.0), 1.0)
-            bar = "#" * int(20 * frac) + "." * (20 - int(20 * frac))
-            prog = f"[{bar}] {v.mission_t_s:5.1f}/{v.mission_duration_s:.1f} s {v.segment}"
-        wind = "" if v.wind_gear is None else f" (sim wind gear {v.wind_gear})"
-        t.add_row("mission", f"{v.mission} / {v.controller}{wind}", "link", v.connection)
-        t.add_row("mode", v.mode, "armed", "[red]ARMED[/red]" if v.armed else "disarmed")
-        t.add_row("phase", f"[bold]{v.phase}[/bold]", "landed", v.landed_state)
-        t.add_row("progress", prog or "-", "height", _f(v.height_m, "%.2f m"))
+            n = int(20 * frac)
+            prog = (f"[{'#' * n}{'.' * (20 - n)}] {v.mission_t_s:5.1f}/"
+                    f"{v.mission_duration_s:.1f} s {v.segment}")
+        wind = "" if v.wind_gear is None else f"  (sim wind gear {v.wind_gear})"
         ex, ey, ez = (x * 1e3 for x in v.pos_error_m)
-        t.add_row("pos error", f"{_f(ex, '%+7.1f')} {_f(ey, '%+7.1f')} {_f(ez, '%+7.1f')} mm",
-                  "thrust", _f(v.thrust_norm, "%.3f"))
         ar, ap, ay = v.att_error_deg
-        t.add_row("att error", f"{_f(ar, '%+6.2f')} {_f(ap, '%+6.2f')} {_f(ay, '%+6.2f')} deg",
-                  "tilt cmd", _f(v.tilt_cmd_deg, "%.1f deg"))
-        t.add_row("loop", f"{_f(v.rate_hz, '%.1f')} / {_f(v.target_rate_hz, '%.0f')} Hz",
-                  "jitter p99", f"{_f(v.p99_jitter_ms, '%.2f ms')}, {v.overruns} overruns")
+        t = Text()
+        rows = (
+            ("mission", f"{v.mission} / {v.controller}{wind}", None),
+            ("link", v.connection, None),
+            ("mode", f"{v.mode:<12} {'ARMED' if v.armed else 'disarmed':<9} landed: "
+             f"{v.landed_state}", "bold red" if v.armed else None),
+            ("phase", f"{v.phase:<12} {prog}", "bold"),
+            ("pos error", f"x {_f(ex, '%+7.1f')}  y {_f(ey, '%+7.1f')}  z {_f(ez, '%+7.1f')} mm"
+             f"    height {_f(v.height_m, '%.2f m')}", None),
+            ("att error", f"roll {_f(ar, '%+6.2f')}  pitch {_f(ap, '%+6.2f')}  yaw "
+             f"{_f(ay, '%+6.2f')} deg    tilt cmd {_f(v.tilt_cmd_deg, '%.1f deg')}", None),
+            ("thrust", _f(v.thrust_norm, "%.3f"), None),
+            ("loop", f"{_f(v.rate_hz, '%.1f')} / {_f(v.target_rate_hz, '%.0f')} Hz, jitter p99 "
+             f"{_f(v.p99_jitter_ms, '%.2f ms')}, {v.overruns} overruns", None),
+        )
+        for label, value, style in rows:
+            t.append(f"{label:>10}  ", style="bold cyan")
+            t.append(value + "\n", style=style)
         for w in v.warnings:
-            t.add_row("[yellow]warning[/yellow]", f"[yellow]{w}[/yellow]", "", "")
+            t.append(f"{'warning':>10}  ", style="bold yellow")
+            t.append(w + "\n", style="yellow")
         return t

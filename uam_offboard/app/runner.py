@@ -140,6 +140,8 @@ class FlightRunner:
         self._loop_error: BaseException | None = None
         self._stop_loop = False
         self._last_ref: Reference | None = None
+        self._engage_tick: int | None = None
+        self._track_end_tick: int | None = None
 
     # ================================================================== public
     async def run(self) -> dict:
@@ -175,12 +177,25 @@ class FlightRunner:
             if self.options.handle_sigint:
                 with contextlib.suppress(NotImplementedError, RuntimeError):
                     loop.remove_signal_handler(signal.SIGINT)
+            snap = self.cache.snapshot()
+            v = self.dash.view
+            v.mode, v.armed, v.landed_state = snap.flight_mode, snap.armed, snap.landed_state
             await self._shutdown()
             self.dash.stop()
         return self.summary()
 
     def summary(self) -> dict:
-        loop_stats = self.ticker.stats.summary() if self.ticker else {"rate_hz": 0.0}
+        loop_stats = {"rate_hz": 0.0}
+        if self.ticker is not None:
+            st = self.ticker.stats
+            # while the app was in charge (offboard engaged .. end of tracking), if it was
+            k0 = self._engage_tick if self._engage_tick is not None else 0
+            k1 = self._track_end_tick if self._track_end_tick is not None else st.ticks
+            loop_stats = st.summary(k0, k1)
+            loop_stats["window"] = ("offboard engaged .. end of tracking"
+                                    if self._engage_tick is not None else "whole flight")
+            loop_stats["ticks_total"] = st.ticks
+            loop_stats["overruns_total"] = st.overruns
         completed = (self.tracking_done and self.landed and not self.failsafes)
         extra = {
             "mission": self.mission.name,
@@ -260,6 +275,7 @@ class FlightRunner:
         attempts = await self._guard(link.start_offboard(retries=self.options.offboard_retries))
         self._offboard = True
         self.watchdog.arm()
+        self._engage_tick = self.ticker.stats.ticks
         self.engage_t_s = self.mission_time()
         self.dash.note(f"offboard engaged (attempt {attempts}); flying to the start point")
         self.flight_log.event(f"offboard engaged after {attempts} attempt(s)", "notice")
@@ -290,6 +306,7 @@ class FlightRunner:
         self._ref_fn = lambda t: m.reference(t - t_tr)
         self._set_phase(Phase.TRACKING, f"tracking {m.duration_s:g} s")
         await self._guard(asyncio.sleep(m.duration_s))
+        self._track_end_tick = self.ticker.stats.ticks
         self.tracking_done = True
         self.dash.note("mission complete; landing")
         self.flight_log.event("tracking complete", "notice")
@@ -336,6 +353,8 @@ class FlightRunner:
     def _abort_with(self, trip: SafetyTrip) -> None:
         if self._abort.is_set():
             return
+        if self._engage_tick is not None and self._track_end_tick is None and self.ticker:
+            self._track_end_tick = self.ticker.stats.ticks
         self._abort_trip = trip
         self._record_failsafe(trip.kind, trip.message)
         self._flags |= int(trip.flag)

@@ -34,6 +34,7 @@ class TickStats:
         self.lateness_s = np.zeros(capacity)
         self.period_meas_s = np.zeros(capacity)
         self.compute_s = np.zeros(capacity)
+        self.missed = np.zeros(capacity, dtype=np.int64)   # deadlines dropped before a tick
         self.ticks = 0
         self.overruns = 0
         self.first_start_s = math.nan
@@ -43,21 +44,25 @@ class TickStats:
         n = min(self.ticks, self.capacity)
         return a[:n]
 
-    def summary(self) -> dict:
-        """rate_hz (measured), p50/p99/max lateness, p99 |period - T|, overruns, compute."""
-        n = min(self.ticks, self.capacity)
+    def summary(self, first: int = 0, last: int | None = None) -> dict:
+        """rate_hz (measured), p50/p99/max lateness, p99 |period - T|, overruns, compute time,
+        over ticks ``first`` .. ``last`` (default: all those still in the rings)."""
+        last = self.ticks if last is None else min(last, self.ticks)
+        first = max(first, last - self.capacity, 0)
+        n = last - first
         if n < 2:
-            return {"rate_hz": 0.0, "target_rate_hz": 1.0 / self.period_s, "ticks": self.ticks,
+            return {"rate_hz": 0.0, "target_rate_hz": 1.0 / self.period_s, "ticks": n,
                     "overruns": self.overruns, "p99_jitter_ms": math.nan}
-        lat = self._slice(self.lateness_s) * 1e3
-        per = self._slice(self.period_meas_s)[1:]
-        comp = self._slice(self.compute_s) * 1e3
-        span = self.last_start_s - self.first_start_s
+        idx = np.arange(first, last) % self.capacity
+        lat = self.lateness_s[idx] * 1e3
+        per = self.period_meas_s[idx][1:]
+        comp = self.compute_s[idx] * 1e3
+        span = float(per.sum())
         return {
-            "rate_hz": (self.ticks - 1) / span if span > 0 else 0.0,
+            "rate_hz": (n - 1) / span if span > 0 else 0.0,
             "target_rate_hz": 1.0 / self.period_s,
-            "ticks": self.ticks,
-            "overruns": self.overruns,
+            "ticks": n,
+            "overruns": int(self.missed[idx].sum()),
             "p99_jitter_ms": float(np.percentile(lat, 99)),
             "p50_lateness_ms": float(np.percentile(lat, 50)),
             "max_lateness_ms": float(lat.max()),
@@ -187,6 +192,7 @@ class Ticker:
         st.overruns += missed
         i = st.ticks % st.capacity
         st.lateness_s[i] = t.lateness_s
+        st.missed[i] = missed
         st.period_meas_s[i] = t.period_s
         if st.ticks == 0:
             st.first_start_s = now
