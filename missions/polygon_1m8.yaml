@@ -41,7 +41,7 @@ controller:
   name: cngftsm
   gains:                     # tuned in the sim for PX4's slower attitude loop (docs/flying.md)
     position: {alpha: [3.0, 3.0, 3.0], lam: [4.0, 4.0, 4.0], boundary_layer: 0.02}
-    rbf_position: {delta: 0.5, width: 2.0}
+    rbf_position: {delta: 0.8, width: 2.0}
 
 loop_rate_hz: 100
 
