@@ -271,7 +271,7 @@ class FlightRunner:
         self._hold_at(p0, adapt=False)
         link.allow_setpoints()
         self._sending = True
-        await self._guard(asyncio.sleep(PRESTREAM_S))
+        await self._guard(self._until(self._now() + PRESTREAM_S))
         attempts = await self._guard(link.start_offboard(retries=self.options.offboard_retries))
         self._offboard = True
         self.watchdog.arm()
@@ -298,14 +298,14 @@ class FlightRunner:
                                         f"reaching the start point within {tol:g} m"))
         self._adapt = True
         self.dash.note(f"at the start point; settling {m.takeoff.settle_s:g} s")
-        await self._guard(asyncio.sleep(m.takeoff.settle_s))
+        await self._guard(self._until(self._now() + m.takeoff.settle_s))
 
         # ---- tracking
         t_tr = self._now()
         self.track_t0_s = self.mission_time()
         self._ref_fn = lambda t: m.reference(t - t_tr)
         self._set_phase(Phase.TRACKING, f"tracking {m.duration_s:g} s")
-        await self._guard(asyncio.sleep(m.duration_s))
+        await self._guard(self._until(t_tr + m.duration_s))
         self._track_end_tick = self.ticker.stats.ticks
         self.tracking_done = True
         self.dash.note("mission complete; landing")
@@ -394,7 +394,7 @@ class FlightRunner:
         if self.watchdog is not None:
             self.watchdog.disarm()
         self._sending = False
-        if link._system is None:   # never connected
+        if not link.is_open:       # never connected
             return
         try:
             watchdog_done = self.watchdog is not None and self.watchdog.tripped
@@ -463,7 +463,9 @@ class FlightRunner:
                 await self._loop_task
         if self.watchdog is not None:
             self.watchdog.stop()
-            self.watchdog.join(1.0)
+            # a trip in progress is inside MAVSDK's offboard.stop() (answered within ~3 s):
+            # it must finish before MAVSDK is destroyed below
+            await asyncio.get_running_loop().run_in_executor(None, self.watchdog.join, 8.0)
         if self.ticker is not None:
             self.ticker.close()
         await self.link.close()
@@ -532,6 +534,11 @@ class FlightRunner:
     # ================================================================== helpers
     def _now(self) -> float:
         return asyncio.get_running_loop().time()
+
+    async def _until(self, t_abs: float) -> None:
+        """Wait until the absolute time ``t_abs`` of the loop's clock (the control loop runs
+        meanwhile; the references are functions of that same clock)."""
+        await asyncio.sleep(max(0.0, t_abs - asyncio.get_running_loop().time()))
 
     def _pos_zup(self) -> np.ndarray:
         return ned_to_zup(self.cache.snapshot().pos_ned_m - self._home_ned)

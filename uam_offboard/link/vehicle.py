@@ -158,6 +158,11 @@ class VehicleLink:
         self._direct.subscribe_message("DEBUG_VECT", c.on_debug_vect, None)
 
     @property
+    def is_open(self) -> bool:
+        """True once an autopilot was found (and until :meth:`close`)."""
+        return self._system is not None and self._mavsdk is not None
+
+    @property
     def system_id(self) -> int:
         return self._system.get_system_id() if self._system is not None else 0
 
