@@ -5,7 +5,6 @@ from __future__ import annotations
 import asyncio
 import time
 
-import numpy as np
 import pytest
 
 from uam_offboard.app.ticker import Ticker
@@ -32,16 +31,20 @@ def test_deadlines_are_absolute_and_late_ticks_do_not_shift_the_grid(precise):
         assert deadline == pytest.approx(t0 + k * 0.005, abs=1e-9)   # the grid never moves
         assert start >= deadline
     idx = [k for k, *_ in out]
-    after = idx[idx.index(10) + 1]
-    assert after >= 14                       # missed deadlines are dropped, not replayed
     missed = [m for *_, m in out]
-    assert sum(missed) == after - 11 == tk.stats.overruns
+    j = idx.index(10)
+    after = idx[j + 1]
+    assert after >= 14                       # missed deadlines are dropped, not replayed
+    assert missed[j + 1] == after - 11       # ... and counted (the machine may add others)
+    for a, b, m in zip(idx, idx[1:], missed[1:], strict=False):
+        assert b == a + 1 + m                # every skipped deadline is an overrun
+    assert sum(missed) == tk.stats.overruns
     s = tk.stats.summary()
     assert s["ticks"] == len(out) and s["overruns"] == tk.stats.overruns
     assert s["target_rate_hz"] == 200.0
     assert 150.0 < s["rate_hz"] <= 201.0
     assert s["p99_jitter_ms"] >= s["p50_lateness_ms"] >= 0.0
-    assert np.all(tk.stats.compute_s[10] > 0.02)
+    assert tk.stats.compute_s[j] > 0.02          # the j-th tick's slot holds its work
 
 
 def test_rate_is_checked():
