@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -189,3 +190,34 @@ def test_ctrl_c_mid_flight_holds_lands_and_disarms(tmp_path):
     assert summary["completed"] is False
     assert [f["kind"] for f in summary["failsafes"]] == ["interrupted"]
     assert "Ctrl-C" in summary["failsafes"][0]["message"]
+
+
+def test_terminal_ctrl_c_with_sim_lands_before_the_sim_stops(tmp_path):
+    """A terminal's Ctrl-C signals the whole foreground process group. With ``--sim`` the
+    simulator child lives in a session of its own, so it keeps flying while the app holds,
+    lands and disarms, and is stopped by the app afterwards (not a 'lost link')."""
+    mission = short_hover(tmp_path, hold_s=20.0)
+    out = tmp_path / "summary.json"
+    logs = tmp_path / "logs"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "uam_offboard", "fly", str(mission), "--sim", "--quiet",
+         "--summary", str(out), "--log-dir", str(logs)], env=fly_env(),
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 90.0
+        while time.monotonic() < deadline and not any(
+                "offboard engaged" in p.read_text(errors="replace")
+                for p in logs.glob("flight-*.events.csv")):
+            assert proc.poll() is None, proc.communicate()[1]
+            time.sleep(0.1)
+        time.sleep(1.0)
+        os.killpg(proc.pid, signal.SIGINT)      # what a terminal does on Ctrl-C
+        _, err = proc.communicate(timeout=60.0)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 130, err
+    summary = json.loads(out.read_text())
+    assert [f["kind"] for f in summary["failsafes"]] == ["interrupted"], summary["failsafes"]
+    assert "land" in summary["end"].lower(), summary["end"]

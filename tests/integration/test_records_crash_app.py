@@ -67,22 +67,32 @@ def _wait(predicate, timeout_s: float, what: str, proc: subprocess.Popen, tmp_pa
     pytest.fail(f"timed out after {timeout_s} s waiting for {what}\n{_tails(tmp_path)}")
 
 
-def _group_alive(pgid: int) -> bool:
+def _children(pid: int) -> list[int]:
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
     try:
-        os.killpg(pgid, 0)
+        os.kill(pid, 0)
     except ProcessLookupError:
         return False
-    return True
+    stat = Path(f"/proc/{pid}/stat")
+    return stat.exists() and stat.read_text().rsplit(")", 1)[1].split()[0] != "Z"
 
 
-def _kill_group(pgid: int) -> None:
-    """SIGKILL what is left of the group (the simulator child) and wait until it is gone."""
-    if _group_alive(pgid):
-        os.killpg(pgid, signal.SIGKILL)
-    deadline = time.monotonic() + 10.0
-    while _group_alive(pgid) and time.monotonic() < deadline:
+def _wait_gone(pids: list[int], timeout_s: float) -> list[int]:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and any(_alive(p) for p in pids):
         time.sleep(0.05)
-    assert not _group_alive(pgid), f"processes of group {pgid} survived SIGKILL"
+    return [p for p in pids if _alive(p)]
 
 
 @pytest.mark.integration
@@ -96,7 +106,7 @@ def test_kill_9_in_flight_leaves_a_log_report_and_replay_open(tmp_path, capsys):
             [sys.executable, "-m", "uam_offboard", "fly", str(mission), "--sim", "--quiet",
              "--log-dir", str(logs)], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
             stderr=err, env=env, cwd=tmp_path, start_new_session=True)
-    pgid = proc.pid  # its own session: the group id is its pid, the sim child is in it
+    sims: list[int] = []
     try:
         def engaged():
             for p in logs.glob("flight-*.events.csv"):
@@ -107,14 +117,19 @@ def test_kill_9_in_flight_leaves_a_log_report_and_replay_open(tmp_path, capsys):
         events = _wait(engaged, 90.0, "offboard engagement", proc, tmp_path)
         time.sleep(1.5)  # mid-flight: flying offboard for about a second
         assert proc.poll() is None, f"the app ended by itself\n{_tails(tmp_path)}"
+        sims = _children(proc.pid)  # the simulator child, in a session of its own
+        assert sims, "the app's simulator child was not found"
         proc.send_signal(signal.SIGKILL)
         proc.wait(10.0)
         assert proc.returncode == -signal.SIGKILL
+        # the orphaned simulator notices its launcher is gone and stops by itself
+        assert _wait_gone(sims, 10.0) == [], "the simulator outlived the killed app"
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait(10.0)
-        _kill_group(pgid)
+        for pid in _wait_gone(sims, 0.0):
+            os.kill(pid, signal.SIGKILL)
     stem = events.with_name(events.name[: -len(".events.csv")])
 
     for path in (f"{stem}.csv", f"{stem}.ulg"):

@@ -68,6 +68,9 @@ def register(subparsers) -> None:
                    help="home latitude, longitude (deg) and AMSL altitude (m)")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S s of sim time")
     p.add_argument("--quiet", action="store_true", help="no live status line")
+    p.add_argument("--exit-with-parent", type=int, metavar="PID",
+                   help="stop cleanly when process PID (the launcher) is gone: a child sim "
+                   "in its own session must not outlive an app killed with -9")
     p.set_defaults(func=run)
 
 
@@ -98,6 +101,8 @@ def run(args: argparse.Namespace) -> int:
     print(server.ready_line(), flush=True)
     previous = {s: signal.signal(s, lambda *_: server.stop()) for s in (signal.SIGINT,
                                                                            signal.SIGTERM)}
+    if args.exit_with_parent:
+        _watch_parent(args.exit_with_parent, server.stop)
     try:
         stats = server.run()
     finally:
@@ -108,6 +113,21 @@ def run(args: argparse.Namespace) -> int:
         server.close()
     print("STATS " + json.dumps(stats), flush=True)
     return 0
+
+
+def _watch_parent(pid: int, stop) -> None:
+    """A daemon thread that calls ``stop()`` once ``pid`` is no longer our parent (it died:
+    we were re-parented) or no longer exists."""
+    import os
+    import threading
+
+    def watch() -> None:
+        while os.getppid() == pid:
+            if threading.Event().wait(0.5):
+                return
+        stop()
+
+    threading.Thread(target=watch, name="uam-sim-parent", daemon=True).start()
 
 
 class _StatusLine:

@@ -156,6 +156,7 @@ def run_sim_process(*, offboard_port: int, gcs_port: int, args: Sequence[str] = 
         cmd += ["--gcs-local-port", "0"]
     if quiet and "--quiet" not in args:
         cmd.append("--quiet")
+    cmd += ["--exit-with-parent", str(os.getpid())]
     cmd += args
     env = dict(os.environ)
     env["PYTHONPATH"] = _PACKAGE_ROOT + (os.pathsep + env["PYTHONPATH"]
@@ -163,8 +164,11 @@ def run_sim_process(*, offboard_port: int, gcs_port: int, args: Sequence[str] = 
     fd, err_name = tempfile.mkstemp(prefix="uam-sim-", suffix=".stderr")
     err_path = Path(err_name)
     with os.fdopen(fd, "wb") as err:
+        # its own session: a terminal's Ctrl-C goes to the app alone, which then lands the
+        # vehicle it is flying and only afterwards stops the sim; --exit-with-parent ends
+        # the sim if the app dies without stopping it (kill -9)
         proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                                stderr=err, text=True, env=env)
+                                stderr=err, text=True, env=env, start_new_session=True)
     handle = SimProcess(proc, err_path)
     try:
         handle.wait_ready(timeout_s)
