@@ -139,14 +139,16 @@ def loss_then_land(off, gcs):
     assert hb.base_mode & 128 and hb0 is not None
     text = gcs.find(lambda x: x.get_type() == "STATUSTEXT" and "Failsafe" in x.text)
     assert "lost > 0.8s" in text.text and "Land" in text.text
-    # the failsafe came COM_OF_LOSS_T (sim time) after the last setpoint, not before: on the
-    # offboard link (ATTITUDE at 50 Hz sim time) the last attitude sample received before
-    # the LAND heartbeat is a lower bound of the failsafe's time, within one period
+    # the failsafe came about COM_OF_LOSS_T (sim time) after the last setpoint: on the
+    # offboard link the last attitude sample received before the LAND heartbeat dates it.
+    # Both ends are measured through telemetry batches (the sim reads and sends once per
+    # loop iteration, tens of ms of sim time at --speed 3 on a loaded machine), so the
+    # window is 0.8 s -25 % / +100 %: firing at once, or not at all, fails it.
     hb_off = off.wait(is_land, 5.0)
     recent = list(off.recent)
     before = recent[:next(i for i, x in enumerate(recent) if x is hb_off)]
     att = next(x for x in reversed(before) if x.get_type() == "ATTITUDE")
-    assert att.time_boot_ms - last_sp >= 800 - 2 * 20
+    assert 600 <= att.time_boot_ms - last_sp <= 1600
     # and landing ends disarmed on the ground
     gcs.wait(lambda x: x.get_type() == "HEARTBEAT" and not x.base_mode & 128, 15.0)
     pos = gcs.wait_type("LOCAL_POSITION_NED", 2.0)
