@@ -261,6 +261,19 @@ def _arm_offset(prm, a1, a2, a1d, a2d, a1dd, a2dd, r, rd, rdd):
 
 
 @njit(cache=True, nogil=True)
+def model_terms_eq13(q, qd, prm):
+    """M, C, G of Eq. (11) with the arm rates set to zero in C: C^chi of Eq. (13)."""
+    M = np.empty((8, 8))
+    C = np.empty((8, 8))
+    G = np.empty(8)
+    qd0 = qd.copy()
+    qd0[6] = 0.0
+    qd0[7] = 0.0
+    mcg_into(q, qd0, prm, M, C, G)
+    return M, C, G
+
+
+@njit(cache=True, nogil=True)
 def _attitude_block(kind, dt, q, qd, eul, acc, g, centers, Wa, st, adapt, att_loop, M, C, G, out):
     """Command filter on Phi_d and the attitude law of Eq. (24)-(25) (body torques out)."""
     # ---- command filter: Phi_d -> (Phi_d, Phidot_d, Phiddot_d), 2nd order, wn, zeta
@@ -370,13 +383,7 @@ def controller_step(t, dt, q, qd, ref, prm, g, centers, Wp, Wa, st, adapt, att_l
     mt = prm[0] + prm[4] + prm[9]
 
     # ---- model terms at the Eq. (13) simplification (arm rates set to zero in C)
-    M = np.empty((8, 8))
-    C = np.empty((8, 8))
-    G = np.empty(8)
-    qd0 = qd.copy()
-    qd0[6] = 0.0
-    qd0[7] = 0.0
-    mcg_into(q, qd0, prm, M, C, G)
+    M, C, G = model_terms_eq13(q, qd, prm)
 
     # ---- position errors, Eq. (16)
     e = np.empty(3)
@@ -503,13 +510,7 @@ def attitude_step(t, dt, q, qd, eul_target, prm, g, centers, Wa, st, adapt, out)
     if not ok:
         out[O_VALID] = 0.0
         return False
-    M = np.empty((8, 8))
-    C = np.empty((8, 8))
-    G = np.empty(8)
-    qd0 = qd.copy()
-    qd0[6] = 0.0
-    qd0[7] = 0.0
-    mcg_into(q, qd0, prm, M, C, G)
+    M, C, G = model_terms_eq13(q, qd, prm)
     _attitude_block(int(g[G_KIND]), dt, q, qd, eul_target, np.zeros(3), g, centers, Wa, st,
                     adapt, True, M, C, G, out)
     out[O_VALID] = 1.0
