@@ -622,6 +622,8 @@ class FlightRunner:
         rec.arm_rate_rad_s = snap.arm_rate_rad_s
         rec.lateness_ms = tick.lateness_s * 1e3
         rec.period_ms = tick.period_s * 1e3
+        age = snap.age_posvel_s
+        rec.pos_age_ms = age * 1e3 if math.isfinite(age) else math.nan
         rec.overruns = self.ticker.stats.overruns
         ref_fn = self._ref_fn
         valid = False

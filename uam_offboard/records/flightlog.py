@@ -45,7 +45,7 @@ __all__ = [
     "flight_log_paths",
 ]
 
-LOG_VERSION = 1
+LOG_VERSION = 2  # 2: pos_age_ms
 
 
 class Phase(enum.IntEnum):
@@ -178,6 +178,8 @@ FLIGHT_SCHEMA = Schema("flight", [
     _one("lateness_ms", "tick start minus its deadline [ms]"),
     _one("compute_ms", "time spent computing the tick [ms]"),
     _one("period_ms", "time since the previous tick [ms]"),
+    _one("pos_age_ms", "age of the position/velocity sample when the law ran [ms]; the app "
+         "predicted the position forward by min(age, 50 ms), so replay can do the same"),
     _one("overruns", "ticks that missed their deadline so far", integer=True),
     # mission
     _one("phase", "mission phase code (Phase)", integer=True),
@@ -280,6 +282,7 @@ ULOG_TOPICS: tuple[UlogTopic, ...] = (
         ("float", "lateness_ms", "lateness_ms"),
         ("float", "compute_ms", "compute_ms"),
         ("float", "period_ms", "period_ms"),
+        ("float", "pos_age_ms", "pos_age_ms"),
         ("uint32_t", "overruns", "overruns"),
         ("uint8_t", "phase", "phase"),
         ("uint32_t", "flags", "flags"),

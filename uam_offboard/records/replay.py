@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from uam_offboard.app.control_step import MAX_PREDICT_S
 from uam_offboard.control import ControllerConfig, Reference, UamController, VehicleState
 from uam_offboard.control.config import VARIANTS, gains_from_mapping
 from uam_offboard.control.thrust import ThrustModel
@@ -434,9 +435,15 @@ def recorded_inputs(data: FlightData, *, dt_source: str = "t_s",
     ref_arm = np.asarray(data["ref_arm_rad"], dtype=float)
     arm_rate = np.column_stack([_derivative(t, ref_arm[:, j]) for j in range(2)])
     arm_acc = np.column_stack([_second_derivative(t, ref_arm[:, j]) for j in range(2)])
+    pos_m = ned_to_zup(data["pos_ned_m"])
+    vel_m_s = ned_to_zup(data["vel_ned_m_s"])
+    if "pos_age_ms" in data:  # log v2: repeat the app's forward prediction of the position
+        age_s = np.clip(np.nan_to_num(np.asarray(data["pos_age_ms"], dtype=float) * 1e-3,
+                                      nan=0.0), 0.0, MAX_PREDICT_S)
+        pos_m = pos_m + vel_m_s * age_s[:, None]
     return RecordedInputs(
         t_s=t, dt_s=dt,
-        pos_m=ned_to_zup(data["pos_ned_m"]), vel_m_s=ned_to_zup(data["vel_ned_m_s"]),
+        pos_m=pos_m, vel_m_s=vel_m_s,
         euler_rad=_euler_from_quats(data["q_ned"], data["euler_ned_rad"]),
         omega_b_rad_s=frd_to_flu(data["omega_frd_rad_s"]),
         arm_rad=np.asarray(data["arm_rad"], dtype=float),
