@@ -104,6 +104,11 @@ def test_polygon_in_wind_gear_2_tracks_within_the_papers_bound(tmp_path):
     # and the RBF learnt a disturbance of that sign (an acceleration, Eq. 28)
     track = log["phase"] == int(Phase.TRACKING)
     assert np.median(log["f_hat_pos_zup_m_s2"][track, 1]) < 0.0
+    # the log holds what the law used: replaying it reproduces the flown commands
+    from uam_offboard.cli import main
+
+    assert main(["replay", str(runner.flight_log.paths["csv"]), "--controller", "cngftsm",
+                 "--check"]) == 0
 
 
 BAD = {
