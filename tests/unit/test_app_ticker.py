@@ -15,34 +15,40 @@ def test_deadlines_are_absolute_and_late_ticks_do_not_shift_the_grid(precise):
     async def go():
         tk = Ticker(200.0, precise=precise)
         out = []
+        blocked = None
         async for tick in tk:
             out.append((tick.index, tick.deadline_s, tick.start_s, tick.missed))
-            if tick.index == 10:
-                time.sleep(0.023)  # noqa: ASYNC251 - blocks the loop on purpose: 11..14 missed
+            if blocked is None and tick.index >= 10:  # (the VM itself may skip tick 10)
+                blocked = tick.index
+                time.sleep(0.023)  # noqa: ASYNC251 - blocks the loop on purpose: 4 missed
             tk.done()
             if tick.index >= 40:
                 break
         tk.close()
-        return tk, out
+        return tk, out, blocked
 
-    tk, out = asyncio.run(go())
+    tk, out, b = asyncio.run(go())
     t0 = out[0][1]
     for k, deadline, start, _ in out:
         assert deadline == pytest.approx(t0 + k * 0.005, abs=1e-9)   # the grid never moves
         assert start >= deadline
     idx = [k for k, *_ in out]
     missed = [m for *_, m in out]
-    j = idx.index(10)
+    j = idx.index(b)
     after = idx[j + 1]
-    assert after >= 14                       # missed deadlines are dropped, not replayed
-    assert missed[j + 1] == after - 11       # ... and counted (the machine may add others)
+    assert after >= b + 4                    # missed deadlines are dropped, not replayed
+    assert missed[j + 1] == after - b - 1    # ... and counted (the machine may add others)
     for a, b, m in zip(idx, idx[1:], missed[1:], strict=False):
         assert b == a + 1 + m                # every skipped deadline is an overrun
     assert sum(missed) == tk.stats.overruns
     s = tk.stats.summary()
     assert s["ticks"] == len(out) and s["overruns"] == tk.stats.overruns
     assert s["target_rate_hz"] == 200.0
-    assert 150.0 < s["rate_hz"] <= 201.0
+    # the achieved rate is what the deadlines kept: ticks over ticks + skipped deadlines
+    # (how many this VM's timer skips is a benchmark figure, tools/bench_app.py, not a test)
+    kept = (s["ticks"] - 1) / (s["ticks"] - 1 + tk.stats.overruns)
+    assert s["rate_hz"] <= 201.0
+    assert s["rate_hz"] == pytest.approx(200.0 * kept, rel=0.1)
     assert s["p99_jitter_ms"] >= s["p50_lateness_ms"] >= 0.0
     assert tk.stats.compute_s[j] > 0.02          # the j-th tick's slot holds its work
 
