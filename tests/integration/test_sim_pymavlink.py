@@ -44,7 +44,7 @@ def take_off_and_hold_offboard(off: ScriptClient, *, alt_m: float = 2.0):
     return t_last_sp_ms
 
 
-def stream_for(client: ScriptClient, wall_s: float, send, rate_hz: float = 20.0) -> int:
+def stream_for(client: ScriptClient, wall_s: float, send, rate_hz: float = 50.0) -> int:
     """Call ``send()`` at ``rate_hz`` (wall clock) for ``wall_s``, reading in between.
     Returns the sim time (ms) of the first ATTITUDE received after the last ``send()``: an
     upper bound of when the sim took that last message in."""
@@ -124,7 +124,7 @@ def streams_per_link(off, gcs):
 
 # ------------------------------------------------------------------ loss failsafe, pymavlink
 def test_pymavlink_stream_stop_triggers_land_after_com_of_loss_t():
-    with sim_clients("--speed", "3") as (sim, off, gcs):
+    with sim_clients("--speed", "2") as (sim, off, gcs):
         loss_then_land(off, gcs)
 
 
