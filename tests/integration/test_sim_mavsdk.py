@@ -212,7 +212,9 @@ def test_loss_failsafe_fires_after_com_of_loss_t_and_the_gcs_sees_it():
                 waited = time.monotonic() - t_stop
                 assert hb.custom_mode == (4 << 16) | (3 << 24)              # AUTO.LOITER
                 assert waited > 0.4, f"failsafe after {waited:.2f} s, before COM_OF_LOSS_T"
-                text = gcs.find(lambda m: m.get_type() == "STATUSTEXT" and "Failsafe" in m.text)
+                is_fs = lambda m: m.get_type() == "STATUSTEXT" and "Failsafe" in m.text  # noqa: E731
+                # the text follows the heartbeat, maybe in a later datagram
+                text = gcs.find(is_fs) or await asyncio.to_thread(gcs.wait, is_fs, 2.0)
                 assert text is not None, "no failsafe STATUSTEXT on the GCS link"
                 assert "lost" in text.text and "Hold" in text.text
                 assert hb.base_mode & 128                                   # still armed

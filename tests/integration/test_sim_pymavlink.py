@@ -75,7 +75,9 @@ def gcs_sees_mode_changes(off, gcs):
     hb = gcs.wait(lambda x: x.get_type() == "HEARTBEAT" and x.custom_mode == OFFBOARD, 3.0)
     assert hb.base_mode & off.mavlink.MAV_MODE_FLAG_SAFETY_ARMED
     assert hb.autopilot == off.mavlink.MAV_AUTOPILOT_PX4
-    assert gcs.find(lambda x: x.get_type() == "STATUSTEXT" and x.text == "Mode: OFFBOARD")
+    is_text = lambda x: x.get_type() == "STATUSTEXT" and x.text == "Mode: OFFBOARD"  # noqa: E731
+    # the text follows the heartbeat, possibly in a later datagram: seen already, or soon
+    assert gcs.find(is_text) or gcs.wait(is_text, 2.0)
     # the GCS commands Hold on its own link and gets its ACK there
     assert gcs.set_mode(4, 3) == off.mavlink.MAV_RESULT_ACCEPTED
     off.wait(lambda x: x.get_type() == "HEARTBEAT" and x.custom_mode == HOLD, 2.0)
@@ -137,7 +139,8 @@ def loss_then_land(off, gcs):
     is_land = lambda x: x.get_type() == "HEARTBEAT" and x.custom_mode == land  # noqa: E731
     hb = gcs.wait(is_land, 5.0)
     assert hb.base_mode & 128 and hb0 is not None
-    text = gcs.find(lambda x: x.get_type() == "STATUSTEXT" and "Failsafe" in x.text)
+    is_fs = lambda x: x.get_type() == "STATUSTEXT" and "Failsafe" in x.text  # noqa: E731
+    text = gcs.find(is_fs) or gcs.wait(is_fs, 2.0)  # seen already, or in a later datagram
     assert "lost > 0.8s" in text.text and "Land" in text.text
     # the failsafe came about COM_OF_LOSS_T (sim time) after the last setpoint: on the
     # offboard link the last attitude sample received before the LAND heartbeat dates it.
