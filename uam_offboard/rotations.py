@@ -12,9 +12,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
 __all__ = [
     "rot_x", "rot_y", "rot_z", "euler_zyx_to_R", "R_to_euler_zyx", "R_to_quat",
+    "euler_from_R_into", "quat_from_R_into",
     "quat_to_R", "euler_zyx_to_quat", "quat_to_euler_zyx", "quat_mul", "quat_conj",
     "euler_rates_matrix_Q",
 ]
@@ -40,37 +42,52 @@ def euler_zyx_to_R(roll_rad: float, pitch_rad: float, yaw_rad: float) -> np.ndar
     return rot_z(yaw_rad) @ rot_y(pitch_rad) @ rot_x(roll_rad)
 
 
-def R_to_euler_zyx(R: np.ndarray) -> tuple[float, float, float]:
-    """Inverse of :func:`euler_zyx_to_R`: (roll, pitch, yaw) in rad, pitch in [-pi/2, pi/2].
+@njit(cache=True, nogil=True)
+def euler_from_R_into(R, out):
+    """ZYX Euler angles of R into out = (roll, pitch, yaw), pitch in [-pi/2, pi/2].
 
     This is the intent of the paper's Eq. (22): theta = atan2(-R31, sqrt(R11^2 + R21^2)),
-    phi = atan2(R32, R33), psi = atan2(R21, R11). (As printed, Eq. 22's phi_d formula uses
-    R21/R11, which is the yaw formula; see docs/equations.md.)
-    """
-    pitch = math.atan2(-R[2, 0], math.hypot(R[0, 0], R[1, 0]))
-    roll = math.atan2(R[2, 1], R[2, 2])
-    yaw = math.atan2(R[1, 0], R[0, 0])
-    return roll, pitch, yaw
+    phi = atan2(R32, R33), psi = atan2(R21, R11) (as printed, Eq. 22's phi_d formula uses
+    R21/R11, which is the yaw formula; docs/control.md); atan2 per Eq. (23). Compiled, so the
+    control kernels and the simulator share it."""
+    out[1] = math.atan2(-R[2, 0], math.sqrt(R[0, 0] ** 2 + R[1, 0] ** 2))
+    out[0] = math.atan2(R[2, 1], R[2, 2])
+    out[2] = math.atan2(R[1, 0], R[0, 0])
 
 
-def R_to_quat(R: np.ndarray) -> np.ndarray:
+@njit(cache=True, nogil=True)
+def quat_from_R_into(R, out):
     """Rotation matrix -> unit quaternion [w, x, y, z] with w >= 0 (Shepperd's method)."""
     tr = R[0, 0] + R[1, 1] + R[2, 2]
     if tr > 0.0:
         s = math.sqrt(tr + 1.0) * 2.0
-        q = [0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s]
+        w, x, y, z = 0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s
     elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
         s = math.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2]) * 2.0
-        q = [(R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s]
+        w, x, y, z = (R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s
     elif R[1, 1] > R[2, 2]:
         s = math.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2]) * 2.0
-        q = [(R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s]
+        w, x, y, z = (R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s
     else:
         s = math.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1]) * 2.0
-        q = [(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s]
-    q = np.asarray(q)
-    q /= np.linalg.norm(q)
-    return -q if q[0] < 0.0 else q
+        w, x, y, z = (R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    sg = 1.0 if w >= 0.0 else -1.0
+    out[0], out[1], out[2], out[3] = sg * w / n, sg * x / n, sg * y / n, sg * z / n
+
+
+def R_to_euler_zyx(R: np.ndarray) -> tuple[float, float, float]:
+    """Inverse of :func:`euler_zyx_to_R`: (roll, pitch, yaw) in rad (see euler_from_R_into)."""
+    out = np.empty(3)
+    euler_from_R_into(np.ascontiguousarray(R, dtype=np.float64), out)
+    return float(out[0]), float(out[1]), float(out[2])
+
+
+def R_to_quat(R: np.ndarray) -> np.ndarray:
+    """Rotation matrix -> unit quaternion [w, x, y, z] with w >= 0 (Shepperd's method)."""
+    out = np.empty(4)
+    quat_from_R_into(np.ascontiguousarray(R, dtype=np.float64), out)
+    return out
 
 
 def quat_to_R(q: np.ndarray) -> np.ndarray:

@@ -14,6 +14,8 @@ from numba import njit
 
 from uam_offboard.model._generated import mcg_into
 from uam_offboard.model.dynamics import com_kernel
+from uam_offboard.rotations import euler_from_R_into as euler_from_R  # Eq. (22)
+from uam_offboard.rotations import quat_from_R_into as quat_from_R
 
 # ---------------------------------------------------------------- gain-vector layout
 LOOP = 48                      # floats per loop (position = 0, attitude = 1)
@@ -185,35 +187,6 @@ def desired_attitude_kernel(F, yaw, max_tilt, tmin, tmax, R, Flim):
     R[0, 1], R[1, 1], R[2, 1] = yx, yy, yz
     R[0, 2], R[1, 2], R[2, 2] = zx, zy, zz
     return T, limited
-
-
-@njit(cache=True, nogil=True)
-def euler_from_R(R, out):
-    """Eq. (22) as intended: theta = atan2(-R31, sqrt(R11^2 + R21^2)), phi = atan2(R32, R33)
-    (printed with R21/R11, which is the yaw formula), psi = atan2(R21, R11); atan2 per Eq. (23)."""
-    out[1] = math.atan2(-R[2, 0], math.sqrt(R[0, 0] ** 2 + R[1, 0] ** 2))
-    out[0] = math.atan2(R[2, 1], R[2, 2])
-    out[2] = math.atan2(R[1, 0], R[0, 0])
-
-
-@njit(cache=True, nogil=True)
-def quat_from_R(R, q):
-    tr = R[0, 0] + R[1, 1] + R[2, 2]
-    if tr > 0.0:
-        s = math.sqrt(tr + 1.0) * 2.0
-        q[0], q[1], q[2], q[3] = 0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s
-    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
-        s = math.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2]) * 2.0
-        q[0], q[1], q[2], q[3] = (R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s
-    elif R[1, 1] > R[2, 2]:
-        s = math.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2]) * 2.0
-        q[0], q[1], q[2], q[3] = (R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s
-    else:
-        s = math.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1]) * 2.0
-        q[0], q[1], q[2], q[3] = (R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s
-    if q[0] < 0.0:
-        for i in range(4):
-            q[i] = -q[i]
 
 
 @njit(cache=True, nogil=True)

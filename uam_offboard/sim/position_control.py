@@ -23,9 +23,9 @@ import numpy as np
 from numba import njit
 
 from uam_offboard.config import param
+from uam_offboard.rotations import quat_from_R_into
 
-__all__ = ["PositionControlParams", "position_control", "attitude_from_thrust",
-           "quat_from_R_nb"]
+__all__ = ["PositionControlParams", "position_control", "attitude_from_thrust"]
 
 
 @dataclass(frozen=True)
@@ -62,31 +62,6 @@ class PositionControlParams:
 
 
 @njit(cache=True, nogil=True)
-def quat_from_R_nb(R, out):
-    """Rotation matrix -> unit quaternion [w, x, y, z], w >= 0 (Shepperd's method)."""
-    tr = R[0, 0] + R[1, 1] + R[2, 2]
-    if tr > 0.0:
-        s = math.sqrt(tr + 1.0) * 2.0
-        w, x, y, z = 0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, \
-            (R[1, 0] - R[0, 1]) / s
-    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
-        s = math.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2]) * 2.0
-        w, x, y, z = (R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, \
-            (R[0, 2] + R[2, 0]) / s
-    elif R[1, 1] > R[2, 2]:
-        s = math.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2]) * 2.0
-        w, x, y, z = (R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, \
-            (R[1, 2] + R[2, 1]) / s
-    else:
-        s = math.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1]) * 2.0
-        w, x, y, z = (R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, \
-            (R[1, 2] + R[2, 1]) / s, 0.25 * s
-    n = math.sqrt(w * w + x * x + y * y + z * z)
-    sg = 1.0 if w >= 0.0 else -1.0
-    out[0], out[1], out[2], out[3] = sg * w / n, sg * x / n, sg * y / n, sg * z / n
-
-
-@njit(cache=True, nogil=True)
 def attitude_from_thrust(thr, yaw_rad, out_q):
     """PX4 bodyzToAttitude (z-up): body z along the thrust vector, heading yaw_rad.
     Returns the collective (norm of thr)."""
@@ -109,7 +84,7 @@ def attitude_from_thrust(thr, yaw_rad, out_q):
     R[0, 0], R[1, 0], R[2, 0] = bx0, bx1, bx2
     R[0, 1], R[1, 1], R[2, 1] = by0, by1, by2
     R[0, 2], R[1, 2], R[2, 2] = bz0, bz1, bz2
-    quat_from_R_nb(R, out_q)
+    quat_from_R_into(R, out_q)
     return n
 
 
