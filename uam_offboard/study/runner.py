@@ -79,9 +79,9 @@ def _simulate(scen, act, n, dt, with_dist, prm, g, centers, arm_prm, err, full):
     u = np.zeros(8)
     nxt = np.empty(16)
     bad = 0
+    _reference(scen, 0.0, ref, arm_prm)
     for k in range(n):
-        t = k * dt
-        _reference(scen, t, ref, arm_prm)
+        t = k * dt  # ref holds r(t): computed for the previous step's error
         ok = K.controller_step(t, dt, x[0:8], x[8:16], ref, prm, g, centers, Wp, Wa, st,
                                True, True, out)
         if not ok:
@@ -98,8 +98,8 @@ def _simulate(scen, act, n, dt, with_dist, prm, g, centers, arm_prm, err, full):
         _step(t, x, dt, u, dist, prm, act, 1, arm_prm, arm_prm[0:2], nxt)
         for i in range(16):
             x[i] = nxt[i]
-        # errors after the step, against the reference at the new time
-        _reference(scen, t + dt, ref, arm_prm)
+        # errors after the step against r(t + dt), which the next step's control reuses
+        _reference(scen, (k + 1) * dt, ref, arm_prm)
         for i in range(3):
             err[k, i] = ref[K.R_POS + i] - x[i]
             e = out[K.O_EUL_DF + i] - x[3 + i]
