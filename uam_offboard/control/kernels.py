@@ -456,7 +456,7 @@ def controller_step(t, dt, q, qd, ref, prm, g, centers, Wp, Wa, st, adapt, att_l
     euler_from_R(Rd, eul)
     out[O_THRUST] = T
     out[O_LIMITED] = lim
-    st[S_LIMITED] = lim if use_com or variant == VARIANT_UNDER else 0.0
+    st[S_LIMITED] = lim if variant == VARIANT_UNDER else 0.0  # anti-windup flag
     for i in range(3):
         out[O_EUL_D + i] = eul[i]
         out[O_FORCE_LIM + i] = Fl[i]

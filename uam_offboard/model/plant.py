@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from uam_offboard.model._generated import mcg_into
+from uam_offboard.model._generated import mcg_into, mg_into
 from uam_offboard.model.params import UamParams
 
 __all__ = ["Plant", "SwingProfile", "PAPER_SWING", "ACTUATION", "ARM_MODES"]
@@ -390,9 +390,9 @@ class Plant:
 
     def hover_input(self, x: np.ndarray) -> np.ndarray:
         """Input that balances gravity at state x with zero rates (for tests and demos)."""
-        from uam_offboard.model.dynamics import UamModel  # local: avoid an import cycle
-
-        _, G = UamModel(self.params).mass_gravity(x[0:8])
+        M = np.empty((8, 8))
+        G = np.empty(8)
+        mg_into(np.ascontiguousarray(x[0:8], dtype=np.float64), self.prm, M, G)
         if self._act == 1:
             return G.copy()
         u = np.zeros(6)
