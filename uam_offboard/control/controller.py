@@ -148,6 +148,92 @@ class UamController:
         self.W_att[:] = 0.0
         self.state[:] = 0.0
 
+    def preload_disturbance(self, f_hat_pos_m_s2) -> bool:
+        """Bumpless hand-over: start the position compensator at a known estimate of the
+        lumped disturbance instead of zero.
+
+        ``f_hat_pos_m_s2`` (3,) is the quantity the controller reports as
+        ``ControlOutput.f_hat_pos``: the disturbance acceleration the law cancels
+        (tau_p = m (pddot_d + u - F_hat) + m g e3, Eq. 19 with Eq. 37), z-up, m/s^2.
+
+        - CNGFTSM: the minimum-norm RBF weights whose Eq. (26)-(28) output at zero error
+          (xi = 0) is that estimate, W_i = F_i h(0) / ||h(0)||^2 (the Eq. 36 law goes on
+          from there), scaled into the weight bound ``w_max``;
+        - SMPID: the integrator value whose steady-state term k s + eps sat(s), s = ki int e,
+          at e = edot = 0 equals -F_i;
+        - NGFTSM and SM have no memory to preload: returns False, nothing changes.
+
+        The paper starts the weights at zero (its simulations start from rest, with the
+        controller in charge from t = 0); in flight the controller takes over a vehicle that
+        PX4 already holds against the wind, and a zero start throws that wind at the
+        closed loop as a step (docs/flying.md, "Hand-over").
+        """
+        f = np.asarray(f_hat_pos_m_s2, dtype=float).reshape(3)
+        if not np.all(np.isfinite(f)):
+            raise ValueError(f"f_hat_pos_m_s2: expected 3 finite numbers, got {f!r}")
+        g = self.g
+        kind = int(g[K.G_KIND])
+        if kind == K.KIND_CNGFTSM:
+            h = np.exp(-(self.centers[0] ** 2 + self.centers[1] ** 2) / g[K.G_RBF_B] ** 2)
+            hh = float(h @ h)
+            if hh <= 1e-300:
+                return False
+            w_max = g[K.G_RBF_WMAX]
+            for i in range(3):
+                w = f[i] * h / hh
+                n = float(np.linalg.norm(w))
+                self.W_pos[i] = w if n <= w_max else w * (w_max / n)
+            return True
+        if kind == K.KIND_SMPID:
+            for i in range(3):
+                k = g[K.G_PID_K + i]
+                eps = g[K.G_PID_EPS + i]
+                ki = g[K.G_PID_KI + i]
+                bl = g[K.G_PID_BL]
+                if ki <= 0.0:
+                    continue
+                # solve k s + eps sat(s) = -F_i for s (monotonic in s)
+                if bl > 0.0 and abs(f[i]) <= (k + eps / bl) * bl:
+                    s = -f[i] / (k + eps / bl)
+                elif abs(f[i]) <= eps:      # sgn(s) (no boundary layer) alone: s -> 0
+                    s = 0.0
+                elif k > 0.0:
+                    s = -(f[i] + math.copysign(eps, -f[i])) / k
+                else:
+                    continue
+                imax = g[K.G_PID_IMAX]
+                self.state[K.S_INT_POS + i] = min(max(s / ki, -imax), imax)
+            return True
+        return False
+
+    def led_attitude(self, lead_s: float, max_tilt_deg: float) -> np.ndarray:
+        """The last step's desired attitude (ZYX Euler, z-up, rad) led by ``lead_s`` to
+        make up for the lag of an attitude loop that is not ours (PX4's, in offboard):
+        Phi_sp = Phi_d + lead_s dPhi_d/dt, the rate taken from the command filter
+        (Eq. 23's 60 rad/s filter, so a step in Phi_d gives a bounded lead). The paper
+        closes its own attitude loop on Phi_d (Eq. 32-38) and needs none; through PX4's
+        loop (a 5 deg step reaches 63 % in about 0.2 s in our sim, a pure-delay-like
+        phase of -8 deg per rad/s) the position loop loses that phase, and the first-order
+        inversion (tau s + 1) gives it back below about 1 / lead_s. Roll and pitch are
+        scaled down together if the lead would tilt beyond ``max_tilt_deg``.
+        docs/flying.md, "Attitude-loop lead"."""
+        eul = self.out[K.O_EUL_D:K.O_EUL_D + 3].copy()
+        if lead_s <= 0.0 or self.state[K.S_FILT_INIT] < 0.5:
+            return eul
+        eul += lead_s * self.state[K.S_FILT_V:K.S_FILT_V + 3]
+        lim = math.cos(math.radians(max_tilt_deg))
+        if math.cos(eul[0]) * math.cos(eul[1]) < lim:
+            lo, hi = 0.0, 1.0      # bisection on the common scale of roll and pitch
+            for _ in range(40):
+                mid = 0.5 * (lo + hi)
+                if math.cos(mid * eul[0]) * math.cos(mid * eul[1]) >= lim:
+                    lo = mid
+                else:
+                    hi = mid
+            eul[0] *= lo
+            eul[1] *= lo
+        return eul
+
     def step_raw(self, t_s: float, dt_s: float, q: np.ndarray, qd: np.ndarray,
                  ref_vec: np.ndarray, adapt: bool = True) -> np.ndarray:
         """Fast path: arrays in, the raw output vector (layout in control/kernels.py) out."""
