@@ -273,7 +273,8 @@ class _Builder:
         c = spec.controller
         config = gains_from_mapping(c.name, dict(c.gains), file=self.file,
                                     prefix="controller.gains", lines=self.lines)
-        return ControllerChoice(name=c.name, gains=dict(c.gains), config=config)
+        return ControllerChoice(name=c.name, gains=dict(c.gains), config=config,
+                                handover=c.handover, attitude_lead_s=c.attitude_lead_s)
 
     def arm_profile(self, spec: MissionFile, duration_s: float):
         arm = spec.arm

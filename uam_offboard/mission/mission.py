@@ -8,6 +8,7 @@ its argument alone (no clock, no state), precomputed at load time; it is called 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -17,6 +18,7 @@ import numpy as np
 from uam_offboard.control.types import Reference
 from uam_offboard.mission.schema import ArmSpec, SafetySpec, SimSpec, TakeoffSpec
 from uam_offboard.mission.trajectory import (
+    MIN_JERK_PEAK_ACC,
     MIN_JERK_PEAK_SPEED,
     HoldPiece,
     LinePiece,
@@ -37,6 +39,8 @@ class ControllerChoice:
     name: str
     gains: Mapping[str, Any]
     config: Any = field(repr=False)
+    handover: str = "estimate"         # 'estimate' or 'zero' (schema.ControllerSpec)
+    attitude_lead_s: float = 0.0       # schema.ControllerSpec
 
 
 @dataclass(frozen=True, eq=False)
@@ -89,29 +93,59 @@ class Mission:
         """The mission's figures (:class:`uam_offboard.mission.plan.Plan`), computed at load."""
         return self._plan
 
-    def approach(self, from_pos_m) -> Approach:
+    def approach(self, from_pos_m, from_vel_m_s=None) -> Approach:
         """A smooth reference from ``from_pos_m`` (home-relative, z-up) to the start point:
         one minimum-jerk straight move peaking at ``takeoff.climb_speed_m_s``, arm at its
-        t = 0 pose, heading ``yaw_rad``. For ``takeoff.method: offboard`` and for returning
+        t = 0 pose, heading ``yaw_rad``. With ``from_vel_m_s`` (the vehicle's velocity at the
+        hand-over) the reference starts at that velocity and blends it out (see
+        :class:`Approach`), so taking over a drifting vehicle is not a velocity step.
+        For the hand-over from PX4's hold, ``takeoff.method: offboard`` and for returning
         to the start point."""
-        return Approach(self, np.asarray(from_pos_m, dtype=float).reshape(3))
+        v0 = None if from_vel_m_s is None else np.asarray(from_vel_m_s, dtype=float).reshape(3)
+        return Approach(self, np.asarray(from_pos_m, dtype=float).reshape(3), v0)
+
+
+# peak |b''(u)| of the velocity blend b(u) = u - 6u^3 + 8u^4 - 3u^5, at u = (192 - sqrt(10944))/360
+BLEND_PEAK_ACCEL = 3.94
 
 
 class Approach:
-    """Reference from a point to the mission's start point (see :meth:`Mission.approach`)."""
+    """Reference from a point to the mission's start point (see :meth:`Mission.approach`).
 
-    __slots__ = ("duration_s", "_path", "_q0", "_yaw")
+    With a start velocity v0 the minimum-jerk line gets the blend v0 T b(t/T),
+    b(u) = u - 6u^3 + 8u^4 - 3u^5 (the quintic Hermite basis of an initial velocity:
+    b(0) = b(1) = 0, b'(0) = 1, b'(1) = 0, b'' = 0 at both ends), so the reference starts
+    at (p0, v0, 0) and ends at rest at the start point. Its displacement peaks at 0.2 |v0| T
+    and its acceleration at 3.9 |v0| / T.
 
-    def __init__(self, mission: Mission, from_pos_m: np.ndarray):
+    The duration T is the longest of: the line's peak speed (minimum jerk: 1.875 D / T <=
+    ``takeoff.climb_speed_m_s``), its peak acceleration (5.77 D / T^2 <=
+    ``takeoff.approach_accel_m_s2``), the blend's peak acceleration (3.9 |v0| / T <= the
+    same) and ``BLEND_MIN_S`` when there is a blend.
+    """
+
+    BLEND_MIN_S = 0.5
+    __slots__ = ("duration_s", "_path", "_q0", "_yaw", "_v0")
+
+    def __init__(self, mission: Mission, from_pos_m: np.ndarray,
+                 from_vel_m_s: np.ndarray | None = None):
         if not np.all(np.isfinite(from_pos_m)):
             raise ValueError(f"approach needs a finite start position, got {from_pos_m!r}")
+        if from_vel_m_s is not None and not np.all(np.isfinite(from_vel_m_s)):
+            raise ValueError(f"approach needs a finite start velocity, got {from_vel_m_s!r}")
         goal = mission.start_pos_m
         dist = float(np.linalg.norm(goal - from_pos_m))
+        speed0 = 0.0 if from_vel_m_s is None else float(np.linalg.norm(from_vel_m_s))
+        self._v0 = None if speed0 < 1e-6 else np.array(from_vel_m_s, dtype=float)
+        # minimum-jerk peak speed = 1.875 D / T  ->  T = 1.875 D / v_peak
+        acc = mission.takeoff.approach_accel_m_s2
+        duration = max(MIN_JERK_PEAK_SPEED * dist / mission.takeoff.climb_speed_m_s,
+                       math.sqrt(MIN_JERK_PEAK_ACC * dist / acc))
+        if self._v0 is not None:
+            duration = max(duration, BLEND_PEAK_ACCEL * speed0 / acc, self.BLEND_MIN_S)
         if dist < 1e-9:
-            piece = HoldPiece(goal, 0.0)
+            piece = HoldPiece(goal, duration)
         else:
-            # minimum-jerk peak speed = 1.875 D / T  ->  T = 1.875 D / v_peak
-            duration = MIN_JERK_PEAK_SPEED * dist / mission.takeoff.climb_speed_m_s
             piece = LinePiece(from_pos_m, goal, MinJerk(duration))
         self._path = PiecewisePath([piece])
         self.duration_s = self._path.duration_s
@@ -120,6 +154,16 @@ class Approach:
 
     def reference(self, t_s: float) -> Reference:
         p, v, a = self._path.at(t_s)
+        T = self.duration_s
+        if self._v0 is not None and 0.0 <= t_s < T:
+            u = t_s / T
+            u2 = u * u
+            b = u - 6.0 * u2 * u + 8.0 * u2 * u2 - 3.0 * u2 * u2 * u
+            db = 1.0 - 18.0 * u2 + 32.0 * u2 * u - 15.0 * u2 * u2
+            ddb = (-36.0 * u + 96.0 * u2 - 60.0 * u2 * u) / T
+            p = p + self._v0 * (T * b)
+            v = v + self._v0 * db
+            a = a + self._v0 * ddb
         return Reference(pos_m=p, vel_m_s=v, acc_m_s2=a, yaw_rad=self._yaw,
                          yaw_rate_rad_s=0.0, arm_rad=self._q0.copy(),
                          arm_rate_rad_s=np.zeros(2), arm_acc_rad_s2=np.zeros(2))

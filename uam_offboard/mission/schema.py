@@ -114,6 +114,10 @@ class TakeoffSpec:
                         choices=("action", "offboard"))
     climb_speed_m_s: float = param(0.5, unit="m/s", doc="peak speed of the approach to the "
                                    "start point (method 'offboard')", lo=0.05, hi=5.0)
+    approach_accel_m_s2: float = param(0.5, unit="m/s^2", doc="peak acceleration of the "
+                                       "approach to the start point (after PX4's takeoff: "
+                                       "the hand-over; method 'offboard': the climb)",
+                                       lo=0.05, hi=10.0)
     reach_tolerance_m: float = param(0.1, unit="m", doc="the start point counts as reached "
                                      "within this distance", lo=0.01, hi=5.0)
     settle_s: float = param(2.0, unit="s", doc="hover at the start point before tracking",
@@ -170,6 +174,15 @@ class ControllerSpec:
                       choices=CONTROLLERS)
     gains: dict = param(default_factory=dict, unit="-", doc="gains of that controller; "
                         "keys and defaults: see the control docs")
+    handover: str = param("estimate", unit="-", doc="how the compensator (CNGFTSM's RBF, "
+                          "SMPID's integrator) starts when offboard takes over from PX4's "
+                          "hold: 'estimate' = preloaded with the disturbance PX4's hold is "
+                          "fighting (tilt and drift during the pre-stream), 'zero' = from "
+                          "zero as in the paper", choices=("estimate", "zero"))
+    attitude_lead_s: float = param(0.0, unit="s", doc="lead of the attitude setpoint sent "
+                                   "to PX4, Phi_d + lead dPhi_d/dt, for the lag of PX4's "
+                                   "attitude loop (0: none; the sim's loop: 0.1)",
+                                   lo=0.0, hi=0.5)
 
 
 # --------------------------------------------------------------------------- segments
