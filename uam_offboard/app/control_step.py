@@ -36,10 +36,10 @@ from uam_offboard.frames import (
     quat_ned_to_zup,
     quat_zup_to_ned,
 )
-from uam_offboard.rotations import quat_to_euler_zyx
+from uam_offboard.rotations import euler_zyx_to_quat, quat_to_euler_zyx
 
-__all__ = ["Setpoint", "OffboardControl", "state_from_telemetry", "MAX_PREDICT_S",
-           "ARM_STALE_S"]
+__all__ = ["Setpoint", "OffboardControl", "HandoverEstimate", "state_from_telemetry",
+           "MAX_PREDICT_S", "ARM_STALE_S"]
 
 MAX_PREDICT_S = 0.05     # predict the position forward by at most this sample age [s]
 ARM_STALE_S = 0.5        # arm joint telemetry older than this: use the commanded joints [s]
@@ -74,6 +74,71 @@ def state_from_telemetry(snap, home_ned_m: np.ndarray, out: VehicleState,
     return arm_ok
 
 
+class HandoverEstimate:
+    """The disturbance PX4's hold is fighting, from telemetry while it still flies (z-up,
+    m/s^2, the quantity the controller reports as ``f_hat_pos``), for a bumpless hand-over
+    (:meth:`UamController.preload_disturbance`).
+
+    With the system's translation m a = T b3 - m g e3 + d (Eq. 15 with M12 = 0 at the
+    COM) and the thrust unknown, the vertical balance T b3_z = m (a_z + g) - d_z with
+    d_z = 0 gives the horizontal part
+
+        d_h / m = a_h - (a_z + g) b3_h / b3_z,
+
+    b3 = R e3 the body's thrust axis from the attitude. Averaged over the window: the tilt
+    term is the mean of the samples, a_h = (v_end - v_start) / window (the exact mean
+    acceleration). The vertical component is left at 0: a hover-thrust mismatch is not a
+    wind, and the position law's own terms take it. ``value`` is None until the window
+    spans ``min_span_s``.
+    """
+
+    def __init__(self, gravity_m_s2: float, *, min_span_s: float = 0.2):
+        self.g = float(gravity_m_s2)
+        self.min_span_s = float(min_span_s)
+        self.n = 0
+        self._sum = np.zeros(2)
+        self._t0 = self._t1 = math.nan
+        self._v0 = np.zeros(3)
+        self._v1 = np.zeros(3)
+
+    def add(self, t_s: float, vel_m_s: np.ndarray, euler_rad: np.ndarray) -> None:
+        """One sample: time [s], velocity (z-up) [m/s], ZYX Euler angles (z-up) [rad]."""
+        ph, th, ps = (float(v) for v in euler_rad)
+        if not (math.isfinite(ph) and math.isfinite(th) and math.isfinite(ps)
+                and np.all(np.isfinite(vel_m_s))):
+            return
+        cph, sph, cth, sth = math.cos(ph), math.sin(ph), math.cos(th), math.sin(th)
+        cps, sps = math.cos(ps), math.sin(ps)
+        b3z = cth * cph
+        if b3z < 0.5:            # tilted beyond 60 deg: not a hold
+            return
+        b3x = cps * sth * cph + sps * sph
+        b3y = sps * sth * cph - cps * sph
+        self._sum[0] -= b3x / b3z
+        self._sum[1] -= b3y / b3z
+        if self.n == 0:
+            self._t0 = t_s
+            self._v0[:] = vel_m_s
+        self._t1 = t_s
+        self._v1[:] = vel_m_s
+        self.n += 1
+
+    @property
+    def span_s(self) -> float:
+        return self._t1 - self._t0 if self.n else 0.0
+
+    def value(self) -> np.ndarray | None:
+        span = self.span_s
+        if self.n < 2 or not span >= self.min_span_s:
+            return None
+        a = (self._v1 - self._v0) / span
+        f = np.zeros(3)
+        lift = self.g + a[2]
+        f[0] = lift * self._sum[0] / self.n + a[0]
+        f[1] = lift * self._sum[1] / self.n + a[1]
+        return f
+
+
 @dataclass(slots=True)
 class Setpoint:
     """What is sent to PX4 (NED): ZYX Euler angles in degrees and normalised thrust."""
@@ -98,7 +163,8 @@ class OffboardControl:
     """
 
     def __init__(self, controller: UamController, thrust_model: ThrustModel, *,
-                 thrust_min_norm: float, thrust_max_norm: float, max_tilt_deg: float):
+                 thrust_min_norm: float, thrust_max_norm: float, max_tilt_deg: float,
+                 attitude_lead_s: float = 0.0):
         if not 0.0 <= thrust_min_norm < thrust_max_norm <= 1.0:
             raise ValueError(f"thrust limits {thrust_min_norm}..{thrust_max_norm}: expected "
                              "0 <= min < max <= 1")
@@ -107,6 +173,9 @@ class OffboardControl:
         self.thrust_min_norm = float(thrust_min_norm)
         self.thrust_max_norm = float(thrust_max_norm)
         self.max_tilt_deg = float(max_tilt_deg)
+        if not 0.0 <= attitude_lead_s <= 1.0:
+            raise ValueError(f"attitude_lead_s {attitude_lead_s}: expected 0 .. 1 s")
+        self.attitude_lead_s = float(attitude_lead_s)
         self.setpoint = Setpoint()
         self.output: ControlOutput | None = None
 
@@ -120,12 +189,16 @@ class OffboardControl:
         if not out.valid:
             sp.valid, sp.reason = False, out.reason
             return sp
-        roll, pitch, yaw = euler_zup_to_ned(*(float(v) for v in out.euler_d_rad))
+        lead = self.attitude_lead_s
+        eul = (out.euler_d_rad if lead <= 0.0
+               else self.controller.led_attitude(lead, self.max_tilt_deg))
+        roll, pitch, yaw = euler_zup_to_ned(*(float(v) for v in eul))
         tilt = math.degrees(math.acos(max(-1.0, min(1.0, math.cos(roll) * math.cos(pitch)))))
         u = self.thrust_model.thrust_norm(out.thrust_n)
         u = min(max(u, self.thrust_min_norm), self.thrust_max_norm)
         sp.euler_ned_rad[:] = (roll, pitch, yaw)
-        sp.q_ned[:] = quat_zup_to_ned(out.quat_d)
+        sp.q_ned[:] = (quat_zup_to_ned(out.quat_d) if lead <= 0.0
+                       else euler_zyx_to_quat(roll, pitch, yaw))
         sp.roll_deg, sp.pitch_deg, sp.yaw_deg = (math.degrees(roll), math.degrees(pitch),
                                                  math.degrees(yaw))
         sp.thrust_norm, sp.tilt_deg = u, tilt

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from uam_offboard.app.control_step import OffboardControl, state_from_telemetry
+from uam_offboard.app.control_step import HandoverEstimate, OffboardControl, state_from_telemetry
 from uam_offboard.app.dashboard import Dashboard
 from uam_offboard.app.safety import SafetyMonitor, SafetyTrip
 from uam_offboard.app.summary import ErrorSeries, build_summary
@@ -131,6 +131,8 @@ class FlightRunner:
         self._ref_fn: Callable[[float], Reference] | None = None
         self._sending = False
         self._adapt = False
+        self._handover: HandoverEstimate | None = None   # pre-stream: preloads the compensator
+        self.handover_f_hat_m_s2: list[float] | None = None
         self._offboard = False
         self._flags = 0
         self._abort: asyncio.Event | None = None
@@ -205,6 +207,8 @@ class FlightRunner:
             "end": self.end_reason,
             "exit_code": self.exit_code,
             "tracking_duration_s": self.mission.duration_s,
+            "handover": {"mode": self.mission.controller.handover,
+                         "f_hat_pos_zup_m_s2": self.handover_f_hat_m_s2},
             "hover_thrust_norm": self.hover_thrust_norm,
             "thr_mdl_fac": self.thr_mdl_fac,
             "watchdog": {"timeout_s": self.mission.safety.watchdog_timeout_s,
@@ -267,19 +271,21 @@ class FlightRunner:
 
         # ---- pre-stream, offboard, approach, settle
         self._set_phase(Phase.TO_START, "pre-streaming setpoints")
-        p0 = self._pos_zup()
-        self._hold_at(p0, adapt=False)
+        self._follow_vehicle()
+        if m.controller.handover == "estimate" and m.takeoff.method == "action":
+            self._handover = HandoverEstimate(self.params.gravity_m_s2)
         link.allow_setpoints()
         self._sending = True
         await self._guard(self._until(self._now() + PRESTREAM_S))
         attempts = await self._guard(link.start_offboard(retries=self.options.offboard_retries))
+        self._end_handover()
         self._offboard = True
         self.watchdog.arm()
         self._engage_tick = self.ticker.stats.ticks
         self.engage_t_s = self.mission_time()
         self.dash.note(f"offboard engaged (attempt {attempts}); flying to the start point")
         self.flight_log.event(f"offboard engaged after {attempts} attempt(s)", "notice")
-        approach = m.approach(self._pos_zup())
+        approach = m.approach(self._pos_zup(), ned_to_zup(self.cache.snapshot().vel_ned_m_s))
         t_a = self._now()
         in_air = m.takeoff.method == "action"
         self.settle_t0_s = self.mission_time() + approach.duration_s
@@ -479,7 +485,10 @@ class FlightRunner:
         d.mkdir(parents=True, exist_ok=True)
         meta = {"mission": self.mission.name, "mission_file": self.mission.source_file,
                 "controller": self.mission.controller.name,
-                "gains": dict(self.mission.controller.gains), "connect": self.options.connect,
+                "gains": dict(self.mission.controller.gains),
+                "handover": self.mission.controller.handover,
+                "attitude_lead_s": self.mission.controller.attitude_lead_s,
+                "connect": self.options.connect,
                 "loop_rate_hz": self.rate_hz, **self.meta}
         self.flight_log = FlightLog.open(d, meta=meta, params={"UAM_RATE_HZ": self.rate_hz},
                                          start_time_us=int(self._t0 * 1e6))
@@ -498,7 +507,8 @@ class FlightRunner:
         ctl = UamController(cfg, self.params, attitude_loop=False)
         self.control = OffboardControl(ctl, tm, thrust_min_norm=s.thrust_min_norm,
                                        thrust_max_norm=s.thrust_max_norm,
-                                       max_tilt_deg=s.max_tilt_deg)
+                                       max_tilt_deg=s.max_tilt_deg,
+                                       attitude_lead_s=m.controller.attitude_lead_s)
         self.flight_log.event(
             f"thrust model: hover {tm.hover_thrust_norm:.3f}, THR_MDL_FAC {tm.thr_mdl_fac:.2f}, "
             f"mass {mass:.2f} kg -> full thrust {tm.max_thrust_n:.1f} N")
@@ -543,14 +553,37 @@ class FlightRunner:
     def _pos_zup(self) -> np.ndarray:
         return ned_to_zup(self.cache.snapshot().pos_ned_m - self._home_ned)
 
-    def _hold_at(self, p_m: np.ndarray, *, adapt: bool) -> None:
+    def _follow_vehicle(self) -> None:
+        """Pre-stream reference: where the vehicle is and how it moves (each tick, from the
+        tick's own snapshot, predicted as the controller's state is), no learning. The
+        streamed setpoints are then what holding the vehicle as it is takes, which is
+        close to what PX4's hold commands (with the compensator preloaded by
+        :class:`HandoverEstimate`), so the switch to OFFBOARD, whichever setpoint it
+        happens on, is not a step (docs/flying.md, "Hand-over")."""
         m = self.mission
         q0 = np.asarray(m.reference(0.0).arm_rad, dtype=float)
-        ref = Reference(pos_m=np.array(p_m, dtype=float), yaw_rad=m.yaw_rad, arm_rad=q0)
+        here = VehicleState()
+
+        def follow(_t: float) -> Reference:
+            state_from_telemetry(self._snap, self._home_ned, here, q0, None)
+            return Reference(pos_m=here.pos_m, vel_m_s=here.vel_m_s, yaw_rad=m.yaw_rad,
+                             arm_rad=q0.copy())
+
         self.control.controller.reset()
-        self._ref_fn = lambda t: Reference(pos_m=ref.pos_m.copy(), yaw_rad=ref.yaw_rad,
-                                           arm_rad=ref.arm_rad.copy())
-        self._adapt = adapt
+        self._ref_fn = follow
+        self._adapt = False
+
+    def _end_handover(self) -> None:
+        """Offboard has taken over: the preload is frozen and adaptation goes on from it."""
+        h, self._handover = self._handover, None
+        if h is None:
+            return
+        f = h.value()
+        self.handover_f_hat_m_s2 = None if f is None else [round(float(v), 4) for v in f]
+        self.flight_log.event(
+            "hand-over: compensator preloaded with the hold's disturbance "
+            f"{self.handover_f_hat_m_s2} m/s^2 (z-up, {h.n} samples over {h.span_s:.2f} s)"
+            if f is not None else "hand-over: too few samples; compensator starts at zero")
 
     def _set_phase(self, phase: Phase, text: str) -> None:
         self.phase = phase
@@ -632,6 +665,12 @@ class FlightRunner:
             ref = ref_fn(now)
             self._last_ref = ref
             state_from_telemetry(snap, self._home_ned, state, ref.arm_rad, ref.arm_rate_rad_s)
+            ho = self._handover
+            if ho is not None and snap.state_age_s <= stale_s:
+                ho.add(now, state.vel_m_s, state.euler_rad)
+                f = ho.value()
+                if f is not None:
+                    self.control.controller.preload_disturbance(f)
             period = self.ticker.period_s
             dt = tick.period_s if math.isnan(self._last_ctrl) else now - self._last_ctrl
             dt = min(max(dt, 0.25 * period), 4.0 * period)

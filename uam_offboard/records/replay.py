@@ -46,7 +46,7 @@ from uam_offboard.model.params import UamParams, load_vehicle_file
 from uam_offboard.records.flightlog import Flag
 from uam_offboard.records.reader import FlightData, read_flight_log
 from uam_offboard.records.report import controller_ran
-from uam_offboard.rotations import quat_conj, quat_mul, quat_to_euler_zyx
+from uam_offboard.rotations import euler_zyx_to_quat, quat_conj, quat_mul, quat_to_euler_zyx
 
 __all__ = ["ReplaySetup", "ReplayResult", "setup_from_log", "replay", "log_vehicle",
            "controller_ran", "run_schedule", "summary_text",
@@ -295,6 +295,7 @@ class ReplaySetup:
     thrust_norm_limits: tuple[float, float] = (0.0, 1.0)
     nominal_period_s: float = math.nan
     sources: dict = field(default_factory=dict)
+    attitude_lead_s: float = 0.0     # the app's lead of the sent attitude (meta or mission)
 
 
 def setup_from_log(data: FlightData, name: str, *, gains_file=None, variant=None,
@@ -308,6 +309,9 @@ def setup_from_log(data: FlightData, name: str, *, gains_file=None, variant=None
     limits = (0.0, 1.0)
     if mission is not None:
         limits = (mission.safety.thrust_min_norm, mission.safety.thrust_max_norm)
+    lead = data.meta.get("attitude_lead_s")
+    if not isinstance(lead, (int, float)) or not math.isfinite(lead) or lead < 0.0:
+        lead = mission.controller.attitude_lead_s if mission is not None else 0.0
     rate = data.meta.get("loop_rate_hz")
     period = 1.0 / rate if isinstance(rate, (int, float)) and rate > 0 else math.nan
     meta, prm = data.meta, data.params
@@ -325,7 +329,7 @@ def setup_from_log(data: FlightData, name: str, *, gains_file=None, variant=None
     return ReplaySetup(cfg, params, thrust, limits, period,
                        {"controller": csrc, "vehicle": vsrc, "thrust_model": tsrc,
                         "mission": mission.source_file if mission is not None else None,
-                        "log_lacks": lacks})
+                        "log_lacks": lacks}, float(lead))
 
 
 # ---------------------------------------------------------------------------- inputs
@@ -562,7 +566,11 @@ def replay(data: FlightData, setup: ReplaySetup, *, dt_source: str = "t_s") -> R
         if not out.valid:
             replay_invalid += 1
             continue
-        q_new[i] = quat_zup_to_ned(out.quat_d)
+        if setup.attitude_lead_s > 0.0:
+            eul = ctl.led_attitude(setup.attitude_lead_s, setup.config.max_tilt_deg)
+            q_new[i] = quat_zup_to_ned(euler_zyx_to_quat(*eul))
+        else:
+            q_new[i] = quat_zup_to_ned(out.quat_d)
         thrust_new[i] = out.thrust_n
     q_rec = np.asarray(data["q_d_ned"], dtype=float) if n else np.zeros((0, 4))
     thrust_rec = np.asarray(data["thrust_n"], dtype=float) if n else np.zeros(0)
