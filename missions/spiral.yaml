@@ -42,7 +42,7 @@ loop_rate_hz: 100
 
 safety:
   geofence: {shape: cylinder, radius_m: 10.0, max_altitude_m: 20.0}
-  max_speed_m_s: 1.0
+  max_speed_m_s: 1.5         # the reference peaks at 0.71 m/s; Eq. (39)'s 5 N steps kick it
   max_tilt_deg: 35.0
 
 sim:

@@ -29,6 +29,7 @@ from uam_offboard.control import kernels as K
 from uam_offboard.control.thrust import ThrustModel
 from uam_offboard.frames import euler_zup_to_ned, quat_zup_to_ned
 from uam_offboard.mission import load_mission
+from uam_offboard.mission.mission import BLEND_PEAK_ACCEL
 from uam_offboard.mission.trajectory import MIN_JERK_PEAK_ACC, MIN_JERK_PEAK_SPEED
 from uam_offboard.model.params import UamParams
 from uam_offboard.rotations import euler_zyx_to_quat, euler_zyx_to_R
@@ -154,6 +155,27 @@ def test_smpid_preload_without_boundary_layer_is_within_eps():
     acc = ctl.out[K.O_ACC_CMD:K.O_ACC_CMD + 3]
     assert acc[0] == pytest.approx(-1.2, abs=1e-12)
     assert abs(acc[1] - 0.03) <= 0.05 and abs(acc[2]) <= 0.05
+
+
+def test_smpid_preload_that_cannot_be_represented_zeroes_the_channel_and_says_so():
+    """SMPID with k = 0 and |F| > eps: no integrator gives -F; that channel is zeroed and
+    the call returns False (an old preload does not linger)."""
+    ctl = controller("smpid", {"smpid_position": {"k": [0.0, 0.0, 0.0]}})
+    ctl.preload_disturbance([0.005, 0.0, 0.0])
+    assert ctl.preload_disturbance([2.0, 0.0, 0.0]) is False
+    assert ctl.state[K.S_INT_POS] == 0.0
+
+
+def test_handover_estimate_ignores_a_non_finite_time():
+    """A sample with a NaN or inf time is ignored, not folded into the window."""
+    e = HandoverEstimate(G)
+    e.add(math.nan, np.zeros(3), np.array([0.1, 0.0, 0.0]))
+    for k in range(1, 40):
+        e.add(k * 0.01, np.zeros(3), np.array([0.1, 0.0, 0.0]))
+    e.add(math.inf, np.ones(3), np.array([0.1, 0.0, 0.0]))
+    f = e.value()
+    assert f is not None and e.n == 39
+    assert f[1] == pytest.approx(G * math.tan(0.1), rel=1e-12)
 
 
 def test_preload_rejects_non_finite_input_and_keeps_the_weights():
@@ -419,7 +441,7 @@ def test_approach_zero_distance_with_velocity_is_a_blend_to_rest(mission):
         ap = mission.approach(mission.start_pos_m, v0)
         assert ap.duration_s >= 0.5
         assert ap.duration_s == pytest.approx(
-            max(0.5, 3.94 * np.linalg.norm(v0) / tk.approach_accel_m_s2))
+            max(0.5, BLEND_PEAK_ACCEL * np.linalg.norm(v0) / tk.approach_accel_m_s2))
         np.testing.assert_allclose(ap.reference(0.0).vel_m_s, v0, atol=1e-12)
         end = ap.reference(ap.duration_s)
         np.testing.assert_allclose(end.pos_m, mission.start_pos_m, atol=1e-12)
@@ -432,21 +454,21 @@ def test_approach_zero_distance_with_velocity_is_a_blend_to_rest(mission):
 
 
 def test_approach_peak_acceleration_is_bounded(mission):
-    """Peak |a| <= limit when one term binds alone, <= 2 limits (line + blend) in general."""
+    """Peak |a| <= the limit, also when the line's and the blend's peaks add."""
     acc = mission.takeoff.approach_accel_m_s2
     rng = np.random.default_rng(3)
     goal = mission.start_pos_m
     # the blend helps when the vehicle already moves towards the start point
     assert peak_acc(mission.approach(goal - [0.3, 0, 0], [0.25, 0, 0])) <= acc * 1.05
-    # each term respects the limit, so the sum is bounded by twice it (the duration rule
-    # takes the maximum of the terms' durations, not one for their sum)
+    # the duration bounds the sum of the two terms' peaks, so their sum is within the limit
     for _ in range(25):
         d = rng.normal(size=3) * rng.uniform(0.0, 1.0)
         v = rng.normal(size=3) * rng.uniform(0.0, 0.6)
         ap = mission.approach(goal - d, v)
-        assert peak_acc(ap, 801) <= 2.0 * acc
+        assert peak_acc(ap, 801) <= acc * 1.001
     worst = mission.approach(goal - [0.484, 0, 0], [-0.3, 0, 0])   # both terms bind, opposed
-    assert peak_acc(worst) <= 2.0 * acc
+    assert peak_acc(worst) <= acc * 1.001
+    assert peak_acc(worst) >= 0.9 * acc    # and the rule is not needlessly slow there
 
 
 @pytest.mark.parametrize("v0", [[math.nan, 0, 0], [0, math.inf, 0], [0, 0, -math.inf]])

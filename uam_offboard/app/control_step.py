@@ -104,8 +104,8 @@ class HandoverEstimate:
     def add(self, t_s: float, vel_m_s: np.ndarray, euler_rad: np.ndarray) -> None:
         """One sample: time [s], velocity (z-up) [m/s], ZYX Euler angles (z-up) [rad]."""
         ph, th, ps = (float(v) for v in euler_rad)
-        if not (math.isfinite(ph) and math.isfinite(th) and math.isfinite(ps)
-                and np.all(np.isfinite(vel_m_s))):
+        if not (math.isfinite(t_s) and math.isfinite(ph) and math.isfinite(th)
+                and math.isfinite(ps) and np.all(np.isfinite(vel_m_s))):
             return
         cph, sph, cth, sth = math.cos(ph), math.sin(ph), math.cos(th), math.sin(th)
         cps, sps = math.cos(ps), math.sin(ps)

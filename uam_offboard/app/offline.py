@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -149,9 +150,21 @@ def fly_offline(mission: Mission, params: UamParams | None = None,
     trace: dict[str, list] = {k_: [] for k_ in ("t_s", "phase", "e_m", "f_hat_m_s2",
                                                  "tilt_deg", "tilt_sp_deg")}
     tol = m.takeoff.reach_tolerance_m
+    ctx = SimpleNamespace(phase=phase, follow=hold_ref, approach=None, t_a=math.nan,
+                          t_track=math.nan)
+
+    def ref_fn(tt: float) -> Reference:
+        """The reference of the current phase at time ``tt`` (as the runner's _ref_fn)."""
+        if ctx.phase == "prestream":
+            return ctx.follow if o.prestream_follow else hold_ref
+        if ctx.phase in ("approach", "settle"):
+            return ctx.approach.reference(tt - ctx.t_a)
+        return m.reference(tt - ctx.t_track)
+
     t_end_max = t_engage + m.takeoff.timeout_s + m.takeoff.settle_s + m.duration_s
     invalid = 0
     handover_f = None
+    approach_max = np.zeros(3)
     while True:
         # sample (telemetry_delay_s before the tick), then the rest of the way to the tick
         v.step(n_tick - n_tel)
@@ -190,15 +203,11 @@ def fly_offline(mission: Mission, params: UamParams | None = None,
         if t > t_end_max:
             break
         # ---- reference
-        if phase == "prestream":
+        if phase == "prestream" and o.prestream_follow:
             state_from_telemetry(snap, home, state, q0, None)
-            follow = Reference(pos_m=state.pos_m.copy(), vel_m_s=state.vel_m_s.copy(),
-                               yaw_rad=m.yaw_rad, arm_rad=q0)
-            ref_fn = (lambda _t: follow) if o.prestream_follow else (lambda _t: hold_ref)
-        elif phase in ("approach", "settle"):
-            ref_fn = lambda _t: approach.reference(_t - t_a)   # noqa: E731
-        else:
-            ref_fn = lambda _t: m.reference(_t - t_track)   # noqa: E731
+            ctx.follow = Reference(pos_m=state.pos_m.copy(), vel_m_s=state.vel_m_s.copy(),
+                                   yaw_rad=m.yaw_rad, arm_rad=q0)
+        ctx.phase, ctx.approach, ctx.t_a, ctx.t_track = phase, approach, t_a, t_track
         ref = ref_fn(t)
         state_from_telemetry(snap, home, state, ref.arm_rad, ref.arm_rate_rad_s)
         if handover is not None:
@@ -219,6 +228,8 @@ def fly_offline(mission: Mission, params: UamParams | None = None,
             tracking.add(snap.posvel_rx_s, *map(float, e))
         elif phase in ("approach", "settle") and snap.posvel_rx_s >= t_settle0:
             settling.add(snap.posvel_rx_s, *map(float, e))
+        elif phase == "approach":
+            np.maximum(approach_max, np.abs(e), out=approach_max)
         if o.keep_trace:
             qn = snap.q_ned
             tr = trace
@@ -239,7 +250,8 @@ def fly_offline(mission: Mission, params: UamParams | None = None,
                                         "telemetry_delay_s": o.telemetry_delay_s,
                                         "physics_dt_s": dt_phys, "invalid_setpoints": invalid},
                             "handover": {"mode": m.controller.handover,
-                                         "f_hat_pos_zup_m_s2": handover_f},
+                                         "f_hat_pos_zup_m_s2": handover_f,
+                                         "approach_max_abs_error_m": approach_max.tolist()},
                         })
     if o.keep_trace:
         doc["trace"] = {k_: np.array(val) if k_ != "phase" else val

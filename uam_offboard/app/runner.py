@@ -116,6 +116,7 @@ class FlightRunner:
         self.thr_mdl_fac = math.nan
         self.tracking = ErrorSeries()
         self.settling = ErrorSeries()       # from the approach's end to the start of tracking
+        self.handover_max_abs_error_m = np.zeros(3)   # engagement .. the approach's end
         self.engage_t_s = math.nan
         self.settle_t0_s = math.nan
         self.track_t0_s = math.nan
@@ -208,7 +209,8 @@ class FlightRunner:
             "exit_code": self.exit_code,
             "tracking_duration_s": self.mission.duration_s,
             "handover": {"mode": self.mission.controller.handover,
-                         "f_hat_pos_zup_m_s2": self.handover_f_hat_m_s2},
+                         "f_hat_pos_zup_m_s2": self.handover_f_hat_m_s2,
+                         "approach_max_abs_error_m": self.handover_max_abs_error_m.tolist()},
             "hover_thrust_norm": self.hover_thrust_norm,
             "thr_mdl_fac": self.thr_mdl_fac,
             "watchdog": {"timeout_s": self.mission.safety.watchdog_timeout_s,
@@ -747,6 +749,9 @@ class FlightRunner:
             self.tracking.add(tm, float(e[0]), float(e[1]), float(e[2]))
         elif self.phase == Phase.TO_START and tm >= self.settle_t0_s:
             self.settling.add(tm, float(e[0]), float(e[1]), float(e[2]))
+        elif self.phase == Phase.TO_START:
+            np.maximum(self.handover_max_abs_error_m, np.abs(e),
+                       out=self.handover_max_abs_error_m)
         self.dash.view.pos_error_m = (float(e[0]), float(e[1]), float(e[2]))
 
     def _command_arm(self, q, now: float) -> None:

@@ -160,7 +160,8 @@ class UamController:
           (xi = 0) is that estimate, W_i = F_i h(0) / ||h(0)||^2 (the Eq. 36 law goes on
           from there), scaled into the weight bound ``w_max``;
         - SMPID: the integrator value whose steady-state term k s + eps sat(s), s = ki int e,
-          at e = edot = 0 equals -F_i;
+          at e = edot = 0 equals -F_i; a channel where no such value exists (ki = 0, or
+          k = 0 with |F_i| beyond eps) gets a zero integrator and the call returns False;
         - NGFTSM and SM have no memory to preload: returns False, nothing changes.
 
         The paper starts the weights at zero (its simulations start from rest, with the
@@ -185,12 +186,15 @@ class UamController:
                 self.W_pos[i] = w if n <= w_max else w * (w_max / n)
             return True
         if kind == K.KIND_SMPID:
+            ok = True
             for i in range(3):
                 k = g[K.G_PID_K + i]
                 eps = g[K.G_PID_EPS + i]
                 ki = g[K.G_PID_KI + i]
                 bl = g[K.G_PID_BL]
                 if ki <= 0.0:
+                    self.state[K.S_INT_POS + i] = 0.0
+                    ok = False
                     continue
                 # solve k s + eps sat(s) = -F_i for s (monotonic in s)
                 if bl > 0.0 and abs(f[i]) <= (k + eps / bl) * bl:
@@ -200,10 +204,12 @@ class UamController:
                 elif k > 0.0:
                     s = -(f[i] + math.copysign(eps, -f[i])) / k
                 else:
+                    self.state[K.S_INT_POS + i] = 0.0
+                    ok = False
                     continue
                 imax = g[K.G_PID_IMAX]
                 self.state[K.S_INT_POS + i] = min(max(s / ki, -imax), imax)
-            return True
+            return ok
         return False
 
     def led_attitude(self, lead_s: float, max_tilt_deg: float) -> np.ndarray:

@@ -106,7 +106,7 @@ class Mission:
 
 
 # peak |b''(u)| of the velocity blend b(u) = u - 6u^3 + 8u^4 - 3u^5, at u = (192 - sqrt(10944))/360
-BLEND_PEAK_ACCEL = 3.94
+BLEND_PEAK_ACCEL = 3.9403     # (3.94023... rounded up)
 
 
 class Approach:
@@ -119,9 +119,10 @@ class Approach:
     and its acceleration at 3.9 |v0| / T.
 
     The duration T is the longest of: the line's peak speed (minimum jerk: 1.875 D / T <=
-    ``takeoff.climb_speed_m_s``), its peak acceleration (5.77 D / T^2 <=
-    ``takeoff.approach_accel_m_s2``), the blend's peak acceleration (3.9 |v0| / T <= the
-    same) and ``BLEND_MIN_S`` when there is a blend.
+    ``takeoff.climb_speed_m_s``), the sum of the line's and the blend's peak accelerations
+    (5.77 D / T^2 + 3.94 |v0| / T <= ``takeoff.approach_accel_m_s2``: their peaks nearly
+    coincide, at u = 0.21 and 0.24, so the sum is what bounds the approach's) and
+    ``BLEND_MIN_S`` when there is a blend.
     """
 
     BLEND_MIN_S = 0.5
@@ -139,10 +140,12 @@ class Approach:
         self._v0 = None if speed0 < 1e-6 else np.array(from_vel_m_s, dtype=float)
         # minimum-jerk peak speed = 1.875 D / T  ->  T = 1.875 D / v_peak
         acc = mission.takeoff.approach_accel_m_s2
-        duration = max(MIN_JERK_PEAK_SPEED * dist / mission.takeoff.climb_speed_m_s,
-                       math.sqrt(MIN_JERK_PEAK_ACC * dist / acc))
+        # a T^2 - kb |v0| T - kl D >= 0  <=>  kl D / T^2 + kb |v0| / T <= a
+        bv = BLEND_PEAK_ACCEL * speed0
+        t_acc = (bv + math.sqrt(bv * bv + 4.0 * acc * MIN_JERK_PEAK_ACC * dist)) / (2.0 * acc)
+        duration = max(MIN_JERK_PEAK_SPEED * dist / mission.takeoff.climb_speed_m_s, t_acc)
         if self._v0 is not None:
-            duration = max(duration, BLEND_PEAK_ACCEL * speed0 / acc, self.BLEND_MIN_S)
+            duration = max(duration, self.BLEND_MIN_S)
         if dist < 1e-9:
             piece = HoldPiece(goal, duration)
         else:
