@@ -5,6 +5,8 @@ jitter <= 1 ms and uses <= 30 % of one core).
 - ``app_tick``: one control tick of ``FlightRunner._tick`` alone (snapshot, frames,
   controller, setpoint, safety, flight-log record, dashboard view), fed synthetic telemetry,
   no I/O wait: its cost against the 4 ms budget of 250 Hz.
+- ``app_machine_gaps``: a busy loop reading the clock; the share of wall time the process
+  did not run (gaps > 0.5 ms: a VM's vCPU preempted by its host). No timer can beat it.
 - ``app_machine_ticks_250hz``: the same deadline timer with no work at all on an otherwise
   idle machine: the floor the machine (its scheduler, a VM's wake-up latency) sets.
 - ``app_loop_250hz`` / ``app_loop_100hz``: a real flight (MAVSDK against the built-in sim,
@@ -14,7 +16,7 @@ jitter <= 1 ms and uses <= 30 % of one core).
   threads: event loop, MAVSDK's, the log's disk thread, the watchdog) as % of one core. The
   sim runs in its own process and is not counted.
 
-    python tools/bench_app.py [--json] [--seconds 20] [--rate 250] [--ticks 5000]
+    python tools/bench_app.py [--json] [--seconds 20] [--rate 250] [--ticks 5000] [--spin-ms 0.3]
     python tools/bench.py --only app
 """
 
@@ -107,7 +109,7 @@ def bench_app_tick(ticks: int = 5000) -> dict:
 
 
 def bench_app_loop(rate_hz: float = 250.0, seconds: float = 20.0, *,
-                   precise: bool = True) -> dict:
+                   precise: bool = True, spin_s: float | None = None) -> dict:
     """A real flight against the sim; figures over the tracking phase."""
     from uam_offboard.app.runner import FlightRunner, FlyOptions
     from uam_offboard.mission import load_mission
@@ -132,7 +134,8 @@ def bench_app_loop(rate_hz: float = 250.0, seconds: float = 20.0, *,
             runner = FlightRunner(mission, FlyOptions(connect=f"udpin://127.0.0.1:{port}",
                                                       log_dir=tmp, quiet=True,
                                                       handle_sigint=False,
-                                                      precise_timer=precise),
+                                                      precise_timer=precise,
+                                                      spin_s=spin_s),
                                   params=UamParams.paper(), tick_hook=hook)
             summary = asyncio.run(runner.run())
         st = runner.ticker.stats
@@ -180,7 +183,27 @@ def bench_machine_ticks(rate_hz: float = 250.0, seconds: float = 5.0) -> dict:
             "max_lateness_ms": round(float(lat.max()), 2), "overruns": st.overruns}
 
 
+def bench_machine_gaps(seconds: float = 3.0) -> dict:
+    """The machine's own floor without any timer: a busy loop reading the clock. Every gap
+    between two reads above 0.5 ms is time the process was not running (a VM's vCPU
+    preempted by its host, or the scheduler): no wake-up strategy can beat it."""
+    gaps = []
+    t_end = time.monotonic() + seconds
+    last = time.monotonic()
+    while True:
+        now = time.monotonic()
+        if now - last > 5e-4:
+            gaps.append(now - last)
+        last = now
+        if now >= t_end:
+            break
+    g = np.array(gaps) * 1e3 if gaps else np.zeros(1)
+    return {"gaps_over_0_5ms": len(gaps), "lost_pct": round(100 * float(g.sum()) / (
+        1e3 * seconds), 2) if gaps else 0.0, "largest_gap_ms": round(float(g.max()), 2)}
+
+
 BENCHES = {
+    "app_machine_gaps": bench_machine_gaps,
     "app_machine_ticks_250hz": bench_machine_ticks,
     "app_tick": bench_app_tick,
     "app_loop_250hz": lambda: bench_app_loop(250.0),
@@ -194,13 +217,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rate", type=float, default=250.0, help="loop rate of the flight (Hz)")
     ap.add_argument("--seconds", type=float, default=20.0, help="tracking time of the flight")
     ap.add_argument("--ticks", type=int, default=5000, help="ticks of app_tick")
+    ap.add_argument("--spin-ms", type=float, default=None,
+                    help="busy-wait this long before each tick on the loop thread (default: "
+                         "the app's, 0.3 ms at >= 200 Hz)")
     ap.add_argument("--coarse-timer", action="store_true",
                     help="wait with asyncio.sleep only (no microsecond alarm thread)")
     args = ap.parse_args(argv)
-    res = {"app_machine_ticks": bench_machine_ticks(args.rate),
+    res = {"app_machine_gaps": bench_machine_gaps(),
+           "app_machine_ticks": bench_machine_ticks(args.rate),
            "app_tick": bench_app_tick(args.ticks),
            f"app_loop_{args.rate:g}hz": bench_app_loop(args.rate, args.seconds,
-                                                        precise=not args.coarse_timer)}
+                                                        precise=not args.coarse_timer,
+                                                        spin_s=None if args.spin_ms is None
+                                                        else args.spin_ms * 1e-3)}
     if args.json:
         print(json.dumps(res, indent=2))
     else:

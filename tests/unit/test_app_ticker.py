@@ -56,3 +56,28 @@ def test_deadlines_are_absolute_and_late_ticks_do_not_shift_the_grid(precise):
 def test_rate_is_checked():
     with pytest.raises(ValueError, match="rate_hz"):
         Ticker(0.0)
+
+
+def test_spin_never_starts_a_tick_before_its_deadline():
+    """With the busy-wait on the loop thread a tick starts at or after its deadline, never
+    before it (the alarm fires spin_s early; the spin must cover exactly that)."""
+    async def go():
+        tk = Ticker(250.0, spin_s=5e-4)
+        async for tick in tk:
+            tk.done()
+            if tick.index >= 60:
+                break
+        tk.close()
+        return tk
+
+    st = asyncio.run(go()).stats
+    lat = st.lateness_s[:st.ticks]
+    assert st.ticks > 30
+    assert float(lat.min()) >= 0.0
+
+
+@pytest.mark.parametrize("spin", [-1e-4, 2e-3, float("nan")])
+def test_spin_is_checked(spin):
+    """spin_s must be within [0, half a period)."""
+    with pytest.raises(ValueError, match="spin_s"):
+        Ticker(250.0, spin_s=spin)

@@ -47,6 +47,7 @@ __all__ = ["FlyOptions", "FlightRunner", "TickHook"]
 
 log = logging.getLogger(__name__)
 
+SPIN_S = 3e-4               # at >= 200 Hz, the last 0.3 ms before a tick on the loop thread [s]
 PRESTREAM_S = 1.3            # setpoints before asking for OFFBOARD (PX4 v1.16: > 1 s) [s]
 HOLD_BEFORE_LAND_S = 1.0     # abnormal end: hold this long, then land [s]
 ARM_CMD_HZ = 25.0            # arm joint commands at most this often [Hz]
@@ -75,6 +76,7 @@ class FlyOptions:
     health_timeout_s: float = 30.0
     offboard_retries: int = 5
     precise_timer: bool = True          # Ticker(precise=...)
+    spin_s: float | None = None         # Ticker(spin_s=...); None: SPIN_S at >= 200 Hz, else 0
     handle_sigint: bool = True          # Ctrl-C -> hold, land, disarm
     sim_wind_gear: int | None = None    # only for the log/summary (the sim is started outside)
 
@@ -524,7 +526,10 @@ class FlightRunner:
                  adapt=False)
 
     def _start_loop(self) -> None:
-        self.ticker = Ticker(self.rate_hz, precise=self.options.precise_timer)
+        spin = self.options.spin_s
+        if spin is None:
+            spin = SPIN_S if self.rate_hz >= 200.0 and self.options.precise_timer else 0.0
+        self.ticker = Ticker(self.rate_hz, precise=self.options.precise_timer, spin_s=spin)
         loop = asyncio.get_running_loop()
 
         def tripped(stall_s: float, action: str) -> None:   # on the watchdog thread

@@ -133,12 +133,15 @@ class Ticker:
     Call :meth:`done` at the end of each tick's work to record its compute time.
     """
 
-    def __init__(self, rate_hz: float, *, precise: bool = True):
+    def __init__(self, rate_hz: float, *, precise: bool = True, spin_s: float = 0.0):
         if not 0.0 < rate_hz <= 1000.0:
             raise ValueError(f"rate_hz: expected 0 < rate <= 1000, got {rate_hz!r}")
         self.rate_hz = float(rate_hz)
         self.period_s = 1.0 / self.rate_hz
         self.precise = precise
+        if not 0.0 <= spin_s < 0.5 / self.rate_hz:
+            raise ValueError(f"spin_s: expected 0 <= spin < half a period, got {spin_s!r}")
+        self.spin_s = float(spin_s)
         self.stats = TickStats(self.period_s)
         self._tick = Tick()
         self._t0 = math.nan
@@ -161,8 +164,15 @@ class Ticker:
             self._alarm = _Alarm(loop)
             self._alarm.start()
         fut = loop.create_future()
-        self._alarm.request(when_s, fut)
+        spin = self.spin_s
+        self._alarm.request(when_s - spin, fut)
         await fut
+        if spin > 0.0:
+            # the last stretch on the loop's own thread, so the tick does not also wait for
+            # the loop thread's wake-up; sleep(0) lets other threads take the GIL meanwhile
+            clock = self.clock
+            while clock() < when_s:
+                time.sleep(0)   # noqa: ASYNC251  (sleep(0) never blocks: it yields the GIL)
 
     def __aiter__(self):
         return self
