@@ -29,7 +29,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from uam_offboard.app.control_step import HandoverEstimate, OffboardControl, state_from_telemetry
-from uam_offboard.app.runner import PRESTREAM_S
+from uam_offboard.app.runner import PRELOAD_BEFORE_S, PRESTREAM_S
 from uam_offboard.app.summary import ErrorSeries, build_summary
 from uam_offboard.control import Reference, UamController, VehicleState
 from uam_offboard.control.thrust import ThrustModel
@@ -183,10 +183,6 @@ def fly_offline(mission: Mission, params: UamParams | None = None,
         if phase == "prestream" and t >= t_engage - 1e-9:
             phase = "approach"
             offboard = True
-            if handover is not None:
-                f0 = handover.value()
-                handover_f = None if f0 is None else [float(x) for x in f0]
-                handover = None
             approach = m.approach(pos_zup(), ned_to_zup(v.vel_ned_m_s)
                                   if o.approach_from_velocity else None)
             t_a = t
@@ -211,10 +207,14 @@ def fly_offline(mission: Mission, params: UamParams | None = None,
         ref = ref_fn(t)
         state_from_telemetry(snap, home, state, ref.arm_rad, ref.arm_rate_rad_s)
         if handover is not None:
-            handover.add(t, state.vel_m_s, state.euler_rad)
-            f = handover.value()
-            if f is not None:
-                ctl.controller.preload_disturbance(f)
+            if t >= t_engage - PRELOAD_BEFORE_S - 1e-9:     # the runner's _preload
+                f0 = handover.value()
+                if f0 is not None:
+                    ctl.controller.preload_disturbance(f0)
+                    handover_f = [float(x) for x in f0]
+                handover = None
+            else:
+                handover.add(t, state.vel_m_s, state.euler_rad)
         sp = ctl.step(t, state, ref, period, adapt=adapt, state_age_s=snap.state_age_s,
                       max_state_age_s=sf.stale_telemetry_s)
         if sp.valid and offboard:

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import logging
 import math
 import signal
@@ -48,6 +49,8 @@ __all__ = ["FlyOptions", "FlightRunner", "TickHook"]
 log = logging.getLogger(__name__)
 
 SPIN_S = 3e-4               # at >= 200 Hz, the last 0.3 ms before a tick on the loop thread [s]
+PRELOAD_BEFORE_S = 0.4      # the compensator is preloaded this long before asking OFFBOARD [s]
+EVENT_PRELOAD = "hand-over: preload f_hat_pos_zup_m_s2"
 PRESTREAM_S = 1.3            # setpoints before asking for OFFBOARD (PX4 v1.16: > 1 s) [s]
 HOLD_BEFORE_LAND_S = 1.0     # abnormal end: hold this long, then land [s]
 ARM_CMD_HZ = 25.0            # arm joint commands at most this often [Hz]
@@ -280,9 +283,11 @@ class FlightRunner:
             self._handover = HandoverEstimate(self.params.gravity_m_s2)
         link.allow_setpoints()
         self._sending = True
-        await self._guard(self._until(self._now() + PRESTREAM_S))
+        t_pre = self._now()
+        await self._guard(self._until(t_pre + PRESTREAM_S - PRELOAD_BEFORE_S))
+        self._preload()
+        await self._guard(self._until(t_pre + PRESTREAM_S))
         attempts = await self._guard(link.start_offboard(retries=self.options.offboard_retries))
-        self._end_handover()
         self._offboard = True
         self.watchdog.arm()
         self._engage_tick = self.ticker.stats.ticks
@@ -580,17 +585,22 @@ class FlightRunner:
         self._ref_fn = follow
         self._adapt = False
 
-    def _end_handover(self) -> None:
-        """Offboard has taken over: the preload is frozen and adaptation goes on from it."""
+    def _preload(self) -> None:
+        """Near the pre-stream's end: preload the compensator once with the estimate so far,
+        so the last setpoints streamed (one of them is in force at the switch) include it.
+        Logged with full precision: ``uam-offboard replay`` applies it at the same record."""
         h, self._handover = self._handover, None
         if h is None:
             return
         f = h.value()
-        self.handover_f_hat_m_s2 = None if f is None else [round(float(v), 4) for v in f]
-        self.flight_log.event(
-            "hand-over: compensator preloaded with the hold's disturbance "
-            f"{self.handover_f_hat_m_s2} m/s^2 (z-up, {h.n} samples over {h.span_s:.2f} s)"
-            if f is not None else "hand-over: too few samples; compensator starts at zero")
+        if f is None:
+            self.flight_log.event("hand-over: too few samples; compensator starts at zero")
+            return
+        self.control.controller.preload_disturbance(f)
+        vals = [float(v) for v in f]
+        self.handover_f_hat_m_s2 = [round(v, 4) for v in vals]
+        self.flight_log.event(f"{EVENT_PRELOAD} {json.dumps(vals)} (z-up; the hold's "
+                              f"disturbance, {h.n} samples over {h.span_s:.2f} s)")
 
     def _set_phase(self, phase: Phase, text: str) -> None:
         self.phase = phase
@@ -675,9 +685,6 @@ class FlightRunner:
             ho = self._handover
             if ho is not None and snap.state_age_s <= stale_s:
                 ho.add(now, state.vel_m_s, state.euler_rad)
-                f = ho.value()
-                if f is not None:
-                    self.control.controller.preload_disturbance(f)
             period = self.ticker.period_s
             dt = tick.period_s if math.isnan(self._last_ctrl) else now - self._last_ctrl
             dt = min(max(dt, 0.25 * period), 4.0 * period)

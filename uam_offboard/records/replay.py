@@ -82,6 +82,7 @@ META_KEYS = {
 DT_CLAMP_PERIODS = (0.25, 4.0)  # the flying app clamps dt to this many loop periods
 # events that change how the controller was run (effective from the next record)
 EVENT_RESET = "controller reset"
+EVENT_PRELOAD = "hand-over: preload f_hat_pos_zup_m_s2"   # app/runner.py's (+ JSON list)
 EVENT_ADAPT_ON = "adaptation on"
 EVENT_ADAPT_OFF = "adaptation off"
 
@@ -498,6 +499,27 @@ def _stats(x: np.ndarray, t: np.ndarray) -> dict:
             "p99": float(np.percentile(a, 99)), "t_of_max_s": float(t[ok][k])}
 
 
+def preload_schedule(data: FlightData) -> dict[int, np.ndarray]:
+    """{record index: preload} from the app's hand-over events (``EVENT_PRELOAD [fx, fy,
+    fz] ...``), each taking effect from the next record, as a reset does."""
+    n = len(data)
+    ts = np.asarray(data["timestamp_us"], dtype=np.int64) if n else np.zeros(0, np.int64)
+    out = {}
+    for ev in data.events:
+        if not ev.text.startswith(EVENT_PRELOAD):
+            continue
+        rest = ev.text[len(EVENT_PRELOAD):].strip()
+        try:
+            vals = json.loads(rest[:rest.index("]") + 1])
+            f = np.array(vals, dtype=float).reshape(3)
+        except (ValueError, TypeError):
+            continue
+        k = int(np.searchsorted(ts, ev.timestamp_us, side="right"))
+        if k < n and np.all(np.isfinite(f)):
+            out[k] = f
+    return out
+
+
 def run_schedule(data: FlightData) -> tuple[np.ndarray, np.ndarray, str]:
     """(reset before record i, adapt at record i, how adapt was found) for a replay.
 
@@ -548,10 +570,13 @@ def replay(data: FlightData, setup: ReplaySetup, *, dt_source: str = "t_s") -> R
     thrust_new = np.full(n, np.nan)
     stepped = controller_ran(data)
     reset, adapt, adapt_how = run_schedule(data)
+    preload = preload_schedule(data)
     replay_invalid = 0
     for i in range(n):
         if reset[i]:
             ctl.reset()
+        if i in preload:
+            ctl.preload_disturbance(preload[i])
         if not stepped[i]:
             continue
         st = VehicleState(t_s=inp.t_s[i], pos_m=inp.pos_m[i], vel_m_s=inp.vel_m_s[i],
@@ -606,7 +631,7 @@ def replay(data: FlightData, setup: ReplaySetup, *, dt_source: str = "t_s") -> R
         "log": str(data.path), "format": data.format, "log_complete": bool(data.complete),
         "controller": setup.config.name, "variant": setup.config.variant,
         "sources": setup.sources, "dt_source": dt_source, "adaptation": adapt_how,
-        "resets": int(reset.sum()),
+        "resets": int(reset.sum()), "preloads": len(preload),
         "records": n, "ticks_stepped": int(stepped.sum()), "ticks_compared": int(compared.sum()),
         "replay_invalid_ticks": replay_invalid,
         "attitude_angle_deg": s_ang,
