@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import os
 import threading
 import time
 
@@ -169,10 +170,11 @@ class Ticker:
         await fut
         if spin > 0.0:
             # the last stretch on the loop's own thread, so the tick does not also wait for
-            # the loop thread's wake-up; sleep(0) lets other threads take the GIL meanwhile
+            # the loop thread's wake-up; sched_yield releases the GIL, so MAVSDK's callback
+            # threads run meanwhile (the spin is on the loop's clock, nothing sleeps)
             clock = self.clock
             while clock() < when_s:
-                time.sleep(0)   # noqa: ASYNC251  (sleep(0) never blocks: it yields the GIL)
+                os.sched_yield()
 
     def __aiter__(self):
         return self
