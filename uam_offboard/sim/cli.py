@@ -98,9 +98,10 @@ def run(args: argparse.Namespace) -> int:
     status = _StatusLine() if not args.quiet else None
     server = SimServer(cfg, status_callback=status)
     server.open()
-    print(server.ready_line(), flush=True)
+    # handlers first: a supervisor may signal the moment it reads READY
     previous = {s: signal.signal(s, lambda *_: server.stop()) for s in (signal.SIGINT,
                                                                            signal.SIGTERM)}
+    print(server.ready_line(), flush=True)
     if args.exit_with_parent:
         _watch_parent(args.exit_with_parent, server.stop)
     try:
