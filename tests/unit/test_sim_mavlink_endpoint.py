@@ -16,6 +16,7 @@ from uam_offboard.model.params import UamParams
 from uam_offboard.sim.commander import Commander
 from uam_offboard.sim.endpoint import (
     OFFBOARD_STREAMS_HZ,
+    PEER_SILENCE_S,
     Home,
     MavlinkLink,
     StreamTable,
@@ -99,21 +100,100 @@ def test_bad_crc_truncated_unknown_and_garbage_are_counted_and_dropped(link_pair
     assert c.rx_garbage_bytes == 9 and c.rx_messages == 1 and c.rx_errors == 3
 
 
-def test_link_answers_whoever_last_wrote_a_valid_frame(link_pair):
+@pytest.fixture
+def stray():
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    s.settimeout(0.2)
+    yield s
+    s.close()
+
+
+def pump(link, n_datagrams, now_s=None, wait_s=1.0):
+    got = []
+    deadline = time.monotonic() + wait_s
+    while link.counters.rx_datagrams < n_datagrams and time.monotonic() < deadline:
+        got += link.receive(now_s=now_s)
+    return got
+
+
+def heard(sock) -> list[bytes]:
+    out = []
+    while True:
+        try:
+            out.append(sock.recv(65535))
+        except (TimeoutError, BlockingIOError):
+            return out
+
+
+def test_a_stray_sender_never_takes_the_link_from_the_configured_client(link_pair, stray):
     link, client = link_pair
+    client.settimeout(0.2)
+    stray.sendto(b"garbage only", ("127.0.0.1", link.local_port))
+    deliver(link, client, heartbeat_frame())                # the client speaks: it is live
+    stray.sendto(heartbeat_frame(), ("127.0.0.1", link.local_port))
+    got = pump(link, 3)
+    assert [m.get_type() for m in got] == ["HEARTBEAT"]     # the stray's frame is acted on ...
+    assert link.remote == client.getsockname() and link.targets() == [client.getsockname()]
+    assert link.counters.rx_other_peer == 1 and link.second_peer is None
+    link.send(mavlink.MAVLink_heartbeat_message(2, 12, 1, 0, 3, 3))
+    assert len(heard(client)) == 1                          # ... but telemetry stays here
+    assert heard(stray) == []
+
+
+def test_a_second_peer_is_adopted_only_while_the_client_is_silent(link_pair, stray):
+    """A ``udpout`` client (ephemeral port) gets copies while the configured client is
+    silent; the configured port is never left; the configured client's first frame wins."""
+    link, client = link_pair
+    client.settimeout(0.2)
     other = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     other.bind(("127.0.0.1", 0))
+    t0 = time.monotonic()        # wall-clock stamps; send() itself reads the clock
     try:
-        other.sendto(b"garbage only", ("127.0.0.1", link.local_port))
-        deliver(link, client, heartbeat_frame())
-        assert link.remote == client.getsockname()      # garbage does not take the link
+        stray.sendto(heartbeat_frame(), ("127.0.0.1", link.local_port))
+        pump(link, 1, now_s=t0)
+        assert link.second_peer == stray.getsockname()
+        assert link.targets(t0) == [client.getsockname(), stray.getsockname()]
+        link.send(mavlink.MAVLink_heartbeat_message(2, 12, 1, 0, 3, 3))
+        assert len(heard(client)) == 1 and len(heard(stray)) == 1   # both hear it
+        # a third sender while the second peer is live: acted on, not adopted
         other.sendto(heartbeat_frame(), ("127.0.0.1", link.local_port))
-        deadline = time.monotonic() + 1.0
-        while link.counters.rx_messages < 2 and time.monotonic() < deadline:
-            link.receive()
-        assert link.remote == other.getsockname()
+        pump(link, 2, now_s=t0 + 1.0)
+        assert link.second_peer == stray.getsockname() and link.counters.rx_other_peer == 1
+        # the second peer goes silent: dropped; then the third sender may take its place
+        assert link.targets(t0 + PEER_SILENCE_S + 0.1) == [client.getsockname()]
+        other.sendto(heartbeat_frame(), ("127.0.0.1", link.local_port))
+        pump(link, 3, now_s=t0 + PEER_SILENCE_S + 0.2)
+        assert link.second_peer == other.getsockname() and link.counters.peer_adoptions == 2
+        # the configured client speaks: the second peer is dropped at once
+        client.sendto(heartbeat_frame(), ("127.0.0.1", link.local_port))
+        pump(link, 4, now_s=t0 + 5.0)
+        assert link.second_peer is None and link.targets(t0 + 5.0) == [client.getsockname()]
+        # and while it is live (< PEER_SILENCE_S), nobody else is adopted
+        stray.sendto(heartbeat_frame(), ("127.0.0.1", link.local_port))
+        pump(link, 5, now_s=t0 + 5.0 + PEER_SILENCE_S - 0.1)
+        assert link.second_peer is None
     finally:
         other.close()
+
+
+def test_a_client_restarting_on_the_configured_port_is_answered_at_once(link_pair, stray):
+    link, client = link_pair
+    port = client.getsockname()[1]
+    stray.sendto(heartbeat_frame(), ("127.0.0.1", link.local_port))
+    pump(link, 1)
+    client.close()                                          # the client goes away ...
+    fresh = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    fresh.bind(("127.0.0.1", port))                         # ... and a new one listens there
+    fresh.settimeout(0.2)
+    try:
+        link.send(mavlink.MAVLink_heartbeat_message(2, 12, 1, 0, 3, 3))
+        assert len(heard(fresh)) == 1                       # heard before it said a word
+        fresh.sendto(heartbeat_frame(), ("127.0.0.1", link.local_port))
+        pump(link, 2)
+        assert link.second_peer is None and link.remote == ("127.0.0.1", port)
+    finally:
+        fresh.close()
 
 
 def test_messages_for_another_system_are_counted_as_foreign(link_pair):

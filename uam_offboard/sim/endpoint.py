@@ -2,8 +2,19 @@
 
 One :class:`MavlinkLink` per PX4 SITL link (offboard/API, GCS): its own socket, its own
 pymavlink ``MAVLink`` encoder (so its own sequence numbers), its own stream table (changed by
-SET_MESSAGE_INTERVAL on that link) and its own counters. It answers whoever last wrote a
-valid MAVLink frame to it, and otherwise sends to its default partner (127.0.0.1:remote port).
+SET_MESSAGE_INTERVAL on that link) and its own counters.
+
+Where a link sends (the peer rule, docs/simulator.md "Who a link talks to"): always to its
+*configured client*, ``127.0.0.1:remote_port`` (14540 + i, 14550), as PX4 SITL's partner
+address starts out. A sender of a valid MAVLink frame whose source port is the configured
+port is the configured client (its address is taken). Any other sender is adopted as a
+*second* peer (a ``udpout`` client, which sends from an ephemeral port) only while the
+configured client has been silent for :data:`PEER_SILENCE_S`, and only while no other second
+peer is live; a second peer gets copies of what the link sends until it has been silent for
+``PEER_SILENCE_S`` or the configured client speaks. So no datagram can take telemetry away
+from the configured port, and a client restarting there is answered from its first frame.
+Valid frames from any sender are acted on (as PX4 does); the rule decides only where the link
+sends.
 
 Datagrams are split into frames here (MAVLink 1 and 2, signed frames accepted unverified); each
 frame is decoded and CRC-checked by pymavlink. Garbage bytes, truncated frames, bad CRCs,
@@ -28,7 +39,8 @@ import math
 import os
 import socket
 import struct
-from dataclasses import asdict, dataclass
+import time
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
@@ -40,11 +52,13 @@ from uam_offboard.rotations import quat_to_R  # noqa: E402
 __all__ = [
     "MavlinkLink", "LinkCounters", "StreamTable", "Telemetry", "Home", "split_frames",
     "OFFBOARD_STREAMS_HZ", "GCS_STREAMS_HZ", "STREAMABLE", "ARM_VALUE_NAMES", "TRUTH_NAMES",
+    "PEER_SILENCE_S",
 ]
 
 EARTH_RADIUS_M = 6378137.0            # WGS-84 equatorial radius (flat-earth offsets) [m]
 BATTERY_VOLTAGE_MV = 15200            # not simulated: a 4S pack at 3.8 V/cell [mV]
 PX4_VERSION = (1, 15, 0)              # reported as flight_sw_version (PX4 encoding)
+PEER_SILENCE_S = 3.0                  # a peer silent this long (wall) counts as gone [s]
 
 ID = mavlink  # message-id constants below read as ID.MAVLINK_MSG_ID_...
 STREAMABLE = {
@@ -122,8 +136,13 @@ class LinkCounters:
     rx_foreign: int = 0         # targeted at another system/component: ignored
     rx_unhandled: int = 0       # valid, for us, but nothing the sim acts on
     rx_rejected: int = 0        # valid, for us, but with values no handler could use
+    rx_handler_errors: int = 0  # a handler raised: contained, counted, reported (a sim bug)
+    rx_other_peer: int = 0      # datagrams with valid frames from a sender not adopted as peer
+    rx_lockstep_ignored: int = 0  # lockstep releases refused (too far ahead, see server.py)
+    peer_adoptions: int = 0     # a second peer adopted (see the peer rule)
     tx_messages: int = 0
     tx_errors: int = 0          # sendto failed (e.g. nobody listening on loopback)
+    handler_errors: dict = field(default_factory=dict)  # exception class -> count
 
     @property
     def rx_errors(self) -> int:
@@ -132,6 +151,7 @@ class LinkCounters:
 
     def as_dict(self) -> dict:
         d = asdict(self)
+        d["handler_errors"] = dict(self.handler_errors)
         d["rx_errors"] = self.rx_errors
         return d
 
@@ -239,8 +259,11 @@ class MavlinkLink:
             self.sock.close()
             raise
         self.local_port = self.sock.getsockname()[1]
-        self.remote = (str(remote_addr[0]), int(remote_addr[1]))
-        self.default_remote = self.remote
+        self.default_remote = (str(remote_addr[0]), int(remote_addr[1]))
+        self.remote = self.default_remote     # the configured client (address may change)
+        self.second_peer: tuple[str, int] | None = None
+        self._remote_heard_s = -math.inf      # wall time of the last valid frame from each
+        self._second_heard_s = -math.inf
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self._decoder = mavlink.MAVLink(None)
         self.streams = StreamTable(streams_hz)
@@ -254,10 +277,14 @@ class MavlinkLink:
         self.sock.close()
 
     # ------------------------------------------------------------------ receive
-    def receive(self, max_datagrams: int = 512) -> list[mavlink.MAVLink_message]:
-        """Read every pending datagram; return the valid messages, in arrival order."""
+    def receive(self, max_datagrams: int = 512,
+                now_s: float | None = None) -> list[mavlink.MAVLink_message]:
+        """Read every pending datagram; return the valid messages, in arrival order.
+
+        ``now_s`` (monotonic wall clock, default: now) times the peer rule."""
         out: list[mavlink.MAVLink_message] = []
         c = self.counters
+        now = time.monotonic() if now_s is None else now_s
         for _ in range(max_datagrams):
             try:
                 data, addr = self.sock.recvfrom(65535)
@@ -276,10 +303,37 @@ class MavlinkLink:
             c.rx_bytes += len(data)
             got = self._decode_datagram(data)
             if got:
-                self.remote = (addr[0], addr[1])
-                self.peer_seen = True
+                self._heard(addr, now)
                 out.extend(got)
         return out
+
+    def _heard(self, addr, now: float) -> None:
+        """The peer rule (module docstring): a valid frame arrived from ``addr``."""
+        addr = (addr[0], addr[1])
+        self.peer_seen = True
+        if addr[1] == self.default_remote[1]:
+            self.remote = addr                   # the configured client wins at once
+            self._remote_heard_s = now
+            self.second_peer = None
+        elif addr == self.second_peer:
+            self._second_heard_s = now
+        elif (now - self._remote_heard_s > PEER_SILENCE_S
+              and (self.second_peer is None or now - self._second_heard_s > PEER_SILENCE_S)):
+            self.second_peer = addr
+            self._second_heard_s = now
+            self.counters.peer_adoptions += 1
+        else:
+            self.counters.rx_other_peer += 1
+
+    def targets(self, now_s: float | None = None) -> list[tuple[str, int]]:
+        """Where the link sends now: the configured client, and a live second peer."""
+        if self.second_peer is None:
+            return [self.remote]
+        now = time.monotonic() if now_s is None else now_s
+        if now - self._second_heard_s > PEER_SILENCE_S:
+            self.second_peer = None
+            return [self.remote]
+        return [self.remote, self.second_peer]
 
     def _decode_datagram(self, data: bytes) -> list[mavlink.MAVLink_message]:
         c = self.counters
@@ -298,6 +352,11 @@ class MavlinkLink:
                 continue
             except (struct.error, ValueError, TypeError, IndexError, UnicodeDecodeError):
                 c.rx_bad_frame += 1
+                continue
+            except Exception as exc:  # noqa: BLE001 - pymavlink bug on hostile bytes: contained
+                c.rx_bad_frame += 1
+                name = "decode " + type(exc).__name__
+                c.handler_errors[name] = c.handler_errors.get(name, 0) + 1
                 continue
             if isinstance(msg, mavlink.MAVLink_unknown) or msg.get_type() in ("BAD_DATA",
                                                                                "UNKNOWN"):
@@ -320,19 +379,16 @@ class MavlinkLink:
     def send(self, msg: mavlink.MAVLink_message) -> None:
         buf = msg.pack(self.mav)
         self.mav.seq = (self.mav.seq + 1) & 0xFF
-        try:
-            self.sock.sendto(buf, self.remote)
-            self.counters.tx_messages += 1
-        except (BlockingIOError, ConnectionRefusedError, InterruptedError):
-            self.counters.tx_errors += 1
-        except OSError:
-            self.counters.tx_errors += 1
+        self.send_raw(buf)
+        self.counters.tx_messages += 1
 
     def send_raw(self, buf: bytes) -> None:
-        try:
-            self.sock.sendto(buf, self.remote)
-        except OSError:
-            self.counters.tx_errors += 1
+        targets = [self.remote] if self.second_peer is None else self.targets()
+        for addr in targets:
+            try:
+                self.sock.sendto(buf, addr)
+            except OSError:          # incl. BlockingIOError, ConnectionRefusedError
+                self.counters.tx_errors += 1
 
 
 # --------------------------------------------------------------------------- telemetry

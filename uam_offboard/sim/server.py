@@ -30,6 +30,7 @@ free port).
 
 from __future__ import annotations
 
+import logging
 import math
 import select
 import socket
@@ -54,12 +55,18 @@ from uam_offboard.sim.endpoint import (
 )
 from uam_offboard.sim.vehicle import PropulsionParams, SimVehicle
 
-__all__ = ["SimConfig", "SimServer", "SimInstance", "MAX_LAG_WALL_S", "config_from_mapping"]
+__all__ = ["SimConfig", "SimServer", "SimInstance", "MAX_LAG_WALL_S", "LOCKSTEP_MAX_RELEASE_S",
+           "config_from_mapping"]
+
+_log = logging.getLogger("uam_offboard.sim")
+_LOGGED: set[tuple[str, str]] = set()     # (exception class, message type) already logged
+_REFUSED = (ValueError, TypeError, OverflowError, ArithmeticError, IndexError, struct.error)
 
 MAX_LAG_WALL_S = 0.1        # behind schedule by more than this -> overrun, re-anchor [s]
 MAX_CHUNK_SIM_S = 0.05      # physics advanced per loop iteration at most [s]
 MAX_IDLE_SIM_S = 0.02       # the loop wakes at least this often (timed rules) [s]
 HEARTBEAT_WALL_S = 1.0      # HEARTBEAT at least once a wall second (and at 1 Hz sim time) [s]
+LOCKSTEP_MAX_RELEASE_S = 10.0  # a lockstep release further ahead than this is refused [s]
 
 
 @dataclass(frozen=True)
@@ -211,16 +218,39 @@ class SimInstance:
         return out
 
     def dispatch(self, link: MavlinkLink, msg, t_s: float) -> None:
-        """Act on one message. A well-formed message with values no handler can use (it would
-        raise) is refused, counted in ``rx_rejected`` and reported; it never ends the loop."""
+        """Act on one message; nothing a handler raises ends the loop.
+
+        A well-formed message with values no handler can use (ValueError, TypeError,
+        OverflowError, ArithmeticError, IndexError, struct.error) is refused: counted in
+        ``rx_rejected``. Any other exception is a sim bug: counted in ``rx_handler_errors``
+        and by class in ``handler_errors``, its traceback logged once per class and message
+        type (logger ``uam_offboard.sim``, stderr). Both are reported in a STATUSTEXT on the
+        link it came on. Only KeyboardInterrupt/SystemExit pass."""
         try:
             self._dispatch(link, msg, t_s)
-        except (ValueError, TypeError, OverflowError, ArithmeticError, IndexError,
-                struct.error) as exc:
+        except _REFUSED as exc:
             link.counters.rx_rejected += 1
-            text = f"Rejected {msg.get_type()}: {type(exc).__name__}"
-            link.send(mavlink.MAVLink_statustext_message(mavlink.MAV_SEVERITY_WARNING,
+            self._report(link, f"Rejected {msg.get_type()}: {type(exc).__name__}")
+        except Exception as exc:  # noqa: BLE001 - contained here, counted and logged
+            c = link.counters
+            name = type(exc).__name__
+            c.rx_handler_errors += 1
+            c.handler_errors[name] = c.handler_errors.get(name, 0) + 1
+            key = (name, msg.get_type())
+            if key not in _LOGGED:
+                _LOGGED.add(key)
+                _log.warning("sim: %s handling %s on the %s link (contained; counted in "
+                             "handler_errors)", name, msg.get_type(), link.name, exc_info=True)
+            self._report(link, f"Error {name} in {msg.get_type()}", mavlink.MAV_SEVERITY_ERROR)
+
+    @staticmethod
+    def _report(link: MavlinkLink, text: str,
+                severity: int = mavlink.MAV_SEVERITY_WARNING) -> None:
+        try:
+            link.send(mavlink.MAVLink_statustext_message(severity,
                                                          text[:50].encode("ascii", "replace")))
+        except Exception:  # noqa: BLE001 - a report must not raise out of dispatch
+            link.counters.tx_errors += 1
 
     def _dispatch(self, link: MavlinkLink, msg, t_s: float) -> None:
         typ = msg.get_type()
@@ -313,12 +343,28 @@ class SimInstance:
 
     # ------------------------------------------------------------------ lockstep
     def lockstep_drain(self, t_s: float, quantum_s: float) -> bool:
-        """At a frozen point: apply queued inputs up to the next release; True if released."""
+        """At a frozen point: apply queued inputs up to the next release; True if released.
+
+        A release more than LOCKSTEP_MAX_RELEASE_S ahead of the furthest time released so far
+        (and of ``t_s``) is refused: counted in ``rx_lockstep_ignored`` and reported in a
+        STATUSTEXT, so one SYSTEM_TIME from the far future (or a wrapped ``time_boot_ms``)
+        cannot make the sim jump ahead. A release behind it is a no-op (counted too): sim
+        time never goes back."""
         while self.inbox:
             link, msg = self.inbox.popleft()
             if msg.get_type() == "SYSTEM_TIME" and link is self.offboard:
                 self.releases += 1
-                self.allowed_t_s = max(self.allowed_t_s, msg.time_boot_ms * 1e-3)
+                release_s = msg.time_boot_ms * 1e-3
+                ahead_s = release_s - max(self.allowed_t_s, t_s)
+                if ahead_s > LOCKSTEP_MAX_RELEASE_S:
+                    link.counters.rx_lockstep_ignored += 1
+                    self._report(link, f"Lockstep: release +{ahead_s:.0f}s refused (max "
+                                       f"{LOCKSTEP_MAX_RELEASE_S:g}s)")
+                    continue
+                if release_s < self.allowed_t_s - 1e-9:
+                    link.counters.rx_lockstep_ignored += 1
+                    continue
+                self.allowed_t_s = release_s
                 if t_s + quantum_s <= self.allowed_t_s + 1e-9:
                     return True
                 continue
@@ -400,8 +446,8 @@ class SimServer:
     @property
     def ports(self) -> dict[str, list[int]]:
         return {
-            "offboard": [inst.offboard.remote[1] for inst in self.instances],
-            "gcs": [inst.gcs.remote[1] for inst in self.instances],
+            "offboard": [inst.offboard.default_remote[1] for inst in self.instances],
+            "gcs": [inst.gcs.default_remote[1] for inst in self.instances],
             "offboard_local": [inst.offboard.local_port for inst in self.instances],
             "gcs_local": [inst.gcs.local_port for inst in self.instances],
             "sysid": [inst.sysid for inst in self.instances],
@@ -542,19 +588,29 @@ class SimServer:
         start_wall = clock()
         self._idle_s = 0.0
         next_status = start_wall
+        max_quanta = max(1, int(round(MAX_CHUNK_SIM_S / q_s)))
         while not self._stop.is_set():
             now = clock()
+            more = False
             for inst in insts:
                 inst.inbox.extend(inst.receive())
+                # at most MAX_CHUNK_SIM_S per iteration: a long release still lets the loop
+                # read (into the inbox only: inputs act at the frozen points), send its
+                # heartbeat and stop; the advance goes on in the next iteration
+                budget = max_quanta
                 while True:
                     if inst.t_s + q_s <= inst.allowed_t_s + 1e-9 and (
                             cfg.duration_s is None or inst.t_s < cfg.duration_s - 1e-9):
+                        if budget == 0:
+                            more = True
+                            break
+                        budget -= 1
                         inst.vehicle.step(q_steps)
-                        inst.update_and_emit(inst.t_s, now)
+                        inst.update_and_emit(inst.t_s, clock())
                         continue
                     if not inst.lockstep_drain(inst.t_s, q_s):
                         break
-                inst.emit(inst.t_s, now)         # mode changes, wall-clock heartbeat
+                inst.emit(inst.t_s, clock())     # mode changes, wall-clock heartbeat
             self.iterations += 1
             if cfg.duration_s is not None and all(inst.t_s >= cfg.duration_s - 1e-9
                                                   for inst in insts):
@@ -562,7 +618,8 @@ class SimServer:
             if self.status_callback is not None and now >= next_status:
                 next_status = now + self.status_period_s
                 self.status_callback(self.status_text(now - start_wall))
-            self._wait(readers, min(HEARTBEAT_WALL_S, self.status_period_s))
+            if not more:
+                self._wait(readers, min(HEARTBEAT_WALL_S, self.status_period_s))
         self.wall_s = clock() - start_wall
         self.busy_s = self.wall_s - self._idle_s
 
