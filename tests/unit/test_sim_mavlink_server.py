@@ -109,3 +109,79 @@ def test_docs_list_every_parameter_and_every_flag():
         for flag in action.option_strings:
             if flag.startswith("--") and flag != "--help":
                 assert f"`{flag}" in doc, flag
+
+
+# ------------------------------------------------------------------ containment
+def test_an_unexpected_handler_exception_is_contained_counted_and_reported(monkeypatch, caplog):
+    from uam_offboard.sim.commander import mavlink
+
+    c = cfg()
+    server = SimServer(c).open()
+    try:
+        with ScriptClient(c.offboard_port) as client:
+            inst = server.instances[0]
+
+            def broken(msg, t_s):
+                raise KeyError("a bug in a handler")
+            monkeypatch.setattr(inst.commander, "handle_message", broken)
+            arm = mavlink.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+            with caplog.at_level("WARNING", logger="uam_offboard.sim"):
+                inst.dispatch(inst.offboard, arm, 0.0)         # must not raise
+                inst.dispatch(inst.offboard, arm, 0.0)
+            k = inst.offboard.counters
+            assert k.rx_handler_errors == 2 and k.handler_errors == {"KeyError": 2}
+            assert k.as_dict()["handler_errors"] == {"KeyError": 2}
+            # logged once per (class, message type), with the traceback
+            logged = [r for r in caplog.records if "KeyError" in r.getMessage()]
+            assert len(logged) <= 1 and all(r.exc_info for r in logged)
+            text = client.wait_type("STATUSTEXT", 2.0)
+            assert text.text == "Error KeyError in COMMAND_LONG"
+            # and the loop goes on: the next message is handled normally
+            monkeypatch.undo()
+            inst.dispatch(inst.offboard, arm, 0.0)
+            assert inst.commander.armed
+    finally:
+        server.close()
+
+
+# ------------------------------------------------------------------ lockstep time
+def test_lockstep_release_far_in_the_future_or_backwards_neither_jumps_nor_stalls():
+    from uam_offboard.sim.server import LOCKSTEP_MAX_RELEASE_S
+
+    c = cfg(lockstep=True, lockstep_quantum_ms=4)
+    with ScriptClient(c.offboard_port) as client, SimServer(c) as server:
+        inst = server.instances[0]
+        client.wait_type("HEARTBEAT", 5.0)
+        client.release(100)
+        client.wait(lambda m: m.get_type() == "ATTITUDE" and m.time_boot_ms == 100, 5.0)
+        client.release(2**32 - 1)                       # 49.7 days ahead: refused
+        text = client.wait(lambda m: m.get_type() == "STATUSTEXT"
+                           and m.text.startswith("Lockstep: release"), 5.0)
+        assert "refused" in text.text
+        assert inst.t_s == pytest.approx(0.1)           # no jump
+        assert inst.offboard.counters.rx_lockstep_ignored == 1
+        client.release(200)                             # ... and it is not stuck either
+        client.wait(lambda m: m.get_type() == "ATTITUDE" and m.time_boot_ms == 200, 5.0)
+        client.release(150)                             # backwards: a no-op, counted
+        client.release(int((0.2 + LOCKSTEP_MAX_RELEASE_S) * 1000) + 4)   # just too far
+        client.release(220)
+        client.wait(lambda m: m.get_type() == "ATTITUDE" and m.time_boot_ms == 220, 5.0)
+        client.recv(0.1)
+        assert inst.t_s == pytest.approx(0.220)
+        assert inst.offboard.counters.rx_lockstep_ignored == 3
+
+
+def test_a_long_lockstep_release_advances_in_chunks_the_loop_stays_responsive():
+    """A release of several seconds runs in MAX_CHUNK_SIM_S pieces: between them the loop
+    reads input, sends its heartbeat and can be stopped (one iteration per chunk)."""
+    from uam_offboard.sim.server import MAX_CHUNK_SIM_S
+
+    c = cfg(lockstep=True, lockstep_quantum_ms=4)
+    with ScriptClient(c.offboard_port) as client, SimServer(c) as server:
+        inst = server.instances[0]
+        client.wait_type("HEARTBEAT", 5.0)
+        it0 = server.iterations
+        client.release(5000)
+        client.wait(lambda m: m.get_type() == "ATTITUDE" and m.time_boot_ms >= 5000, 20.0)
+        assert inst.t_s == pytest.approx(5.0)
+        assert server.iterations - it0 >= 5.0 / MAX_CHUNK_SIM_S - 1
