@@ -447,11 +447,12 @@ def run(count: int = 100_000, seed: int = 1, *, speed: float = 1.0, batch: int =
                 "rx_bad_frame", "rx_unknown", "rx_foreign", "rx_unhandled", "rx_rejected",
                 "rx_handler_errors", "rx_other_peer", "rx_lockstep_ignored", "peer_adoptions")
         result["totals"] = {k: sum(lk.get(k, 0) for lk in links.values()) for k in keys}
-        errors: dict = {}
-        for lk in links.values():
-            for name, n in lk.get("handler_errors", {}).items():
-                errors[name] = errors.get(name, 0) + n
-        result["handler_errors"] = errors
+        for what in ("handler_errors", "rejected"):
+            merged: dict = {}
+            for lk in links.values():
+                for name, n in lk.get(what, {}).items():
+                    merged[name] = merged.get(name, 0) + n
+            result[what] = merged
     finally:
         if listeners_open:
             off_lis.close()

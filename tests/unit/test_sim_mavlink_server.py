@@ -185,3 +185,15 @@ def test_a_long_lockstep_release_advances_in_chunks_the_loop_stays_responsive():
         client.wait(lambda m: m.get_type() == "ATTITUDE" and m.time_boot_ms >= 5000, 20.0)
         assert inst.t_s == pytest.approx(5.0)
         assert server.iterations - it0 >= 5.0 / MAX_CHUNK_SIM_S - 1
+
+
+def test_timesync_request_is_answered_with_the_request_stamp():
+    """Found by tools/fuzz_sim.py: the answer was built with target fields this dialect's
+    TIMESYNC lacks, so every request raised (and was only counted as rejected)."""
+    c = cfg()
+    with ScriptClient(c.offboard_port) as client, SimServer(c) as server:
+        client.wait_type("ATTITUDE", 5.0)
+        client.send(client.mavlink.MAVLink_timesync_message(0, 123456789))
+        ans = client.wait(lambda m: m.get_type() == "TIMESYNC" and m.ts1 == 123456789, 2.0)
+        assert ans.tc1 > 0
+        assert server.instances[0].offboard.counters.rx_rejected == 0

@@ -143,6 +143,7 @@ class LinkCounters:
     tx_messages: int = 0
     tx_errors: int = 0          # sendto failed (e.g. nobody listening on loopback)
     handler_errors: dict = field(default_factory=dict)  # exception class -> count
+    rejected: dict = field(default_factory=dict)        # "Class MSG_TYPE" -> count
 
     @property
     def rx_errors(self) -> int:
@@ -152,6 +153,7 @@ class LinkCounters:
     def as_dict(self) -> dict:
         d = asdict(self)
         d["handler_errors"] = dict(self.handler_errors)
+        d["rejected"] = dict(self.rejected)
         d["rx_errors"] = self.rx_errors
         return d
 

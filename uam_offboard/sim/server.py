@@ -229,7 +229,10 @@ class SimInstance:
         try:
             self._dispatch(link, msg, t_s)
         except _REFUSED as exc:
-            link.counters.rx_rejected += 1
+            c = link.counters
+            c.rx_rejected += 1
+            key = f"{type(exc).__name__} {msg.get_type()}"
+            c.rejected[key] = c.rejected.get(key, 0) + 1
             self._report(link, f"Rejected {msg.get_type()}: {type(exc).__name__}")
         except Exception as exc:  # noqa: BLE001 - contained here, counted and logged
             c = link.counters
@@ -269,9 +272,8 @@ class SimInstance:
                                                        msg.get_srcSystem(), msg.get_srcComponent()))
         elif typ == "TIMESYNC":
             if msg.tc1 == 0:
-                link.send(mavlink.MAVLink_timesync_message(int(t_s * 1e9), msg.ts1,
-                                                           msg.get_srcSystem(),
-                                                           msg.get_srcComponent()))
+                link.send(_timesync_reply(max(1, int(t_s * 1e9)), msg.ts1,
+                                          msg.get_srcSystem(), msg.get_srcComponent()))
         elif typ == "HEARTBEAT":
             pass  # a peer's heartbeat only tells us where it is (link.remote)
         else:
@@ -373,6 +375,15 @@ class SimInstance:
 
     def counters(self) -> dict:
         return {link.name: link.counters.as_dict() for link in self.links}
+
+
+def _timesync_reply(tc1_ns: int, ts1: int, target_system: int, target_component: int):
+    """TIMESYNC answer (tc1 = our time, ns, never 0, which would read as a request); the
+    target fields only where the dialect has them (pymavlink 2.4.50's common.xml has not)."""
+    cls = mavlink.MAVLink_timesync_message
+    if "target_system" in cls.fieldnames:
+        return cls(tc1_ns, ts1, target_system, target_component)
+    return cls(tc1_ns, ts1)
 
 
 _LINK_COMMANDS = frozenset({mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
