@@ -197,3 +197,34 @@ def test_timesync_request_is_answered_with_the_request_stamp():
         ans = client.wait(lambda m: m.get_type() == "TIMESYNC" and m.ts1 == 123456789, 2.0)
         assert ans.tc1 > 0
         assert server.instances[0].offboard.counters.rx_rejected == 0
+
+
+def test_a_telemetry_or_timed_rule_exception_is_contained_and_the_heartbeat_goes_on(
+        monkeypatch):
+    c = cfg()
+    server = SimServer(c).open()
+    try:
+        with ScriptClient(c.offboard_port) as client:
+            inst = server.instances[0]
+            real = inst.telemetry.build
+
+            def broken(msg_id, t_s):
+                if msg_id == 30:                                  # ATTITUDE
+                    raise ValueError("cannot convert float NaN to integer")
+                return real(msg_id, t_s)
+
+            def broken_rules(t_s):
+                raise RuntimeError("a bug in a timed rule")
+            monkeypatch.setattr(inst.telemetry, "build", broken)
+            monkeypatch.setattr(inst.commander, "update", broken_rules)
+            for k in range(3):
+                inst.update_and_emit(k * 0.02, k * 0.02)          # must not raise
+            errors = inst.offboard.counters.handler_errors
+            assert errors == {"ValueError": 3, "RuntimeError": 3}
+            got = client.recv(0.3)
+            assert "HEARTBEAT" in client.last and "LOCAL_POSITION_NED" in client.last
+            texts = [m.text for m in got if m.get_type() == "STATUSTEXT"]
+            assert texts.count("Error ValueError in ATTITUDE") == 1      # once, not per tick
+            assert "ATTITUDE" not in client.last
+    finally:
+        server.close()

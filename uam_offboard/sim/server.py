@@ -59,7 +59,6 @@ __all__ = ["SimConfig", "SimServer", "SimInstance", "MAX_LAG_WALL_S", "LOCKSTEP_
            "config_from_mapping"]
 
 _log = logging.getLogger("uam_offboard.sim")
-_LOGGED: set[tuple[str, str]] = set()     # (exception class, message type) already logged
 _REFUSED = (ValueError, TypeError, OverflowError, ArithmeticError, IndexError, struct.error)
 
 MAX_LAG_WALL_S = 0.1        # behind schedule by more than this -> overrun, re-anchor [s]
@@ -199,6 +198,7 @@ class SimInstance:
         self.allowed_t_s = 0.0
         self.inbox: deque = deque()
         self.releases = 0
+        self._logged: set[tuple[str, str]] = set()   # (exception class, where) logged once
 
     def close(self) -> None:
         for link in self.links:
@@ -235,16 +235,24 @@ class SimInstance:
             c.rejected[key] = c.rejected.get(key, 0) + 1
             self._report(link, f"Rejected {msg.get_type()}: {type(exc).__name__}")
         except Exception as exc:  # noqa: BLE001 - contained here, counted and logged
-            c = link.counters
-            name = type(exc).__name__
-            c.rx_handler_errors += 1
-            c.handler_errors[name] = c.handler_errors.get(name, 0) + 1
-            key = (name, msg.get_type())
-            if key not in _LOGGED:
-                _LOGGED.add(key)
-                _log.warning("sim: %s handling %s on the %s link (contained; counted in "
-                             "handler_errors)", name, msg.get_type(), link.name, exc_info=True)
-            self._report(link, f"Error {name} in {msg.get_type()}", mavlink.MAV_SEVERITY_ERROR)
+            link.counters.rx_handler_errors += 1
+            self._contain(link, msg.get_type(), exc, always_report=True)
+
+    def _contain(self, link: MavlinkLink, where: str, exc: Exception, *,
+                 always_report: bool = False) -> None:
+        """Count an exception by class, log its traceback once per (class, where), report it
+        in a STATUSTEXT (every time, or the first time only for the periodic paths)."""
+        c = link.counters
+        name = type(exc).__name__
+        c.handler_errors[name] = c.handler_errors.get(name, 0) + 1
+        key = (name, where)
+        first = key not in self._logged
+        if first:
+            self._logged.add(key)
+            _log.warning("sim: %s in %s on the %s link (contained; counted in "
+                         "handler_errors)", name, where, link.name, exc_info=exc)
+        if first or always_report:
+            self._report(link, f"Error {name} in {where}", mavlink.MAV_SEVERITY_ERROR)
 
     @staticmethod
     def _report(link: MavlinkLink, text: str,
@@ -316,7 +324,12 @@ class SimInstance:
 
     # ------------------------------------------------------------------ output
     def update_and_emit(self, t_s: float, wall_s: float) -> None:
-        self.send_out(self.commander.update(t_s), None)
+        try:
+            outs = self.commander.update(t_s)
+        except Exception as exc:  # noqa: BLE001 - a sim bug must not end the loop
+            self._contain(self.offboard, "timed rules", exc)
+            outs = []
+        self.send_out(outs, None)
         self.emit(t_s, wall_s)
 
     def emit(self, t_s: float, wall_s: float) -> None:
@@ -330,7 +343,12 @@ class SimInstance:
             for msg_id in link.streams.due(t_s):
                 if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
                     continue
-                for m in tel.build(msg_id, t_s):
+                try:
+                    msgs = tel.build(msg_id, t_s)
+                except Exception as exc:  # noqa: BLE001 - a sim bug must not end the loop
+                    self._contain(link, STREAMABLE.get(msg_id, str(msg_id)), exc)
+                    continue
+                for m in msgs:
                     link.send(m)
 
     def send_heartbeat(self, t_s: float, wall_s: float) -> None:
