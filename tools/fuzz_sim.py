@@ -401,7 +401,8 @@ def run(count: int = 100_000, seed: int = 1, *, speed: float = 1.0, batch: int =
         fly: bool = True, sim_args: tuple[str, ...] = ()) -> dict:
     """The whole campaign (module docstring); returns the result dict."""
     off_port, gcs_port = free_udp_port(), free_udp_port()
-    result: dict = {"count": count, "seed": seed, "speed": speed, "batch": batch}
+    result: dict = {"count": count, "seed": seed, "speed": speed, "batch": batch,
+                    "sim_args": list(sim_args)}
     fuzzer = FrameFuzzer(seed)
     off_lis, gcs_lis = Listener(off_port), Listener(gcs_port)
     listeners_open = True
@@ -441,6 +442,8 @@ def run(count: int = 100_000, seed: int = 1, *, speed: float = 1.0, batch: int =
             result["alive_at_end"] = sim.alive
             code = sim.stop()
         result["exit_code"] = code
+        result["sim_time_s"] = (sim.stats or {}).get("sim_time_s", [None])[0]
+        result["overruns"] = (sim.stats or {}).get("overruns")
         links = (sim.stats or {}).get("links", [{}])[0]
         result["links"] = links
         keys = ("rx_datagrams", "rx_messages", "rx_garbage_bytes", "rx_truncated", "rx_bad_crc",
@@ -473,9 +476,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--batch", type=int, default=64,
                     help="datagrams between flow-control PINGs (64)")
     ap.add_argument("--no-flight", action="store_true", help="skip the MAVSDK flight")
+    ap.add_argument("--sim-arg", action="append", default=[], metavar="ARG",
+                    help="extra sim flag, repeatable (e.g. --sim-arg=--lockstep, with "
+                         "--no-flight: MAVSDK cannot release lockstep time)")
     ap.add_argument("--json", metavar="PATH", help="write the result here (default stdout)")
     a = ap.parse_args(argv)
-    res = run(a.count, a.seed, speed=a.speed, batch=a.batch, fly=not a.no_flight)
+    if "--lockstep" in a.sim_arg and not a.no_flight:
+        ap.error("--sim-arg=--lockstep needs --no-flight (MAVSDK sends no releases)")
+    res = run(a.count, a.seed, speed=a.speed, batch=a.batch, fly=not a.no_flight,
+              sim_args=tuple(a.sim_arg))
     text = json.dumps(res, indent=2, sort_keys=True)
     if a.json:
         Path(a.json).write_text(text + "\n")
