@@ -270,9 +270,12 @@ class Listener:
 
 # --------------------------------------------------------------------------- phases
 def fuzz_ports(fuzzer: FrameFuzzer, targets: list[tuple[int, Listener]], count: int, *,
-               batch: int = 64, n_sockets: int = 16, flow_timeout_s: float = 5.0) -> dict:
+               batch: int = 64, n_sockets: int = 16, flow_timeout_s: float = 5.0,
+               release_ms: int = 0) -> dict:
     """Send ``count`` datagrams over ``targets`` (sim port, its client listener), in batches
-    each closed by a PING per port that the sim must answer before the next batch."""
+    each closed by a PING per port that the sim must answer before the next batch. With
+    ``release_ms`` > 0 (lockstep), the offboard client also releases that much sim time
+    before each PING, as a lockstep client would, so the vehicle advances under the fuzz."""
     rng = fuzzer.rng
     pool = []
     for _ in range(n_sockets):
@@ -281,7 +284,7 @@ def fuzz_ports(fuzzer: FrameFuzzer, targets: list[tuple[int, Listener]], count: 
         pool.append(s)
     senders = pool + [lis.sock for _, lis in targets]     # the client ports fuzz too
     ping_mav = mavlink.MAVLink(None, srcSystem=245, srcComponent=190)
-    sent = flow_timeouts = 0
+    sent = flow_timeouts = released_ms = 0
     seq = PING_SEQ_BASE
     t0 = time.monotonic()
     try:
@@ -293,6 +296,10 @@ def fuzz_ports(fuzzer: FrameFuzzer, targets: list[tuple[int, Listener]], count: 
                 s.sendto(fuzzer.datagram(), ("127.0.0.1", port))
             sent += n
             seq += 1
+            if release_ms:
+                released_ms += release_ms
+                rel = mavlink.MAVLink_system_time_message(0, released_ms).pack(ping_mav)
+                targets[0][1].sock.sendto(rel, ("127.0.0.1", targets[0][0]))
             ping = mavlink.MAVLink_ping_message(int(time.time() * 1e6), seq, 0, 0).pack(ping_mav)
             for port, lis in targets:
                 lis.sock.sendto(ping, ("127.0.0.1", port))
@@ -415,7 +422,8 @@ def run(count: int = 100_000, seed: int = 1, *, speed: float = 1.0, batch: int =
                 assert time.monotonic() < deadline, "no heartbeat from the sim"
                 time.sleep(0.02)
             targets = [(ready["offboard_local"][0], off_lis), (ready["gcs_local"][0], gcs_lis)]
-            fz = fuzz_ports(fuzzer, targets, count, batch=batch)
+            fz = fuzz_ports(fuzzer, targets, count, batch=batch,
+                            release_ms=20 if "--lockstep" in sim_args else 0)
             t0, t1 = fz.pop("t0"), fz.pop("t1")
             result["fuzz"] = fz
             result["generated"] = dict(fuzzer.generated)

@@ -381,16 +381,21 @@ class MavlinkLink:
     def send(self, msg: mavlink.MAVLink_message) -> None:
         buf = msg.pack(self.mav)
         self.mav.seq = (self.mav.seq + 1) & 0xFF
-        self.send_raw(buf)
-        self.counters.tx_messages += 1
+        if self.send_raw(buf):
+            self.counters.tx_messages += 1
 
-    def send_raw(self, buf: bytes) -> None:
+    def send_raw(self, buf: bytes) -> bool:
+        """Send to every target (see :meth:`targets`); True if the configured client's
+        ``sendto`` succeeded."""
         targets = [self.remote] if self.second_peer is None else self.targets()
-        for addr in targets:
+        ok = True
+        for i, addr in enumerate(targets):
             try:
                 self.sock.sendto(buf, addr)
             except OSError:          # incl. BlockingIOError, ConnectionRefusedError
                 self.counters.tx_errors += 1
+                ok = ok and i > 0
+        return ok
 
 
 # --------------------------------------------------------------------------- telemetry

@@ -20,6 +20,9 @@ two releases takes effect at exactly the same sim time whatever the wall-clock t
 with the same seed, vehicle and message sequence the flight is identical, bit for bit.
 Without releases the sim stays frozen at its current time (HEARTBEAT still goes out once a
 wall second so that clients stay connected; it carries no state that could change a flight).
+A release more than ``LOCKSTEP_MAX_RELEASE_S`` ahead is refused (no jump); a long one runs in
+``MAX_CHUNK_SIM_S`` pieces, between which the loop reads (into the queue), heartbeats and can
+stop (no stall).
 GCS-link inputs are only as deterministic as their arrival relative to the releases.
 
 Instances: vehicle i has system id 1 + i, sends offboard telemetry to ``offboard_port + i``
