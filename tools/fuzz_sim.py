@@ -73,6 +73,11 @@ class FrameFuzzer:
         self.enum_values = {name: [int(v) for v in vals if v < 2**32]
                             for name, vals in mavlink.enums.items()}
         self.mavs = [mavlink.MAVLink(None, srcSystem=1, srcComponent=1) for _ in range(4)]
+        self.signer = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+        self.signer.signing.secret_key = self.rng.bytes(32)     # a key the sim never knows
+        self.signer.signing.link_id = 1
+        self.signer.signing.timestamp = 1
+        self.signer.signing.sign_outgoing = True
         self.generated = dict.fromkeys(KINDS, 0)
         self.per_msg_id: dict[int, int] = {}
         self.pack_failures = 0
@@ -140,12 +145,13 @@ class FrameFuzzer:
                 for n, t in zip(cls.fieldnames, cls.fieldtypes, strict=True)]
         return cls(*args)
 
-    def frame(self, *, v1: bool = False) -> bytes | None:
-        """One valid-CRC frame of a random message id with a random payload (or None)."""
+    def frame(self, *, v1: bool = False, signed: bool = False) -> bytes | None:
+        """One valid-CRC frame of a random message id with a random payload (or None);
+        ``signed``: MAVLink 2 with a signature (of a key the sim does not have)."""
         r = self.rng
         pool = self.v1_classes if v1 else self.classes
         cls = pool[int(r.integers(0, len(pool)))]
-        mav = self.mavs[int(r.integers(0, len(self.mavs)))]
+        mav = self.signer if signed else self.mavs[int(r.integers(0, len(self.mavs)))]
         mav.srcSystem = int(r.integers(0, 256))
         mav.srcComponent = int(r.integers(0, 256))
         try:
@@ -157,9 +163,9 @@ class FrameFuzzer:
         self.per_msg_id[cls.id] = self.per_msg_id.get(cls.id, 0) + 1
         return buf
 
-    def _valid(self, v1: bool = False) -> bytes:
+    def _valid(self, v1: bool = False, signed: bool = False) -> bytes:
         while True:
-            f = self.frame(v1=v1)
+            f = self.frame(v1=v1, signed=signed)
             if f is not None:
                 return f
 
@@ -190,8 +196,10 @@ class FrameFuzzer:
             return r.bytes(int(r.integers(0, 20))) + self._valid() + r.bytes(
                 int(r.integers(0, 20)))
         if kind == "signed":
+            if r.random() < 0.5:
+                return self._valid(signed=True)  # signed by pymavlink: CRC good
             b = bytearray(self._valid())
-            b[2] |= 0x01                     # incompat flag SIGNED: 13 bytes follow
+            b[2] |= 0x01                     # the flag set afterwards: CRC bad, 13 bytes follow
             return bytes(b) + r.bytes(13)
         if kind == "v1_valid":
             return self._valid(v1=True)
