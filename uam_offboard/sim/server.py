@@ -20,6 +20,9 @@ two releases takes effect at exactly the same sim time whatever the wall-clock t
 with the same seed, vehicle and message sequence the flight is identical, bit for bit.
 Without releases the sim stays frozen at its current time (HEARTBEAT still goes out once a
 wall second so that clients stay connected; it carries no state that could change a flight).
+A release more than ``LOCKSTEP_MAX_RELEASE_S`` ahead is refused (no jump); a long one runs in
+``MAX_CHUNK_SIM_S`` pieces, between which the loop reads (into the queue), heartbeats and can
+stop (no stall).
 GCS-link inputs are only as deterministic as their arrival relative to the releases.
 
 Instances: vehicle i has system id 1 + i, sends offboard telemetry to ``offboard_port + i``
@@ -30,6 +33,7 @@ free port).
 
 from __future__ import annotations
 
+import logging
 import math
 import select
 import socket
@@ -54,12 +58,17 @@ from uam_offboard.sim.endpoint import (
 )
 from uam_offboard.sim.vehicle import PropulsionParams, SimVehicle
 
-__all__ = ["SimConfig", "SimServer", "SimInstance", "MAX_LAG_WALL_S", "config_from_mapping"]
+__all__ = ["SimConfig", "SimServer", "SimInstance", "MAX_LAG_WALL_S", "LOCKSTEP_MAX_RELEASE_S",
+           "config_from_mapping"]
+
+_log = logging.getLogger("uam_offboard.sim")
+_REFUSED = (ValueError, TypeError, OverflowError, ArithmeticError, IndexError, struct.error)
 
 MAX_LAG_WALL_S = 0.1        # behind schedule by more than this -> overrun, re-anchor [s]
 MAX_CHUNK_SIM_S = 0.05      # physics advanced per loop iteration at most [s]
 MAX_IDLE_SIM_S = 0.02       # the loop wakes at least this often (timed rules) [s]
 HEARTBEAT_WALL_S = 1.0      # HEARTBEAT at least once a wall second (and at 1 Hz sim time) [s]
+LOCKSTEP_MAX_RELEASE_S = 10.0  # a lockstep release further ahead than this is refused [s]
 
 
 @dataclass(frozen=True)
@@ -192,6 +201,7 @@ class SimInstance:
         self.allowed_t_s = 0.0
         self.inbox: deque = deque()
         self.releases = 0
+        self._logged: set[tuple[str, str]] = set()   # (exception class, where) logged once
 
     def close(self) -> None:
         for link in self.links:
@@ -211,16 +221,50 @@ class SimInstance:
         return out
 
     def dispatch(self, link: MavlinkLink, msg, t_s: float) -> None:
-        """Act on one message. A well-formed message with values no handler can use (it would
-        raise) is refused, counted in ``rx_rejected`` and reported; it never ends the loop."""
+        """Act on one message; nothing a handler raises ends the loop.
+
+        A well-formed message with values no handler can use (ValueError, TypeError,
+        OverflowError, ArithmeticError, IndexError, struct.error) is refused: counted in
+        ``rx_rejected``. Any other exception is a sim bug: counted in ``rx_handler_errors``
+        and by class in ``handler_errors``, its traceback logged once per class and message
+        type (logger ``uam_offboard.sim``, stderr). Both are reported in a STATUSTEXT on the
+        link it came on. Only KeyboardInterrupt/SystemExit pass."""
         try:
             self._dispatch(link, msg, t_s)
-        except (ValueError, TypeError, OverflowError, ArithmeticError, IndexError,
-                struct.error) as exc:
-            link.counters.rx_rejected += 1
-            text = f"Rejected {msg.get_type()}: {type(exc).__name__}"
-            link.send(mavlink.MAVLink_statustext_message(mavlink.MAV_SEVERITY_WARNING,
+        except _REFUSED as exc:
+            c = link.counters
+            c.rx_rejected += 1
+            key = f"{type(exc).__name__} {msg.get_type()}"
+            c.rejected[key] = c.rejected.get(key, 0) + 1
+            self._report(link, f"Rejected {msg.get_type()}: {type(exc).__name__}")
+        except Exception as exc:  # noqa: BLE001 - contained here, counted and logged
+            link.counters.rx_handler_errors += 1
+            self._contain(link, msg.get_type(), exc, always_report=True)
+
+    def _contain(self, link: MavlinkLink, where: str, exc: Exception, *,
+                 always_report: bool = False) -> None:
+        """Count an exception by class, log its traceback once per (class, where), report it
+        in a STATUSTEXT (every time, or the first time only for the periodic paths)."""
+        c = link.counters
+        name = type(exc).__name__
+        c.handler_errors[name] = c.handler_errors.get(name, 0) + 1
+        key = (name, where)
+        first = key not in self._logged
+        if first:
+            self._logged.add(key)
+            _log.warning("sim: %s in %s on the %s link (contained; counted in "
+                         "handler_errors)", name, where, link.name, exc_info=exc)
+        if first or always_report:
+            self._report(link, f"Error {name} in {where}", mavlink.MAV_SEVERITY_ERROR)
+
+    @staticmethod
+    def _report(link: MavlinkLink, text: str,
+                severity: int = mavlink.MAV_SEVERITY_WARNING) -> None:
+        try:
+            link.send(mavlink.MAVLink_statustext_message(severity,
                                                          text[:50].encode("ascii", "replace")))
+        except Exception:  # noqa: BLE001 - a report must not raise out of dispatch
+            link.counters.tx_errors += 1
 
     def _dispatch(self, link: MavlinkLink, msg, t_s: float) -> None:
         typ = msg.get_type()
@@ -239,9 +283,8 @@ class SimInstance:
                                                        msg.get_srcSystem(), msg.get_srcComponent()))
         elif typ == "TIMESYNC":
             if msg.tc1 == 0:
-                link.send(mavlink.MAVLink_timesync_message(int(t_s * 1e9), msg.ts1,
-                                                           msg.get_srcSystem(),
-                                                           msg.get_srcComponent()))
+                link.send(_timesync_reply(max(1, int(t_s * 1e9)), msg.ts1,
+                                          msg.get_srcSystem(), msg.get_srcComponent()))
         elif typ == "HEARTBEAT":
             pass  # a peer's heartbeat only tells us where it is (link.remote)
         else:
@@ -284,7 +327,12 @@ class SimInstance:
 
     # ------------------------------------------------------------------ output
     def update_and_emit(self, t_s: float, wall_s: float) -> None:
-        self.send_out(self.commander.update(t_s), None)
+        try:
+            outs = self.commander.update(t_s)
+        except Exception as exc:  # noqa: BLE001 - a sim bug must not end the loop
+            self._contain(self.offboard, "timed rules", exc)
+            outs = []
+        self.send_out(outs, None)
         self.emit(t_s, wall_s)
 
     def emit(self, t_s: float, wall_s: float) -> None:
@@ -298,7 +346,12 @@ class SimInstance:
             for msg_id in link.streams.due(t_s):
                 if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
                     continue
-                for m in tel.build(msg_id, t_s):
+                try:
+                    msgs = tel.build(msg_id, t_s)
+                except Exception as exc:  # noqa: BLE001 - a sim bug must not end the loop
+                    self._contain(link, STREAMABLE.get(msg_id, str(msg_id)), exc)
+                    continue
+                for m in msgs:
                     link.send(m)
 
     def send_heartbeat(self, t_s: float, wall_s: float) -> None:
@@ -313,12 +366,28 @@ class SimInstance:
 
     # ------------------------------------------------------------------ lockstep
     def lockstep_drain(self, t_s: float, quantum_s: float) -> bool:
-        """At a frozen point: apply queued inputs up to the next release; True if released."""
+        """At a frozen point: apply queued inputs up to the next release; True if released.
+
+        A release more than LOCKSTEP_MAX_RELEASE_S ahead of the furthest time released so far
+        (and of ``t_s``) is refused: counted in ``rx_lockstep_ignored`` and reported in a
+        STATUSTEXT, so one SYSTEM_TIME from the far future (or a wrapped ``time_boot_ms``)
+        cannot make the sim jump ahead. A release behind it is a no-op (counted too): sim
+        time never goes back."""
         while self.inbox:
             link, msg = self.inbox.popleft()
             if msg.get_type() == "SYSTEM_TIME" and link is self.offboard:
                 self.releases += 1
-                self.allowed_t_s = max(self.allowed_t_s, msg.time_boot_ms * 1e-3)
+                release_s = msg.time_boot_ms * 1e-3
+                ahead_s = release_s - max(self.allowed_t_s, t_s)
+                if ahead_s > LOCKSTEP_MAX_RELEASE_S:
+                    link.counters.rx_lockstep_ignored += 1
+                    self._report(link, f"Lockstep: release +{ahead_s:.0f}s refused (max "
+                                       f"{LOCKSTEP_MAX_RELEASE_S:g}s)")
+                    continue
+                if release_s < self.allowed_t_s - 1e-9:
+                    link.counters.rx_lockstep_ignored += 1
+                    continue
+                self.allowed_t_s = release_s
                 if t_s + quantum_s <= self.allowed_t_s + 1e-9:
                     return True
                 continue
@@ -327,6 +396,15 @@ class SimInstance:
 
     def counters(self) -> dict:
         return {link.name: link.counters.as_dict() for link in self.links}
+
+
+def _timesync_reply(tc1_ns: int, ts1: int, target_system: int, target_component: int):
+    """TIMESYNC answer (tc1 = our time, ns, never 0, which would read as a request); the
+    target fields only where the dialect has them (pymavlink 2.4.50's common.xml has not)."""
+    cls = mavlink.MAVLink_timesync_message
+    if "target_system" in cls.fieldnames:
+        return cls(tc1_ns, ts1, target_system, target_component)
+    return cls(tc1_ns, ts1)
 
 
 _LINK_COMMANDS = frozenset({mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
@@ -400,8 +478,8 @@ class SimServer:
     @property
     def ports(self) -> dict[str, list[int]]:
         return {
-            "offboard": [inst.offboard.remote[1] for inst in self.instances],
-            "gcs": [inst.gcs.remote[1] for inst in self.instances],
+            "offboard": [inst.offboard.default_remote[1] for inst in self.instances],
+            "gcs": [inst.gcs.default_remote[1] for inst in self.instances],
             "offboard_local": [inst.offboard.local_port for inst in self.instances],
             "gcs_local": [inst.gcs.local_port for inst in self.instances],
             "sysid": [inst.sysid for inst in self.instances],
@@ -542,19 +620,29 @@ class SimServer:
         start_wall = clock()
         self._idle_s = 0.0
         next_status = start_wall
+        max_quanta = max(1, int(round(MAX_CHUNK_SIM_S / q_s)))
         while not self._stop.is_set():
             now = clock()
+            more = False
             for inst in insts:
                 inst.inbox.extend(inst.receive())
+                # at most MAX_CHUNK_SIM_S per iteration: a long release still lets the loop
+                # read (into the inbox only: inputs act at the frozen points), send its
+                # heartbeat and stop; the advance goes on in the next iteration
+                budget = max_quanta
                 while True:
                     if inst.t_s + q_s <= inst.allowed_t_s + 1e-9 and (
                             cfg.duration_s is None or inst.t_s < cfg.duration_s - 1e-9):
+                        if budget == 0:
+                            more = True
+                            break
+                        budget -= 1
                         inst.vehicle.step(q_steps)
-                        inst.update_and_emit(inst.t_s, now)
+                        inst.update_and_emit(inst.t_s, clock())
                         continue
                     if not inst.lockstep_drain(inst.t_s, q_s):
                         break
-                inst.emit(inst.t_s, now)         # mode changes, wall-clock heartbeat
+                inst.emit(inst.t_s, clock())     # mode changes, wall-clock heartbeat
             self.iterations += 1
             if cfg.duration_s is not None and all(inst.t_s >= cfg.duration_s - 1e-9
                                                   for inst in insts):
@@ -562,7 +650,8 @@ class SimServer:
             if self.status_callback is not None and now >= next_status:
                 next_status = now + self.status_period_s
                 self.status_callback(self.status_text(now - start_wall))
-            self._wait(readers, min(HEARTBEAT_WALL_S, self.status_period_s))
+            if not more:
+                self._wait(readers, min(HEARTBEAT_WALL_S, self.status_period_s))
         self.wall_s = clock() - start_wall
         self.busy_s = self.wall_s - self._idle_s
 
