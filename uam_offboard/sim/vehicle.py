@@ -49,11 +49,27 @@ from uam_offboard.frames import (
 )
 from uam_offboard.model.params import UamParams
 from uam_offboard.model.plant import ARM_MODES, PAPER_SWING, Plant, SwingProfile, _step
-from uam_offboard.rotations import euler_rates_matrix_Q, euler_zyx_to_quat
+from uam_offboard.rotations import euler_rates_matrix_Q, euler_zyx_to_quat, quat_to_euler_zyx
 from uam_offboard.sim.attitude_control import (
     AttitudeControlParams,
     attitude_rate_setpoint,
     rate_control,
+)
+from uam_offboard.sim.estimator import (
+    E_BA,
+    E_BG,
+    E_BP,
+    E_BV,
+    E_OM,
+    E_POS,
+    E_Q,
+    E_VEL,
+    EST_LEN,
+    EstimatorNoise,
+    EstimatorParams,
+    estimator_reset_nb,
+    estimator_update_nb,
+    sensor_profile,
 )
 from uam_offboard.sim.ground import GroundParams, ground_contact_nb, land_detector_nb
 from uam_offboard.sim.position_control import (
@@ -71,13 +87,15 @@ from uam_offboard.sim.wind import (
     WIND_STATE_LEN,
     NoiseStream,
     WindParams,
+    WindSchedule,
     drag_force_nb,
     wind_update_nb,
 )
 from uam_offboard.study.disturbances import paper_disturbance_into
 
 __all__ = ["SimVehicle", "SimTruth", "PropulsionParams", "ArmServoParams", "WindParams",
-           "GroundParams", "AttitudeControlParams", "PositionControlParams", "MODES"]
+           "WindSchedule", "GroundParams", "AttitudeControlParams", "PositionControlParams",
+           "EstimatorParams", "MODES"]
 
 MODES = {"idle": 0, "attitude": 1, "rates": 2, "position": 3}
 _IDLE, _ATT, _RATES, _POS = 0, 1, 2, 3
@@ -148,33 +166,26 @@ class SimTruth:
 
 # --------------------------------------------------------------------------- kernel
 @njit(cache=True, nogil=True)
-def _euler_quat(ph, th, ps, q):
-    cr, sr = math.cos(0.5 * ph), math.sin(0.5 * ph)
-    cp, sp = math.cos(0.5 * th), math.sin(0.5 * th)
-    cy, sy = math.cos(0.5 * ps), math.sin(0.5 * ps)
-    q[0] = cr * cp * cy + sr * sp * sy
-    q[1] = sr * cp * cy - cr * sp * sy
-    q[2] = cr * sp * cy + sr * cp * sy
-    q[3] = cr * cp * sy - sr * sp * cy
-
-
-@njit(cache=True, nogil=True)
 def _advance(n, k, dt, x, ctl, sp, mode, cfg, attg, posg, wc, ws, noise, ni, wind_div,
-             att_div, pos_div, prm, arm_mode, arm_prm, land_st):
-    """Advance n physics steps from global step k; returns (k, noise index)."""
+             att_div, pos_div, prm, arm_mode, arm_prm, land_st, es, hist, ep, enoise, eni):
+    """Advance n physics steps from global step k; returns (k, wind noise index, estimator
+    noise index). The controllers and the land detector read the estimate ``es``
+    (sim/estimator.py), the physics (wind, drag, plant, ground) the truth ``x``."""
     xp = np.empty(16)
     out = np.empty(16)
     u = np.zeros(8)
     te = np.zeros(8)
-    q = np.empty(4)
-    om = np.empty(3)
     rate_sp = np.empty(3)
     tau = np.empty(3)
     bz = np.empty(3)
     drag = np.empty(3)
     fh = np.empty(2)
     vel = np.empty(3)
-    pos = np.empty(3)
+    pos = es[E_POS:E_POS + 3]      # the estimate: what PX4's controllers read
+    vel_e = es[E_VEL:E_VEL + 3]
+    q = es[E_Q:E_Q + 4]
+    om = es[E_OM:E_OM + 3]
+    est_on = ep[0] != 0.0
     inertia = cfg[C_I:C_I + 3]
     taumax = cfg[C_TAUMAX:C_TAUMAX + 3]
     a_m = 1.0 - math.exp(-dt / cfg[C_TAU_M]) if cfg[C_TAU_M] > 0.0 else 1.0
@@ -185,8 +196,7 @@ def _advance(n, k, dt, x, ctl, sp, mode, cfg, attg, posg, wc, ws, noise, ni, win
     for _ in range(n):
         t = k * dt
         for i in range(3):
-            vel[i] = x[8 + i]
-            pos[i] = x[i]
+            vel[i] = x[8 + i]      # truth: wind, drag
         ph, th, ps = x[3], x[4], x[5]
         cph, sph = math.cos(ph), math.sin(ph)
         cth, sth = math.cos(th), math.sin(th)
@@ -194,11 +204,6 @@ def _advance(n, k, dt, x, ctl, sp, mode, cfg, attg, posg, wc, ws, noise, ni, win
         bz[0] = cps * sth * cph + sps * sph
         bz[1] = sps * sth * cph - cps * sph
         bz[2] = cth * cph
-        # omega_b = Q(Phi) Phidot (Eq. 2)
-        om[0] = x[11] - sth * x[13]
-        om[1] = cph * x[12] + sph * cth * x[13]
-        om[2] = -sph * x[12] + cph * cth * x[13]
-        _euler_quat(ph, th, ps, q)
         if k % wind_div == 0:
             wv0, wv1, wv2 = vel[0] - ws[14], vel[1] - ws[15], vel[2] - ws[16]
             wind_update_nb(t, wind_div * dt, wc, ws, noise[ni], x[2] - cfg[C_ZG],
@@ -219,7 +224,7 @@ def _advance(n, k, dt, x, ctl, sp, mode, cfg, attg, posg, wc, ws, noise, ni, win
                     for i in range(3):
                         ctl[K_POS + i] = 0.0
                 qs = ctl[K_QSP:K_QSP + 4]
-                rel = position_control(pos, vel, sp[S_POS:S_POS + 3], sp[S_VEL:S_VEL + 3],
+                rel = position_control(pos, vel_e, sp[S_POS:S_POS + 3], sp[S_VEL:S_VEL + 3],
                                        sp[S_YAW], lim, ctl[K_POS:K_POS + 9], posg, hover_rel,
                                        rel_thrust(cfg[C_UMIN], fac), rel_thrust(cfg[C_UMAX], fac),
                                        cfg[C_TILT], g, pos_div * dt, qs,
@@ -293,13 +298,15 @@ def _advance(n, k, dt, x, ctl, sp, mode, cfg, attg, posg, wc, ws, noise, ni, win
             ctl[K_ACC + i] = (out[8 + i] - xp[8 + i]) / dt
         for i in range(16):
             x[i] = out[i]
-        for i in range(3):
-            vel[i] = x[8 + i]
+        # the estimate of the state just reached (read by the next step's controllers)
+        estimator_update_nb(x, dt, es, hist, ep, enoise[eni])
+        if est_on:
+            eni += 1
         vsz = ctl[K_VELSP + 2] if mode == _POS else np.nan
-        land_detector_nb(mode == _IDLE, ctl[K_CONTACT], vel, ctl[K_USP], vsz, hover_u,
+        land_detector_nb(mode == _IDLE, ctl[K_CONTACT], vel_e, ctl[K_USP], vsz, hover_u,
                          cfg[C_UMIN], cfg[C_ZVEL], cfg[C_XYVEL], cfg[C_TRIG], dt, land_st)
         k += 1
-    return k, ni
+    return k, ni, eni
 
 
 # --------------------------------------------------------------------------- vehicle
@@ -318,9 +325,11 @@ class SimVehicle:
     dt_s : float
         Physics step (s), default 1 ms (1 kHz).
     seed : int
-        Seed of all randomness (gusts, turbulence).
+        Seed of all randomness (gusts, turbulence, sensor noise; the estimator has its own
+        stream, so the wind of a seed is the same with every sensor profile).
     wind_gear : int
-        Fan gear 0 (calm), 1, 2 (see sim/wind.py for the speeds).
+        Fan gear 0 (calm), 1, 2 (see sim/wind.py for the speeds); ignored with
+        ``wind_schedule``.
     disturbance : {"none", "paper"}
         "paper": Eq. (39)-(40) generalised forces, profile time = t - ``disturbance_start_s``.
     turbulence : bool
@@ -329,6 +338,19 @@ class SimVehicle:
         Altitude of home (AMSL, m) for ``alt_amsl_m``; the ground is at z_ned = 0.
     arm_mode : {"servo", "swing"}
         Joints follow :meth:`command_arm` (rate-limited servo) or the paper's swing profile.
+    sensors : str or EstimatorParams
+        Sensor profile of the state estimate (sim/estimator.py): "ideal" (the truth; the
+        default of this class, so that physics tests see the plant), "indoor_mocap" (the
+        default of ``uam-offboard sim`` and of missions), "gps_outdoor", or an
+        :class:`EstimatorParams`.
+    wind_schedule : WindSchedule, optional
+        The fan by time (gear and turbulence steps); replaces ``wind_gear``/``turbulence``.
+
+    Read-outs: ``pos_ned_m``, ``vel_ned_m_s``, ``q_ned``, ``euler_ned_rad``,
+    ``omega_frd_rad_s``, ``alt_amsl_m`` and ``x_est_zup`` are the *estimate* (what PX4
+    reports, what its inner loops here fly on); ``truth_pos_ned_m``, ``truth_vel_ned_m_s``,
+    ``truth_q_ned``, ``truth_euler_ned_rad``, ``truth_omega_frd_rad_s`` and ``x_zup`` the
+    truth. Arm joints are read from the servos (truth).
     """
 
     def __init__(self, params: UamParams, propulsion: PropulsionParams, *, dt_s: float = 1e-3,
@@ -339,7 +361,9 @@ class SimVehicle:
                  position_gains: PositionControlParams | None = None,
                  arm_servo: ArmServoParams | None = None, swing: SwingProfile = PAPER_SWING,
                  disturbance_start_s: float = 0.0, attitude_rate_hz: float = 250.0,
-                 position_rate_hz: float = 100.0, attitude_controller=None):
+                 position_rate_hz: float = 100.0, attitude_controller=None,
+                 sensors: str | EstimatorParams = "ideal",
+                 wind_schedule: WindSchedule | None = None):
         if arm_mode not in ("servo", "swing"):
             raise ValueError(f"arm_mode: expected 'servo' or 'swing', got {arm_mode!r}")
         if disturbance not in _DISTURBANCES:
@@ -395,6 +419,15 @@ class SimVehicle:
         self._attg = self.attitude_gains.vector()
         self._posg = self.position_gains.vector()
         self._arm_limits = np.array([a.joint1_limits_rad, a.joint2_limits_rad])
+        self.sensors = sensor_profile(sensors) if isinstance(sensors, str) else sensors
+        if not isinstance(self.sensors, EstimatorParams):
+            raise TypeError(f"sensors: expected a profile name or EstimatorParams, got "
+                            f"{sensors!r}")
+        self._ep = self.sensors.vector(self.dt_s)
+        self._hist_len = self.sensors.history_len(self.dt_s)
+        if wind_schedule is not None and not isinstance(wind_schedule, WindSchedule):
+            raise TypeError(f"wind_schedule: expected a WindSchedule, got {wind_schedule!r}")
+        self.wind_schedule = wind_schedule
         self._gear = 0
         self.set_wind_gear(wind_gear)
         self._seed = int(seed)
@@ -436,10 +469,34 @@ class SimVehicle:
         self._sp[S_ARM:S_ARM + 2] = self.plant.arm_cmd_rad
         self._set_limits(None)
         self._noise = NoiseStream(self._seed)
+        self._wind_t0_s = None
+        if self.wind_schedule is not None:
+            if self.wind_schedule.origin == "start" or not on_ground:
+                self._wind_t0_s = 0.0
+            self._apply_schedule()
         self._ws = np.zeros(WIND_STATE_LEN)
         self._ws[0] = self._wc[0]  # the fan is already at speed at t = 0
         self._truth = None
         self._truth_k = -1
+        self._reset_estimator()
+
+    def _reset_estimator(self) -> None:
+        """Estimate = truth + biases drawn from their stationary distributions."""
+        self._enoise = EstimatorNoise(self._seed)
+        self._es = np.zeros(EST_LEN)
+        self._hist = np.zeros((self._hist_len, 10))
+        sp = self.sensors
+        if not sp.ideal:
+            rng = np.random.default_rng([self._seed, 0x45535430])
+            k = sp.bias_bound_sigma
+            sig_p = np.array([sp.pos_bias_m[0], sp.pos_bias_m[0], sp.pos_bias_m[1]])
+            sig_a = np.array([sp.att_bias_rad[0], sp.att_bias_rad[0], sp.att_bias_rad[1]])
+            z = np.clip(rng.standard_normal((4, 3)), -k, k)
+            self._es[E_BP:E_BP + 3] = z[0] * sig_p
+            self._es[E_BV:E_BV + 3] = z[1] * sig_p / sp.pos_bias_tau_s
+            self._es[E_BA:E_BA + 3] = z[2] * sig_a
+            self._es[E_BG:E_BG + 3] = z[3] * sp.gyro_bias_rad_s
+        estimator_reset_nb(self._x, self._es, self._hist, self._ep)
 
     @property
     def t_s(self) -> float:
@@ -447,7 +504,7 @@ class SimVehicle:
 
     @property
     def x_zup(self) -> np.ndarray:
-        """Plant state (16,) in the z-up frames (a copy)."""
+        """Plant state (16,) in the z-up frames (a copy; the truth)."""
         return self._x.copy()
 
     @property
@@ -504,10 +561,10 @@ class SimVehicle:
         if yaw_rad is not None:
             self._sp[S_YAW] = -float(yaw_rad)
         elif self._mode != _POS:
-            self._sp[S_YAW] = self._x[5]
+            self._sp[S_YAW] = self._est_euler_zup()[2]
         if self._mode != _POS:  # entering position control: fresh integrator and D filter
             self._ctl[K_POS:K_POS + 6] = 0.0
-            self._ctl[K_POS + 6:K_POS + 9] = self._x[8:11]
+            self._ctl[K_POS + 6:K_POS + 9] = self._es[E_VEL:E_VEL + 3]
         self._sp[S_POS:S_POS + 3] = ned_to_zup(p)
         self._sp[S_VEL:S_VEL + 3] = ned_to_zup(v)
         self._set_limits(max_speed_m_s)
@@ -545,6 +602,27 @@ class SimVehicle:
     def wind_gear(self) -> int:
         return self._gear
 
+    @property
+    def wind_schedule_t0_s(self) -> float | None:
+        """Sim time of the wind schedule's origin (None: not yet, waiting for take-off)."""
+        return self._wind_t0_s
+
+    def _apply_schedule(self) -> None:
+        gear, turb = self.wind_schedule.at(self.t_s - self._wind_t0_s) \
+            if self._wind_t0_s is not None else (0, False)
+        if gear != self._gear or turb != self.turbulence:
+            self.turbulence = turb
+            self.set_wind_gear(gear)
+
+    def _steps_to_schedule_change(self) -> int | None:
+        """Physics steps until the wind schedule's next change (None: none known yet)."""
+        if self.wind_schedule is None or self._wind_t0_s is None:
+            return None
+        t_next = self._wind_t0_s + self.wind_schedule.next_change_s(self.t_s - self._wind_t0_s)
+        if not math.isfinite(t_next):
+            return None
+        return max(1, int(math.ceil((t_next - self.t_s) / self.dt_s - 1e-9)))
+
     def start_disturbance(self, t_s: float | None = None) -> None:
         """Switch the Eq. (39)-(40) profile on with its time origin at ``t_s`` (default now)."""
         self._cfg[C_DIST] = 1.0
@@ -558,24 +636,37 @@ class SimVehicle:
             raise ValueError(f"step: expected n >= 0, got {n}")
         chunk_max = 1000
         ext = self.attitude_controller is not None and self._mode in (_ATT, _POS)
+        sched = self.wind_schedule
+        est_on = not self.sensors.ideal
         while n > 0:
             m = min(n, chunk_max)
             if ext:
                 if self._k % self._att_div == 0:
                     self._call_attitude_controller()
                 m = min(m, self._att_div - self._k % self._att_div)
+            if sched is not None:
+                to_change = self._steps_to_schedule_change()
+                if to_change is not None:
+                    m = min(m, to_change)
             noise = self._noise
             noise.ensure(m // self._wind_div + 2)
-            self._k, ni = _advance(m, self._k, self.dt_s, self._x, self._ctl, self._sp,
-                                   self._mode, self._cfg, self._attg, self._posg, self._wc,
-                                   self._ws, noise.buf, noise.i, self._wind_div, self._att_div,
-                                   self._pos_div, self.plant.prm, self.plant._arm_mode,
-                                   self.plant.arm_prm, self._land)
+            en = self._enoise
+            en.ensure(m + 1 if est_on else 1)
+            self._k, ni, eni = _advance(
+                m, self._k, self.dt_s, self._x, self._ctl, self._sp, self._mode, self._cfg,
+                self._attg, self._posg, self._wc, self._ws, noise.buf, noise.i, self._wind_div,
+                self._att_div, self._pos_div, self.plant.prm, self.plant._arm_mode,
+                self.plant.arm_prm, self._land, self._es, self._hist, self._ep, en.buf, en.i)
             noise.i = ni
+            en.i = eni
             n -= m
+            if sched is not None:
+                if self._wind_t0_s is None and self._ctl[K_CONTACT] == 0.0:
+                    self._wind_t0_s = self.t_s   # lift-off (to within this chunk)
+                self._apply_schedule()
 
     def _call_attitude_controller(self) -> None:
-        tau = np.asarray(self.attitude_controller(self.t_s, self._x.copy(),
+        tau = np.asarray(self.attitude_controller(self.t_s, self.x_est_zup,
                                                   self._ctl[K_QSP:K_QSP + 4].copy(),
                                                   float(self._ctl[K_USP])), dtype=float)
         if tau.shape != (3,) or not np.all(np.isfinite(tau)):
@@ -584,32 +675,75 @@ class SimVehicle:
         self._sp[S_TAU:S_TAU + 3] = tau
 
     # ------------------------------------------------------------------ read-outs
+    # The estimate (what PX4 reports and flies on) ...
     @property
     def pos_ned_m(self) -> np.ndarray:
-        return zup_to_ned(self._x[0:3])
+        """Position estimate (NED, m)."""
+        return zup_to_ned(self._es[E_POS:E_POS + 3])
 
     @property
     def vel_ned_m_s(self) -> np.ndarray:
+        """Velocity estimate (NED, m/s)."""
+        return zup_to_ned(self._es[E_VEL:E_VEL + 3])
+
+    @property
+    def q_ned(self) -> np.ndarray:
+        """Attitude estimate, quaternion NED <- FRD (w, x, y, z)."""
+        return quat_zup_to_ned(self._es[E_Q:E_Q + 4])
+
+    @property
+    def euler_ned_rad(self) -> np.ndarray:
+        """Attitude estimate, roll, pitch, yaw (ZYX, NED)."""
+        return np.array(euler_zup_to_ned(*self._est_euler_zup()))
+
+    @property
+    def omega_frd_rad_s(self) -> np.ndarray:
+        """Body rates as PX4's rate controller reads them (filtered gyro, FRD)."""
+        return flu_to_frd(self._es[E_OM:E_OM + 3])
+
+    def _est_euler_zup(self) -> tuple[float, float, float]:
+        return quat_to_euler_zyx(self._es[E_Q:E_Q + 4])
+
+    @property
+    def x_est_zup(self) -> np.ndarray:
+        """The plant state (16,) as the estimate sees it (z-up): estimated position,
+        Euler angles, velocity and Euler rates; the arm joints from the servos."""
+        x = self._x.copy()
+        e = self._es
+        eul = self._est_euler_zup()
+        x[0:3] = e[E_POS:E_POS + 3]
+        x[3:6] = eul
+        x[8:11] = e[E_VEL:E_VEL + 3]
+        x[11:14] = np.linalg.solve(euler_rates_matrix_Q(eul[0], eul[1]), e[E_OM:E_OM + 3])
+        return x
+
+    # ... and the truth (the side channel: flight records, tests)
+    @property
+    def truth_pos_ned_m(self) -> np.ndarray:
+        return zup_to_ned(self._x[0:3])
+
+    @property
+    def truth_vel_ned_m_s(self) -> np.ndarray:
         return zup_to_ned(self._x[8:11])
+
+    @property
+    def truth_q_ned(self) -> np.ndarray:
+        return quat_zup_to_ned(euler_zyx_to_quat(*self._x[3:6]))
+
+    @property
+    def truth_euler_ned_rad(self) -> np.ndarray:
+        return np.array(euler_zup_to_ned(*self._x[3:6]))
+
+    @property
+    def truth_omega_frd_rad_s(self) -> np.ndarray:
+        Q = euler_rates_matrix_Q(self._x[3], self._x[4])
+        return flu_to_frd(Q @ self._x[11:14])
 
     @property
     def acc_ned_m_s2(self) -> np.ndarray:
         """Acceleration of the body over the last step (kinematic, gravity not included)."""
         return zup_to_ned(self._ctl[K_ACC:K_ACC + 3])
 
-    @property
-    def q_ned(self) -> np.ndarray:
-        """Attitude quaternion NED <- FRD (w, x, y, z)."""
-        return quat_zup_to_ned(euler_zyx_to_quat(*self._x[3:6]))
-
-    @property
-    def euler_ned_rad(self) -> np.ndarray:
-        return np.array(euler_zup_to_ned(*self._x[3:6]))
-
-    @property
-    def omega_frd_rad_s(self) -> np.ndarray:
-        Q = euler_rates_matrix_Q(self._x[3], self._x[4])
-        return flu_to_frd(Q @ self._x[11:14])
 
     @property
     def arm_rad(self) -> np.ndarray:

@@ -37,7 +37,7 @@ from numba import njit
 
 from uam_offboard.config import param
 
-__all__ = ["WindParams", "NoiseStream", "drag_force_nb", "wind_update_nb", "NOISE_COLS",
+__all__ = ["WindParams", "WindSchedule", "WIND_SCHEDULE_ORIGINS", "NoiseStream", "drag_force_nb", "wind_update_nb", "NOISE_COLS",
            "WIND_STATE_LEN"]
 
 NOISE_COLS = 9  # per wind update: 6 standard normals, 3 uniforms
@@ -95,6 +95,94 @@ class WindParams:
                          self.cd_area_z_m2, self.rotor_drag_s_m, 1.0 if turbulence else 0.0,
                          self.turbulence_w20_m_s, self.turbulence_min_airspeed_m_s],
                         dtype=np.float64)
+
+
+# --------------------------------------------------------------------------- schedule
+WIND_SCHEDULE_ORIGINS = ("takeoff", "start")
+
+
+@dataclass(frozen=True)
+class WindSchedule:
+    """The fan by time: ``steps`` = ((at_s, gear, turbulence), ...), times strictly
+    increasing from the origin; before the first step the air is calm (gear 0, no
+    turbulence). ``origin`` "takeoff": times count from the vehicle's first lift-off (physical
+    loss of ground contact; a vehicle started in the air lifts off at t = 0); "start": from
+    sim time 0. A gear change spins the fan with ``WindParams.fan_spinup_s``.
+
+    Text form (``uam-offboard sim --wind-schedule``): ``"0:0,20:1,30:2"``, a ``+turb`` suffix
+    switches Dryden turbulence on for that step (``"30:2+turb"``).
+    """
+
+    steps: tuple[tuple[float, int, bool], ...]
+    origin: str = "takeoff"
+
+    def __post_init__(self):
+        if self.origin not in WIND_SCHEDULE_ORIGINS:
+            raise ValueError(f"wind schedule origin: expected one of "
+                             f"{list(WIND_SCHEDULE_ORIGINS)}, got {self.origin!r}")
+        if not self.steps:
+            raise ValueError("wind schedule: expected at least one step")
+        prev = -math.inf
+        for at, gear, turb in self.steps:
+            if not (math.isfinite(at) and at >= 0.0):
+                raise ValueError(f"wind schedule: expected times >= 0 s, got {at!r}")
+            if at <= prev:
+                raise ValueError(f"wind schedule: expected increasing times, got {at:g} s "
+                                 f"after {prev:g} s")
+            if gear not in (0, 1, 2):
+                raise ValueError(f"wind schedule: expected gear 0, 1 or 2, got {gear!r}")
+            if not isinstance(turb, bool):
+                raise ValueError(f"wind schedule: expected turbulence true/false, got {turb!r}")
+            prev = at
+
+    @classmethod
+    def constant(cls, gear: int, turbulence: bool = False) -> WindSchedule:
+        return cls(((0.0, int(gear), bool(turbulence)),), origin="start")
+
+    @classmethod
+    def parse(cls, text: str, origin: str = "takeoff") -> WindSchedule:
+        """``"0:0,20:1,30:2+turb"`` -> WindSchedule (ValueError naming the bad item)."""
+        steps = []
+        for item in str(text).split(","):
+            item = item.strip()
+            body, plus, flag = item.partition("+")
+            if plus and flag != "turb":
+                raise ValueError(f"wind schedule: {item!r}: expected T:GEAR or T:GEAR+turb")
+            at, colon, gear = body.partition(":")
+            try:
+                if not colon:
+                    raise ValueError
+                steps.append((float(at), int(gear), bool(plus)))
+            except ValueError:
+                raise ValueError(f"wind schedule: {item!r}: expected T:GEAR or "
+                                 "T:GEAR+turb (T in s, GEAR 0, 1 or 2)") from None
+        return cls(tuple(steps), origin=origin)
+
+    def text(self) -> str:
+        """The text form (inverse of :meth:`parse`)."""
+        return ",".join(f"{at:g}:{gear}{'+turb' if turb else ''}"
+                        for at, gear, turb in self.steps)
+
+    def at(self, t_s: float) -> tuple[int, bool]:
+        """(gear, turbulence) at ``t_s`` from the origin (calm before the first step)."""
+        gear, turb = 0, False
+        for at, g, tb in self.steps:
+            if t_s + 1e-12 >= at:
+                gear, turb = g, tb
+            else:
+                break
+        return gear, turb
+
+    def next_change_s(self, t_s: float) -> float:
+        """Time of the first step strictly after ``t_s`` (inf if none)."""
+        for at, _, _ in self.steps:
+            if at > t_s + 1e-12:
+                return at
+        return math.inf
+
+    @property
+    def final_gear(self) -> int:
+        return self.steps[-1][1]
 
 
 # --------------------------------------------------------------------------- noise
