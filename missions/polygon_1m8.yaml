@@ -1,5 +1,6 @@
 # Paper Section 6 (flight test): climb to 1.8 m, then track a polygon with the CNGFTSM
-# controller while a fan blows (here: the simulator's second wind gear).
+# controller while a fan blows: off, then its first gear, then its second gear during the
+# tracking, as the paper's fan went (the simulator's wind schedule below).
 #
 # The paper does not give the polygon; this is a regular hexagon with 0.5 m sides (1 m across,
 # 3 m around) starting and ending at the start point, flown at a gentle 0.3 m/s: every side
@@ -9,7 +10,7 @@
 #
 # Main job: uam-offboard fly missions/polygon_1m8.yaml --sim
 name: polygon_1m8
-description: "Paper Sec. 6: hexagon (0.5 m sides) at 1.8 m, 0.3 m/s, sim wind gear 2, CNGFTSM"
+description: "Paper Sec. 6: hexagon (0.5 m sides) at 1.8 m, 0.3 m/s, sim wind off -> gear 1 -> gear 2, CNGFTSM"
 
 takeoff:
   altitude_m: 1.8
@@ -54,7 +55,19 @@ safety:
   max_tilt_deg: 25.0
 
 sim:
-  wind_gear: 2
+  sensors: indoor_mocap      # a motion-capture lab feeding EKF2, as the paper's flight test
+  # The paper (Sec. 6) says only that the wind went "from zero to the first-gear wind to the
+  # second-gear wind" during the tracking, not when. Times here count from lift-off: the
+  # tracking starts about 7 s (in-process loop) to 10 s (over MAVLink) after it and lasts
+  # 25 s, so the fan is off for the first hold, goes to gear 1 while the hexagon starts and to
+  # gear 2 (its 2 s spin-up included) for its second half and the last hold.
+  wind_schedule:
+    - {at_s: 0.0, gear: 0}
+    - {at_s: 14.0, gear: 1}
+    - {at_s: 22.0, gear: 2}
+  wind_schedule_from: takeoff
+  wind_to_azimuth_deg: 90.0  # blowing towards the east
+  wind_gear: 2               # the gear the schedule ends in (fly --wind G: constant gear G)
   disturbance: none
   turbulence: false
   seed: 1

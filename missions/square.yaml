@@ -48,6 +48,7 @@ safety:
   max_tilt_deg: 35.0
 
 sim:
+  sensors: indoor_mocap      # a motion-capture lab feeding EKF2 (the default)
   disturbance: paper
   wind_gear: 0
   seed: 1

@@ -37,7 +37,11 @@ def register(subparsers) -> None:
     p.add_argument("--quiet", action="store_true",
                    help="no live dashboard and no printed summary (scripts, CI)")
     p.add_argument("--wind", type=int, metavar="GEAR",
-                   help="sim wind gear 0, 1, 2 (overrides the mission's sim.wind_gear)")
+                   help="sim wind gear 0, 1, 2: a constant gear (overrides the mission's "
+                   "sim.wind_gear and its sim.wind_schedule)")
+    p.add_argument("--sensors", metavar="PROFILE",
+                   help="sim sensor profile ideal, indoor_mocap or gps_outdoor (overrides "
+                   "sim.sensors)")
     p.add_argument("--controller", metavar="NAME",
                    help="cngftsm, ngftsm, sm or smpid (overrides controller.name)")
     p.add_argument("--rate", type=float, metavar="HZ",
@@ -70,6 +74,9 @@ def run(args: argparse.Namespace) -> int:
     overrides = parse_overrides(args.overrides)
     if args.wind is not None:
         overrides["sim.wind_gear"] = args.wind
+        overrides["sim.wind_schedule"] = None      # --wind: a constant gear
+    if getattr(args, "sensors", None) is not None:
+        overrides["sim.sensors"] = args.sensors
     if args.controller is not None:
         overrides["controller.name"] = args.controller
     if args.rate is not None:
@@ -113,16 +120,15 @@ def _fly_with_sim(args, mission, params, log_dir: Path) -> int:
     from uam_offboard.sim.launch import free_udp_port, run_sim_process
 
     s = mission.sim
-    sim_args = ["--wind", str(s.wind_gear), "--disturbance", s.disturbance, "--seed",
-                str(s.seed)]
-    if s.turbulence:
-        sim_args.append("--turbulence")
+    sim_args = s.sim_args()     # wind (constant or schedule), disturbance, seed, sensors
     if args.vehicle:
         sim_args += ["--vehicle", args.vehicle]
     port, gcs = free_udp_port(), free_udp_port()
     if not args.quiet:
-        print(f"starting the simulator (wind gear {s.wind_gear}, disturbance {s.disturbance})",
-              flush=True)
+        wind = f"wind gear {s.wind_gear}" if s.wind_schedule is None else \
+            f"wind schedule {s.wind_schedule_text()}"
+        print(f"starting the simulator ({wind}, disturbance {s.disturbance}, sensors "
+              f"{s.sensors})", flush=True)
     with run_sim_process(offboard_port=port, gcs_port=gcs, args=sim_args) as sim:
         logging.getLogger(__name__).info("sim ready: %s", sim.ready)
         return _fly(args, mission, params, log_dir, f"udpin://127.0.0.1:{port}", s.wind_gear)

@@ -38,7 +38,7 @@ from uam_offboard.link.telemetry import TelemetrySnapshot
 from uam_offboard.mission import Mission
 from uam_offboard.model.params import UamParams
 from uam_offboard.sim.commander import TAKEOFF_REACHED_M
-from uam_offboard.sim.vehicle import PropulsionParams, SimVehicle
+from uam_offboard.sim.vehicle import PropulsionParams, SimVehicle, sim_vehicle_options
 
 __all__ = ["OfflineOptions", "fly_offline"]
 
@@ -97,7 +97,8 @@ def fly_offline(mission: Mission, params: UamParams | None = None,
     v = SimVehicle(params, propulsion, dt_s=dt_phys,
                    seed=s.seed if o.seed is None else o.seed,
                    wind_gear=s.wind_gear if o.wind_gear is None else o.wind_gear,
-                   disturbance=s.disturbance, turbulence=s.turbulence)
+                   disturbance=s.disturbance, turbulence=s.turbulence,
+                   **sim_vehicle_options(s, constant_wind=o.wind_gear is not None))
     home = np.zeros(3)
     q0 = np.asarray(m.reference(0.0).arm_rad, dtype=float)
     v.reset(home, yaw_rad=-m.yaw_rad, arm_rad=q0)

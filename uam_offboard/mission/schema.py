@@ -29,6 +29,7 @@ __all__ = [
     "SafetySpec",
     "TakeoffSpec",
     "SimSpec",
+    "WindStepSpec",
     "ArmSpec",
     "ControllerSpec",
     "HoldSpec",
@@ -126,17 +127,92 @@ class TakeoffSpec:
                              "reached within this time", lo=1.0, hi=3600.0)
 
 
+SENSOR_PROFILE_NAMES = ("ideal", "indoor_mocap", "gps_outdoor")   # sim/estimator.py
+
+
+@dataclass(frozen=True)
+class WindStepSpec:
+    """One step of the fan schedule: from ``at_s`` on, this gear (and turbulence)."""
+
+    at_s: float = param(unit="s", doc="time of the step, from sim.wind_schedule_from",
+                        lo=0.0, hi=_LONG_S)
+    gear: int = param(unit="-", doc="fan gear 0 off, 1 first, 2 second", choices=(0, 1, 2))
+    turbulence: bool | None = param(None, unit="-", doc="Dryden turbulence during this step "
+                                    "(default: sim.turbulence)")
+
+
 @dataclass(frozen=True)
 class SimSpec:
-    """Used only by the built-in simulator (``fly --sim``, ``sim``); ignored on a real vehicle."""
+    """Used only by the built-in simulator (``fly --sim``, ``sim``); ignored on a real vehicle.
 
-    wind_gear: int = param(0, unit="-", doc="fan wind of the paper's flight test: 0 off, "
-                           "1 first gear, 2 second gear", choices=(0, 1, 2))
+    The wind is either constant (``wind_gear``, ``turbulence``) or a schedule by time
+    (``wind_schedule``; then ``wind_gear``, if given, must be the gear it ends in and is the
+    gear the mission's figures are rated for). ``fly --wind G`` replaces either with the
+    constant gear G.
+    """
+
+    wind_gear: int | None = param(None, unit="-", doc="fan wind of the paper's flight test: "
+                                  "0 off, 1 first gear, 2 second gear (with a schedule: its "
+                                  "last gear; default 0 / that gear)", choices=(0, 1, 2))
     disturbance: str = param("none", unit="-", doc="'paper': the external disturbances of "
                              "Eq. (39)-(40); 'none'", choices=("paper", "none"))
     seed: int = param(0, unit="-", doc="random seed (gusts, turbulence, sensor noise)",
                       lo=0, hi=2**31 - 1)
     turbulence: bool = param(False, unit="-", doc="add Dryden turbulence to the wind")
+    sensors: str = param("indoor_mocap", unit="-", doc="sensor profile of the state the "
+                         "simulated PX4 reports: 'ideal' (the truth), 'indoor_mocap' (a "
+                         "motion-capture lab feeding EKF2, as the paper's flight test) or "
+                         "'gps_outdoor'", choices=SENSOR_PROFILE_NAMES)
+    wind_schedule: tuple[WindStepSpec, ...] | None = param(
+        None, unit="-", doc="the fan by time: a list of {at_s, gear, turbulence}, times "
+        "increasing (calm before the first)")
+    wind_schedule_from: str = param("takeoff", unit="-", doc="origin of the schedule's "
+                                    "times: 'takeoff' (the first lift-off) or 'start' (sim "
+                                    "time 0)", choices=("takeoff", "start"))
+    wind_to_azimuth_deg: float = param(90.0, unit="deg", doc="direction the wind blows "
+                                       "towards (NED azimuth: 0 north, 90 east)",
+                                       lo=-360.0, hi=360.0)
+
+    def __post_init__(self):
+        sched = self.wind_schedule
+        if sched is None:
+            if self.wind_gear is None:
+                object.__setattr__(self, "wind_gear", 0)
+            return
+        if not sched:
+            raise ValueError("wind_schedule: expected at least one step (or no wind_schedule)")
+        for i in range(1, len(sched)):
+            if sched[i].at_s <= sched[i - 1].at_s:
+                raise ValueError(f"wind_schedule[{i}].at_s: expected times increasing, got "
+                                 f"{sched[i].at_s:g} s after {sched[i - 1].at_s:g} s")
+        last = sched[-1].gear
+        if self.wind_gear is None:
+            object.__setattr__(self, "wind_gear", last)
+        elif self.wind_gear != last:
+            raise ValueError(f"wind_gear: expected the gear the wind_schedule ends in ({last})"
+                             f" or no wind_gear, got {self.wind_gear}")
+
+    def wind_schedule_text(self) -> str | None:
+        """The schedule in ``uam-offboard sim --wind-schedule`` form (None: constant wind)."""
+        if self.wind_schedule is None:
+            return None
+        return ",".join(
+            f"{st.at_s:g}:{st.gear}"
+            f"{'+turb' if (self.turbulence if st.turbulence is None else st.turbulence) else ''}"
+            for st in self.wind_schedule)
+
+    def sim_args(self) -> list[str]:
+        """``uam-offboard sim`` flags for this section (wind, disturbance, seed, sensors)."""
+        args = ["--disturbance", self.disturbance, "--seed", str(self.seed),
+                "--sensors", self.sensors, "--wind-direction", f"{self.wind_to_azimuth_deg:g}"]
+        text = self.wind_schedule_text()
+        if text is None:
+            args += ["--wind", str(self.wind_gear)]
+            if self.turbulence:
+                args.append("--turbulence")
+        else:
+            args += ["--wind-schedule", text, "--wind-from", self.wind_schedule_from]
+        return args
 
 
 # --------------------------------------------------------------------------- arm, controller

@@ -24,7 +24,9 @@ _FLAG_TO_FIELD = {
     "instances": "instances", "seed": "seed", "offboard_port": "offboard_port",
     "gcs_port": "gcs_port", "offboard_local_port": "offboard_local_port",
     "gcs_local_port": "gcs_local_port", "bind": "bind", "physics_hz": "physics_hz",
-    "telemetry_hz": "telemetry_hz", "duration": "duration_s",
+    "telemetry_hz": "telemetry_hz", "duration": "duration_s", "sensors": "sensors",
+    "wind_schedule": "wind_schedule", "wind_from": "wind_schedule_from",
+    "wind_direction": "wind_to_azimuth_deg",
 }
 
 
@@ -35,6 +37,18 @@ def register(subparsers) -> None:
         "offboard/API -> 127.0.0.1:14540(+i), GCS -> 127.0.0.1:14550. See docs/simulator.md.")
     p.add_argument("--vehicle", metavar="FILE", help="vehicle YAML (default: the paper's)")
     p.add_argument("--wind", type=int, metavar="GEAR", help="fan gear 0, 1, 2 (default 0)")
+    p.add_argument("--wind-schedule", metavar="T:GEAR,...",
+                   help="the fan by time, e.g. 0:0,20:1,30:2+turb (s from --wind-from; "
+                   "'+turb' = Dryden turbulence on); replaces --wind and --turbulence")
+    p.add_argument("--wind-from", choices=("takeoff", "start"),
+                   help="origin of the schedule's times: the first lift-off (default) or "
+                   "sim time 0")
+    p.add_argument("--wind-direction", type=float, metavar="DEG",
+                   help="azimuth the wind blows towards, NED (0 north, 90 east; default 90)")
+    p.add_argument("--sensors", choices=("ideal", "indoor_mocap", "gps_outdoor"),
+                   help="sensor profile of the reported state: the truth (ideal), a motion-"
+                   "capture lab feeding EKF2 (indoor_mocap, default) or GNSS outdoors "
+                   "(see docs/simulator_physics.md)")
     p.add_argument("--disturbance", choices=("paper", "none"),
                    help="Eq. (39)-(40) disturbance (default none)")
     p.add_argument("--turbulence", action="store_true", default=None,
@@ -80,6 +94,10 @@ def build_config(args: argparse.Namespace):
 
     values = {field: getattr(args, flag) for flag, field in _FLAG_TO_FIELD.items()
               if getattr(args, flag, None) is not None}
+    if getattr(args, "wind_schedule", None) is not None and (
+            getattr(args, "wind", None) is not None or getattr(args, "turbulence", None)):
+        raise ConfigError("<command line>", "--wind-schedule", "give --wind-schedule or "
+                          "--wind/--turbulence, not both", args.wind_schedule)
     if getattr(args, "home", None):
         parts = args.home.split(",")
         try:

@@ -52,7 +52,9 @@ from uam_offboard.sim.endpoint import (
     MavlinkLink,
     Telemetry,
 )
+from uam_offboard.sim.estimator import DEFAULT_SENSOR_PROFILE, SENSOR_PROFILES
 from uam_offboard.sim.vehicle import PropulsionParams, SimVehicle
+from uam_offboard.sim.wind import WIND_SCHEDULE_ORIGINS, WindParams, WindSchedule
 
 __all__ = ["SimConfig", "SimServer", "SimInstance", "MAX_LAG_WALL_S", "config_from_mapping"]
 
@@ -104,6 +106,17 @@ class SimConfig:
     home_alt_m: float = param(488.0, unit="m", doc="home altitude AMSL", lo=-500.0, hi=9000.0)
     duration_s: float | None = param(None, unit="s", doc="stop after this much sim time",
                                      lo=0.0, lo_open=True)
+    sensors: str = param(DEFAULT_SENSOR_PROFILE, unit="-", doc="sensor profile of the "
+                         "reported state estimate (sim/estimator.py)",
+                         choices=tuple(SENSOR_PROFILES))
+    wind_schedule: str | None = param(None, unit="-", doc="the fan by time, 'T:GEAR[+turb],"
+                                      "...' (T in s from wind_schedule_from); replaces "
+                                      "wind_gear and turbulence")
+    wind_schedule_from: str = param("takeoff", unit="-", doc="origin of the schedule's "
+                                    "times: the first lift-off or sim time 0",
+                                    choices=WIND_SCHEDULE_ORIGINS)
+    wind_to_azimuth_deg: float = param(90.0, unit="deg", doc="direction the wind blows "
+                                       "towards (0 north, 90 east)", lo=-360.0, hi=360.0)
 
     def __post_init__(self):
         if self.lockstep and self.speed != 1.0:
@@ -118,6 +131,15 @@ class SimConfig:
                 raise ValueError(f"{name}: {base} + {self.instances - 1} instances > 65535")
         if self.offboard_port + self.instances - 1 > 65535:
             raise ValueError("offboard_port: port + instances exceeds 65535")
+        if self.wind_schedule is not None:
+            WindSchedule.parse(self.wind_schedule, self.wind_schedule_from)  # ValueError
+
+    def vehicle_options(self) -> dict:
+        """The SimVehicle keywords of the estimator and the wind (sensors, schedule, direction)."""
+        sched = None if self.wind_schedule is None else WindSchedule.parse(
+            self.wind_schedule, self.wind_schedule_from)
+        return {"sensors": self.sensors, "wind_schedule": sched,
+                "wind": WindParams(wind_to_azimuth_deg=self.wind_to_azimuth_deg)}
 
 
 def config_from_mapping(values: dict, *, file: str = "<command line>") -> SimConfig:
@@ -136,7 +158,8 @@ def warm_kernels(cfg: SimConfig, model: UamParams, prop: PropulsionParams) -> No
     v = SimVehicle(model, prop, dt_s=1.0 / cfg.physics_hz, seed=cfg.seed,
                    wind_gear=cfg.wind_gear, disturbance=cfg.disturbance,
                    turbulence=cfg.turbulence, home_alt_m=cfg.home_alt_m, arm_mode=cfg.arm_mode,
-                   attitude_controller=_attitude_loop(cfg.attitude, model))
+                   attitude_controller=_attitude_loop(cfg.attitude, model),
+                   **cfg.vehicle_options())
     v.command_idle()
     v.step(2)
     v.command_attitude((1.0, 0.0, 0.0, 0.0), prop.hover_thrust_norm)
@@ -164,7 +187,8 @@ class SimInstance:
                                   wind_gear=cfg.wind_gear, disturbance=cfg.disturbance,
                                   turbulence=cfg.turbulence, home_alt_m=cfg.home_alt_m,
                                   arm_mode=cfg.arm_mode,
-                                  attitude_controller=_attitude_loop(cfg.attitude, model))
+                                  attitude_controller=_attitude_loop(cfg.attitude, model),
+                                  **cfg.vehicle_options())
         self.commander = Commander(self.vehicle, sysid=self.sysid,
                                    hover_thrust_norm=prop.hover_thrust_norm,
                                    thr_mdl_fac=prop.thr_mdl_fac, home_alt_amsl_m=cfg.home_alt_m)

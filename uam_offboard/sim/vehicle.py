@@ -95,7 +95,7 @@ from uam_offboard.study.disturbances import paper_disturbance_into
 
 __all__ = ["SimVehicle", "SimTruth", "PropulsionParams", "ArmServoParams", "WindParams",
            "WindSchedule", "GroundParams", "AttitudeControlParams", "PositionControlParams",
-           "EstimatorParams", "MODES"]
+           "EstimatorParams", "MODES", "sim_vehicle_options"]
 
 MODES = {"idle": 0, "attitude": 1, "rates": 2, "position": 3}
 _IDLE, _ATT, _RATES, _POS = 0, 1, 2, 3
@@ -310,6 +310,18 @@ def _advance(n, k, dt, x, ctl, sp, mode, cfg, attg, posg, wc, ws, noise, ni, win
 
 
 # --------------------------------------------------------------------------- vehicle
+def sim_vehicle_options(sim, *, constant_wind: bool = False) -> dict:
+    """SimVehicle keywords (``sensors``, ``wind_schedule``, ``wind``) from a mission's
+    ``sim:`` section (:class:`~uam_offboard.mission.schema.SimSpec`); ``constant_wind``
+    drops the schedule (a caller that forces a constant gear)."""
+    sched = None
+    text = sim.wind_schedule_text()
+    if text is not None and not constant_wind:
+        sched = WindSchedule.parse(text, sim.wind_schedule_from)
+    return {"sensors": sim.sensors, "wind_schedule": sched,
+            "wind": WindParams(wind_to_azimuth_deg=sim.wind_to_azimuth_deg)}
+
+
 _DISTURBANCES = ("none", "paper")
 
 
