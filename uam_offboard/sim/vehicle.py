@@ -162,6 +162,9 @@ class SimTruth:
     thrust_n: float                   # actual collective thrust (after the motor lag)
     torque_b_frd_nm: np.ndarray       # actual body torque (after the motor lag), FRD
     on_ground: bool                   # physical ground contact
+    pos_ned_m: np.ndarray | None = None       # true position, NED [m] (telemetry: estimate)
+    vel_ned_m_s: np.ndarray | None = None     # true velocity, NED [m/s]
+    euler_ned_rad: np.ndarray | None = None   # true roll, pitch, yaw (ZYX, NED) [rad]
 
 
 # --------------------------------------------------------------------------- kernel
@@ -849,6 +852,8 @@ class SimVehicle:
             drag_force_ned_n=zup_to_ned(drag), wind_zup_m_s=wind, wind_ned_m_s=zup_to_ned(wind),
             arm_reaction_zup=arm, arm_reaction_ned=arm * _S6,
             thrust_n=float(self._ctl[K_THR]),
-            torque_b_frd_nm=flu_to_frd(self._ctl[K_TAU:K_TAU + 3]), on_ground=self.on_ground)
+            torque_b_frd_nm=flu_to_frd(self._ctl[K_TAU:K_TAU + 3]), on_ground=self.on_ground,
+            pos_ned_m=self.truth_pos_ned_m, vel_ned_m_s=self.truth_vel_ned_m_s,
+            euler_ned_rad=self.truth_euler_ned_rad)
         self._truth_k = self._k
         return self._truth
