@@ -86,6 +86,21 @@ def bench_sim_physics_external_attitude():
             "realtime_factor_headless": round(1e6 / (us * 1000.0), 1)}
 
 
+def bench_sim_physics_estimator():
+    """Cost of the state estimate (sim/estimator.py) per physics step: each sensor profile
+    against 'ideal' (the truth), in 1000-step and 20-step (50 Hz telemetry) chunks."""
+    out = {}
+    for prof in ("ideal", "indoor_mocap", "gps_outdoor"):
+        v = _vehicle(sensors=prof)
+        out[f"us_per_step_{prof}_chunk_1000"] = round(_per_step_us(v, 1000, 20000), 2)
+        out[f"us_per_step_{prof}_chunk_20"] = round(_per_step_us(v, 20, 10000), 2)
+    for c in (1000, 20):
+        out[f"estimator_us_per_step_chunk_{c}"] = round(
+            out[f"us_per_step_indoor_mocap_chunk_{c}"] - out[f"us_per_step_ideal_chunk_{c}"], 2)
+    return out
+
+
 BENCHES = {"sim_physics_step": bench_sim_physics_step,
            "sim_physics_readouts": bench_sim_physics_readouts,
-           "sim_physics_external_attitude": bench_sim_physics_external_attitude}
+           "sim_physics_external_attitude": bench_sim_physics_external_attitude,
+           "sim_physics_estimator": bench_sim_physics_estimator}

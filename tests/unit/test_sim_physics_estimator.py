@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -302,15 +303,17 @@ def test_polygon_mission_flies_the_papers_schedule(tmp_path):
     assert opts["wind_schedule"].origin == "takeoff"
     assert sim_vehicle_options(s, constant_wind=True)["wind_schedule"] is None
     # fly --wind G: a constant gear replaces the schedule
-    c = load_mission("missions/polygon_1m8.yaml", {"sim.wind_gear": 1, "sim.wind_schedule": None})
+    c = load_mission("missions/polygon_1m8.yaml", {"sim.wind_gear": 1})
     assert c.sim.wind_schedule is None and c.sim.sim_args()[-2:] == ["--wind", "1"]
+    # ... but in a file, a wind_gear that is not the schedule's last gear is a mistake
+    text = Path("missions/polygon_1m8.yaml").read_text(encoding="utf-8")
+    bad = tmp_path / "p.yaml"
+    bad.write_text(text.replace("  wind_gear: 2 ", "  wind_gear: 1 "), encoding="utf-8")
     with pytest.raises(MissionError, match="the gear the wind_schedule ends in"):
-        load_mission("missions/polygon_1m8.yaml", {"sim.wind_gear": 1})
+        load_mission(bad)
 
 
 def _mission_with_sim(tmp_path, sim_yaml: str):
-    from pathlib import Path
-
     text = Path("missions/hover.yaml").read_text(encoding="utf-8")
     head = text[:text.index("\nsim:")]
     p = tmp_path / "m.yaml"

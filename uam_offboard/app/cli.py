@@ -73,8 +73,7 @@ def run(args: argparse.Namespace) -> int:
 
     overrides = parse_overrides(args.overrides)
     if args.wind is not None:
-        overrides["sim.wind_gear"] = args.wind
-        overrides["sim.wind_schedule"] = None      # --wind: a constant gear
+        overrides["sim.wind_gear"] = args.wind     # a constant gear: replaces a schedule
     if getattr(args, "sensors", None) is not None:
         overrides["sim.sensors"] = args.sensors
     if args.controller is not None:
@@ -145,6 +144,10 @@ def _fly(args, mission, params, log_dir: Path, url: str, wind_gear) -> int:
     meta = {"vehicle": args.vehicle or "paper", "sim": bool(args.sim)}
     if wind_gear is not None:
         meta["sim_wind_gear"] = wind_gear
+    if args.sim:
+        meta["sim_sensors"] = mission.sim.sensors
+        if mission.sim.wind_schedule is not None:
+            meta["sim_wind_schedule"] = mission.sim.wind_schedule_text()
     runner = FlightRunner(mission, opts, params=params, dashboard=dash, meta=meta)
     summary = asyncio.run(runner.run())
     if args.summary:

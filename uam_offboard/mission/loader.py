@@ -149,6 +149,10 @@ def _apply_overrides(data: Any, overrides: Mapping[str, Any]) -> tuple[dict, lis
             node = nxt
         node[parts[-1]] = value
         keys.append(dotted)
+    sim = merged.get("sim")
+    if "sim.wind_gear" in keys and isinstance(sim, dict) and not any(
+            k.startswith("sim.wind_schedule") for k in keys):
+        sim.pop("wind_schedule", None)      # a constant gear given on top replaces a schedule
     return merged, keys
 
 
