@@ -50,11 +50,12 @@ def _stream(c: ScriptClient, wall_s: float, sp_hz: float) -> int:
     return n
 
 
-def _realtime(telemetry_hz: float, window_s: float = 8.0) -> dict:
+def _realtime(telemetry_hz: float, window_s: float = 8.0, sensors: str | None = None) -> dict:
     port, gcs_port = free_udp_port(), free_udp_port()
+    extra = [] if sensors is None else ["--sensors", sensors]
     with ScriptClient(port) as c, ScriptClient(gcs_port) as g, run_sim_process(
             offboard_port=port, gcs_port=gcs_port,
-            args=["--telemetry-hz", str(telemetry_hz)]) as sim:
+            args=["--telemetry-hz", str(telemetry_hz), *extra]) as sim:
         g.wait_type("HEARTBEAT", 5.0)
         _fly_offboard(c)
         cpu0, t0 = _cpu_s(sim.pid), time.monotonic()
@@ -69,6 +70,13 @@ def _realtime(telemetry_hz: float, window_s: float = 8.0) -> dict:
 def bench_realtime_50hz() -> dict:
     """Real time, 1 kHz physics, 50 Hz fast telemetry, flying OFFBOARD."""
     return _realtime(50.0)
+
+
+def bench_realtime_50hz_sensors() -> dict:
+    """As bench_realtime_50hz (whose sim runs the default indoor_mocap profile), with the
+    'ideal' (no estimator) and 'gps_outdoor' profiles: the estimator's share."""
+    return {f"cpu_pct_of_core_{p}": _realtime(50.0, sensors=p)["cpu_pct_of_core"]
+            for p in ("ideal", "gps_outdoor")}
 
 
 def bench_realtime_250hz() -> dict:
@@ -156,6 +164,7 @@ def bench_inprocess_headless(sim_s: float = 30.0) -> dict:
 
 BENCHES = {
     "sim_realtime_50hz": bench_realtime_50hz,
+    "sim_realtime_50hz_sensors": bench_realtime_50hz_sensors,
     "sim_realtime_250hz": bench_realtime_250hz,
     "sim_speed_scripted": bench_speed_scripted,
     "sim_lockstep": bench_lockstep,

@@ -512,6 +512,7 @@ class SimVehicle:
             self._es[E_BA:E_BA + 3] = z[2] * sig_a
             self._es[E_BG:E_BG + 3] = z[3] * sp.gyro_bias_rad_s
         estimator_reset_nb(self._x, self._es, self._hist, self._ep)
+        self._eul_k = -1
 
     @property
     def t_s(self) -> float:
@@ -717,7 +718,10 @@ class SimVehicle:
         return flu_to_frd(self._es[E_OM:E_OM + 3])
 
     def _est_euler_zup(self) -> tuple[float, float, float]:
-        return quat_to_euler_zyx(self._es[E_Q:E_Q + 4])
+        if self._eul_k != self._k:      # a telemetry tick reads it several times
+            self._eul = quat_to_euler_zyx(self._es[E_Q:E_Q + 4])
+            self._eul_k = self._k
+        return self._eul
 
     @property
     def x_est_zup(self) -> np.ndarray:
