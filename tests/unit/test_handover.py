@@ -481,14 +481,16 @@ def test_approach_rejects_a_non_finite_velocity(mission, v0):
 # -------------------------------------------------------------------- fly_offline
 @cache
 def flight(handover: str, seed: int):
+    # the hand-over is about engaging in wind: a constant gear 2 (the mission's own schedule
+    # has the fan off at the engagement, as the paper's flight test)
     if handover == "estimate":
         m = load_mission(MISSION)
         assert m.controller.handover == "estimate"
-        opts = OfflineOptions(seed=seed, keep_trace=True)
+        opts = OfflineOptions(seed=seed, keep_trace=True, wind_gear=2)
     else:
         m = load_mission(MISSION, {"controller.handover": "zero"})
         opts = OfflineOptions(seed=seed, keep_trace=True, prestream_follow=False,
-                              approach_from_velocity=False)
+                              approach_from_velocity=False, wind_gear=2)
     return fly_offline(m, options=opts)
 
 
