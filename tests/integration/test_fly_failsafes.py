@@ -50,7 +50,8 @@ def short_hover(tmp_path, hold_s: float = 6.0):
         tmp_path, "polygon_1m8", name="failsafe-hover",
         takeoff={"altitude_m": 1.0, "settle_s": 0.5},
         segments=[{"type": "hold", "duration_s": hold_s}],
-        sim={"wind_gear": 0, "disturbance": "none", "seed": 3, "turbulence": False},
+        sim={"wind_gear": 0, "wind_schedule": None, "disturbance": "none", "seed": 3,
+             "turbulence": False},
         safety={"geofence": {"shape": "cylinder", "radius_m": 5.0, "max_altitude_m": 4.0},
                 "min_altitude_m": 0.5, "max_speed_m_s": 1.0, "max_tilt_deg": 25.0})
 
