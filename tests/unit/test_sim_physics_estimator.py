@@ -337,3 +337,22 @@ def test_mission_sim_section_errors_name_the_key(tmp_path):
                           "    - {at_s: 3, gear: 2, turbulence: true}\n  turbulence: false\n")
     m = load_mission(p)
     assert m.sim.wind_gear == 2 and m.sim.wind_schedule_text() == "0:1,3:2+turb"
+
+
+def test_land_detector_reads_the_estimated_velocity():
+    def land(sensors):
+        v = SimVehicle(P, PropulsionParams(), sensors=sensors, seed=1)
+        v.reset(pos_ned_m=(0.0, 0.0, -1.0))
+        v.command_position((0.0, 0.0, math.nan), (math.nan, math.nan, 0.7), 0.0)  # PX4's land
+        for _ in range(100):
+            v.step(100)
+            if v.landed:
+                return v.t_s, v
+        return None, v
+
+    t_ideal, v = land("ideal")
+    assert t_ideal is not None and v.on_ground
+    # the same descent with a vertical velocity estimate noisier than LNDMC_Z_VEL_MAX: the
+    # vehicle is on the ground, the detector (reading the estimate) never agrees
+    t_noisy, v = land(EstimatorParams(vel_noise_m_s=(0.0, 1.0)))
+    assert t_noisy is None and v.on_ground
