@@ -3,9 +3,11 @@
 The mission (and every flag) is validated before anything connects: a bad file exits 2 with
 one line, without arming. ``--sim`` starts ``uam-offboard sim`` as a child process on free
 ports with the mission's sim settings, flies against it and stops it at the end.
-Exit codes: 0 mission completed and landed; 1 not completed (failsafe, link, error: the
-vehicle was left holding or landing); 2 bad mission or flags; 130 interrupted (Ctrl-C),
-after hold + land.
+Exit codes (docs/flying.md): 0 completed and landed; 1 not completed, an app-side failsafe
+(the vehicle was left holding or landing); 2 bad mission or flags; 3 refused before flight,
+the vehicle untouched; 4 the pilot took over; 5 PX4's own failsafe took over; 6 completed
+but the flight log is incomplete; 70 internal error; 128 + signal (130 SIGINT, 143 SIGTERM,
+129 SIGHUP) after hold, land, disarm.
 """
 
 from __future__ import annotations
@@ -24,7 +26,9 @@ def register(subparsers) -> None:
         "fly", help="fly a mission (PX4 over MAVSDK, or --sim)",
         description="Fly a mission file with the CNGFTSM controller (or another one) through "
         "PX4 attitude setpoints over MAVSDK: connect, health, arm, take off, offboard, track, "
-        "land, disarm. Ctrl-C: hold, land, disarm. See docs/flying.md.")
+        "land, disarm. Ctrl-C, SIGTERM, SIGHUP: hold, land, disarm. A mode or arm change the app did "
+        "not command: the app sends nothing more (exit 4, or 5 for PX4's failsafe). "
+        "See docs/flying.md.")
     p.add_argument("mission", metavar="MISSION", help="mission YAML file (docs/missions.md)")
     p.add_argument("--connect", metavar="URL", default=None,
                    help="MAVSDK connection URL (default udpin://0.0.0.0:14540, PX4 SITL's; "

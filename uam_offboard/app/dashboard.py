@@ -42,6 +42,8 @@ class DashboardView:
     p99_jitter_ms: float = math.nan
     overruns: int = 0
     wind_gear: int | None = None
+    takeover: str = ""                 # set when the pilot / PX4 took the vehicle
+    log_fault: str = ""                # set when the flight log lost records
     warnings: deque = field(default_factory=lambda: deque(maxlen=6))
 
 
@@ -129,6 +131,10 @@ class Dashboard:
             ("loop", f"{_f(v.rate_hz, '%.1f')} / {_f(v.target_rate_hz, '%.0f')} Hz, jitter p99 "
              f"{_f(v.p99_jitter_ms, '%.2f ms')}, {v.overruns} overruns", None),
         )
+        if v.takeover:
+            rows = (("PILOT", f"{v.takeover} - the app sends nothing", "bold red"), *rows)
+        if v.log_fault:
+            rows = (*rows, ("LOG", f"incomplete: {v.log_fault}", "bold red"))
         for label, value, style in rows:
             t.append(f"{label:>10}  ", style="bold cyan")
             t.append(value + "\n", style=style)

@@ -1,112 +1,13 @@
-"""The app's safety rules, as a pure function of what the loop saw (time is an input).
+"""Moved to :mod:`uam_offboard.flight.safety` (kept so existing imports work)."""
 
-While the app is in charge (offboard engaged), every tick :meth:`SafetyMonitor.check`
-returns ``None`` or the first rule that trips, in this order of precedence:
-
-1. ``link_lost``: no message of any kind for ``safety.link_lost_s``. The app stops its
-   setpoints (so the vehicle's offboard-loss failsafe acts) and says so; commands may not
-   get through any more.
-2. ``stale_telemetry``: position, attitude or rate telemetry older than
-   ``safety.stale_telemetry_s`` -> hold (the controller would fly on old data).
-3. ``control_invalid``: the controller gave no valid output for ``safety.stale_telemetry_s``
-   (nothing was sent meanwhile; MAVSDK re-sends the last setpoint, so this must end).
-4. ``geofence``: the home-relative position is outside ``safety.geofence``, or more than
-   ``GEOFENCE_LOW_MARGIN_M`` below ``safety.min_altitude_m`` while tracking.
-5. ``speed``: the speed exceeded ``safety.max_speed_m_s`` for ``SPEED_PERSIST_S``.
-6. ``tilt``: the measured tilt exceeded ``safety.max_tilt_deg + TILT_EXCESS_DEG`` for
-   ``TILT_PERSIST_S`` (the commanded tilt never exceeds the limit: the controller limits it
-   and :class:`~uam_offboard.app.control_step.OffboardControl` refuses anything above).
-
-Thrust limits act on every setpoint (clipped to ``thrust_min_norm .. thrust_max_norm``) and
-are not a trip. Every trip ends the mission: hold, then land.
-"""
-
-from __future__ import annotations
-
-import math
-from dataclasses import dataclass
-
-import numpy as np
-
-from uam_offboard.records import Flag
+from uam_offboard.flight.safety import (  # noqa: F401
+    GEOFENCE_LOW_MARGIN_M,
+    SPEED_PERSIST_S,
+    TILT_EXCESS_DEG,
+    TILT_PERSIST_S,
+    SafetyMonitor,
+    SafetyTrip,
+)
 
 __all__ = ["SafetyMonitor", "SafetyTrip", "SPEED_PERSIST_S", "TILT_PERSIST_S",
            "TILT_EXCESS_DEG", "GEOFENCE_LOW_MARGIN_M"]
-
-SPEED_PERSIST_S = 0.2        # speed over the limit this long -> trip [s]
-TILT_PERSIST_S = 0.3         # measured tilt over limit + excess this long -> trip [s]
-TILT_EXCESS_DEG = 15.0       # measured tilt may exceed the command limit by this [deg]
-GEOFENCE_LOW_MARGIN_M = 0.3  # below min_altitude_m by more than this while tracking [m]
-
-
-@dataclass(frozen=True)
-class SafetyTrip:
-    """Why the app stops: ``kind`` (a short name), a one-line ``message``, the log ``flag``."""
-
-    kind: str
-    message: str
-    flag: int
-    t_s: float
-
-
-class SafetyMonitor:
-    """Pure safety checks (see the module docstring). ``safety`` is a mission SafetySpec."""
-
-    def __init__(self, safety):
-        self.safety = safety
-        self._invalid_since = math.nan
-        self._fast_since = math.nan
-        self._tilted_since = math.nan
-
-    def reset(self) -> None:
-        self._invalid_since = self._fast_since = self._tilted_since = math.nan
-
-    def check(self, t_s: float, *, age_any_s: float, state_age_s: float, pos_m: np.ndarray,
-              vel_m_s: np.ndarray, tilt_deg: float, control_valid: bool,
-              tracking: bool) -> SafetyTrip | None:
-        """One tick's verdict. ``pos_m``/``vel_m_s`` z-up, home-relative (the mission frame);
-        ``tilt_deg`` the measured tilt; ``tracking`` True in the tracking phase."""
-        s = self.safety
-        if not age_any_s <= s.link_lost_s:
-            return SafetyTrip("link_lost", f"link lost: no message from the vehicle for "
-                              f"{age_any_s:.2f} s (> {s.link_lost_s:g} s)", Flag.LINK_LOST, t_s)
-        if not state_age_s <= s.stale_telemetry_s:
-            return SafetyTrip("stale_telemetry", f"stale telemetry: state {state_age_s:.3f} s "
-                              f"old (> {s.stale_telemetry_s:g} s)", Flag.TELEMETRY_STALE, t_s)
-        if control_valid:
-            self._invalid_since = math.nan
-        else:
-            if math.isnan(self._invalid_since):
-                self._invalid_since = t_s
-            if t_s - self._invalid_since >= s.stale_telemetry_s:
-                return SafetyTrip("control_invalid", "the controller gave no valid setpoint "
-                                  f"for {t_s - self._invalid_since:.2f} s",
-                                  Flag.CONTROL_INVALID, t_s)
-        if not np.all(np.isfinite(pos_m)):
-            return None   # covered by the staleness / validity rules
-        if not s.geofence.contains(pos_m):
-            return SafetyTrip("geofence", f"geofence: position ({pos_m[0]:.2f}, {pos_m[1]:.2f}, "
-                              f"{pos_m[2]:.2f}) m from home is outside the "
-                              f"{s.geofence.describe()}", Flag.GEOFENCE, t_s)
-        if tracking and pos_m[2] < s.min_altitude_m - GEOFENCE_LOW_MARGIN_M:
-            return SafetyTrip("geofence", f"geofence: height {pos_m[2]:.2f} m below the "
-                              f"minimum {s.min_altitude_m:g} m", Flag.GEOFENCE, t_s)
-        speed = float(np.linalg.norm(vel_m_s))
-        if speed > s.max_speed_m_s:
-            if math.isnan(self._fast_since):
-                self._fast_since = t_s
-            if t_s - self._fast_since >= SPEED_PERSIST_S:
-                return SafetyTrip("speed", f"speed {speed:.2f} m/s above the limit "
-                                  f"{s.max_speed_m_s:g} m/s", Flag.SAFETY_HOLD, t_s)
-        else:
-            self._fast_since = math.nan
-        if tilt_deg > s.max_tilt_deg + TILT_EXCESS_DEG:
-            if math.isnan(self._tilted_since):
-                self._tilted_since = t_s
-            if t_s - self._tilted_since >= TILT_PERSIST_S:
-                return SafetyTrip("tilt", f"tilt {tilt_deg:.1f} deg above the limit "
-                                  f"{s.max_tilt_deg:g} + {TILT_EXCESS_DEG:g} deg",
-                                  Flag.SAFETY_HOLD, t_s)
-        else:
-            self._tilted_since = math.nan
-        return None

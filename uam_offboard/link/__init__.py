@@ -7,7 +7,12 @@ MAVLink's (NED / FRD); the app converts with ``uam_offboard.frames`` only.
 """
 
 from uam_offboard.link.log import MAVSDK_LOGGER, route_mavsdk_log
-from uam_offboard.link.telemetry import TelemetryCache, TelemetrySnapshot, TruthSample
+from uam_offboard.link.telemetry import (
+    SideChannels,
+    TelemetryCache,
+    TelemetrySnapshot,
+    TruthSample,
+)
 from uam_offboard.link.vehicle import (
     ARM_RAD_PER_UNIT,
     DEFAULT_URL,
@@ -15,6 +20,6 @@ from uam_offboard.link.vehicle import (
     arm_rad_to_actuator,
 )
 
-__all__ = ["VehicleLink", "TelemetryCache", "TelemetrySnapshot", "TruthSample",
+__all__ = ["VehicleLink", "TelemetryCache", "TelemetrySnapshot", "TruthSample", "SideChannels",
            "route_mavsdk_log", "MAVSDK_LOGGER", "DEFAULT_URL", "ARM_RAD_PER_UNIT",
            "arm_rad_to_actuator"]

@@ -12,10 +12,13 @@ Streams (MAVLink message -> MAVSDK subscription -> field here):
 - LOCAL_POSITION_NED -> ``position_velocity_ned`` -> ``pos_ned_m``, ``vel_ned_m_s``
 - ATTITUDE_QUATERNION -> ``attitude_quaternion`` -> ``q_ned`` (NED <- FRD, w first)
 - ATTITUDE / ATTITUDE_QUATERNION -> ``attitude_angular_velocity_body`` -> ``omega_frd_rad_s``
-- NAMED_VALUE_FLOAT ``ARM_Q1``, ``ARM_Q2``, ``ARM_DQ1``, ``ARM_DQ2`` (the built-in sim's
-  arm joints; MAVSDK's ``mavlink_direct``) -> ``arm_rad``, ``arm_rate_rad_s``
-- DEBUG_VECT ``DIST_F``, ``DIST_T``, ``ARM_RF``, ``ARM_RT``, ``WIND`` (the sim's truth side
-  channel) -> :meth:`TelemetryCache.truth`
+- NAMED_VALUE_FLOAT of the names in :attr:`SideChannels.arm` (joint 1, joint 2 angles,
+  their rates; MAVSDK's ``mavlink_direct``) -> ``arm_rad``, ``arm_rate_rad_s``
+- DEBUG_VECT of the names in :attr:`SideChannels.truth` (a simulator's truth side channel:
+  disturbance force, torque, arm reaction force, torque, wind) -> :meth:`TelemetryCache.truth`
+
+The side-channel names are the sender's (the built-in sim's are in ``sim/endpoint.py``); the
+cache is told them (:meth:`TelemetryCache.set_side_channels`) and knows none by itself.
 - HEARTBEAT / EXTENDED_SYS_STATE / SYS_STATUS -> ``armed``, ``flight_mode``,
   ``landed_state``, ``in_air``, ``health``; STATUSTEXT -> :meth:`TelemetryCache.status_texts`
 """
@@ -31,10 +34,25 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["TelemetryCache", "TelemetrySnapshot", "TruthSample", "ARM_NAMES", "TRUTH_NAMES"]
+__all__ = ["TelemetryCache", "TelemetrySnapshot", "TruthSample", "SideChannels"]
 
-ARM_NAMES = ("ARM_Q1", "ARM_Q2", "ARM_DQ1", "ARM_DQ2")
-TRUTH_NAMES = ("DIST_F", "DIST_T", "ARM_RF", "ARM_RT", "WIND")
+
+@dataclass(frozen=True)
+class SideChannels:
+    """Names of the non-standard streams: ``arm`` = NAMED_VALUE_FLOAT names of (q1, q2, dq1,
+    dq2) [rad, rad/s]; ``truth`` = DEBUG_VECT names of (disturbance force NED [N],
+    disturbance torque FRD [N m], arm force NED [N], arm generalised torque NED [N m], wind
+    NED [m/s]). Empty: not expected."""
+
+    arm: tuple[str, ...] = ()
+    truth: tuple[str, ...] = ()
+
+    def __post_init__(self):
+        if self.arm and len(self.arm) != 4:
+            raise ValueError(f"SideChannels.arm: expected 4 names, got {self.arm!r}")
+        if self.truth and len(self.truth) != 5:
+            raise ValueError(f"SideChannels.truth: expected 5 names, got {self.truth!r}")
+
 _INF = math.inf
 _NAN2 = (math.nan, math.nan)
 
@@ -99,12 +117,14 @@ class TelemetryCache:
     they run on MAVSDK's threads and only store. ``clock`` must be the event loop's clock.
     """
 
-    def __init__(self, clock: Callable[[], float] = time.monotonic, *, status_lines: int = 50):
+    def __init__(self, clock: Callable[[], float] = time.monotonic, *, status_lines: int = 50,
+                 side_channels: SideChannels = SideChannels()):
         self._clock = clock
+        self.set_side_channels(side_channels)
         self._posvel = None            # (t_rx, (n, e, d, vn, ve, vd))
         self._att = None               # (t_rx, (w, x, y, z))
         self._rates = None             # (t_rx, (p, q, r))
-        self._arm = [None, None, None, None]   # per ARM_NAMES: (t_rx, value)
+        self._arm = [None, None, None, None]   # per side_channels.arm: (t_rx, value)
         self._truth_parts: dict[str, tuple[int, tuple[float, float, float]]] = {}
         self._truth: TruthSample | None = None
         self.truth_seq = 0
@@ -122,6 +142,12 @@ class TelemetryCache:
         self.status_seq = 0
         self._status: deque[tuple[float, str, str]] = deque(maxlen=status_lines)
         self.bad_messages = 0          # mavlink_direct payloads we could not read
+
+    def set_side_channels(self, side_channels: SideChannels) -> None:
+        """The names of the arm and truth streams to read (before the first message)."""
+        self.side_channels = side_channels
+        self._arm_index = {n: i for i, n in enumerate(side_channels.arm)}
+        self._truth_names = frozenset(side_channels.truth)
 
     # ------------------------------------------------------------------ writers
     def _touch(self) -> float:
@@ -180,9 +206,8 @@ class TelemetryCache:
         except (ValueError, KeyError, TypeError):
             self.bad_messages += 1
             return
-        try:
-            i = ARM_NAMES.index(name)
-        except ValueError:
+        i = self._arm_index.get(name)
+        if i is None:
             return
         self._arm[i] = (t, value)
         if i == 1:
@@ -199,13 +224,14 @@ class TelemetryCache:
         except (ValueError, KeyError, TypeError):
             self.bad_messages += 1
             return
-        if name not in TRUTH_NAMES:
+        if name not in self._truth_names:
             return
         parts = self._truth_parts
         parts[name] = (tu, vec)
-        if len(parts) == len(TRUTH_NAMES) and all(p[0] == tu for p in parts.values()):
-            self._truth = TruthSample(t, tu, parts["DIST_F"][1], parts["DIST_T"][1],
-                                      parts["ARM_RF"][1], parts["ARM_RT"][1], parts["WIND"][1])
+        names = self.side_channels.truth
+        if len(parts) == len(names) and all(p[0] == tu for p in parts.values()):
+            f, tq, af, at, w = (parts[n][1] for n in names)
+            self._truth = TruthSample(t, tu, f, tq, af, at, w)
             self.truth_seq += 1
             parts.clear()
 

@@ -78,6 +78,7 @@ class VehicleLink:
         self._pool = ThreadPoolExecutor(max_workers=3, thread_name_prefix="mavsdk-call")
         self._send_lock = threading.Lock()    # orders setpoint sends vs. the watchdog's stop
         self._setpoints_blocked = False       # set by stop_offboard*: nothing more is sent
+        self.hands_off_reason = ""            # set by hands_off(): no command is sent any more
         self.setpoints_sent = 0
         self.setpoint_errors = 0
         self.actuator_sent = 0        # written by the loop only
@@ -187,6 +188,10 @@ class VehicleLink:
     async def _command(self, fn, *args, what: str, timeout_s: float = COMMAND_TIMEOUT_S):
         from mavsdk import MavsdkError
 
+        if self.hands_off_reason:
+            raise LinkError(f"{what}: not sent, the pilot is in charge "
+                            f"({self.hands_off_reason})")
+
         try:
             return await self._blocking(fn, *args, timeout_s=timeout_s, what=what)
         except MavsdkError as exc:
@@ -284,6 +289,9 @@ class VehicleLink:
         is too young; retry a refusal up to ``retries`` times. Returns the attempts used."""
         from mavsdk import MavsdkError
 
+        if self.hands_off_reason or self._offboard is None:
+            raise LinkError("starting offboard: not sent, the pilot is in charge")
+
         for attempt in range(1, retries + 2):
             try:
                 await self._blocking(self._offboard.start, what="starting offboard")
@@ -303,6 +311,8 @@ class VehicleLink:
         """Stop the setpoint stream and switch to Hold (offboard.stop)."""
         with self._send_lock:
             self._setpoints_blocked = True
+        if self.hands_off_reason or self._offboard is None:
+            raise LinkError("leaving offboard: not sent, the pilot is in charge")
         await self._command(self._offboard.stop, what="leaving offboard (Hold)")
 
     def stop_offboard_blocking(self) -> str:
@@ -333,6 +343,24 @@ class VehicleLink:
             return (f"offboard stop answered {first}, hold answered "
                     f"{_enum_name(getattr(exc, 'result', exc))}: setpoints stopped, the "
                     "vehicle's offboard-loss failsafe acts")
+
+    def block_setpoints(self) -> None:
+        """Send no more setpoints (no mode change; MAVSDK's own 20 Hz re-send stops when the
+        heartbeat leaves OFFBOARD, or at :meth:`hands_off`)."""
+        with self._send_lock:
+            self._setpoints_blocked = True
+
+    def hands_off(self, reason: str) -> None:
+        """The pilot (or PX4's failsafe) took the vehicle: from now on send nothing that
+        changes it. Blocks our setpoints and every command of this link, and releases
+        MAVSDK's Offboard plugin: its ``deinit`` stops the 20 Hz re-send *without* the mode
+        change ``offboard.stop()`` would send (MAVSDK offboard_impl.cpp)."""
+        with self._send_lock:
+            self._setpoints_blocked = True
+            self.hands_off_reason = reason or "hands off"
+            off, self._offboard = self._offboard, None
+        if off is not None:
+            off.destroy()
 
     @property
     def setpoints_blocked(self) -> bool:
@@ -366,7 +394,8 @@ class VehicleLink:
     def send_arm(self, angles_rad) -> bool:
         """Command both joints (MAV_CMD_DO_SET_ACTUATOR via Action.set_actuator, without
         waiting for the acks; results are counted). Skipped while 4 or more are unanswered."""
-        if self._action is None or self.actuator_sent - self.actuator_answered >= 4:
+        if (self._action is None or self.hands_off_reason
+                or self.actuator_sent - self.actuator_answered >= 4):
             return False
         if len(angles_rad) != 2 or not all(math.isfinite(a) for a in angles_rad):
             return False

@@ -36,6 +36,7 @@ from typing import ClassVar
 import numpy as np
 
 from uam_offboard import __version__
+from uam_offboard.flight.vocabulary import Flag, Phase
 from uam_offboard.records.csvlog import CsvWriter
 from uam_offboard.records.ulog import LOG_LEVELS, UlogWriter
 
@@ -48,30 +49,8 @@ __all__ = [
 LOG_VERSION = 2  # 2: pos_age_ms
 
 
-class Phase(enum.IntEnum):
-    """Mission phase codes stored in the ``phase`` column (names in events and meta)."""
-
-    UNKNOWN = 0
-    PREFLIGHT = 1   # connect, health, parameters
-    TAKEOFF = 2
-    TO_START = 3    # flying to the mission's start point
-    TRACKING = 4    # the mission proper: metrics are computed over this phase
-    HOLD = 5
-    LANDING = 6
-    LANDED = 7
-
-
-class Flag(enum.IntFlag):
-    """Bits of the ``flags`` column."""
-
-    ARMED = 1
-    OFFBOARD = 2
-    TELEMETRY_STALE = 4
-    CONTROL_INVALID = 8   # the controller returned invalid output; it was not sent
-    SAFETY_HOLD = 16
-    GEOFENCE = 32
-    WATCHDOG = 64
-    LINK_LOST = 128
+# Phase and Flag live with the flight (uam_offboard.flight.vocabulary); the log stores
+# their codes and names and re-exports them.
 
 
 # ---------------------------------------------------------------------------- schema

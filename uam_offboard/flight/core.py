@@ -1,0 +1,309 @@
+"""One flight's logic, tick by tick, without I/O: :class:`Flight` ``.tick(t, snapshot)``.
+
+Both drivers call it once per control tick - ``fly`` (``app/runner.py``, over MAVSDK) and the
+offline loop (``app/offline.py``, the simulator's vehicle in process) - so they fly the same
+flight. One tick passes through::
+
+    Flight.tick(t, snap)
+      observe(snap)                      -> Observation (z-up, home-relative; modes, armed)
+      Sequencer.step(t, obs)             -> actions (commands for the driver, local changes)
+      Sequencer.reference.at(t, state)   -> Reference (follow / approach / mission r(t))
+      state_from_telemetry(snap, ...)    -> VehicleState (z-up, predicted by the sample age)
+      HandoverEstimate.add(...)          (pre-stream only)
+      clamp_dt(t - t_last, period)
+      OffboardControl.step(...)          -> Setpoint (NED attitude + normalised thrust)
+      the error sample of a new position -> ErrorSeries (summary.py)
+      ArmCommandLimiter.due(...)         -> joint command or None
+      SafetyMonitor.check(...)           -> trip -> Sequencer.abort(...)
+    -> TickOut (actions, setpoint, send?, joint command, flags)
+
+The driver then performs the actions, sends the setpoint when ``send`` is True, reports the
+send's outcome (:meth:`Flight.send_result`) and commands' outcomes
+(:meth:`Sequencer.command_done`), logs the tick and renders its dashboard.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from uam_offboard.control import Reference, VehicleState
+from uam_offboard.flight.safety import SafetyMonitor
+from uam_offboard.flight.sequencer import (
+    Act,
+    Action,
+    Observation,
+    Sequencer,
+    SequencerOptions,
+    Step,
+)
+from uam_offboard.flight.setpoint import (
+    OffboardControl,
+    Setpoint,
+    build_offboard_control,
+    clamp_dt,
+    state_from_telemetry,
+)
+from uam_offboard.flight.summary import ErrorSeries, build_summary
+from uam_offboard.flight.vocabulary import End, Flag, exit_code
+from uam_offboard.frames import ned_to_zup
+
+__all__ = ["Flight", "TickOut", "ArmCommandLimiter", "observe", "ARM_CMD_HZ",
+           "ARM_KEEPALIVE_S", "ARM_CMD_EPS_RAD"]
+
+ARM_CMD_HZ = 25.0            # arm joint commands at most this often [Hz]
+ARM_KEEPALIVE_S = 1.0        # ... and at least this often while streaming [s]
+ARM_CMD_EPS_RAD = 1e-3       # ... or when the commanded joint moved more than this [rad]
+
+
+def observe(snap, home_ned_m: np.ndarray, link_lost_s: float, texts=(),
+            out: Observation | None = None) -> Observation:
+    """What the sequencer looks at, from a telemetry snapshot (positions z-up, from home)."""
+    o = out if out is not None else Observation()
+    o.armed = bool(snap.armed)
+    o.flight_mode = snap.flight_mode
+    o.landed_state = snap.landed_state
+    o.in_air = bool(snap.in_air)
+    o.pos_m = ned_to_zup(snap.pos_ned_m - home_ned_m)
+    o.vel_m_s = ned_to_zup(snap.vel_ned_m_s)
+    o.height_m = float(o.pos_m[2])
+    o.link_ok = bool(snap.age_any_s <= link_lost_s)
+    o.texts = tuple(texts)
+    return o
+
+
+class ArmCommandLimiter:
+    """Arm joint commands: at most ARM_CMD_HZ, when they moved more than ARM_CMD_EPS_RAD,
+    and at least every ARM_KEEPALIVE_S."""
+
+    def __init__(self):
+        self._next = 0.0
+        self._last_t = -1e9
+        self._last = np.full(2, np.nan)
+
+    def due(self, t_s: float, q) -> bool:
+        if t_s < self._next:
+            return False
+        return (t_s - self._last_t >= ARM_KEEPALIVE_S
+                or not np.all(np.abs(np.asarray(q) - self._last) <= ARM_CMD_EPS_RAD))
+
+    def sent(self, t_s: float, q) -> None:
+        self._last = np.array(q, dtype=float)
+        self._last_t = t_s
+        self._next = t_s + 1.0 / ARM_CMD_HZ
+
+
+@dataclass
+class TickOut:
+    """What one tick decided (reused from tick to tick)."""
+
+    actions: list[Action] = field(default_factory=list)
+    setpoint: Setpoint | None = None
+    send: bool = False
+    ref: Reference | None = None
+    arm_rad: np.ndarray | None = None
+    flags: int = 0
+    valid: bool = False
+    pos_error_m: tuple[float, float, float] | None = None
+
+
+class Flight:
+    """One flight (module docstring). Times are mission seconds: ``t_abs - t0_s``.
+
+    ``period_s``: the nominal control period (dt clamp, the first dt). The setpoint path is
+    built by :meth:`preflight_done` from the vehicle's thrust parameters.
+    """
+
+    def __init__(self, mission, params, *, period_s: float, t0_s: float = 0.0,
+                 options: SequencerOptions | None = None,
+                 attitude_lead_s: float | None = None):
+        self.mission = mission
+        self.params = params
+        self.period_s = float(period_s)
+        self.t0_s = float(t0_s)
+        self.machine = Sequencer(mission, gravity_m_s2=params.gravity_m_s2, options=options)
+        self.safety = SafetyMonitor(mission.safety)
+        self.control: OffboardControl | None = None
+        self.attitude_lead_s = attitude_lead_s
+        self.home_ned_m = np.zeros(3)
+        self.state = VehicleState()
+        self.obs = Observation()
+        self.out = TickOut()
+        self.tracking = ErrorSeries()
+        self.settling = ErrorSeries()
+        self.approach_max_abs_error_m = np.zeros(3)
+        self.arm_limiter = ArmCommandLimiter()
+        self.hover_thrust_norm = math.nan
+        self.thr_mdl_fac = math.nan
+        self._last_ctrl = math.nan
+        self._last_pv_seq = -1
+        self._send_failed = False
+        self._sticky_flags = 0           # the flags of a trip stay on for the rest
+        self._stale_s = mission.safety.stale_telemetry_s
+        self._link_lost_s = mission.safety.link_lost_s
+
+    # ------------------------------------------------------------------ set-up
+    def preflight_done(self, t_abs_s: float, snap, *, hover_thrust_norm: float,
+                       thr_mdl_fac: float) -> list[Action]:
+        """Pre-flight checks passed (the vehicle on the ground, disarmed): home is where the
+        vehicle is; the setpoint path is built; the sequencer arms (or refuses)."""
+        self.home_ned_m = np.array(snap.pos_ned_m, dtype=float)
+        self.hover_thrust_norm = float(hover_thrust_norm)
+        self.thr_mdl_fac = float(thr_mdl_fac)
+        self.control = build_offboard_control(self.mission, self.params,
+                                              hover_thrust_norm=hover_thrust_norm,
+                                              thr_mdl_fac=thr_mdl_fac,
+                                              attitude_lead_s=self.attitude_lead_s)
+        obs = observe(snap, self.home_ned_m, self._link_lost_s, (), self.obs)
+        return self.machine.preflight_done(t_abs_s - self.t0_s, obs)
+
+    def refuse(self, t_abs_s: float, reason: str) -> list[Action]:
+        return self.machine.refuse(t_abs_s - self.t0_s, reason)
+
+    def send_result(self, ok: bool) -> None:
+        """The driver's outcome of this tick's setpoint send (False: the send failed)."""
+        self._send_failed = not ok
+
+    # ------------------------------------------------------------------ the tick
+    def tick(self, t_abs_s: float, snap, texts=()) -> TickOut:
+        """One control tick at ``t_abs_s`` (the snapshot's clock); see the module docstring."""
+        m = self.machine
+        t = t_abs_s - self.t0_s
+        out = self.out
+        obs = observe(snap, self.home_ned_m, self._link_lost_s, texts, self.obs)
+        actions = m.step(t, obs)
+        for a in actions:
+            self._local(a)
+        out.actions = actions
+        out.send = False
+        out.valid = False
+        out.arm_rad = None
+        out.ref = None
+        out.pos_error_m = None
+        flags = 0
+        if snap.armed:
+            flags |= Flag.ARMED
+        src = m.reference
+        ctl = self.control
+        if src is not None and ctl is not None:
+            state = self.state
+            if src.needs_state:
+                state_from_telemetry(snap, self.home_ned_m, state, src.arm_at(t), None)
+                ref = src.at(t, state)
+            else:
+                ref = src.at(t)
+                state_from_telemetry(snap, self.home_ned_m, state, ref.arm_rad,
+                                     ref.arm_rate_rad_s)
+            out.ref = ref
+            ho = m.handover
+            if ho is not None and snap.state_age_s <= self._stale_s:
+                ho.add(t, state.vel_m_s, state.euler_rad)
+            dt = self.period_s if math.isnan(self._last_ctrl) else t - self._last_ctrl
+            dt = clamp_dt(dt, self.period_s)
+            self._last_ctrl = t
+            sp = ctl.step(t, state, ref, dt, adapt=m.adapt, state_age_s=snap.state_age_s,
+                          max_state_age_s=self._stale_s)
+            out.setpoint = sp
+            out.valid = sp.valid
+            if not sp.valid:
+                flags |= Flag.CONTROL_INVALID
+            if m.engaged and snap.posvel_seq != self._last_pv_seq:
+                self._error_sample(snap, src, t)
+            if m.streaming and self.arm_limiter.due(t, ref.arm_rad):
+                out.arm_rad = ref.arm_rad
+            if m.engaged and not m.aborting:
+                qn = snap.q_ned
+                tilt = math.degrees(math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (
+                    qn[1] * qn[1] + qn[2] * qn[2])))))
+                trip = self.safety.check(t, age_any_s=snap.age_any_s,
+                                         state_age_s=snap.state_age_s, pos_m=state.pos_m,
+                                         vel_m_s=state.vel_m_s, tilt_deg=tilt,
+                                         control_valid=sp.valid,
+                                         tracking=m.step_ is Step.TRACKING,
+                                         send_failed=self._send_failed)
+                if trip is not None:
+                    self._sticky_flags |= int(trip.flag)
+                    more = m.abort(t, trip.kind, trip.message)
+                    for a in more:
+                        self._local(a)
+                    actions.extend(more)
+            out.send = m.streaming and sp.valid
+        else:
+            out.setpoint = None
+        if m.engaged or (m.streaming and m.step_ is Step.ENGAGING):
+            flags |= Flag.OFFBOARD
+        if self._send_failed:
+            flags |= Flag.SEND_FAILED
+        if snap.age_any_s > self._link_lost_s:
+            flags |= Flag.LINK_LOST
+        elif snap.state_age_s > self._stale_s:
+            flags |= Flag.TELEMETRY_STALE
+        if m.takeover is not None:
+            flags |= Flag.PILOT_TAKEOVER
+        out.flags = flags | self._sticky_flags
+        return out
+
+    def _local(self, a: Action) -> None:
+        """The actions the core itself performs (the driver also sees them)."""
+        if a.kind is Act.START_STREAM and self.control is not None:
+            self.control.controller.reset()
+            self._last_ctrl = math.nan
+        elif a.kind is Act.PRELOAD and self.control is not None:
+            self.control.controller.preload_disturbance(np.asarray(a.value, dtype=float))
+
+    def _error_sample(self, snap, src, t: float) -> None:
+        """One new position sample against r at its receive time (summary.py)."""
+        self._last_pv_seq = snap.posvel_seq
+        t_rx = snap.posvel_rx_s - self.t0_s
+        r_rx = src.at(t_rx, self.state) if src.needs_state else src.at(t_rx)
+        e = r_rx.pos_m - ned_to_zup(snap.pos_ned_m - self.home_ned_m)
+        m = self.machine
+        if m.step_ is Step.TRACKING:
+            self.tracking.add(t_rx, float(e[0]), float(e[1]), float(e[2]))
+        elif m.step_ in (Step.APPROACH, Step.SETTLE) and t_rx >= m.t_settle0_s:
+            self.settling.add(t_rx, float(e[0]), float(e[1]), float(e[2]))
+        elif m.step_ is Step.APPROACH:
+            np.maximum(self.approach_max_abs_error_m, np.abs(e),
+                       out=self.approach_max_abs_error_m)
+        self.out.pos_error_m = (float(e[0]), float(e[1]), float(e[2]))
+
+    # ------------------------------------------------------------------ the end
+    def end_kind(self, *, log_fault: str | None = None) -> End:
+        end = self.machine.end or End.FAILSAFE
+        if end is End.COMPLETED and log_fault:
+            return End.LOG_INCOMPLETE
+        return end
+
+    def exit_code(self, *, log_fault: str | None = None) -> int:
+        return exit_code(self.end_kind(log_fault=log_fault), self.machine.signum)
+
+    def summary(self, *, loop: dict, extra: dict, log_fault: str | None = None) -> dict:
+        """The flight summary (``fly --summary``; definitions in flight/summary.py)."""
+        m = self.machine
+        end = self.end_kind(log_fault=log_fault)
+        fs = [{**f, "t_s": round(float(f["t_s"]), 3)} for f in m.failsafes]
+        take = None
+        if m.takeover is not None:
+            take = {**m.takeover, "t_s": round(float(m.takeover["t_s"]), 3)}
+        doc_extra = {
+            "end": m.end_reason,
+            "end_kind": end.value,
+            "exit_code": exit_code(end, m.signum),
+            "takeover": take,
+            "log_complete": not log_fault,
+            "phases": [{"step": name, "t_s": round(float(tt), 3)} for tt, name in m.history],
+            "tracking_duration_s": self.mission.duration_s,
+            "handover": {"mode": self.mission.controller.handover,
+                         "f_hat_pos_zup_m_s2": (None if m.handover_f is None else
+                                                [round(v, 4) for v in m.handover_f]),
+                         "approach_max_abs_error_m": self.approach_max_abs_error_m.tolist()},
+            "hover_thrust_norm": self.hover_thrust_norm,
+            "thr_mdl_fac": self.thr_mdl_fac,
+        }
+        doc_extra.update(extra)
+        return build_summary(completed=end in (End.COMPLETED, End.LOG_INCOMPLETE),
+                             tracking=self.tracking, settling=self.settling,
+                             settle_t0_s=m.t_settle0_s, loop=loop, failsafes=fs,
+                             extra=doc_extra)

@@ -1,0 +1,261 @@
+"""The flight's two data steps, without I/O: telemetry (NED/FRD) -> the controller's z-up
+state (:func:`state_from_telemetry`), and the setpoint path (:meth:`OffboardControl.step`:
+control law -> the attitude + thrust setpoint PX4 gets, NED), with the one dt clamp
+(:func:`clamp_dt`) and the one ThrustModel -> OffboardControl set-up
+(:func:`build_offboard_control`). ``fly``, the offline loop and ``replay`` all use these.
+
+This module is where the flight converts frames, and it converts with ``uam_offboard.frames``
+only:
+
+- position: ``p_zup = S (p_ned - home_ned)`` (home-relative, the mission's frame), predicted
+  forward by the sample's age (``p += v age``, age <= ``MAX_PREDICT_S``) so a 50-250 Hz
+  stream does not add a lag of up to one sample period to the loop;
+- velocity ``v_zup = S v_ned``; attitude ``q_zup = [w, x, -y, -z]`` of ``q_ned``, ZYX Euler
+  angles of it; body rates ``omega_flu = S omega_frd``;
+- setpoint: the controller's desired attitude (z-up ZYX Euler angles, Eq. 22) -> NED Euler
+  angles ``(roll, -pitch, -yaw)`` in degrees (MAVSDK's ``Offboard.set_attitude`` builds the
+  SET_ATTITUDE_TARGET quaternion from them, exactly ``quat_zup_to_ned(quat_d)``); thrust in
+  newtons -> PX4's normalised thrust through :class:`~uam_offboard.control.thrust.ThrustModel`,
+  clipped to the mission's ``thrust_min_norm .. thrust_max_norm``.
+
+Validity is data: a non-finite or stale state, an invalid controller output, a tilt above the
+limit or a thrust outside 0..1 gives ``Setpoint.valid = False`` with a reason, and the caller
+sends nothing.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from uam_offboard.control import ControlOutput, Reference, UamController, VehicleState
+from uam_offboard.control.thrust import ThrustModel
+from uam_offboard.frames import (
+    euler_zup_to_ned,
+    frd_to_flu,
+    ned_to_zup,
+    quat_ned_to_zup,
+    quat_zup_to_ned,
+)
+from uam_offboard.rotations import euler_zyx_to_quat, quat_to_euler_zyx
+
+__all__ = ["Setpoint", "OffboardControl", "HandoverEstimate", "state_from_telemetry",
+           "clamp_dt", "build_offboard_control", "attitude_setpoint_ned", "thrust_setpoint_norm",
+           "MAX_PREDICT_S", "ARM_STALE_S", "DT_CLAMP_PERIODS"]
+
+MAX_PREDICT_S = 0.05     # predict the position forward by at most this sample age [s]
+ARM_STALE_S = 0.5        # arm joint telemetry older than this: use the commanded joints [s]
+TILT_MARGIN_DEG = 0.5    # numerical slack over the controller's own tilt limit [deg]
+DT_CLAMP_PERIODS = (0.25, 4.0)   # the law's dt is clamped to this many loop periods [-]
+HOVER_CLAMP_NORM = (0.05, 0.95)  # a hover thrust read from the vehicle is clamped to this
+
+
+def clamp_dt(dt_s, period_s: float):
+    """The one dt clamp: ``dt`` (a float or an array) to DT_CLAMP_PERIODS loop periods
+    (a late tick must not make the integrators jump, a burst must not stall them)."""
+    lo, hi = DT_CLAMP_PERIODS[0] * period_s, DT_CLAMP_PERIODS[1] * period_s
+    if isinstance(dt_s, np.ndarray):
+        return np.clip(dt_s, lo, hi)
+    return min(max(float(dt_s), lo), hi)
+
+
+def build_offboard_control(mission, params, *, hover_thrust_norm: float, thr_mdl_fac: float,
+                           attitude_lead_s: float | None = None) -> OffboardControl:
+    """The one set-up of the setpoint path: PX4's thrust model (MPC_THR_HOVER, THR_MDL_FAC,
+    clamped to sane ranges) with the vehicle's mass, the mission's thrust and tilt limits
+    given to the controller in newtons, and the controller behind PX4's attitude loop."""
+    from dataclasses import replace
+
+    mass = params.total_mass_kg
+    hover = min(max(float(hover_thrust_norm), HOVER_CLAMP_NORM[0]), HOVER_CLAMP_NORM[1])
+    tm = ThrustModel(hover_thrust_norm=hover, thr_mdl_fac=min(max(float(thr_mdl_fac), 0.0),
+                                                              1.0), mass_kg=mass)
+    s = mission.safety
+    cfg = replace(mission.controller.config, max_tilt_deg=s.max_tilt_deg,
+                  thrust_min_n=tm.thrust_n(s.thrust_min_norm),
+                  thrust_max_n=tm.thrust_n(s.thrust_max_norm))
+    lead = mission.controller.attitude_lead_s if attitude_lead_s is None else attitude_lead_s
+    return OffboardControl(UamController(cfg, params, attitude_loop=False), tm,
+                           thrust_min_norm=s.thrust_min_norm, thrust_max_norm=s.thrust_max_norm,
+                           max_tilt_deg=s.max_tilt_deg, attitude_lead_s=lead)
+
+
+def attitude_setpoint_ned(controller: UamController, out: ControlOutput, lead_s: float,
+                          max_tilt_deg: float) -> tuple[tuple[float, float, float], np.ndarray]:
+    """The attitude sent: the desired attitude (Eq. 22), led by ``lead_s`` of its filtered
+    rate when > 0; returns (NED ZYX Euler angles [rad], NED quaternion)."""
+    eul = (out.euler_d_rad if lead_s <= 0.0 else controller.led_attitude(lead_s, max_tilt_deg))
+    roll, pitch, yaw = euler_zup_to_ned(*(float(v) for v in eul))
+    q = (quat_zup_to_ned(out.quat_d) if lead_s <= 0.0
+         else np.asarray(euler_zyx_to_quat(roll, pitch, yaw)))
+    return (roll, pitch, yaw), q
+
+
+def thrust_setpoint_norm(thrust_model: ThrustModel, thrust_n: float, lo: float,
+                         hi: float) -> float:
+    """The normalised thrust sent: PX4's thrust model, clipped to the mission's limits."""
+    return min(max(thrust_model.thrust_norm(thrust_n), lo), hi)
+
+
+def state_from_telemetry(snap, home_ned_m: np.ndarray, out: VehicleState,
+                         arm_fallback_rad=None, arm_rate_fallback_rad_s=None,
+                         *, predict: bool = True) -> bool:
+    """Fill ``out`` (z-up, home-relative) from a :class:`~uam_offboard.link.TelemetrySnapshot`.
+
+    Arm joints come from telemetry when fresh (< ``ARM_STALE_S``), else from the fallback
+    (the commanded joint trajectory). Returns True when the arm telemetry was used.
+    """
+    age = snap.age_posvel_s
+    pos = snap.pos_ned_m - home_ned_m
+    if predict and 0.0 < age < math.inf:
+        pos = pos + snap.vel_ned_m_s * min(age, MAX_PREDICT_S)
+    out.t_s = snap.t_s
+    out.pos_m = ned_to_zup(pos)
+    out.vel_m_s = ned_to_zup(snap.vel_ned_m_s)
+    out.euler_rad = np.array(quat_to_euler_zyx(quat_ned_to_zup(snap.q_ned)))
+    out.omega_b_rad_s = frd_to_flu(snap.omega_frd_rad_s)
+    arm_ok = snap.age_arm_s < ARM_STALE_S
+    if arm_ok:
+        out.arm_rad = snap.arm_rad.copy()
+        out.arm_rate_rad_s = snap.arm_rate_rad_s.copy()
+    elif arm_fallback_rad is not None:
+        out.arm_rad = np.array(arm_fallback_rad, dtype=float)
+        out.arm_rate_rad_s = (np.zeros(2) if arm_rate_fallback_rad_s is None
+                              else np.array(arm_rate_fallback_rad_s, dtype=float))
+    return arm_ok
+
+
+class HandoverEstimate:
+    """The disturbance PX4's hold is fighting, from telemetry while it still flies (z-up,
+    m/s^2, the quantity the controller reports as ``f_hat_pos``), for a bumpless hand-over
+    (:meth:`UamController.preload_disturbance`).
+
+    With the system's translation m a = T b3 - m g e3 + d (Eq. 15 with M12 = 0 at the
+    COM) and the thrust unknown, the vertical balance T b3_z = m (a_z + g) - d_z with
+    d_z = 0 gives the horizontal part
+
+        d_h / m = a_h - (a_z + g) b3_h / b3_z,
+
+    b3 = R e3 the body's thrust axis from the attitude. Averaged over the window: the tilt
+    term is the mean of the samples, a_h = (v_end - v_start) / window (the exact mean
+    acceleration). The vertical component is left at 0: a hover-thrust mismatch is not a
+    wind, and the position law's own terms take it. ``value`` is None until the window
+    spans ``min_span_s``.
+    """
+
+    def __init__(self, gravity_m_s2: float, *, min_span_s: float = 0.2):
+        self.g = float(gravity_m_s2)
+        self.min_span_s = float(min_span_s)
+        self.n = 0
+        self._sum = np.zeros(2)
+        self._t0 = self._t1 = math.nan
+        self._v0 = np.zeros(3)
+        self._v1 = np.zeros(3)
+
+    def add(self, t_s: float, vel_m_s: np.ndarray, euler_rad: np.ndarray) -> None:
+        """One sample: time [s], velocity (z-up) [m/s], ZYX Euler angles (z-up) [rad]."""
+        ph, th, ps = (float(v) for v in euler_rad)
+        if not (math.isfinite(t_s) and math.isfinite(ph) and math.isfinite(th)
+                and math.isfinite(ps) and np.all(np.isfinite(vel_m_s))):
+            return
+        cph, sph, cth, sth = math.cos(ph), math.sin(ph), math.cos(th), math.sin(th)
+        cps, sps = math.cos(ps), math.sin(ps)
+        b3z = cth * cph
+        if b3z < 0.5:            # tilted beyond 60 deg: not a hold
+            return
+        b3x = cps * sth * cph + sps * sph
+        b3y = sps * sth * cph - cps * sph
+        self._sum[0] -= b3x / b3z
+        self._sum[1] -= b3y / b3z
+        if self.n == 0:
+            self._t0 = t_s
+            self._v0[:] = vel_m_s
+        self._t1 = t_s
+        self._v1[:] = vel_m_s
+        self.n += 1
+
+    @property
+    def span_s(self) -> float:
+        return self._t1 - self._t0 if self.n else 0.0
+
+    def value(self) -> np.ndarray | None:
+        span = self.span_s
+        if self.n < 2 or not span >= self.min_span_s:
+            return None
+        a = (self._v1 - self._v0) / span
+        f = np.zeros(3)
+        lift = self.g + a[2]
+        f[0] = lift * self._sum[0] / self.n + a[0]
+        f[1] = lift * self._sum[1] / self.n + a[1]
+        return f
+
+
+@dataclass(slots=True)
+class Setpoint:
+    """What is sent to PX4 (NED): ZYX Euler angles in degrees and normalised thrust."""
+
+    valid: bool = False
+    reason: str = "not computed"
+    roll_deg: float = math.nan
+    pitch_deg: float = math.nan
+    yaw_deg: float = math.nan
+    thrust_norm: float = math.nan
+    tilt_deg: float = math.nan
+    euler_ned_rad: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    q_ned: np.ndarray = field(default_factory=lambda: np.full(4, np.nan))
+
+
+class OffboardControl:
+    """The controller library behind PX4's attitude loop: position law + desired attitude
+    (``UamController(..., attitude_loop=False)``) + the thrust model + the mission limits.
+
+    ``thrust_min_norm``/``thrust_max_norm`` clip the normalised thrust sent;
+    ``max_tilt_deg`` is the controller's own tilt limit (checked again here).
+    """
+
+    def __init__(self, controller: UamController, thrust_model: ThrustModel, *,
+                 thrust_min_norm: float, thrust_max_norm: float, max_tilt_deg: float,
+                 attitude_lead_s: float = 0.0):
+        if not 0.0 <= thrust_min_norm < thrust_max_norm <= 1.0:
+            raise ValueError(f"thrust limits {thrust_min_norm}..{thrust_max_norm}: expected "
+                             "0 <= min < max <= 1")
+        self.controller = controller
+        self.thrust_model = thrust_model
+        self.thrust_min_norm = float(thrust_min_norm)
+        self.thrust_max_norm = float(thrust_max_norm)
+        self.max_tilt_deg = float(max_tilt_deg)
+        if not 0.0 <= attitude_lead_s <= 1.0:
+            raise ValueError(f"attitude_lead_s {attitude_lead_s}: expected 0 .. 1 s")
+        self.attitude_lead_s = float(attitude_lead_s)
+        self.setpoint = Setpoint()
+        self.output: ControlOutput | None = None
+
+    def step(self, t_s: float, state: VehicleState, ref: Reference, dt_s: float, *,
+             adapt: bool, state_age_s: float, max_state_age_s: float) -> Setpoint:
+        """Run the law; fill and return :attr:`setpoint` (valid or not, never raises)."""
+        out = self.controller.step(t_s, state, ref, dt_s, adapt=adapt, state_age_s=state_age_s,
+                                   max_state_age_s=max_state_age_s)
+        self.output = out
+        sp = self.setpoint
+        if not out.valid:
+            sp.valid, sp.reason = False, out.reason
+            return sp
+        (roll, pitch, yaw), q = attitude_setpoint_ned(self.controller, out,
+                                                      self.attitude_lead_s, self.max_tilt_deg)
+        tilt = math.degrees(math.acos(max(-1.0, min(1.0, math.cos(roll) * math.cos(pitch)))))
+        u = thrust_setpoint_norm(self.thrust_model, out.thrust_n, self.thrust_min_norm,
+                                 self.thrust_max_norm)
+        sp.euler_ned_rad[:] = (roll, pitch, yaw)
+        sp.q_ned[:] = q
+        sp.roll_deg, sp.pitch_deg, sp.yaw_deg = (math.degrees(roll), math.degrees(pitch),
+                                                 math.degrees(yaw))
+        sp.thrust_norm, sp.tilt_deg = u, tilt
+        if not (math.isfinite(tilt) and math.isfinite(u) and math.isfinite(sp.yaw_deg)):
+            sp.valid, sp.reason = False, "non-finite setpoint"
+        elif tilt > self.max_tilt_deg + TILT_MARGIN_DEG:
+            sp.valid, sp.reason = False, f"tilt {tilt:.1f} deg above the limit"
+        else:
+            sp.valid, sp.reason = True, ""
+        return sp
