@@ -13,14 +13,14 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from uam_offboard.app.control_step import (
+from uam_offboard.control import Reference, UamController, VehicleState, default_config
+from uam_offboard.control.thrust import ThrustModel
+from uam_offboard.flight.setpoint import (
     ARM_STALE_S,
     MAX_PREDICT_S,
     OffboardControl,
     state_from_telemetry,
 )
-from uam_offboard.control import Reference, UamController, VehicleState, default_config
-from uam_offboard.control.thrust import ThrustModel
 from uam_offboard.model.params import UamParams
 from uam_offboard.rotations import euler_zyx_to_quat
 

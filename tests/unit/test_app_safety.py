@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from uam_offboard.app.safety import (
+from uam_offboard.flight.safety import (
     GEOFENCE_LOW_MARGIN_M,
     SPEED_PERSIST_S,
     TILT_EXCESS_DEG,

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from uam_offboard.app.summary import (
+from uam_offboard.flight.summary import (
     HOLD_S,
     ErrorSeries,
     build_summary,

@@ -9,7 +9,7 @@ from types import SimpleNamespace as NS
 
 import pytest
 
-from uam_offboard.link.telemetry import TelemetryCache
+from uam_offboard.link.telemetry import SideChannels, TelemetryCache
 
 
 class Clock:
@@ -44,9 +44,15 @@ def test_ages_and_values_on_the_given_clock():
     assert c.snapshot().pos_ned_m[0] == 1.0
 
 
+def sim_channels():
+    from uam_offboard.sim.endpoint import ARM_VALUE_NAMES, TRUTH_NAMES
+
+    return SideChannels(arm=ARM_VALUE_NAMES, truth=TRUTH_NAMES)
+
+
 def test_arm_joints_from_named_value_float():
     clk = Clock()
-    c = TelemetryCache(clk)
+    c = TelemetryCache(clk, side_channels=sim_channels())
     for name, v in (("ARM_Q1", 0.5), ("ARM_Q2", -0.25), ("ARM_DQ1", 0.1), ("ARM_DQ2", 0.0),
                     ("OTHER", 7.0)):
         c.on_named_value_float(direct(name=name, value=v, time_boot_ms=1))
@@ -58,8 +64,31 @@ def test_arm_joints_from_named_value_float():
     assert c.bad_messages == 1
 
 
-def test_truth_is_complete_only_when_all_five_vectors_of_one_time_are_in():
+def test_without_side_channels_the_cache_reads_no_arm_and_no_truth():
     c = TelemetryCache(Clock())
+    c.on_named_value_float(direct(name="ARM_Q1", value=0.5, time_boot_ms=1))
+    c.on_named_value_float(direct(name="ARM_Q2", value=0.5, time_boot_ms=1))
+    for n in ("DIST_F", "DIST_T", "ARM_RF", "ARM_RT", "WIND"):
+        c.on_debug_vect(direct(name=n, time_usec=10, x=1.0, y=2.0, z=3.0))
+    assert c.truth() is None and c.snapshot().age_arm_s == float("inf")
+
+
+def test_side_channel_names_are_the_senders_in_role_order():
+    c = TelemetryCache(Clock(), side_channels=SideChannels(
+        arm=("J1", "J2", "W1", "W2"), truth=("F", "T", "AF", "AT", "V")))
+    for name, v in (("J1", 0.1), ("J2", 0.2), ("W1", 0.3), ("W2", 0.4)):
+        c.on_named_value_float(direct(name=name, value=v, time_boot_ms=1))
+    assert c.snapshot().arm_rate_rad_s.tolist() == [0.3, 0.4]
+    for i, n in enumerate(("F", "T", "AF", "AT", "V")):
+        c.on_debug_vect(direct(name=n, time_usec=5, x=float(i), y=0.0, z=0.0))
+    tr = c.truth()
+    assert tr.dist_torque_frd_nm[0] == 1.0 and tr.wind_ned_m_s[0] == 4.0
+    with pytest.raises(ValueError, match="4 names"):
+        SideChannels(arm=("A",))
+
+
+def test_truth_is_complete_only_when_all_five_vectors_of_one_time_are_in():
+    c = TelemetryCache(Clock(), side_channels=sim_channels())
     names = ("DIST_F", "DIST_T", "ARM_RF", "ARM_RT", "WIND")
     for n in names[:4]:
         c.on_debug_vect(direct(name=n, time_usec=10, x=1.0, y=2.0, z=3.0))

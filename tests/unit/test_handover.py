@@ -16,7 +16,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from uam_offboard.app.control_step import HandoverEstimate, OffboardControl
 from uam_offboard.app.offline import OfflineOptions, fly_offline
 from uam_offboard.control import (
     Reference,
@@ -27,6 +26,7 @@ from uam_offboard.control import (
 )
 from uam_offboard.control import kernels as K
 from uam_offboard.control.thrust import ThrustModel
+from uam_offboard.flight.setpoint import HandoverEstimate, OffboardControl
 from uam_offboard.frames import euler_zup_to_ned, quat_zup_to_ned
 from uam_offboard.mission import load_mission
 from uam_offboard.mission.mission import BLEND_PEAK_ACCEL

@@ -217,6 +217,7 @@ class FlightRunner:
             k = a.kind
             if k is Act.START_STREAM:
                 link.allow_setpoints()
+                self.flight_log.event("controller reset (pre-stream)")   # replay reads it
             elif k is Act.STOP_STREAM:
                 link.block_setpoints()
             elif k is Act.PRELOAD:
@@ -355,8 +356,10 @@ class FlightRunner:
         texts = ()
         if cache.status_seq != self._status_seq:
             texts = self._vehicle_texts()
-        engaged_before = m.engaged
+        engaged_before, adapt_before = m.engaged, m.adapt
         out = fl.tick(now, snap, texts)
+        if m.adapt != adapt_before:
+            self.flight_log.event("adaptation on" if m.adapt else "adaptation off")
         if out.actions:
             self._perform(out.actions)
         if m.engaged and not engaged_before:

@@ -232,7 +232,7 @@ class Flight:
             out.send = m.streaming and sp.valid
         else:
             out.setpoint = None
-        if m.engaged or (m.streaming and m.step_ is Step.ENGAGING):
+        if m.engaged:
             flags |= Flag.OFFBOARD
         if self._send_failed:
             flags |= Flag.SEND_FAILED

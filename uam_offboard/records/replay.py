@@ -30,23 +30,27 @@ from pathlib import Path
 
 import numpy as np
 
-from uam_offboard.app.control_step import MAX_PREDICT_S
 from uam_offboard.control import ControllerConfig, Reference, UamController, VehicleState
 from uam_offboard.control.config import VARIANTS, gains_from_mapping
 from uam_offboard.control.thrust import ThrustModel
 from uam_offboard.errors import ConfigError
+from uam_offboard.flight.setpoint import (
+    MAX_PREDICT_S,
+    attitude_setpoint_ned,
+    clamp_dt,
+    thrust_setpoint_norm,
+)
+from uam_offboard.flight.vocabulary import Flag
 from uam_offboard.frames import (
     euler_ned_to_zup,
     frd_to_flu,
     ned_to_zup,
     quat_ned_to_zup,
-    quat_zup_to_ned,
 )
-from uam_offboard.model.params import UamParams, load_vehicle_file
-from uam_offboard.records.flightlog import Flag
+from uam_offboard.model.params import UamParams
+from uam_offboard.records.log_facts import controller_ran, log_vehicle, pyplot, save_figure
 from uam_offboard.records.reader import FlightData, read_flight_log
-from uam_offboard.records.report import controller_ran
-from uam_offboard.rotations import euler_zyx_to_quat, quat_conj, quat_mul, quat_to_euler_zyx
+from uam_offboard.rotations import quat_conj, quat_mul, quat_to_euler_zyx
 
 __all__ = ["ReplaySetup", "ReplayResult", "setup_from_log", "replay", "log_vehicle",
            "controller_ran", "run_schedule", "summary_text",
@@ -79,7 +83,6 @@ META_KEYS = {
     "THR_MDL_FAC": "params (or meta thr_mdl_fac): PX4's thrust curve factor",
     "loop_rate_hz": "meta: nominal loop rate (the dt clamp)",
 }
-DT_CLAMP_PERIODS = (0.25, 4.0)  # the flying app clamps dt to this many loop periods
 # events that change how the controller was run (effective from the next record)
 EVENT_RESET = "controller reset"
 EVENT_PRELOAD = "hand-over: preload f_hat_pos_zup_m_s2"   # app/runner.py's (+ JSON list)
@@ -88,27 +91,6 @@ EVENT_ADAPT_OFF = "adaptation off"
 
 
 # ---------------------------------------------------------------------------- the log's setup
-def log_vehicle(data: FlightData, vehicle_file: str | os.PathLike | None = None
-                ) -> tuple[UamParams, str]:
-    """Vehicle parameters of a flight: ``vehicle_file`` if given, else the log's
-    ``vehicle_params``, ``vehicle_file`` or ``vehicle`` meta, else the paper's Table 1."""
-    if vehicle_file is not None:
-        return load_vehicle_file(vehicle_file)[0], f"file {vehicle_file}"
-    vp = data.meta.get("vehicle_params")
-    if isinstance(vp, Mapping):
-        from uam_offboard.config import from_mapping
-
-        return (from_mapping(UamParams, dict(vp), file=f"{data.path} meta",
-                             prefix="vehicle_params"), "log meta vehicle_params")
-    for key in ("vehicle_file", "vehicle"):
-        vf = data.meta.get(key)
-        if vf == "paper":
-            return UamParams.paper(), f"log meta {key} = paper (Table 1)"
-        if isinstance(vf, str) and Path(vf).is_file():
-            return load_vehicle_file(vf)[0], f"log meta {key} {vf}"
-    return UamParams.paper(), "assumed: paper Table 1 (the log names no vehicle)"
-
-
 def _load_gains_file(path: str | os.PathLike) -> tuple[dict, str, dict]:
     """(gains mapping, key prefix, line map) of a mission file (``controller: {name,
     gains}``) or a gains file (``gains: {...}``)."""
@@ -431,8 +413,7 @@ def recorded_inputs(data: FlightData, *, dt_source: str = "t_s",
     else:
         raise ValueError(f"dt_source {dt_source!r}: expected 't_s' or 'period'")
     if math.isfinite(nominal_period_s) and nominal_period_s > 0:
-        lo, hi = DT_CLAMP_PERIODS
-        dt = np.clip(dt, lo * nominal_period_s, hi * nominal_period_s)
+        dt = clamp_dt(dt, nominal_period_s)      # the flight's own clamp
     ref_yaw = -np.asarray(data["ref_yaw_ned_rad"], dtype=float)  # yaw_zup = -yaw_ned
     yaw_unwrapped = ref_yaw.copy()
     fin = np.isfinite(ref_yaw)
@@ -591,11 +572,8 @@ def replay(data: FlightData, setup: ReplaySetup, *, dt_source: str = "t_s") -> R
         if not out.valid:
             replay_invalid += 1
             continue
-        if setup.attitude_lead_s > 0.0:
-            eul = ctl.led_attitude(setup.attitude_lead_s, setup.config.max_tilt_deg)
-            q_new[i] = quat_zup_to_ned(euler_zyx_to_quat(*eul))
-        else:
-            q_new[i] = quat_zup_to_ned(out.quat_d)
+        _, q_new[i] = attitude_setpoint_ned(ctl, out, setup.attitude_lead_s,
+                                            setup.config.max_tilt_deg)  # the flight's path
         thrust_new[i] = out.thrust_n
     q_rec = np.asarray(data["q_d_ned"], dtype=float) if n else np.zeros((0, 4))
     thrust_rec = np.asarray(data["thrust_n"], dtype=float) if n else np.zeros(0)
@@ -614,7 +592,7 @@ def replay(data: FlightData, setup: ReplaySetup, *, dt_source: str = "t_s") -> R
     d_eul = _wrap_deg(eul_new - eul_rec)
     if setup.thrust is not None:
         lo, hi = setup.thrust_norm_limits  # the app clips what it sends to these
-        norm_new = np.array([min(max(setup.thrust.thrust_norm(v), lo), hi) if v == v
+        norm_new = np.array([thrust_setpoint_norm(setup.thrust, v, lo, hi) if v == v
                              else math.nan for v in thrust_new])
     else:
         norm_new = np.full(n, np.nan)
@@ -734,9 +712,8 @@ def write_replay(res: ReplayResult, out_dir: str | os.PathLike | None = None,
 
 
 def _figures(res: ReplayResult, out: Path) -> dict[str, Path]:
-    from uam_offboard.records.report import _plt, _save
 
-    plt = _plt()
+    plt = pyplot()
     t = res.t_s
     name = f"{res.summary['controller']} ({res.summary['variant']})"
     fig, axs = plt.subplots(4, 1, figsize=(9, 8), sharex=True)
@@ -754,7 +731,7 @@ def _figures(res: ReplayResult, out: Path) -> dict[str, Path]:
     axs[3].grid(alpha=0.3)
     axs[3].set_xlabel("t (s)")
     fig.suptitle("Replay: attitude setpoint, recorded vs replayed (z-up ZYX)")
-    p1 = _save(fig, out / "replay_attitude.png", plt)
+    p1 = save_figure(fig, out / "replay_attitude.png", plt)
     fig, axs = plt.subplots(2, 1, figsize=(9, 5.5), sharex=True)
     axs[0].plot(t, res.thrust_rec_n, color="k", lw=1.0, label="recorded")
     axs[0].plot(t, res.thrust_new_n, color="tab:red", lw=0.8, ls="--", label=f"replayed {name}")
@@ -766,7 +743,7 @@ def _figures(res: ReplayResult, out: Path) -> dict[str, Path]:
     for ax in axs:
         ax.grid(alpha=0.3)
     fig.suptitle("Replay: collective thrust")
-    p2 = _save(fig, out / "replay_thrust.png", plt)
+    p2 = save_figure(fig, out / "replay_thrust.png", plt)
     return {"attitude": p1, "thrust": p2}
 
 

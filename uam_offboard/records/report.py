@@ -22,8 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
+from uam_offboard.flight.vocabulary import Flag, Phase
 from uam_offboard.frames import ned_to_zup, quat_ned_to_zup
-from uam_offboard.records.flightlog import Flag, Phase
+from uam_offboard.records.log_facts import controller_ran, log_vehicle, pyplot, save_figure
 from uam_offboard.records.reader import FlightData, read_flight_log
 from uam_offboard.rotations import quat_to_euler_zyx
 
@@ -112,23 +113,6 @@ def tracking_mask(data: FlightData) -> tuple[np.ndarray, str]:
     return ok, "no TRACKING phase in the log: every tick with a reference"
 
 
-def controller_ran(data: FlightData) -> np.ndarray:
-    """Records at which the flight's law produced an output (and so updated its state).
-
-    The app logs the law's ``thrust_n`` whenever it ran (NaN when the law refused its input,
-    e.g. stale telemetry) and flags CONTROL_INVALID when the output was not sent; outside
-    the phases it flies (no reference) it leaves ``ctrl_valid`` 0 without that flag. So: a
-    finite ``thrust_n`` and either a sent command or the flag.
-    """
-    if len(data) == 0:
-        return np.zeros(0, dtype=bool)
-    thrust = np.asarray(data["thrust_n"], dtype=float)
-    sent = np.asarray(data["ctrl_valid"]) == 1
-    flagged = (np.asarray(data["flags"], dtype=np.int64) & int(Flag.CONTROL_INVALID)) != 0
-    return (np.isfinite(thrust) & np.all(np.isfinite(data["tau_p_zup_n"]), axis=1)
-            & (sent | flagged))
-
-
 def _live(x: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """x where mask, NaN elsewhere (for plots: no stale setpoint outside the flown phases)."""
     out = np.array(x, dtype=float, copy=True)
@@ -148,8 +132,6 @@ def _runs(values: np.ndarray) -> list[tuple[int, int, int]]:
 
 def _vehicle(data: FlightData):
     """(UamParams, where they came from): the log's vehicle, read as replay reads it."""
-    from uam_offboard.records.replay import log_vehicle
-
     return log_vehicle(data)
 
 
@@ -418,15 +400,6 @@ def _disturbance_metrics(data: FlightData, mask: np.ndarray) -> dict:
 
 
 # ---------------------------------------------------------------------------- figures
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 _PHASE_COLORS = {Phase.TAKEOFF: "tab:blue", Phase.TO_START: "tab:cyan",
                  Phase.TRACKING: "tab:green", Phase.HOLD: "tab:orange",
                  Phase.LANDING: "tab:purple"}
@@ -444,16 +417,9 @@ def _shade_phases(ax, data: FlightData, legend: bool = False) -> None:
         ax.axvspan(t[i0], t[i1], color=_PHASE_COLORS[ph], alpha=0.08, lw=0, label=label)
 
 
-def _save(fig, path: Path, plt) -> Path:
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
-
-
 def write_figures(data: FlightData, out: Path, metrics: dict) -> dict[str, Path]:
     """One PNG per topic; returns {topic: path}. Topics without data are skipped."""
-    plt = _plt()
+    plt = pyplot()
     files: dict[str, Path] = {}
     if len(data) < 2:
         return files
@@ -488,7 +454,7 @@ def write_figures(data: FlightData, out: Path, metrics: dict) -> dict[str, Path]
     axs[0].legend(fontsize=7, loc="upper right", ncol=5)
     axs[-1].set_xlabel("t (s)")
     fig.suptitle("Position error e = p_d - p (z-up: x north, y west, z up); shaded: phases")
-    files["position_error"] = _save(fig, out / "position_error.png", plt)
+    files["position_error"] = save_figure(fig, out / "position_error.png", plt)
 
     # desired vs actual 3-D path
     fig = plt.figure(figsize=(11, 5))
@@ -509,7 +475,7 @@ def write_figures(data: FlightData, out: Path, metrics: dict) -> dict[str, Path]
     ax2.grid(alpha=0.3)
     ax2.set_title("seen from above", fontsize=9)
     fig.suptitle("Desired vs actual path")
-    files["path_3d"] = _save(fig, out / "path_3d.png", plt)
+    files["path_3d"] = save_figure(fig, out / "path_3d.png", plt)
 
     # attitude, actual vs setpoint
     eul = np.degrees(euler_zup_rad(data["q_ned"]))
@@ -524,7 +490,7 @@ def write_figures(data: FlightData, out: Path, metrics: dict) -> dict[str, Path]
     axs[0].legend(fontsize=8, loc="upper right")
     axs[-1].set_xlabel("t (s)")
     fig.suptitle("Attitude: actual vs setpoint (z-up, ZYX Euler of body FLU)")
-    files["attitude"] = _save(fig, out / "attitude.png", plt)
+    files["attitude"] = save_figure(fig, out / "attitude.png", plt)
 
     # thrust
     fig, ax = plt.subplots(figsize=(9, 4))
@@ -545,7 +511,7 @@ def write_figures(data: FlightData, out: Path, metrics: dict) -> dict[str, Path]
     lines2 = ax2.get_legend_handles_labels()
     ax.legend(lines[0] + lines2[0], lines[1] + lines2[1], fontsize=8, loc="upper right")
     fig.suptitle("Thrust command")
-    files["thrust"] = _save(fig, out / "thrust.png", plt)
+    files["thrust"] = save_figure(fig, out / "thrust.png", plt)
 
     # sliding variables
     s_pos = _live(data["s_pos_zup_m_s"], live)
@@ -568,7 +534,7 @@ def write_figures(data: FlightData, out: Path, metrics: dict) -> dict[str, Path]
         ax.grid(alpha=0.3)
     axs[-1, 0].set_xlabel("t (s)")
     fig.suptitle("Sliding variables (Eq. 17, 24; z-up)")
-    files["sliding"] = _save(fig, out / "sliding.png", plt)
+    files["sliding"] = save_figure(fig, out / "sliding.png", plt)
 
     # RBF estimate vs truth
     dist = metrics.get("disturbance", {})
@@ -595,7 +561,7 @@ def write_figures(data: FlightData, out: Path, metrics: dict) -> dict[str, Path]
         _shade_phases(ax, data)
         ax.grid(alpha=0.3)
     fig.suptitle("Control loop timing")
-    files["loop_timing"] = _save(fig, out / "loop_timing.png", plt)
+    files["loop_timing"] = save_figure(fig, out / "loop_timing.png", plt)
     return files
 
 
@@ -639,7 +605,7 @@ def _rbf_figure(data: FlightData, dist: dict, out: Path, plt) -> Path:
         ax.set_xlabel("t (s)")
     note = "" if truth is not None else " - no truth in this log"
     fig.suptitle(f"RBF lumped-disturbance estimate vs truth (z-up; Eq. 37-38){note}")
-    return _save(fig, out / "rbf_vs_truth.png", plt)
+    return save_figure(fig, out / "rbf_vs_truth.png", plt)
 
 
 def _robust_ylim(x: np.ndarray) -> tuple[float, float]:
