@@ -3,8 +3,10 @@
 - :class:`GcsMonitor`: an independent observer on the sim's GCS link (pymavlink, its own
   thread): every HEARTBEAT (armed, PX4 mode) and EXTENDED_SYS_STATE with its receive time;
 - :class:`LinkProxy`: a UDP relay between the sim's offboard link and the app, which can drop
-  either direction for a while (stale telemetry, lost link) - the app and the sim are
-  unmodified;
+  either direction for a while (stale telemetry, lost link) and records what the app sent
+  (:meth:`LinkProxy.uplink_messages`) - the app and the sim are unmodified;
+- :meth:`GcsMonitor.send_command`: the pilot's COMMAND_LONG from the GCS link (a real
+  pymavlink client on the sim's GCS port, as QGroundControl would send it);
 - :func:`write_mission`: a shipped mission shortened for a fast test (a tmp YAML file).
 
 The module also holds one sanity test of the proxy itself.
@@ -45,6 +47,8 @@ class GcsMonitor(threading.Thread):
         self.heartbeats: list[tuple[float, int, bool]] = []   # (t, custom_mode, armed)
         self.landed: list[tuple[float, int]] = []
         self.arm_q: list[tuple[float, float, float]] = []
+        self.acks: list[tuple[float, int, int]] = []           # (t, command, result)
+        self.texts: list[tuple[float, str]] = []
         self._quit = threading.Event()
         self._q1 = None
 
@@ -57,6 +61,11 @@ class GcsMonitor(threading.Thread):
                     self.heartbeats.append((t, int(m.custom_mode), bool(m.base_mode & 128)))
                 elif kind == "EXTENDED_SYS_STATE":
                     self.landed.append((t, int(m.landed_state)))
+                elif kind == "COMMAND_ACK":
+                    self.acks.append((t, int(m.command), int(m.result)))
+                elif kind == "STATUSTEXT":
+                    txt = m.text.decode() if isinstance(m.text, bytes) else m.text
+                    self.texts.append((t, txt.rstrip("\x00")))
                 elif kind == "NAMED_VALUE_FLOAT":
                     name = m.name.decode() if isinstance(m.name, bytes) else m.name
                     name = name.rstrip("\x00")
@@ -69,6 +78,23 @@ class GcsMonitor(threading.Thread):
         self._quit.set()
         self.join(2.0)
         self.client.close()
+
+    def send_command(self, command: int, *params: float) -> float:
+        """One COMMAND_LONG from this GCS client (its own socket; the ack is recorded by the
+        monitor thread in :attr:`acks`). Returns the send time."""
+        c = self.client
+        self.wait_for(lambda: c.remote is not None, 5.0, "the sim's GCS link")
+        p = list(params) + [0.0] * (7 - len(params))
+        msg = c.mavlink.MAVLink_command_long_message(1, 1, command, 0, *p)
+        t = time.monotonic()
+        c.sock.sendto(msg.pack(c.mav), c.remote)
+        c.mav.seq = (c.mav.seq + 1) & 0xFF
+        return t
+
+    def ack_of(self, command: int, after: float, timeout_s: float = 3.0) -> int:
+        self.wait_for(lambda: any(t >= after and c == command for t, c, _ in self.acks),
+                      timeout_s, f"the COMMAND_ACK of {command}")
+        return next(r for t, c, r in self.acks if t >= after and c == command)
 
     def __enter__(self) -> GcsMonitor:
         self.start()
@@ -144,6 +170,7 @@ class LinkProxy(threading.Thread):
         self._quit = threading.Event()
         self.dropped_down = 0
         self.dropped_up = 0
+        self.uplink: list[tuple[float, bytes]] = []     # (receive time, datagram) app -> sim
 
     def drop(self, *, down_s: float = 0.0, up_s: float = 0.0) -> float:
         now = time.monotonic()
@@ -169,11 +196,26 @@ class LinkProxy(threading.Thread):
                     with contextlib.suppress(OSError):
                         self.app_side.sendto(data, ("127.0.0.1", self.app_port))
                 else:
+                    self.uplink.append((now, data))
                     if now < self._up_until or self.sim_addr is None:
                         self.dropped_up += 1
                         continue
                     with contextlib.suppress(OSError):
                         self.sim_side.sendto(data, self.sim_addr)
+
+    def uplink_messages(self) -> list[tuple[float, object]]:
+        """Every MAVLink message the app sent, with the time the proxy got it."""
+        os.environ.setdefault("MAVLINK20", "1")
+        from pymavlink.dialects.v20 import common as mavlink
+
+        dec = mavlink.MAVLink(None)
+        dec.robust_parsing = True
+        out = []
+        for t, data in list(self.uplink):
+            for m in dec.parse_buffer(data) or []:
+                if m.get_type() not in ("BAD_DATA", "UNKNOWN"):
+                    out.append((t, m))
+        return out
 
     def stop(self) -> None:
         self._quit.set()
