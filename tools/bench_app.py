@@ -2,9 +2,9 @@
 """Benchmarks of the flying app (issue #6 target: at 250 Hz the loop holds its rate with p99
 jitter <= 1 ms and uses <= 30 % of one core).
 
-- ``app_tick``: one control tick of ``FlightRunner._tick`` alone (snapshot, frames,
-  controller, setpoint, safety, flight-log record, dashboard view), fed synthetic telemetry,
-  no I/O wait: its cost against the 4 ms budget of 250 Hz.
+- ``app_tick``: one control tick of ``FlightRunner._tick`` alone (snapshot, ``Flight.tick``:
+  the sequencer, frames, controller, setpoint, safety; flight-log record, dashboard view),
+  fed synthetic telemetry, no I/O wait: its cost against the 4 ms budget of 250 Hz.
 - ``app_machine_gaps``: a busy loop reading the clock; the share of wall time the process
   did not run (gaps > 0.5 ms: a VM's vCPU preempted by its host). No timer can beat it.
 - ``app_machine_ticks_250hz``: the same deadline timer with no work at all on an otherwise
@@ -60,31 +60,44 @@ def bench_app_tick(ticks: int = 5000) -> dict:
     from uam_offboard.app.watchdog import LoopWatchdog
     from uam_offboard.mission import load_mission
     from uam_offboard.model.params import UamParams
-    from uam_offboard.records import Phase
 
     m = load_mission(ROOT / "missions" / "polygon_1m8.yaml")
     out = {}
 
     async def run(tmp: str) -> None:
+        from uam_offboard.flight import Flight
+        from uam_offboard.flight.sequencer import Step, TrackRef
+
         loop = asyncio.get_running_loop()
         r = FlightRunner(m, FlyOptions(log_dir=tmp, quiet=True, handle_sigint=False),
                          params=UamParams.paper())
-        r._abort, r._hurry, r._t0 = asyncio.Event(), asyncio.Event(), loop.time()
+        r._t0 = loop.time()
         r._warm_up()
         r._open_log()
-        r.hover_thrust_norm, r.thr_mdl_fac = 0.5, 0.0
-        r._build_control()
-        r.ticker = Ticker(250.0)
-        r.watchdog = LoopWatchdog(0.25, lambda s: "")
+        r.flight = Flight(m, r.params, period_s=1.0 / 250.0, t0_s=r._t0)
         c = r.cache
         pv = NS(position=NS(north_m=0.01, east_m=0.0, down_m=-1.8),
                 velocity=NS(north_m_s=0.0, east_m_s=0.01, down_m_s=0.0))
         att = NS(w=1.0, x=0.001, y=0.0, z=0.0)
         rates = NS(roll_rad_s=0.0, pitch_rad_s=0.0, yaw_rad_s=0.0)
+        c.on_position_velocity_ned(pv)
+        c.on_attitude_quaternion(att)
+        c.on_angular_velocity_body(rates)
+        r.flight.preflight_done(loop.time(), c.snapshot(), hover_thrust_norm=0.5,
+                                thr_mdl_fac=0.0)
+        c.on_flight_mode(NS(name="OFFBOARD"))
+        c.on_armed(True)
+        r.flight.home_ned_m[:] = 0.0
+        r.ticker = Ticker(250.0)
+        r.watchdog = LoopWatchdog(0.25, lambda s: "")
+        r._finished = loop.create_future()
         r._init_ticks()
-        t_tr = loop.time()
-        r._ref_fn = lambda t: m.reference(t - t_tr)
-        r._offboard, r._sending, r.phase, r.track_t0_s = True, True, Phase.TRACKING, 0.0
+        mach = r.flight.machine       # put the machine in its tracking phase, engaged
+        mach.step_, mach.streaming, mach.engaged, mach.adapt = Step.TRACKING, True, True, True
+        mach._armed_seen = mach._expect_armed = True
+        mach._allowed = frozenset({"OFFBOARD"})
+        mach.t_track_s = 0.0
+        mach.reference = TrackRef(m, 0.0)
         tk = Tick()
         dt = np.empty(ticks)
         for i in range(ticks):
@@ -94,6 +107,7 @@ def bench_app_tick(ticks: int = 5000) -> dict:
             tk.index, tk.start_s, tk.period_s, tk.lateness_s = i, time.monotonic(), 0.004, 0.0
             a = time.perf_counter_ns()
             r._tick(tk)
+            assert not mach.done, mach.end_reason
             dt[i] = time.perf_counter_ns() - a
         r.flight_log.close()
         us = dt[ticks // 5:] / 1e3

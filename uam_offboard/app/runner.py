@@ -24,18 +24,17 @@ import math
 import re
 import signal
 from collections.abc import Callable
-from dataclasses import dataclass, field
-from pathlib import Path
 
 from uam_offboard.app.dashboard import Dashboard
-from uam_offboard.app.tick_io import fill_control_terms, fill_record, fill_truth, update_view
+from uam_offboard.app.options import SIM_SIDE_CHANNELS, FlyOptions
+from uam_offboard.app.tick_io import TickRecorder, fly_summary, open_flight_log
 from uam_offboard.app.ticker import Ticker
 from uam_offboard.app.watchdog import LoopWatchdog
 from uam_offboard.control import UamController, VehicleState
 from uam_offboard.errors import LinkError, UamError
-from uam_offboard.flight import Act, Flight, Phase, SequencerOptions, Step
-from uam_offboard.link import DEFAULT_URL, SideChannels, VehicleLink
-from uam_offboard.records import FlightLog, FlightRecord, TruthRecord
+from uam_offboard.flight import Act, Flight, Phase, SequencerOptions
+from uam_offboard.link import VehicleLink
+from uam_offboard.records import FlightLog
 
 __all__ = ["FlyOptions", "FlightRunner", "TickHook", "EVENT_PRELOAD", "SIM_SIDE_CHANNELS"]
 
@@ -44,41 +43,13 @@ log = logging.getLogger(__name__)
 SPIN_S = 3e-4               # at >= 200 Hz, the last 0.3 ms before a tick on the loop thread [s]
 EVENT_PRELOAD = "hand-over: preload f_hat_pos_zup_m_s2"
 ABNORMAL_CMD_TIMEOUT_S = 5.0  # command timeout once the flight is ending abnormally [s]
-DASH_EVERY_S = 0.1          # dashboard view refresh (rendering: Dashboard.refresh_hz) [s]
 TICK_ERRORS_MAX = 25        # consecutive failing ticks before the emergency end [-]
 SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 _SIGNAMES = {signal.SIGINT: "Ctrl-C, SIGINT", signal.SIGTERM: "SIGTERM",
              signal.SIGHUP: "SIGHUP"}
 
 
-def _sim_side_channels() -> SideChannels:
-    from uam_offboard.sim.endpoint import ARM_VALUE_NAMES, TRUTH_NAMES
-
-    return SideChannels(arm=tuple(ARM_VALUE_NAMES), truth=tuple(TRUTH_NAMES))
-
-
-SIM_SIDE_CHANNELS = _sim_side_channels()
 TickHook = Callable[["FlightRunner", float], None]
-
-
-@dataclass(frozen=True)
-class FlyOptions:
-    """Everything ``uam-offboard fly`` takes besides the mission (flags -> fields)."""
-
-    connect: str = DEFAULT_URL          # MAVSDK connection URL
-    rate_hz: float | None = None        # control loop rate (default: the mission's)
-    log_dir: str = "logs"               # flight logs go here (created)
-    summary_path: str | None = None     # also write the summary JSON here
-    quiet: bool = False                 # no dashboard, no summary print
-    connect_timeout_s: float = 15.0
-    health_timeout_s: float = 30.0
-    offboard_retries: int = 5
-    precise_timer: bool = True          # Ticker(precise=...)
-    spin_s: float | None = None         # Ticker(spin_s=...); None: SPIN_S at >= 200 Hz, else 0
-    handle_sigint: bool = True          # SIGINT/SIGTERM/SIGHUP -> hold, land, disarm
-    sim_wind_gear: int | None = None    # only for the log/summary (the sim is started outside)
-    pilot_watch_s: float = 10.0         # after a takeover, log at most this long [s]
-    side_channels: SideChannels = field(default_factory=lambda: SIM_SIDE_CHANNELS)
 
 
 class _Refused(Exception):
@@ -114,7 +85,6 @@ class FlightRunner:
         self._engage_tick: int | None = None
         self._track_end_tick: int | None = None
         self._watchdog_seen = False
-        self._fault_seen = False
         self._internal_error: str | None = None
 
     # ---------------------------------------------------------------- read by tests, tools
@@ -295,11 +265,8 @@ class FlightRunner:
     def _init_ticks(self) -> None:
         """Per-loop state of :meth:`_tick` (also used by tools/bench_app.py)."""
         self._snap = self.cache.snapshot()
-        self._rec, self._truth_rec = FlightRecord(), TruthRecord()
-        self._state_z = VehicleState()
-        self._last_truth_seq = 0
-        self._status_seq = self.cache.status_seq
-        self._dash_next = 0.0
+        self.recorder = TickRecorder(self.flight_log, self.dash, self.cache, self.mission,
+                                     self.rate_hz, self._t0)
         self._tick_errors = 0
 
     async def _ticks(self) -> None:
@@ -353,9 +320,8 @@ class FlightRunner:
                                   f"{self.mission.safety.watchdog_timeout_s:g} s): the "
                                   "watchdog stopped the setpoints and commanded Hold"))
         cache.snapshot(snap, now)
-        texts = ()
-        if cache.status_seq != self._status_seq:
-            texts = self._vehicle_texts()
+        texts = self.recorder.vehicle_texts(cache) if cache.status_seq != \
+            self.recorder.status_seq else ()
         engaged_before, adapt_before = m.engaged, m.adapt
         out = fl.tick(now, snap, texts)
         if m.adapt != adapt_before:
@@ -379,55 +345,8 @@ class FlightRunner:
                                                       float(out.arm_rad[1]))):
             fl.arm_limiter.sent(now - self._t0, out.arm_rad)
         self._drain_events()
-        self._log_tick(tick, now, snap, out)
-
-    def _log_tick(self, tick, now: float, snap, out) -> None:
-        fl, rec, t = self.flight, self._rec, now - self._t0
-        flags = out.flags | (64 if self.watchdog.tripped else 0)
-        eul_ned = fill_record(rec, t_s=t, now_s=now, snap=snap, tick=tick, out=out,
-                              home_ned_m=fl.home_ned_m, overruns=self.ticker.stats.overruns)
-        if out.setpoint is not None and fl.control.output is not None:
-            fill_control_terms(rec, fl.control)
-        rec.ctrl_valid = 1 if out.valid else 0
-        rec.phase = int(fl.machine.phase)
-        rec.flags = int(flags)
-        rec.compute_ms = (self.ticker.clock() - now) * 1e3
-        self.flight_log.record(rec)
-        fault = getattr(self.flight_log, "fault", None)
-        if fault and not self._fault_seen:
-            self._fault_seen = True
-            self.dash.note(f"flight log: {fault} (the flight goes on; the log is incomplete)",
-                           "error")
-            self.dash.view.log_fault = str(fault)
-            log.error("flight log fault: %s", fault)
-        cache = self.cache
-        if cache.truth_seq != self._last_truth_seq:
-            self._last_truth_seq = cache.truth_seq
-            tr = cache.truth()
-            if tr is not None:
-                fill_truth(self._truth_rec, tr, t_s=t, ts_us=rec.timestamp_us,
-                           euler_zup_rad=fl.state.euler_rad)
-                self.flight_log.truth(self._truth_rec)
-        if now >= self._dash_next:
-            self._dash_next = now + DASH_EVERY_S
-            m = fl.machine
-            update_view(self.dash.view, snap=snap, out=out, eul_ned=eul_ned,
-                        home_ned_m=fl.home_ned_m, stats=self.ticker.stats, rate_hz=self.rate_hz,
-                        phase_name=m.phase.name, mission=self.mission,
-                        track_t_s=(t - m.t_track_s if m.step_ is Step.TRACKING else math.nan))
-            self.dash.maybe_render(now)
-
-    def _vehicle_texts(self) -> tuple[str, ...]:
-        texts = []
-        for _, sev, text in self.cache.status_texts(self._status_seq):
-            lvl = sev.lower() if sev.lower() in ("warning", "error", "critical", "notice",
-                                                 "info") else "info"
-            self.flight_log.event(f"vehicle: {text}", lvl)
-            if lvl in ("warning", "error", "critical"):
-                self.dash.note(f"vehicle: {text}", "warning")
-            texts.append(text)
-        self._status_seq = self.cache.status_seq
-        return tuple(texts)
+        self.recorder.record(tick, now, snap, out, flight=fl, ticker=self.ticker,
+                             watchdog_tripped=wd.tripped)
 
     # ---------------------------------------------------------------- set-up, end
     def _warm_up(self) -> None:
@@ -438,15 +357,8 @@ class FlightRunner:
                  adapt=False)
 
     def _open_log(self) -> None:
-        d = Path(self.options.log_dir)
-        d.mkdir(parents=True, exist_ok=True)
-        c = self.mission.controller
-        meta = {"mission": self.mission.name, "mission_file": self.mission.source_file,
-                "controller": c.name, "gains": dict(c.gains), "handover": c.handover,
-                "attitude_lead_s": c.attitude_lead_s, "connect": self.options.connect,
-                "loop_rate_hz": self.rate_hz, **self.meta}
-        self.flight_log = FlightLog.open(d, meta=meta, params={"UAM_RATE_HZ": self.rate_hz},
-                                         start_time_us=int(self._t0 * 1e6))
+        self.flight_log = open_flight_log(self.mission, self.options, self.rate_hz, self._t0,
+                                          self.meta)
 
     async def _shutdown(self) -> None:
         if getattr(self, "_loop_task", None) is not None:
@@ -476,34 +388,9 @@ class FlightRunner:
             self.flight_log.close()
 
     def summary(self) -> dict:
-        fl = self.flight
-        loop_stats = {"rate_hz": 0.0}
-        if self.ticker is not None:
-            st = self.ticker.stats
-            k0 = self._engage_tick if self._engage_tick is not None else 0
-            k1 = self._track_end_tick if self._track_end_tick is not None else st.ticks
-            loop_stats = st.summary(k0, k1)
-            loop_stats["window"] = ("offboard engaged .. end of tracking"
-                                    if self._engage_tick is not None else "whole flight")
-            loop_stats["ticks_total"] = st.ticks
-            loop_stats["overruns_total"] = st.overruns
-        fault = getattr(self.flight_log, "fault", None) if self.flight_log else None
-        wd = self.watchdog
-        extra = {
-            "mission": self.mission.name, "mission_file": self.mission.source_file,
-            "controller": self.mission.controller.name, "connect": self.options.connect,
-            "watchdog": {"timeout_s": self.mission.safety.watchdog_timeout_s,
-                         "tripped": bool(wd and wd.tripped),
-                         "worst_gap_s": wd.worst_gap_s if wd else None},
-            "link": {"setpoints_sent": self.link.setpoints_sent,
-                     "setpoint_errors": self.link.setpoint_errors,
-                     "arm_commands": self.link.actuator_sent,
-                     "arm_commands_failed": self.link.actuator_failed},
-            "flight_log": str(self.flight_log.stem) if self.flight_log else None,
-        }
-        if self.options.sim_wind_gear is not None:
-            extra["sim_wind_gear"] = self.options.sim_wind_gear
-        doc = fl.summary(loop=loop_stats, extra=extra, log_fault=fault)
+        doc = fly_summary(self.flight, self.mission, self.options, self.link, self.ticker,
+                          self.watchdog, self.flight_log, self._engage_tick,
+                          self._track_end_tick)
         if self._internal_error is not None and doc["exit_code"] == 1:
             doc["exit_code"], doc["end_kind"] = 70, "internal_error"
         return doc

@@ -1,17 +1,29 @@
-"""What one tick of ``fly`` writes besides the setpoint: the flight record, the truth record
-and the dashboard view. Frames are converted with :mod:`uam_offboard.frames` only; the
-record's columns are ``records.flightlog.FLIGHT_SCHEMA``."""
+"""What ``fly`` writes besides the setpoints: per tick the flight record, the truth record, the
+vehicle's texts and the dashboard view (:class:`TickRecorder`); at the end the summary's
+I/O figures (:func:`fly_summary`). Frames are converted with :mod:`uam_offboard.frames`
+only; the record's columns are ``records.flightlog.FLIGHT_SCHEMA``."""
 
 from __future__ import annotations
 
+import logging
 import math
+from pathlib import Path
 
 import numpy as np
 
+from uam_offboard.flight.sequencer import Step
+from uam_offboard.flight.vocabulary import Flag
 from uam_offboard.frames import euler_zup_to_ned, frd_to_flu, ned_to_zup, zup_to_ned
+from uam_offboard.records import FlightLog, FlightRecord, TruthRecord
 from uam_offboard.rotations import euler_rates_matrix_Q, quat_to_euler_zyx
 
-__all__ = ["fill_record", "fill_control_terms", "fill_truth", "update_view"]
+__all__ = ["TickRecorder", "fly_summary", "open_flight_log", "fill_record", "fill_control_terms", "fill_truth",
+           "update_view", "DASH_EVERY_S"]
+
+log = logging.getLogger(__name__)
+
+DASH_EVERY_S = 0.1          # dashboard view refresh (rendering: Dashboard.refresh_hz) [s]
+
 
 
 def fill_record(rec, *, t_s: float, now_s: float, snap, tick, out, home_ned_m,
@@ -99,3 +111,111 @@ def update_view(v, *, snap, out, eul_ned, home_ned_m, stats, rate_hz: float, pha
         v.rate_hz = 1.0 / float(per.mean()) if per.mean() > 0 else math.nan
         v.p99_jitter_ms = float(np.percentile(stats.lateness_s[idx], 99) * 1e3)
     v.overruns = stats.overruns
+
+
+class TickRecorder:
+    """One tick's log record, truth record and dashboard view; the vehicle's texts."""
+
+    def __init__(self, flight_log, dash, cache, mission, rate_hz: float, t0_s: float):
+        self.flight_log, self.dash, self.cache = flight_log, dash, cache
+        self.mission, self.rate_hz, self.t0_s = mission, rate_hz, t0_s
+        self.rec, self.truth_rec = FlightRecord(), TruthRecord()
+        self.status_seq = cache.status_seq
+        self._last_truth_seq = 0
+        self._dash_next = 0.0
+        self._fault_seen = False
+
+    def vehicle_texts(self, cache) -> tuple[str, ...]:
+        """The STATUSTEXT lines since the last call: logged, warnings shown; returned."""
+        texts = []
+        for _, sev, text in cache.status_texts(self.status_seq):
+            lvl = sev.lower() if sev.lower() in ("warning", "error", "critical", "notice",
+                                                 "info") else "info"
+            self.flight_log.event(f"vehicle: {text}", lvl)
+            if lvl in ("warning", "error", "critical"):
+                self.dash.note(f"vehicle: {text}", "warning")
+            texts.append(text)
+        self.status_seq = cache.status_seq
+        return tuple(texts)
+
+    def record(self, tick, now: float, snap, out, *, flight, ticker,
+               watchdog_tripped: bool) -> None:
+        rec, t = self.rec, now - self.t0_s
+        flags = out.flags | (int(Flag.WATCHDOG) if watchdog_tripped else 0)
+        eul_ned = fill_record(rec, t_s=t, now_s=now, snap=snap, tick=tick, out=out,
+                              home_ned_m=flight.home_ned_m, overruns=ticker.stats.overruns)
+        if out.setpoint is not None and flight.control.output is not None:
+            fill_control_terms(rec, flight.control)
+        rec.ctrl_valid = 1 if out.valid else 0
+        rec.phase = int(flight.machine.phase)
+        rec.flags = int(flags)
+        rec.compute_ms = (ticker.clock() - now) * 1e3
+        self.flight_log.record(rec)
+        fault = getattr(self.flight_log, "fault", None)
+        if fault and not self._fault_seen:
+            self._fault_seen = True
+            self.dash.note(f"flight log: {fault} (the flight goes on; the log is incomplete)",
+                           "error")
+            self.dash.view.log_fault = str(fault)
+            log.error("flight log fault: %s", fault)
+        cache = self.cache
+        if cache.truth_seq != self._last_truth_seq:
+            self._last_truth_seq = cache.truth_seq
+            tr = cache.truth()
+            if tr is not None:
+                fill_truth(self.truth_rec, tr, t_s=t, ts_us=rec.timestamp_us,
+                           euler_zup_rad=flight.state.euler_rad)
+                self.flight_log.truth(self.truth_rec)
+        if now >= self._dash_next:
+            self._dash_next = now + DASH_EVERY_S
+            m = flight.machine
+            update_view(self.dash.view, snap=snap, out=out, eul_ned=eul_ned,
+                        home_ned_m=flight.home_ned_m, stats=ticker.stats, rate_hz=self.rate_hz,
+                        phase_name=m.phase.name, mission=self.mission,
+                        track_t_s=(t - m.t_track_s if m.step_ is Step.TRACKING else math.nan))
+            self.dash.maybe_render(now)
+
+
+def fly_summary(flight, mission, options, link, ticker, watchdog, flight_log,
+                engage_tick: int | None, track_end_tick: int | None) -> dict:
+    """The summary of ``fly``: the flight's, with the loop, watchdog and link figures."""
+    loop_stats = {"rate_hz": 0.0}
+    if ticker is not None:
+        st = ticker.stats
+        k0 = engage_tick if engage_tick is not None else 0
+        k1 = track_end_tick if track_end_tick is not None else st.ticks
+        loop_stats = st.summary(k0, k1)
+        loop_stats["window"] = ("offboard engaged .. end of tracking"
+                                if engage_tick is not None else "whole flight")
+        loop_stats["ticks_total"] = st.ticks
+        loop_stats["overruns_total"] = st.overruns
+    fault = getattr(flight_log, "fault", None) if flight_log is not None else None
+    wd = watchdog
+    extra = {
+        "mission": mission.name, "mission_file": mission.source_file,
+        "controller": mission.controller.name, "connect": options.connect,
+        "watchdog": {"timeout_s": mission.safety.watchdog_timeout_s,
+                     "tripped": bool(wd and wd.tripped),
+                     "worst_gap_s": wd.worst_gap_s if wd else None},
+        "link": {"setpoints_sent": link.setpoints_sent,
+                 "setpoint_errors": link.setpoint_errors,
+                 "arm_commands": link.actuator_sent,
+                 "arm_commands_failed": link.actuator_failed},
+        "flight_log": str(flight_log.stem) if flight_log is not None else None,
+    }
+    if options.sim_wind_gear is not None:
+        extra["sim_wind_gear"] = options.sim_wind_gear
+    return flight.summary(loop=loop_stats, extra=extra, log_fault=fault)
+
+
+def open_flight_log(mission, options, rate_hz: float, t0_s: float, meta: dict) -> FlightLog:
+    """The flight log in ``options.log_dir`` (created), with what replay needs in its meta."""
+    d = Path(options.log_dir)
+    d.mkdir(parents=True, exist_ok=True)
+    c = mission.controller
+    doc = {"mission": mission.name, "mission_file": mission.source_file,
+           "controller": c.name, "gains": dict(c.gains), "handover": c.handover,
+           "attitude_lead_s": c.attitude_lead_s, "connect": options.connect,
+           "loop_rate_hz": rate_hz, **meta}
+    return FlightLog.open(d, meta=doc, params={"UAM_RATE_HZ": rate_hz},
+                          start_time_us=int(t0_s * 1e6))
