@@ -84,3 +84,23 @@ def test_persistence_restarts_after_a_good_tick():
 
 def test_nan_position_is_left_to_the_staleness_and_validity_rules():
     assert check(SafetyMonitor(SPEC), pos_m=np.array([math.nan, 0.0, 2.0])) is None
+
+
+def test_failing_sends_trip_after_the_stale_telemetry_limit_like_stale_telemetry():
+    mon = SafetyMonitor(SPEC)
+    for k in range(30):                          # 0 .. 0.29 s of failing sends: not yet
+        assert check(mon, t=1.0 + 0.01 * k, send_failed=True) is None
+    assert check(mon, t=1.0 + 0.295, send_failed=True) is None
+    trip = check(mon, t=1.0 + 0.305, send_failed=True)
+    assert trip.kind == "setpoint_send_failed" and trip.flag == Flag.SEND_FAILED
+    assert "0.30" in trip.message or "0.31" in trip.message
+
+
+def test_one_good_send_restarts_the_failing_sends_clock():
+    mon = SafetyMonitor(SPEC)
+    check(mon, t=0.0, send_failed=True)
+    check(mon, t=0.25, send_failed=True)
+    assert check(mon, t=0.26) is None             # a send went through
+    assert check(mon, t=0.5, send_failed=True) is None
+    assert check(mon, t=0.7, send_failed=True) is None
+    assert check(mon, t=0.81, send_failed=True).kind == "setpoint_send_failed"
