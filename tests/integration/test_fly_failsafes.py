@@ -221,3 +221,24 @@ def test_terminal_ctrl_c_with_sim_lands_before_the_sim_stops(tmp_path):
     summary = json.loads(out.read_text())
     assert [f["kind"] for f in summary["failsafes"]] == ["interrupted"], summary["failsafes"]
     assert "land" in summary["end"].lower(), summary["end"]
+
+
+def test_an_internal_error_in_the_loop_still_holds_and_lands_and_exits_70(tmp_path):
+    mission = short_hover(tmp_path, hold_s=6.0)
+    ev = {}
+
+    def hook(runner: FlightRunner, t_s: float) -> None:
+        if runner.phase == Phase.TRACKING and "t" not in ev and t_s - runner.track_t0_s > 1.0:
+            ev["t"] = time.monotonic()
+            raise RuntimeError("a bug in a tick")
+
+    port, gcs = free_udp_port(), free_udp_port()
+    with GcsMonitor(gcs) as mon, run_sim_process(offboard_port=port, gcs_port=gcs):
+        summary, runner = fly_in_process(mission, f"udpin://127.0.0.1:{port}", tmp_path,
+                                         tick_hook=hook)
+        assert_landed_disarmed(mon, ev["t"])
+    assert summary["exit_code"] == 70 and summary["end_kind"] == "internal_error"
+    assert [f["kind"] for f in summary["failsafes"]] == ["error"]
+    assert "a bug in a tick" in summary["failsafes"][0]["message"]
+    modes = mon.changes_after(ev["t"])
+    assert modes[0] == MODE_HOLD and MODE_LAND in modes

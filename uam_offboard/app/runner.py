@@ -1,17 +1,14 @@
 """``fly``'s driver: performs the flight's actions over the MAVSDK link, on a fixed-rate loop.
 
-:class:`FlightRunner` ``.run()`` flies one mission and returns the summary (the JSON of
-``--summary``). The flight's logic is :class:`uam_offboard.flight.Flight` (pure); this module
-only does the I/O around it:
+:class:`FlightRunner` ``.run()`` flies one mission and returns the summary (``--summary``).
+The logic is :class:`uam_offboard.flight.Flight` (pure); this module does the I/O around it:
 
 1. :meth:`FlightRunner._preflight` (ONE function): connect, health, parameters, the log.
    A refusal here ends the flight with no vehicle action (exit 3).
-2. The control loop, one tick per deadline (``Ticker``): kick the watchdog, snapshot the
-   telemetry cache, ``Flight.tick`` -> perform its actions (vehicle commands run as tasks
-   whose outcome goes back to the sequencer), send the setpoint, command the arm joints,
-   log one record, refresh the dashboard. It never awaits anything but its next deadline.
-3. Signals (SIGINT, SIGTERM, SIGHUP) go to the sequencer (hold, land, disarm; a second one
-   stops the waiting); the watchdog thread's trip too.
+2. The control loop, one tick per deadline (``Ticker``): snapshot, ``Flight.tick`` ->
+   perform its actions (commands run as tasks reporting back to the sequencer), send the
+   setpoint and the joints, log, dashboard. It awaits nothing but its next deadline.
+3. Signals (SIGINT, SIGTERM, SIGHUP) and the watchdog's trip go to the sequencer.
 """
 
 from __future__ import annotations
@@ -271,17 +268,24 @@ class FlightRunner:
 
     async def _ticks(self) -> None:
         ticker = self.ticker
-        async for tick in ticker:
-            try:
-                self._tick(tick)
-                self._tick_errors = 0
-            except Exception as exc:  # noqa: BLE001 - a bug must still end the flight safely
-                self._tick_failed(exc)
-            if self.tick_hook is not None:
-                self.tick_hook(self, tick.start_s - self._t0)
-            ticker.done()
-            if self._finished.done():
-                break
+        try:
+            async for tick in ticker:
+                try:
+                    self._tick(tick)
+                    if self.tick_hook is not None:
+                        self.tick_hook(self, tick.start_s - self._t0)
+                    self._tick_errors = 0
+                except Exception as exc:  # noqa: BLE001 - a bug must still end it safely
+                    self._tick_failed(exc)
+                ticker.done()
+                if self._finished.done():
+                    break
+        except Exception as exc:  # noqa: BLE001 - the loop itself died: no sequencer any more
+            self._tick_failed(exc)
+            if not self.link.hands_off_reason:
+                await self._emergency_end()
+            elif not self._finished.done():
+                self._finished.set_result(None)
 
     def _tick_failed(self, exc: BaseException) -> None:
         self._tick_errors += 1

@@ -158,6 +158,7 @@ class TickRecorder:
                            "error")
             self.dash.view.log_fault = str(fault)
             log.error("flight log fault: %s", fault)
+            self.flight_log.event(f"flight log fault: {fault}; the flight goes on", "error")
         cache = self.cache
         if cache.truth_seq != self._last_truth_seq:
             self._last_truth_seq = cache.truth_seq
