@@ -53,6 +53,12 @@ from uam_offboard.frames import ned_to_zup
 __all__ = ["Flight", "TickOut", "ArmCommandLimiter", "observe", "ARM_CMD_HZ",
            "ARM_KEEPALIVE_S", "ARM_CMD_EPS_RAD"]
 
+# the flags as plain ints (an IntFlag operation costs about a microsecond, the tick does ~6)
+_ARMED, _CONTROL_INVALID, _OFFBOARD, _SEND_FAILED, _LINK_LOST, _TELEMETRY_STALE, \
+    _PILOT_TAKEOVER = (int(f) for f in (Flag.ARMED, Flag.CONTROL_INVALID, Flag.OFFBOARD,
+                                        Flag.SEND_FAILED, Flag.LINK_LOST,
+                                        Flag.TELEMETRY_STALE, Flag.PILOT_TAKEOVER))
+
 ARM_CMD_HZ = 25.0            # arm joint commands at most this often [Hz]
 ARM_KEEPALIVE_S = 1.0        # ... and at least this often while streaming [s]
 ARM_CMD_EPS_RAD = 1e-3       # ... or when the commanded joint moved more than this [rad]
@@ -81,16 +87,18 @@ class ArmCommandLimiter:
     def __init__(self):
         self._next = 0.0
         self._last_t = -1e9
-        self._last = np.full(2, np.nan)
+        self._last = (math.nan, math.nan)
 
     def due(self, t_s: float, q) -> bool:
         if t_s < self._next:
             return False
+        q0, q1 = float(q[0]), float(q[1])
         return (t_s - self._last_t >= ARM_KEEPALIVE_S
-                or not np.all(np.abs(np.asarray(q) - self._last) <= ARM_CMD_EPS_RAD))
+                or not (abs(q0 - self._last[0]) <= ARM_CMD_EPS_RAD
+                        and abs(q1 - self._last[1]) <= ARM_CMD_EPS_RAD))
 
     def sent(self, t_s: float, q) -> None:
-        self._last = np.array(q, dtype=float)
+        self._last = (float(q[0]), float(q[1]))
         self._last_t = t_s
         self._next = t_s + 1.0 / ARM_CMD_HZ
 
@@ -183,8 +191,9 @@ class Flight:
         out.ref = None
         out.pos_error_m = None
         flags = 0
+        state_age = snap.state_age_s
         if snap.armed:
-            flags |= Flag.ARMED
+            flags |= _ARMED
         src = m.reference
         ctl = self.control
         if src is not None and ctl is not None:
@@ -198,17 +207,17 @@ class Flight:
                                      ref.arm_rate_rad_s)
             out.ref = ref
             ho = m.handover
-            if ho is not None and snap.state_age_s <= self._stale_s:
+            if ho is not None and state_age <= self._stale_s:
                 ho.add(t, state.vel_m_s, state.euler_rad)
             dt = self.period_s if math.isnan(self._last_ctrl) else t - self._last_ctrl
             dt = clamp_dt(dt, self.period_s)
             self._last_ctrl = t
-            sp = ctl.step(t, state, ref, dt, adapt=m.adapt, state_age_s=snap.state_age_s,
+            sp = ctl.step(t, state, ref, dt, adapt=m.adapt, state_age_s=state_age,
                           max_state_age_s=self._stale_s)
             out.setpoint = sp
             out.valid = sp.valid
             if not sp.valid:
-                flags |= Flag.CONTROL_INVALID
+                flags |= _CONTROL_INVALID
             if m.engaged and snap.posvel_seq != self._last_pv_seq:
                 self._error_sample(snap, src, t)
             if m.streaming and self.arm_limiter.due(t, ref.arm_rad):
@@ -218,7 +227,7 @@ class Flight:
                 tilt = math.degrees(math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (
                     qn[1] * qn[1] + qn[2] * qn[2])))))
                 trip = self.safety.check(t, age_any_s=snap.age_any_s,
-                                         state_age_s=snap.state_age_s, pos_m=state.pos_m,
+                                         state_age_s=state_age, pos_m=state.pos_m,
                                          vel_m_s=state.vel_m_s, tilt_deg=tilt,
                                          control_valid=sp.valid,
                                          tracking=m.step_ is Step.TRACKING,
@@ -233,15 +242,15 @@ class Flight:
         else:
             out.setpoint = None
         if m.engaged:
-            flags |= Flag.OFFBOARD
+            flags |= _OFFBOARD
         if self._send_failed:
-            flags |= Flag.SEND_FAILED
+            flags |= _SEND_FAILED
         if snap.age_any_s > self._link_lost_s:
-            flags |= Flag.LINK_LOST
-        elif snap.state_age_s > self._stale_s:
-            flags |= Flag.TELEMETRY_STALE
+            flags |= _LINK_LOST
+        elif state_age > self._stale_s:
+            flags |= _TELEMETRY_STALE
         if m.takeover is not None:
-            flags |= Flag.PILOT_TAKEOVER
+            flags |= _PILOT_TAKEOVER
         out.flags = flags | self._sticky_flags
         return out
 
