@@ -1,6 +1,7 @@
 #!/usr/bin/env python3
 """Grid search of a mission's controller gains against the simulator's physics, in process
-(``uam_offboard.app.offline.fly_offline``: about 0.5 s per 40 s flight), over several wind
+(``uam_offboard.app.offline.fly_offline``, the flight core ``fly`` runs, stopped at the end of
+tracking: about 1 s per 40 s flight), over several wind
 seeds and setpoint delays. Prints, per gain set, the worst (over runs) mean |error| per axis,
 the mean and worst convergence time, and whether every run completed.
 
@@ -99,7 +100,8 @@ def main(argv: list[str] | None = None) -> int:
             for seed in seeds:
                 for d in delays:
                     r = fly_offline(mission, options=OfflineOptions(seed=seed,
-                                                                    setpoint_delay_s=d))
+                                                                    setpoint_delay_s=d,
+                                                                    land=False))
                     runs.append({"seed": seed, "delay_s": d, "completed": r["completed"],
                                  "mean_abs_error_m": r["mean_abs_error_m"],
                                  "convergence_time_s": r["convergence_time_s"],

@@ -1,11 +1,13 @@
-"""The flying app (``uam-offboard fly``): the asyncio runner that flies a mission through
-the MAVSDK link (``uam_offboard.link``) with the control library (``uam_offboard.control``).
+"""The drivers of the flight (``uam_offboard.flight``, the pure logic):
 
-- ``runner``: :class:`FlightRunner` - the sequencer and the fixed-rate control loop;
-- ``control_step``: telemetry -> z-up state -> law -> PX4 setpoint (frames converted here);
-- ``ticker``: ticks on absolute deadlines, overruns and jitter;
-- ``safety``: the safety rules; ``watchdog``: the loop's deadman thread;
-- ``summary``: the flight summary; ``dashboard``: the live terminal view; ``cli``: ``fly``.
+- ``runner``: :class:`FlightRunner` - ``uam-offboard fly``: performs the flight's actions
+  over the MAVSDK link (``uam_offboard.link``) on a fixed-rate loop, with signals, the
+  watchdog thread, the log and the dashboard; ``options``: :class:`FlyOptions`;
+- ``offline``: ``fly_offline`` - the same flight against the simulator's vehicle in process;
+- ``tick_io``: what a tick of ``fly`` writes (record, truth, dashboard view) and the summary;
+- ``ticker``: ticks on absolute deadlines, overruns and jitter; ``watchdog``: the deadman
+  thread; ``dashboard``: the live terminal view; ``cli``: ``fly``.
+- ``control_step``, ``safety``, ``summary``: moved to ``uam_offboard.flight`` (re-exports).
 
 See docs/flying.md.
 """
