@@ -33,7 +33,8 @@ from uam_offboard.flight import Act, Flight, Phase, SequencerOptions
 from uam_offboard.link import VehicleLink
 from uam_offboard.records import FlightLog
 
-__all__ = ["FlyOptions", "FlightRunner", "TickHook", "EVENT_PRELOAD", "SIM_SIDE_CHANNELS"]
+__all__ = ["FlyOptions", "FlightRunner", "PreflightRefusal", "TickHook", "EVENT_PRELOAD",
+           "SIM_SIDE_CHANNELS"]
 
 log = logging.getLogger(__name__)
 
@@ -49,8 +50,8 @@ _SIGNAMES = {signal.SIGINT: "Ctrl-C, SIGINT", signal.SIGTERM: "SIGTERM",
 TickHook = Callable[["FlightRunner", float], None]
 
 
-class _Refused(Exception):
-    pass
+class PreflightRefusal(Exception):
+    """Raised in ``FlightRunner._preflight``: one line, exit 3, the vehicle untouched."""
 
 
 class FlightRunner:
@@ -135,8 +136,7 @@ class FlightRunner:
         return self.summary()
 
     async def _preflight(self) -> None:
-        """Connect, health, parameters, the log: everything before the vehicle is touched.
-        Raises _Refused (the vehicle is untouched) or LinkError (no vehicle)."""
+        """Connect, health, parameters, the log; PreflightRefusal or LinkError (no vehicle)."""
         link = self.link
         self._warm_up()
         self.dash.note(f"[PREFLIGHT] connecting to {self.options.connect}")
@@ -146,7 +146,7 @@ class FlightRunner:
         try:
             await link.wait_healthy(self.options.health_timeout_s)
         except LinkError as exc:
-            raise _Refused(str(exc)) from None
+            raise PreflightRefusal(str(exc)) from None
         self.hover = await link.read_param_float("MPC_THR_HOVER", default=0.5)
         self.thr_mdl_fac = await link.read_param_float("THR_MDL_FAC", default=0.0)
         await link.set_rates(self.rate_hz)
@@ -155,7 +155,7 @@ class FlightRunner:
         now = asyncio.get_running_loop().time()
         try:
             pre.result()
-        except _Refused as exc:
+        except PreflightRefusal as exc:
             self._perform(self.flight.refuse(now, str(exc)))
             return
         except (LinkError, UamError) as exc:

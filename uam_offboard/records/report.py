@@ -402,7 +402,7 @@ def _disturbance_metrics(data: FlightData, mask: np.ndarray) -> dict:
 # ---------------------------------------------------------------------------- figures
 _PHASE_COLORS = {Phase.TAKEOFF: "tab:blue", Phase.TO_START: "tab:cyan",
                  Phase.TRACKING: "tab:green", Phase.HOLD: "tab:orange",
-                 Phase.LANDING: "tab:purple"}
+                 Phase.LANDING: "tab:purple", Phase.PILOT: "tab:red"}
 
 
 def _shade_phases(ax, data: FlightData, legend: bool = False) -> None:
