@@ -508,3 +508,10 @@ def test_the_log_phases_of_a_normal_flight_in_order():
                      "settle", "tracking", "landing", "await_disarm", "done"]
     assert [c for c in f.commands_after(0)] == [Act.ARM, Act.TAKEOFF, Act.REQUEST_OFFBOARD,
                                                 Act.LAND]
+
+
+def test_given_landed_when_px4_disarms_and_changes_mode_then_it_is_no_takeover():
+    f = Flight()
+    f.fly_to(Step.AWAIT_DISARM)
+    acts = f.step(armed=False, flight_mode="HOLD")
+    assert kinds(acts) == [Act.FINISH] and f.m.end is End.COMPLETED and f.m.takeover is None

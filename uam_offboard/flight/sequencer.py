@@ -414,7 +414,8 @@ class Sequencer:
         what = None
         if self._expect_armed and self._armed_seen and not obs.armed:
             what = "disarmed"
-        elif self._armed_seen and self._allowed and obs.flight_mode != "UNKNOWN":
+        elif (obs.armed and self._armed_seen and self._allowed
+              and obs.flight_mode != "UNKNOWN"):   # a disarmed vehicle's mode is no threat
             ok = obs.flight_mode in self._allowed or (
                 t_s <= self._grace_until and obs.flight_mode in self._grace_modes)
             if obs.flight_mode in self._allowed:
