@@ -144,6 +144,32 @@ def test_a_kill_from_the_gcs_stops_even_mavsdks_own_resend(tmp_path):
     assert commands == []
 
 
+def test_a_switch_right_after_engaging_stops_mavsdks_resend_too(tmp_path):
+    """In its first 3 s after ``offboard.start()`` MAVSDK's OffboardImpl ignores heartbeats
+    that are not OFFBOARD (they may be stale) and goes on re-sending at 20 Hz; the app's
+    hands-off releases the Offboard plugin, whose deinit stops that re-send at once."""
+    mission = short_hover(tmp_path, hold_s=10.0)
+    app_port, gcs = free_udp_port(), free_udp_port()
+    ev = {}
+
+    def hook(runner, t_s):
+        m = runner.flight.machine
+        if m.engaged and "t" not in ev and t_s - m.t_engage_s > 0.5:
+            ev["t"] = mon.send_command(MAV_CMD_DO_SET_MODE, 1 | 128, 3, 0)   # POSCTL
+
+    with LinkProxy(app_port) as proxy, GcsMonitor(gcs) as mon, \
+            run_sim_process(offboard_port=proxy.sim_side_port, gcs_port=gcs):
+        summary, runner = fly(mission, f"udpin://127.0.0.1:{app_port}", tmp_path, hook)
+        t_mode = mon.first_time(MODE_POSCTL, after=ev["t"])
+    assert summary["end_kind"] == "pilot_takeover" and summary["takeover"]["mode"] == "POSCTL"
+    assert summary["takeover"]["phase"] == "TO_START"
+    setpoints, _ = sent_after(proxy, t_mode + 0.1)
+    print(f"\nTIMING takeover_early setpoints_later_than_0.1s={len(setpoints)}")
+    assert setpoints == [], f"{len(setpoints)} setpoints (MAVSDK's re-send) after the switch"
+    _, commands = sent_after(proxy, app_saw(summary, runner))
+    assert commands == []
+
+
 def test_px4s_own_failsafe_is_autopilot_failsafe_exit_5_and_hands_off(tmp_path):
     mission = short_hover(tmp_path, hold_s=10.0)
     app_port, gcs = free_udp_port(), free_udp_port()
