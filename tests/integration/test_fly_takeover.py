@@ -119,8 +119,7 @@ def test_a_mode_switch_from_the_gcs_hands_the_vehicle_to_the_pilot(tmp_path):
 
 
 def test_a_kill_from_the_gcs_stops_even_mavsdks_own_resend(tmp_path):
-    """A forced disarm leaves the mode at OFFBOARD, so MAVSDK would re-send its last setpoint
-    at 20 Hz for ever: the app's hands-off releases MAVSDK's Offboard plugin."""
+    """A forced disarm in the air (the mode stays OFFBOARD): a takeover; nothing after it."""
     mission = short_hover(tmp_path, hold_s=10.0)
     app_port, gcs = free_udp_port(), free_udp_port()
     ev = {}
