@@ -130,3 +130,15 @@ def test_exit_codes_and_names():
     assert exit_code(End.INTERRUPTED, 1) == 129 and exit_code(End.INTERRUPTED, 2) == 130
     assert landed_state_name(1) == "ON_GROUND" and landed_state_name(4) == "LANDING"
     assert Phase.PILOT == 8 and Flag.PILOT_TAKEOVER == 256
+
+
+def test_the_printed_summary_names_a_takeover_and_an_incomplete_log(flight):
+    from uam_offboard.flight.summary import format_summary
+
+    m = flight.machine
+    m.end, m.end_reason = End.PILOT_TAKEOVER, "pilot took over"
+    m.takeover = {"t_s": 12.5, "kind": "pilot_takeover", "mode": "POSCTL", "armed": True,
+                  "message": "x", "phase": "TRACKING"}
+    text = format_summary(flight.summary(loop={}, extra={}, log_fault="disk full"))
+    assert "pilot_takeover: mode POSCTL, armed, at 12.50 s" in text
+    assert "INCOMPLETE" in text and "exit code          4 (pilot_takeover)" in text

@@ -168,8 +168,17 @@ def format_summary(d: dict) -> str:
     fs = d.get("failsafes") or []
     lines.append("  failsafes          " + ("none" if not fs else
                                           "; ".join(f"{f['kind']}: {f['message']}" for f in fs)))
+    tk = d.get("takeover")
+    if tk:
+        lines.append(f"  takeover           {tk['kind']}: mode {tk['mode']}, "
+                     f"{'armed' if tk['armed'] else 'disarmed'}, at {tk['t_s']:.2f} s "
+                     "(the app sent nothing after it)")
+    if d.get("log_complete") is False:
+        lines.append("  flight log         INCOMPLETE (a write error; see the events)")
     if d.get("flight_log"):
         lines.append(f"  flight log         {d['flight_log']}")
+    if "exit_code" in d:
+        lines.append(f"  exit code          {d['exit_code']} ({d.get('end_kind', '?')})")
     return "\n".join(lines)
 
 
