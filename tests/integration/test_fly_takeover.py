@@ -288,3 +288,23 @@ def test_a_second_sigterm_stops_waiting_for_the_landing(tmp_path):
     assert t_exit - t_sig < 8.0 and armed_at_exit       # it did not wait for the landing
     summary = json.loads(out.read_text())
     assert "second signal" in summary["end"]
+
+
+def test_an_armed_vehicle_is_refused_with_exit_3_and_never_touched(tmp_path):
+    mission = short_hover(tmp_path, hold_s=2.0)
+    app_port, gcs = free_udp_port(), free_udp_port()
+    with LinkProxy(app_port) as proxy, GcsMonitor(gcs) as mon, \
+            run_sim_process(offboard_port=proxy.sim_side_port, gcs_port=gcs):
+        t_arm = mon.send_command(MAV_CMD_ARM, 1.0)
+        assert mon.ack_of(MAV_CMD_ARM, t_arm) == 0
+        mon.wait_for(lambda: mon.armed_now is True, 3.0, "armed by the GCS")
+        summary, runner = fly(mission, f"udpin://127.0.0.1:{app_port}", tmp_path, None)
+        time.sleep(0.3)
+        still_armed = mon.armed_now
+        msgs = proxy.uplink_messages()
+    assert summary["exit_code"] == 3 and summary["end_kind"] == "refused", summary["end"]
+    assert "already armed" in summary["end"]
+    changing = [int(m.command) for _, m in msgs
+                if m.get_type() in ("COMMAND_LONG", "COMMAND_INT") and m.command in CHANGING]
+    assert changing == [] and still_armed
+    assert not any(m.get_type() == "SET_ATTITUDE_TARGET" for _, m in msgs)
