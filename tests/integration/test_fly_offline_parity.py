@@ -10,7 +10,8 @@ import subprocess
 import sys
 
 import pytest
-from test_fly_support import fly_env, write_mission
+import yaml
+from test_fly_support import MISSIONS, fly_env, write_mission
 
 from uam_offboard.app.offline import OfflineOptions, fly_offline
 from uam_offboard.mission import load_mission
@@ -19,11 +20,14 @@ pytestmark = pytest.mark.integration
 
 
 def test_offline_and_fly_sim_fly_the_same_phases_with_the_same_errors(tmp_path):
+    sim = {"wind_gear": 1, "disturbance": "paper", "seed": 4, "turbulence": False}
+    base = yaml.safe_load((MISSIONS / "polygon_1m8.yaml").read_text())
+    if "wind_schedule" in base.get("sim", {}):
+        sim["wind_schedule"] = None          # a constant gear (the file may ship a schedule)
     path = write_mission(
         tmp_path, "polygon_1m8", name="parity",
         takeoff={"altitude_m": 1.5, "settle_s": 1.0},
-        segments=[{"type": "hold", "duration_s": 6.0}],
-        sim={"wind_gear": 1, "disturbance": "paper", "seed": 4, "turbulence": False})
+        segments=[{"type": "hold", "duration_s": 6.0}], sim=sim)
     out = tmp_path / "summary.json"
     proc = subprocess.run(
         [sys.executable, "-m", "uam_offboard", "fly", str(path), "--sim", "--quiet",
