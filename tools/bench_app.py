@@ -5,6 +5,8 @@ jitter <= 1 ms and uses <= 30 % of one core).
 - ``app_tick``: one control tick of ``FlightRunner._tick`` alone (snapshot, ``Flight.tick``:
   the sequencer, frames, controller, setpoint, safety; flight-log record, dashboard view),
   fed synthetic telemetry, no I/O wait: its cost against the 4 ms budget of 250 Hz.
+- ``app_flight_tick``: ``Flight.tick`` alone (the pure flight core) and its parts: where the
+  tick's time goes (docs/flying.md).
 - ``app_machine_gaps``: a busy loop reading the clock; the share of wall time the process
   did not run (gaps > 0.5 ms: a VM's vCPU preempted by its host). No timer can beat it.
 - ``app_machine_ticks_250hz``: the same deadline timer with no work at all on an otherwise
@@ -122,6 +124,66 @@ def bench_app_tick(ticks: int = 5000) -> dict:
     return out
 
 
+def bench_flight_tick(ticks: int = 5000) -> dict:
+    """``Flight.tick`` alone (the pure flight core: sequencer, state, law, setpoint, errors,
+    safety) in the tracking phase at 250 Hz, and the parts of it (medians, us)."""
+    from uam_offboard.flight import Flight
+    from uam_offboard.flight.core import observe
+    from uam_offboard.flight.sequencer import Step, TrackRef
+    from uam_offboard.flight.setpoint import state_from_telemetry
+    from uam_offboard.link.telemetry import TelemetrySnapshot
+    from uam_offboard.mission import load_mission
+    from uam_offboard.model.params import UamParams
+
+    m = load_mission(ROOT / "missions" / "polygon_1m8.yaml")
+    s = TelemetrySnapshot()
+    s.pos_ned_m[:] = (0.01, 0.0, -1.8)
+    s.vel_ned_m_s[:] = (0.0, 0.01, 0.0)
+    s.q_ned[:] = (1.0, 0.001, 0.0, 0.0)
+    s.omega_frd_rad_s[:] = 0.0
+    s.age_posvel_s = s.age_attitude_s = s.age_rates_s = s.age_any_s = 0.002
+    s.attitude_seq = 1
+    f = Flight(m, UamParams.paper(), period_s=0.004, t0_s=0.0)
+    f.preflight_done(0.0, TelemetrySnapshot(pos_ned_m=np.zeros(3), vel_ned_m_s=np.zeros(3)),
+                     hover_thrust_norm=0.5, thr_mdl_fac=0.0)
+    mach = f.machine
+    mach.step_, mach.streaming, mach.engaged, mach.adapt = Step.TRACKING, True, True, True
+    mach._armed_seen = mach._expect_armed = True
+    mach._allowed = frozenset({"OFFBOARD"})
+    mach.t_track_s, mach.reference = 0.0, TrackRef(m, 0.0)
+    s.armed, s.flight_mode = True, "OFFBOARD"
+
+    def median_us(fn, n):
+        x = np.empty(n)
+        for i in range(n):
+            a = time.perf_counter_ns()
+            fn(i)
+            x[i] = time.perf_counter_ns() - a
+        return round(float(np.median(x[n // 5:])) / 1e3, 1)
+
+    def tick(i):
+        t = 0.004 * (i + 1)
+        s.t_s, s.posvel_rx_s = t, t - 0.002
+        s.posvel_seq += 1
+        f.tick(t, s)
+
+    out = {"flight_tick_median_us": median_us(tick, ticks)}
+    assert not mach.done, mach.end_reason
+    ref = m.reference(1.0)
+    st = f.state
+    out["law_fixed_state_median_us"] = median_us(lambda i: f.control.step(
+        1.0, st, ref, 0.004, adapt=True, state_age_s=0.002, max_state_age_s=0.3), ticks)
+    out["state_from_telemetry_us"] = median_us(lambda i: state_from_telemetry(
+        s, f.home_ned_m, st, ref.arm_rad, ref.arm_rate_rad_s), ticks)
+    out["observe_us"] = median_us(lambda i: observe(s, f.home_ned_m, 1.0, (), f.obs), ticks)
+    out["sequencer_step_us"] = median_us(lambda i: mach.step(1.0, f.obs), ticks)
+    out["reference_us"] = median_us(lambda i: mach.reference.at(1.0), ticks)
+    out["safety_check_us"] = median_us(lambda i: f.safety.check(
+        1.0, age_any_s=0.01, state_age_s=0.01, pos_m=st.pos_m, vel_m_s=st.vel_m_s,
+        tilt_deg=1.0, control_valid=True, tracking=True), ticks)
+    return out
+
+
 def bench_app_loop(rate_hz: float = 250.0, seconds: float = 20.0, *,
                    precise: bool = True, spin_s: float | None = None) -> dict:
     """A real flight against the sim; figures over the tracking phase."""
@@ -219,6 +281,7 @@ def bench_machine_gaps(seconds: float = 3.0) -> dict:
 BENCHES = {
     "app_machine_gaps": bench_machine_gaps,
     "app_machine_ticks_250hz": bench_machine_ticks,
+    "app_flight_tick": bench_flight_tick,
     "app_tick": bench_app_tick,
     "app_loop_250hz": lambda: bench_app_loop(250.0),
     "app_loop_100hz": lambda: bench_app_loop(100.0),
@@ -239,6 +302,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     res = {"app_machine_gaps": bench_machine_gaps(),
            "app_machine_ticks": bench_machine_ticks(args.rate),
+           "app_flight_tick": bench_flight_tick(args.ticks),
            "app_tick": bench_app_tick(args.ticks),
            f"app_loop_{args.rate:g}hz": bench_app_loop(args.rate, args.seconds,
                                                         precise=not args.coarse_timer,
