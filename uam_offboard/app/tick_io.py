@@ -1,0 +1,222 @@
+"""What ``fly`` writes besides the setpoints: per tick the flight record, the truth record, the
+vehicle's texts and the dashboard view (:class:`TickRecorder`); at the end the summary's
+I/O figures (:func:`fly_summary`). Frames are converted with :mod:`uam_offboard.frames`
+only; the record's columns are ``records.flightlog.FLIGHT_SCHEMA``."""
+
+from __future__ import annotations
+
+import logging
+import math
+from pathlib import Path
+
+import numpy as np
+
+from uam_offboard.flight.sequencer import Step
+from uam_offboard.flight.vocabulary import Flag
+from uam_offboard.frames import euler_zup_to_ned, frd_to_flu, ned_to_zup, zup_to_ned
+from uam_offboard.records import FlightLog, FlightRecord, TruthRecord
+from uam_offboard.rotations import euler_rates_matrix_Q, quat_to_euler_zyx
+
+__all__ = ["TickRecorder", "fly_summary", "open_flight_log", "fill_record", "fill_control_terms", "fill_truth",
+           "update_view", "DASH_EVERY_S"]
+
+log = logging.getLogger(__name__)
+
+DASH_EVERY_S = 0.1          # dashboard view refresh (rendering: Dashboard.refresh_hz) [s]
+
+
+
+def fill_record(rec, *, t_s: float, now_s: float, snap, tick, out, home_ned_m,
+                overruns: int) -> tuple:
+    """Fill the preallocated FlightRecord of this tick; returns the measured NED Euler angles."""
+    rec.t_s = t_s
+    rec.timestamp_us = int(now_s * 1e6)
+    rec.pos_ned_m = snap.pos_ned_m
+    rec.vel_ned_m_s = snap.vel_ned_m_s
+    rec.q_ned = snap.q_ned
+    eul_ned = quat_to_euler_zyx(snap.q_ned) if snap.attitude_seq else (math.nan,) * 3
+    rec.euler_ned_rad = eul_ned
+    rec.omega_frd_rad_s = snap.omega_frd_rad_s
+    rec.arm_rad = snap.arm_rad
+    rec.arm_rate_rad_s = snap.arm_rate_rad_s
+    rec.lateness_ms = tick.lateness_s * 1e3
+    rec.period_ms = tick.period_s * 1e3
+    age = snap.age_posvel_s
+    rec.pos_age_ms = age * 1e3 if math.isfinite(age) else math.nan
+    rec.overruns = overruns
+    sp, ref = out.setpoint, out.ref
+    if sp is not None and ref is not None:
+        rec.ref_pos_ned_m = zup_to_ned(ref.pos_m) + home_ned_m
+        rec.ref_vel_ned_m_s = zup_to_ned(ref.vel_m_s)
+        rec.ref_acc_ned_m_s2 = zup_to_ned(ref.acc_m_s2)
+        rec.ref_yaw_ned_rad = euler_zup_to_ned(0.0, 0.0, ref.yaw_rad)[2]
+        rec.ref_arm_rad = ref.arm_rad
+        rec.q_d_ned = sp.q_ned
+        rec.euler_d_ned_rad = sp.euler_ned_rad
+        rec.thrust_norm = sp.thrust_norm if sp.valid else math.nan
+        return eul_ned
+    rec.thrust_norm = math.nan
+    return eul_ned
+
+
+def fill_control_terms(rec, control) -> None:
+    """The controller's internals of this tick (z-up), when it ran."""
+    o = control.output
+    rec.thrust_n = o.thrust_n
+    rec.tau_p_zup_n = o.tau_p_n
+    rec.s_pos_zup_m_s = o.s_pos
+    rec.s_att_zup_rad_s = o.s_att
+    rec.f_hat_pos_zup_m_s2 = o.f_hat_pos
+    rec.f_hat_att_zup_rad_s2 = o.f_hat_att
+
+
+def fill_truth(r, tr, *, t_s: float, ts_us: int, euler_zup_rad) -> None:
+    """The sim's truth side channel, in the record's z-up terms."""
+    r.t_s = t_s
+    r.timestamp_us = ts_us
+    r.dist_p_zup_n = ned_to_zup(tr.dist_force_ned_n)
+    # DIST_T is a body torque (FRD); the record wants tau_Phi = Q(Phi)^T tau_b (Eq. 2)
+    eul = euler_zup_rad
+    if np.all(np.isfinite(eul)):
+        Q = euler_rates_matrix_Q(float(eul[0]), float(eul[1]))
+        r.dist_phi_zup_nm = Q.T @ frd_to_flu(tr.dist_torque_frd_nm)
+    r.arm_p_zup_n = ned_to_zup(tr.arm_force_ned_n)
+    # generalised torque on the NED Euler angles -> on the z-up ones: the same S
+    r.arm_phi_zup_nm = ned_to_zup(tr.arm_torque_ned_nm)
+
+
+def update_view(v, *, snap, out, eul_ned, home_ned_m, stats, rate_hz: float, phase_name: str,
+                mission, track_t_s: float) -> None:
+    """The dashboard's numbers of this tick."""
+    v.mode, v.armed, v.landed_state = snap.flight_mode, snap.armed, snap.landed_state
+    v.phase = phase_name
+    v.height_m = -(snap.pos_ned_m[2] - home_ned_m[2])
+    if math.isfinite(track_t_s):
+        v.mission_t_s = track_t_s
+        seg = mission.segments[mission.segment_at(track_t_s)]
+        v.segment = getattr(seg, "type", "")
+    if out.pos_error_m is not None:
+        v.pos_error_m = out.pos_error_m
+    sp = out.setpoint
+    if sp is not None and sp.valid:
+        v.thrust_norm, v.tilt_cmd_deg = sp.thrust_norm, sp.tilt_deg
+        d = (np.asarray(sp.euler_ned_rad) - np.asarray(eul_ned))
+        d[2] = (d[2] + math.pi) % (2 * math.pi) - math.pi
+        v.att_error_deg = tuple(float(math.degrees(x)) for x in d)
+    n = min(stats.ticks, stats.capacity)
+    if n > 10:
+        k = min(n, int(rate_hz * 2))
+        idx = (np.arange(stats.ticks - k, stats.ticks)) % stats.capacity
+        per = stats.period_meas_s[idx]
+        v.rate_hz = 1.0 / float(per.mean()) if per.mean() > 0 else math.nan
+        v.p99_jitter_ms = float(np.percentile(stats.lateness_s[idx], 99) * 1e3)
+    v.overruns = stats.overruns
+
+
+class TickRecorder:
+    """One tick's log record, truth record and dashboard view; the vehicle's texts."""
+
+    def __init__(self, flight_log, dash, cache, mission, rate_hz: float, t0_s: float):
+        self.flight_log, self.dash, self.cache = flight_log, dash, cache
+        self.mission, self.rate_hz, self.t0_s = mission, rate_hz, t0_s
+        self.rec, self.truth_rec = FlightRecord(), TruthRecord()
+        self.status_seq = cache.status_seq
+        self._last_truth_seq = 0
+        self._dash_next = 0.0
+        self._fault_seen = False
+
+    def vehicle_texts(self, cache) -> tuple[str, ...]:
+        """The STATUSTEXT lines since the last call: logged, warnings shown; returned."""
+        texts = []
+        for _, sev, text in cache.status_texts(self.status_seq):
+            lvl = sev.lower() if sev.lower() in ("warning", "error", "critical", "notice",
+                                                 "info") else "info"
+            self.flight_log.event(f"vehicle: {text}", lvl)
+            if lvl in ("warning", "error", "critical"):
+                self.dash.note(f"vehicle: {text}", "warning")
+            texts.append(text)
+        self.status_seq = cache.status_seq
+        return tuple(texts)
+
+    def record(self, tick, now: float, snap, out, *, flight, ticker,
+               watchdog_tripped: bool) -> None:
+        rec, t = self.rec, now - self.t0_s
+        flags = out.flags | (int(Flag.WATCHDOG) if watchdog_tripped else 0)
+        eul_ned = fill_record(rec, t_s=t, now_s=now, snap=snap, tick=tick, out=out,
+                              home_ned_m=flight.home_ned_m, overruns=ticker.stats.overruns)
+        if out.setpoint is not None and flight.control.output is not None:
+            fill_control_terms(rec, flight.control)
+        rec.ctrl_valid = 1 if out.valid else 0
+        rec.phase = int(flight.machine.phase)
+        rec.flags = int(flags)
+        rec.compute_ms = (ticker.clock() - now) * 1e3
+        self.flight_log.record(rec)
+        fault = getattr(self.flight_log, "fault", None)
+        if fault and not self._fault_seen:
+            self._fault_seen = True
+            self.dash.note(f"flight log: {fault} (the flight goes on; the log is incomplete)",
+                           "error")
+            self.dash.view.log_fault = str(fault)
+            log.error("flight log fault: %s", fault)
+            self.flight_log.event(f"flight log fault: {fault}; the flight goes on", "error")
+        cache = self.cache
+        if cache.truth_seq != self._last_truth_seq:
+            self._last_truth_seq = cache.truth_seq
+            tr = cache.truth()
+            if tr is not None:
+                fill_truth(self.truth_rec, tr, t_s=t, ts_us=rec.timestamp_us,
+                           euler_zup_rad=flight.state.euler_rad)
+                self.flight_log.truth(self.truth_rec)
+        if now >= self._dash_next:
+            self._dash_next = now + DASH_EVERY_S
+            m = flight.machine
+            update_view(self.dash.view, snap=snap, out=out, eul_ned=eul_ned,
+                        home_ned_m=flight.home_ned_m, stats=ticker.stats, rate_hz=self.rate_hz,
+                        phase_name=m.phase.name, mission=self.mission,
+                        track_t_s=(t - m.t_track_s if m.step_ is Step.TRACKING else math.nan))
+            self.dash.maybe_render(now)
+
+
+def fly_summary(flight, mission, options, link, ticker, watchdog, flight_log,
+                engage_tick: int | None, track_end_tick: int | None) -> dict:
+    """The summary of ``fly``: the flight's, with the loop, watchdog and link figures."""
+    loop_stats = {"rate_hz": 0.0}
+    if ticker is not None:
+        st = ticker.stats
+        k0 = engage_tick if engage_tick is not None else 0
+        k1 = track_end_tick if track_end_tick is not None else st.ticks
+        loop_stats = st.summary(k0, k1)
+        loop_stats["window"] = ("offboard engaged .. end of tracking"
+                                if engage_tick is not None else "whole flight")
+        loop_stats["ticks_total"] = st.ticks
+        loop_stats["overruns_total"] = st.overruns
+    fault = getattr(flight_log, "fault", None) if flight_log is not None else None
+    wd = watchdog
+    extra = {
+        "mission": mission.name, "mission_file": mission.source_file,
+        "controller": mission.controller.name, "connect": options.connect,
+        "watchdog": {"timeout_s": mission.safety.watchdog_timeout_s,
+                     "tripped": bool(wd and wd.tripped),
+                     "worst_gap_s": wd.worst_gap_s if wd else None},
+        "link": {"setpoints_sent": link.setpoints_sent,
+                 "setpoint_errors": link.setpoint_errors,
+                 "arm_commands": link.actuator_sent,
+                 "arm_commands_failed": link.actuator_failed},
+        "flight_log": str(flight_log.stem) if flight_log is not None else None,
+    }
+    if options.sim_wind_gear is not None:
+        extra["sim_wind_gear"] = options.sim_wind_gear
+    return flight.summary(loop=loop_stats, extra=extra, log_fault=fault)
+
+
+def open_flight_log(mission, options, rate_hz: float, t0_s: float, meta: dict) -> FlightLog:
+    """The flight log in ``options.log_dir`` (created), with what replay needs in its meta."""
+    d = Path(options.log_dir)
+    d.mkdir(parents=True, exist_ok=True)
+    c = mission.controller
+    doc = {"mission": mission.name, "mission_file": mission.source_file,
+           "controller": c.name, "gains": dict(c.gains), "handover": c.handover,
+           "attitude_lead_s": c.attitude_lead_s, "connect": options.connect,
+           "loop_rate_hz": rate_hz, **meta}
+    return FlightLog.open(d, meta=doc, params={"UAM_RATE_HZ": rate_hz},
+                          start_time_us=int(t0_s * 1e6))
