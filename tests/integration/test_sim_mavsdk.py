@@ -126,7 +126,9 @@ def test_offboard_refused_without_stream_then_hover_holds_and_more_thrust_climbs
             with pytest.raises(OffboardError) as e:
                 await v.offboard.start()
             assert offboard_result(e.value) == OffboardResult.NO_SETPOINT_SET
-            # the sim refuses OFFBOARD while the stream is younger than a second
+            # with the opt-in entry rule the sim refuses OFFBOARD while the stream is younger
+            # than a second (PX4 itself accepts at once: test below)
+            await v.param.set_param_float("UAM_OF_ENTRY_T", 1.0)
             await v.offboard.set_attitude(Attitude(0.0, 0.0, 0.0, 0.5))
             with pytest.raises(OffboardError) as e:
                 await v.offboard.start()
@@ -167,7 +169,7 @@ def test_mavsdk_position_setpoints_fly_to_the_target():
     async def scenario():
         async with sim_and_mavsdk("--speed", "2") as v:
             await until(v.telemetry.health_all_ok, 5.0, "health_all_ok")
-            await v.param.set_param_float("UAM_OF_ENTRY_T", 0.0)   # MAVSDK example style
+            assert await v.param.get_param_float("UAM_OF_ENTRY_T") == 0.0   # PX4: default
             await v.action.arm()
             await v.offboard.set_position_ned(PositionNedYaw(1.0, -1.0, -2.0, 30.0))
             await v.offboard.start()                # at once, as MAVSDK's examples do

@@ -107,7 +107,10 @@ def test_custom_mode_encoding_matches_px4():
 def test_boots_disarmed_in_hold_and_heartbeat_says_so(cmd, veh):
     hb = cmd.heartbeat()
     assert hb.custom_mode == px4_custom_mode(4, 3)
-    assert hb.base_mode == mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    # PX4 get_mavlink_mode_and_state: custom + auto/guided/stabilize flags for AUTO modes
+    f = mavlink
+    assert hb.base_mode == (f.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | f.MAV_MODE_FLAG_AUTO_ENABLED
+                            | f.MAV_MODE_FLAG_GUIDED_ENABLED | f.MAV_MODE_FLAG_STABILIZE_ENABLED)
     assert hb.system_status == mavlink.MAV_STATE_STANDBY
     assert hb.autopilot == mavlink.MAV_AUTOPILOT_PX4 and hb.type == mavlink.MAV_TYPE_QUADROTOR
     assert veh.last == ("idle",)
@@ -143,7 +146,23 @@ def test_offboard_denied_without_any_setpoint(cmd):
     assert cmd.mode.name == "HOLD"
 
 
-def test_offboard_denied_until_the_stream_has_lasted_one_second(cmd):
+def test_offboard_accepted_right_after_the_first_setpoint_like_px4(cmd):
+    # PX4 offboardCheck.cpp: the signal is there as soon as one setpoint is younger than
+    # COM_OF_LOSS_T (MAVSDK's examples call offboard.start() right after the first set_*())
+    cmd.handle_message(att_sp(), 1.0)
+    assert offboard(cmd, 1.0) == [ACC]
+    assert cmd.heartbeat().custom_mode == 393216
+
+
+def test_offboard_denied_once_the_last_setpoint_is_older_than_com_of_loss_t(cmd):
+    cmd.handle_message(att_sp(), 1.0)
+    assert offboard(cmd, 1.0 + 1.01) == [DEN]
+    cmd.params.set("COM_OF_LOSS_T", 2.0)
+    assert offboard(cmd, 1.0 + 1.9) == [ACC]
+
+
+def test_opt_in_entry_rule_wants_one_second_of_stream(cmd):
+    cmd.params.set("UAM_OF_ENTRY_T", 1.0)
     # Given setpoints at 20 Hz from t = 0
     stream(cmd, 0.0, 0.9)
     # Then 0.9 s of stream is not enough (PX4 v1.16: more than a second) ...
@@ -154,12 +173,14 @@ def test_offboard_denied_until_the_stream_has_lasted_one_second(cmd):
     assert cmd.heartbeat().custom_mode == 393216
 
 
-def test_offboard_denied_when_the_stream_is_slower_than_2hz(cmd):
+def test_opt_in_entry_rule_denies_a_stream_slower_than_2hz(cmd):
+    cmd.params.set("UAM_OF_ENTRY_T", 1.0)
     stream(cmd, 0.0, 3.0, rate_hz=1.5)
     assert offboard(cmd, 3.0) == [DEN]
 
 
-def test_offboard_denied_when_the_stream_stopped(cmd):
+def test_opt_in_entry_rule_denies_a_stream_with_a_gap(cmd):
+    cmd.params.set("UAM_OF_ENTRY_T", 1.0)
     stream(cmd, 0.0, 2.0)
     assert offboard(cmd, 2.6) == [DEN]       # last setpoint 0.6 s ago: a gap > 0.5 s
 
@@ -209,8 +230,8 @@ def test_position_setpoint_with_mavsdk_type_mask_commands_position_and_yaw(cmd, 
 
 def test_velocity_setpoint_in_body_frame_is_rotated_by_yaw(cmd, veh):
     veh.euler_ned_rad = np.array([0.0, 0.0, math.pi / 2])
-    # velocity only (positions and accelerations ignored), yaw ignored
-    mask = 0x7 | 0x1C0 | 0x400
+    # velocity only (positions and accelerations ignored), yaw and yaw rate ignored
+    mask = 0x7 | 0x1C0 | 0x400 | 0x800
     msg = mavlink.MAVLink_set_position_target_local_ned_message(
         0, 1, 1, mavlink.MAV_FRAME_BODY_NED, mask, 0, 0, 0, 1.0, 0.0, 0.0, 0, 0, 0, 0, 0)
     for i in range(25):
@@ -234,7 +255,7 @@ def _fly_offboard(cmd, veh, t_end=1.2):
 
 
 @pytest.mark.parametrize("action, mode, armed", [
-    (0, "POSCTL", True), (3, "RTL", True), (4, "LAND", True), (5, "HOLD", True),
+    (0, "HOLD", True), (1, "HOLD", True), (2, "HOLD", True), (3, "RTL", True), (4, "LAND", True), (5, "HOLD", True),
     (6, "HOLD", False), (7, "HOLD", False)])
 def test_loss_failsafe_runs_com_obl_rc_act_after_com_of_loss_t(cmd, veh, action, mode, armed):
     cmd.params.set("COM_OBL_RC_ACT", action)
@@ -523,3 +544,353 @@ def test_random_well_formed_messages_never_raise_nor_command_non_finite_values(v
         spec = cmd.params.spec(name)
         assert spec.lo <= cmd.params[name] <= spec.hi
     assert cmd.params["MAV_SYS_ID"] == 1
+
+
+# ------------------------------------------------------------------ PX4 setpoint rules
+def _armed_offboard(cmd, t=1.0):
+    cmd.handle_message(att_sp(), t)
+    cmd.handle_command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0, 0, 0, 0, 0, 0), t)
+    assert offboard(cmd, t) == [ACC]
+    return t
+
+
+def pos_sp(mask, frame=mavlink.MAV_FRAME_LOCAL_NED, p=(1.0, 2.0, -3.0), v=(0.5, 0.0, 0.0),
+           a=(0.0, 0.0, 0.0), yaw=0.25, yaw_rate=0.0):
+    return mavlink.MAVLink_set_position_target_local_ned_message(
+        0, 1, 1, frame, mask, *p, *v, *a, yaw, yaw_rate)
+
+
+def test_attitude_setpoint_ignoring_thrust_is_no_proof_of_life(cmd, veh):
+    # PX4 v1.16.2 (PR #27627): THROTTLE_IGNORE without thrust_body refreshes nothing
+    for i in range(30):
+        cmd.handle_message(att_sp(0.5, mask=7 | mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE),
+                           i * 0.05)
+    assert offboard(cmd, 1.5) == [DEN]
+    # and in OFFBOARD such a message is dropped: the last good setpoint stays applied
+    t = _armed_offboard(cmd, 2.0)
+    before = veh.last
+    cmd.handle_message(att_sp(0.9, q=(0.0, 1.0, 0.0, 0.0),
+                              mask=7 | mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE), t + 0.1)
+    assert veh.last == before
+    cmd.update(t + 1.05)                       # only the ignored messages since t: lost
+    assert cmd.mode.name == "HOLD" and cmd.failsafe_reason.startswith("offboard setpoints lost")
+
+
+def test_thrust_body_set_uses_minus_thrust_body_z(cmd, veh):
+    _armed_offboard(cmd)
+    msg = mavlink.MAVLink_set_attitude_target_message(
+        0, 1, 1, 7 | mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE | 32, [1.0, 0, 0, 0],
+        0, 0, 0, 0.0)
+    msg.thrust_body = [0.0, 0.0, -0.61]    # the MAVLink 2 extension (pymavlink 2.4 lacks it)
+    cmd.handle_message(msg, 1.1)
+    assert veh.last[0] == "attitude" and veh.last[2] == pytest.approx(0.61)
+
+
+def test_attitude_mode_feeds_forward_only_the_yaw_rate(cmd, veh):
+    _armed_offboard(cmd)
+    cmd.handle_message(att_sp(0.6, mask=0), 1.1)            # q and all three rates given
+    assert veh.last[3] == (0.0, 0.0, pytest.approx(0.3))    # PX4 yaw_sp_move_rate only
+
+
+def test_body_rates_need_roll_and_pitch_rate(cmd, veh):
+    att_ign = mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
+    for i in range(25):                     # only the yaw rate: neither attitude nor rates
+        cmd.handle_message(att_sp(0.5, mask=att_ign | 1 | 2), i * 0.05)
+    assert offboard(cmd, 1.2) == [DEN]
+    cmd.handle_message(att_sp(0.5, mask=att_ign | 4), 1.25)   # roll + pitch, yaw ignored
+    assert offboard(cmd, 1.25) == [ACC]
+    cmd.handle_command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0, 0, 0, 0, 0, 0), 1.25)
+    assert veh.last[0] == "rates" and veh.last[1] == pytest.approx((0.1, 0.2, 0.0), rel=1e-6)
+
+
+@pytest.mark.parametrize("frame", [mavlink.MAV_FRAME_LOCAL_OFFSET_NED,
+                                   mavlink.MAV_FRAME_BODY_OFFSET_NED, mavlink.MAV_FRAME_GLOBAL])
+def test_position_target_in_an_unsupported_frame_is_refused_with_a_text(cmd, frame):
+    outs = []
+    for i in range(25):
+        outs += cmd.handle_message(pos_sp(0x9F8, frame=frame), i * 0.05)
+    assert offboard(cmd, 1.2) == [DEN]
+    said = texts(outs)
+    assert said == [f"SET_POSITION_TARGET_LOCAL_NED frame {frame} unsupported"]
+
+
+def test_position_target_with_nothing_set_or_with_force_is_refused(cmd):
+    outs = cmd.handle_message(pos_sp(0xFFF & ~0xC00 | 0x1FF), 0.0)      # all ignored
+    assert texts(outs) == ["SET_POSITION_TARGET_LOCAL_NED invalid"]
+    outs = cmd.handle_message(pos_sp(0x3F | mavlink.POSITION_TARGET_TYPEMASK_FORCE_SET), 0.1)
+    assert texts(outs) == ["SET_POSITION_TARGET_LOCAL_NED force not supported"]
+    assert offboard(cmd, 0.2) == [DEN]
+
+
+def test_position_target_axes_ignored_or_nan_are_not_set(cmd, veh):
+    _armed_offboard(cmd)
+    # x, y position; z velocity (MAVSDK-style mixes are per axis in PX4)
+    cmd.handle_message(pos_sp(4 | 8 | 16 | 0x1C0 | 0x800, p=(1.0, math.nan, 9.0),
+                              v=(0, 0, -0.5)), 1.1)
+    kind, pos, vel, yaw = veh.last
+    assert kind == "position" and yaw == 0.25
+    assert pos[0] == 1.0 and math.isnan(pos[1]) and math.isnan(pos[2])
+    assert math.isnan(vel[0]) and math.isnan(vel[1]) and vel[2] == -0.5
+
+
+def test_body_ned_velocity_is_rotated_by_the_full_attitude(cmd, veh):
+    veh.euler_ned_rad = np.array([0.0, math.radians(30.0), math.pi / 2])   # pitched, east
+    _armed_offboard(cmd)
+    cmd.handle_message(pos_sp(0x7 | 0x1C0 | 0x400 | 0x800, frame=mavlink.MAV_FRAME_BODY_NED,
+                              v=(1.0, 0.0, 0.0)), 1.1)
+    kind, vel, _ = veh.last
+    c, s = math.cos(math.radians(30)), math.sin(math.radians(30))
+    assert kind == "velocity" and vel == pytest.approx((0.0, c, -s), abs=1e-9)
+
+
+def test_acceleration_only_setpoint_tilts_the_thrust_and_scales_by_hover(cmd, veh):
+    _armed_offboard(cmd)
+    # MAVSDK set_acceleration_ned: a_north = 1 m/s^2, hover 0.42 (fixture)
+    cmd.handle_message(pos_sp(0x3F | 0x400 | 0x800, a=(1.0, 0.0, 0.0)), 1.1)
+    kind, q, thrust, _ = veh.last
+    from uam_offboard.rotations import quat_to_euler_zyx
+    roll, pitch, yaw = quat_to_euler_zyx(np.array(q))
+    assert kind == "attitude" and roll == pytest.approx(0.0, abs=1e-9)
+    assert pitch == pytest.approx(-math.atan2(1.0, 9.80665), rel=1e-6)   # nose down
+    assert thrust == pytest.approx(0.42 * math.hypot(1.0, 9.80665) / 9.80665, rel=1e-6)
+
+
+def test_yaw_rate_setpoint_turns_the_yaw_between_messages(cmd, veh):
+    _armed_offboard(cmd)
+    cmd.handle_message(pos_sp(0x7 | 0x1C0 | 0x400, v=(0.0, 0.0, 0.0), yaw_rate=0.5), 1.1)
+    cmd.update(1.15)
+    cmd.update(1.2)
+    assert veh.last[0] == "velocity" and veh.last[2] == pytest.approx(0.5 * 0.1, abs=1e-9)
+
+
+def test_global_position_target_goes_through_home(cmd, veh):
+    _armed_offboard(cmd)
+    lat, lon, _ = cmd.home.to_global((10.0, -5.0, 0.0))
+    msg = mavlink.MAVLink_set_position_target_global_int_message(
+        0, 1, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 0xDF8, lat, lon, 4.0, 0, 0, 0,
+        0, 0, 0, 0.0, 0)
+    cmd.handle_message(msg, 1.1)
+    kind, pos, _, _ = veh.last
+    assert kind == "position" and pos == pytest.approx((10.0, -5.0, -4.0), abs=0.02)
+    msg.coordinate_frame = mavlink.MAV_FRAME_GLOBAL_INT
+    msg.alt = 488.0 + 6.0                                   # AMSL
+    cmd.handle_message(msg, 1.2)
+    assert veh.last[1][2] == pytest.approx(-6.0, abs=1e-6)
+
+
+def test_offboard_loss_disarmed_changes_nothing(cmd):
+    cmd.handle_message(att_sp(), 0.0)
+    assert offboard(cmd, 0.0) == [ACC]
+    cmd.update(5.0)
+    assert cmd.mode.name == "OFFBOARD" and not cmd.armed       # PX4: no failsafe disarmed
+
+
+# ------------------------------------------------------------------ a pilot
+def sticks(x=0, y=0, z=500, r=0, target=1):
+    return mavlink.MAVLink_manual_control_message(target, x, y, z, r, 0)
+
+
+def set_mode(cmd, main, sub=0, t=0.0):
+    return acks(cmd.handle_command(mavlink.MAV_CMD_DO_SET_MODE, (CUSTOM, main, sub, 0, 0, 0, 0),
+                                   t))
+
+
+def pilot_stream(cmd, t0, t1, rate_hz=20.0, **kw):
+    n = int(round((t1 - t0) * rate_hz))
+    for i in range(n + 1):
+        t = t0 + i / rate_hz
+        cmd.handle_message(sticks(**kw), t)
+        cmd.update(t)
+    return t0 + n / rate_hz
+
+
+def airborne_in(cmd, veh, main, t=0.0):
+    cmd.handle_message(sticks(), t)
+    assert set_mode(cmd, main, 0, t) == [ACC]
+    assert acks(cmd.handle_command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0, 0, 0, 0, 0, 0),
+                                   t)) == [ACC]
+    veh.landed = False
+    veh.pos_ned_m = np.array([1.0, 2.0, -3.0])
+    cmd.update(t)
+    return t
+
+
+@pytest.mark.parametrize("main, name", [(1, "MANUAL"), (2, "ALTCTL"), (3, "POSCTL"),
+                                        (5, "ACRO"), (7, "STABILIZED")])
+def test_manual_modes_need_sticks_like_px4(cmd, main, name):
+    # PX4 mode_requirements.cpp: mode_req_manual_control
+    outs = cmd.handle_command(mavlink.MAV_CMD_DO_SET_MODE, (CUSTOM, main, 0, 0, 0, 0, 0), 0.0)
+    assert acks(outs) == [DEN] and texts(outs) == [f"{name} denied: no manual control input"]
+    cmd.handle_message(sticks(), 0.1)
+    cmd.heartbeat_due = False
+    assert set_mode(cmd, main, 0, 0.2) == [ACC]
+    assert cmd.mode.name == name and cmd.heartbeat_due
+    hb = cmd.heartbeat()
+    assert hb.custom_mode == px4_custom_mode(main)
+    assert hb.base_mode & mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+    # sticks gone for COM_RC_LOSS_T: no longer selectable
+    cmd.handle_command(mavlink.MAV_CMD_DO_SET_MODE, (CUSTOM, 4, 3, 0, 0, 0, 0), 0.3)
+    assert set_mode(cmd, main, 0, 0.1 + 0.51) == [DEN]
+
+
+def test_legacy_set_mode_message_is_acked_like_px4(cmd):
+    msg = mavlink.MAVLink_set_mode_message(1, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                           px4_custom_mode(4, 6))
+    outs = cmd.handle_message(msg, 0.0)
+    assert acks(outs) == [ACC] and cmd.mode.name == "LAND"
+    assert outs[0].msg.command == mavlink.MAV_CMD_DO_SET_MODE
+
+
+def test_base_mode_without_custom_flag_maps_like_px4(cmd):
+    cmd.handle_message(sticks(), 0.0)
+    f = mavlink
+    bm = float(f.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | f.MAV_MODE_FLAG_GUIDED_ENABLED)
+    assert acks(cmd.handle_command(f.MAV_CMD_DO_SET_MODE, (bm, 0, 0, 0, 0, 0, 0), 0.1)) == [ACC]
+    assert cmd.mode.name == "POSCTL"
+    bm = float(f.MAV_MODE_FLAG_AUTO_ENABLED)
+    assert acks(cmd.handle_command(f.MAV_CMD_DO_SET_MODE, (bm, 0, 0, 0, 0, 0, 0), 0.1)) == [DEN]
+
+
+def test_posctl_centre_sticks_hold_where_the_vehicle_is(cmd, veh):
+    t = airborne_in(cmd, veh, 3)
+    t = pilot_stream(cmd, t, t + 0.2)
+    kind, pos, vel, yaw = veh.last
+    assert kind == "position" and pos == (1.0, 2.0, -3.0) and all(math.isnan(x) for x in vel)
+    assert yaw == 0.0
+
+
+def test_posctl_stick_is_velocity_in_the_heading_frame_throttle_is_climb_rate(cmd, veh):
+    veh.euler_ned_rad = np.array([0.0, 0.0, math.pi / 2])      # facing east
+    t = airborne_in(cmd, veh, 3)
+    # full forward, full throttle: 10 m/s east (MPC_VEL_MANUAL), 3 m/s up (MPC_Z_VEL_MAX_UP)
+    pilot_stream(cmd, t, t + 0.2, x=1000, z=1000)
+    kind, pos, vel, _ = veh.last
+    assert kind == "position" and all(math.isnan(x) for x in pos)
+    assert vel == pytest.approx((0.0, 10.0, -3.0), abs=1e-9)
+    # half right, zero throttle: 5 m/s * (0.5-0.1)/0.9 south (right of east), 1.5 m/s down
+    cmd.params.set("MPC_VEL_MANUAL", 5.0)
+    pilot_stream(cmd, t + 0.25, t + 0.4, y=500, z=0)
+    vel = veh.last[2]
+    assert vel[0] == pytest.approx(-5.0 * 0.4 / 0.9) and vel[1] == pytest.approx(0.0, abs=1e-9)
+    assert vel[2] == pytest.approx(1.5)
+    # back to centre: holds where it is then
+    veh.pos_ned_m = np.array([-4.0, 2.0, -2.0])
+    pilot_stream(cmd, t + 0.45, t + 0.6)
+    assert veh.last[1] == (-4.0, 2.0, -2.0)
+
+
+def test_posctl_yaw_stick_turns_at_mpc_man_y_max(cmd, veh):
+    t = airborne_in(cmd, veh, 3)
+    pilot_stream(cmd, t, t + 1.0, r=1000)
+    assert veh.last[3] == pytest.approx(math.radians(150.0) * 1.0, rel=0.03)
+
+
+def test_stabilized_stick_is_tilt_and_throttle_is_thrust(cmd, veh):
+    t = airborne_in(cmd, veh, 7)
+    pilot_stream(cmd, t, t + 0.1, y=1000, z=500)
+    kind, q, thrust, _ = veh.last
+    from uam_offboard.rotations import quat_to_euler_zyx
+    roll, pitch, _ = quat_to_euler_zyx(np.array(q))
+    assert kind == "attitude" and roll == pytest.approx(math.radians(35.0))
+    assert thrust == pytest.approx(0.42)                       # centre throttle = hover
+    pilot_stream(cmd, t + 0.15, t + 0.2, x=1000, z=0)
+    roll, pitch, _ = quat_to_euler_zyx(np.array(veh.last[1]))
+    assert pitch == pytest.approx(-math.radians(35.0)) and veh.last[2] == pytest.approx(0.08)
+
+
+def test_altctl_centre_throttle_holds_altitude(cmd, veh):
+    t = airborne_in(cmd, veh, 2)
+    veh.vel_ned_m_s = np.array([0.0, 0.0, 0.0])
+    pilot_stream(cmd, t, t + 0.2)
+    thrust_hold = veh.last[2]
+    veh.pos_ned_m = np.array([1.0, 2.0, -2.5])                 # sank 0.5 m: push up
+    pilot_stream(cmd, t + 0.25, t + 0.3)
+    assert veh.last[0] == "attitude" and veh.last[2] > thrust_hold
+
+
+def test_manual_mode_on_the_ground_idles_until_throttle_above_centre(cmd, veh):
+    cmd.handle_message(sticks(z=0), 0.0)
+    assert set_mode(cmd, 3, 0, 0.0) == [ACC]
+    cmd.handle_command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0, 0, 0, 0, 0, 0), 0.0)
+    pilot_stream(cmd, 0.0, 0.2, z=0)
+    assert veh.last == ("idle",)
+    pilot_stream(cmd, 0.25, 0.4, z=900)
+    assert veh.last[0] == "position" and veh.last[2][2] < 0.0   # climbing
+
+
+@pytest.mark.parametrize("rcl, mode", [(2, "RTL"), (3, "LAND"), (1, "HOLD")])
+def test_stick_loss_in_posctl_runs_nav_rcl_act(cmd, veh, rcl, mode):
+    cmd.params.set("NAV_RCL_ACT", rcl)
+    t = airborne_in(cmd, veh, 3)
+    t = pilot_stream(cmd, t, t + 1.0)
+    cmd.update(t + 0.45)
+    assert cmd.mode.name == "POSCTL"
+    outs = cmd.update(t + 0.55)                                 # COM_RC_LOSS_T = 0.5 s
+    assert cmd.mode.name == mode
+    assert any("Failsafe: manual control lost > 0.5s" in x for x in texts(outs))
+
+
+def test_stick_loss_also_acts_in_offboard_unless_excepted(cmd, veh):
+    t = _fly_offboard(cmd, veh)
+    pilot_stream(cmd, t, t + 0.5)                # a pilot appears while armed
+    cmd.handle_message(att_sp(0.5), t + 0.6)
+    cmd.update(t + 0.6)
+    assert cmd.mode.name == "OFFBOARD"           # (override bit 1 off: sticks don't take over)
+    cmd.handle_message(att_sp(0.51), t + 1.05)
+    cmd.update(t + 1.05)
+    assert cmd.mode.name == "RTL"                # NAV_RCL_ACT 2, COM_RCL_EXCEPT 0
+
+
+def test_stick_loss_excepted_in_offboard_by_com_rcl_except_bit_2(cmd, veh):
+    cmd.params.set("COM_RCL_EXCEPT", 4)
+    t = _fly_offboard(cmd, veh)
+    pilot_stream(cmd, t, t + 0.5)
+    for i in range(10):
+        cmd.handle_message(att_sp(0.5 + 0.01 * i), t + 0.6 + 0.1 * i)
+        cmd.update(t + 0.6 + 0.1 * i)
+    assert cmd.mode.name == "OFFBOARD"
+
+
+def test_no_sticks_ever_means_no_stick_loss(cmd, veh):
+    t = _fly_offboard(cmd, veh)
+    stream(cmd, t, t + 3.0, changing=True)
+    assert cmd.mode.name == "OFFBOARD"
+
+
+def test_offboard_loss_with_a_pilot_falls_back_to_position(cmd, veh):
+    t = _fly_offboard(cmd, veh)
+    outs = []
+    for i in range(30):                          # sticks keep coming, setpoints stop
+        outs += cmd.handle_message(sticks(), t + 0.05 * i)
+        outs += cmd.update(t + 0.05 * i)
+    assert cmd.mode.name == "POSCTL"
+    assert any("Failsafe: offboard setpoints lost > 1s, Position" in x for x in texts(outs))
+
+
+def test_moving_the_sticks_in_hold_takes_over_in_posctl(cmd, veh):
+    t = _fly_offboard(cmd, veh)
+    set_mode(cmd, 4, 3, t)
+    pilot_stream(cmd, t, t + 0.2)
+    assert cmd.mode.name == "HOLD"
+    outs = cmd.handle_message(sticks(x=400), t + 0.25)
+    assert cmd.mode.name == "POSCTL" and "Pilot took over using sticks" in texts(outs)
+
+
+def test_kill_in_the_air_cuts_the_motors(cmd, veh):
+    t = _fly_offboard(cmd, veh)
+    assert acks(cmd.handle_command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (0, 0, 0, 0, 0, 0, 0),
+                                   t)) == [DEN]
+    outs = cmd.handle_command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+                              (0, FORCE_DISARM_MAGIC, 0, 0, 0, 0, 0), t)
+    assert acks(outs) == [ACC] and not cmd.armed and veh.last == ("idle",)
+    assert "Disarmed (kill)" in texts(outs)
+
+
+def test_flight_termination_cuts_the_motors_and_blocks_arming(cmd, veh):
+    t = _fly_offboard(cmd, veh)
+    outs = cmd.handle_command(mavlink.MAV_CMD_DO_FLIGHTTERMINATION, (1, 0, 0, 0, 0, 0, 0), t)
+    assert acks(outs) == [ACC] and not cmd.armed and veh.last == ("idle",)
+    assert cmd.heartbeat().system_status == mavlink.MAV_STATE_FLIGHT_TERMINATION
+    veh.landed = True
+    assert acks(cmd.handle_command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0, 0, 0, 0, 0, 0),
+                                   t + 5)) == [DEN]

@@ -1,26 +1,34 @@
-"""The sim's PX4 look-alike commander: modes, arming, offboard rules, failsafes, parameters.
+"""The sim's PX4 look-alike commander: modes, arming, offboard rules, a pilot, failsafes,
+parameters.
 
-It decides, from the MAVLink commands and setpoints it is handed and the vehicle's read-outs,
-what drives the vehicle (``SimVehicle.command_*``) and what to answer. It owns no socket and
-no clock: every call takes the sim time ``t_s``; answers are returned as :class:`Outgoing`
-items (pymavlink message objects, or the id of a telemetry message to build) for the
-endpoint to send. That keeps it testable with a recorded vehicle and scripted times.
+It decides, from the MAVLink commands, setpoints and sticks it is handed and the vehicle's
+read-outs, what drives the vehicle (``SimVehicle.command_*``) and what to answer. It owns no
+socket and no clock: every call takes the sim time ``t_s``; answers are returned as
+:class:`Outgoing` items (pymavlink message objects, or the id of a telemetry message to
+build) for the endpoint to send. That keeps it testable with a recorded vehicle and
+scripted times.
 
-PX4 behaviour it mirrors (PX4 docs; see docs/simulator.md for the table):
+PX4 behaviour it mirrors (docs/simulator.md has the table with the PX4 source of each rule):
 
-- custom modes ``main << 16 | sub << 24``; boots in AUTO.LOITER (Hold), disarmed.
-- OFFBOARD is refused (DENIED) unless setpoints have streamed at >= 2 Hz (no gap over
-  0.5 s) for the last ``UAM_OF_ENTRY_T`` s (1 s, the PX4 v1.16 rule; 0 = one recent setpoint
-  is enough, like older PX4). After ``COM_OF_LOSS_T`` s without a setpoint the
-  ``COM_OBL_RC_ACT`` action runs (0 Position, 1 Altitude, 2 Manual, 3 Return, 4 Land, 5 Hold,
-  6 Terminate, 7 Disarm; the sim has no RC, so 1 and 2 fall back to Position hold).
+- custom modes ``main << 16 | sub << 24``; boots in AUTO.LOITER (Hold), disarmed. Mode
+  requirements as PX4's ``ModeUtil/mode_requirements.cpp``: MANUAL, STABILIZED, ACRO,
+  ALTCTL, POSCTL need manual control (MANUAL_CONTROL within ``COM_RC_LOSS_T``); OFFBOARD
+  needs the offboard signal; LAND and RTL prevent arming.
+- OFFBOARD signal (``offboardCheck.cpp``): a proof of life (a setpoint PX4 would accept,
+  see ``sim/setpoints.py``) younger than ``COM_OF_LOSS_T``. Entry is allowed at once; our
+  opt-in ``UAM_OF_ENTRY_T`` > 0 also asks for that long a stream at >= 2 Hz. Loss while
+  armed: ``COM_OBL_RC_ACT`` through PX4's fallback chain (``failsafe/framework.cpp``
+  ``getSelectedAction``): Position -> Altitude -> Stabilized need manual control, else Hold.
+- Manual control loss (``failsafe.cpp``): sticks seen while armed, then none for
+  ``COM_RC_LOSS_T`` -> ``NAV_RCL_ACT`` (unless ``COM_RCL_EXCEPT`` excepts the mode). Stick
+  override (``COM_RC_OVERRIDE``): moving the sticks by ``COM_RC_STICK_OV`` in an auto mode
+  (or OFFBOARD with bit 1) switches to POSCTL.
 - Our staleness rule (``UAM_OF_STALE_T`` > 0, off by default): a stream whose *content*
-  (everything but ``time_boot_ms``) has not changed for that long counts as lost too. It catches
-  a hung app behind MAVSDK, which re-sends the last setpoint at 20 Hz from its own thread.
+  (everything but ``time_boot_ms``) has not changed for that long counts as lost too.
 - ``COM_DISARM_PRFLT``: disarm when armed and not taken off for that long (<= 0: off).
-  ``COM_DISARM_LAND``: disarm that long after landing (< 0: off). Landing (LAND, RTL)
-  therefore ends disarmed on the ground.
-- LAND and RTL modes prevent arming; disarming in the air needs the force code 21196.
+  ``COM_DISARM_LAND``: disarm that long after landing (< 0: off).
+- disarming in the air needs the force code 21196 (kill); MAV_CMD_DO_FLIGHTTERMINATION
+  cuts the motors and blocks arming until the sim restarts, as PX4's termination does.
 """
 
 from __future__ import annotations
@@ -36,9 +44,20 @@ import numpy as np
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
+from uam_offboard.rotations import R_to_quat  # noqa: E402
+from uam_offboard.sim.setpoints import (  # noqa: E402
+    Refused,
+    Setpoint,
+    parse_attitude_target,
+    parse_position_target_global,
+    parse_position_target_local,
+)
+from uam_offboard.sim.sticks import G_M_S2, Sticks  # noqa: E402
+
 __all__ = [
     "Commander", "FlightMode", "Outgoing", "ParamSpec", "ParamStore", "PARAM_SPECS",
     "ARM_JOINT_RAD_PER_UNIT", "FORCE_DISARM_MAGIC", "VehicleLike", "px4_custom_mode",
+    "MODES_BY_NAME",
 ]
 
 # --------------------------------------------------------------------------- constants
@@ -49,6 +68,7 @@ DUPLICATE_WINDOW_S = 2.5                 # MAVSDK resends an unacked command for
 TAKEOFF_REACHED_M = 0.2                  # |z - z_target| below which takeoff is done [m]
 RTL_ARRIVED_M = 0.5                      # horizontal distance to home to start landing [m]
 MAX_TAKEOFF_ALT_M = 500.0                # takeoff altitudes above home beyond this: DENIED [m]
+TEXT_REPEAT_S = 5.0                      # the same refusal text at most this often [s]
 
 MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO, MAIN_ACRO, MAIN_OFFBOARD, MAIN_STABILIZED = (
     1, 2, 3, 4, 5, 6, 7)
@@ -71,20 +91,34 @@ class FlightMode:
         return px4_custom_mode(self.main, self.sub)
 
 
+MANUAL = FlightMode(MAIN_MANUAL, 0, "MANUAL")
+ALTCTL = FlightMode(MAIN_ALTCTL, 0, "ALTCTL")
+POSCTL = FlightMode(MAIN_POSCTL, 0, "POSCTL")
 HOLD = FlightMode(MAIN_AUTO, SUB_LOITER, "HOLD")
 TAKEOFF = FlightMode(MAIN_AUTO, SUB_TAKEOFF, "TAKEOFF")
-LAND = FlightMode(MAIN_AUTO, SUB_LAND, "LAND")
+MISSION = FlightMode(MAIN_AUTO, SUB_MISSION, "MISSION")
 RTL = FlightMode(MAIN_AUTO, SUB_RTL, "RTL")
-POSCTL = FlightMode(MAIN_POSCTL, 0, "POSCTL")
+LAND = FlightMode(MAIN_AUTO, SUB_LAND, "LAND")
+ACRO = FlightMode(MAIN_ACRO, 0, "ACRO")
 OFFBOARD = FlightMode(MAIN_OFFBOARD, 0, "OFFBOARD")
-_NEEDS_RC = {MAIN_MANUAL: "MANUAL", MAIN_ALTCTL: "ALTCTL", MAIN_ACRO: "ACRO",
-             MAIN_STABILIZED: "STABILIZED"}
+STABILIZED = FlightMode(MAIN_STABILIZED, 0, "STABILIZED")
+MODES_BY_NAME = {m.name: m for m in (MANUAL, ALTCTL, POSCTL, HOLD, TAKEOFF, MISSION, RTL, LAND,
+                                     ACRO, OFFBOARD, STABILIZED)}
+_MANUAL_MODES = (MANUAL, ALTCTL, POSCTL, ACRO, STABILIZED)   # mode_req_manual_control
+_AUTO_MODES = (HOLD, TAKEOFF, MISSION, RTL, LAND)
+_BY_MAIN = {MAIN_MANUAL: MANUAL, MAIN_ALTCTL: ALTCTL, MAIN_POSCTL: POSCTL, MAIN_ACRO: ACRO,
+            MAIN_STABILIZED: STABILIZED}
+_BY_AUTO_SUB = {SUB_LOITER: HOLD, SUB_RTL: RTL, SUB_LAND: LAND, SUB_MISSION: MISSION}
 
-# COM_OBL_RC_ACT -> (mode or None, motors cut?, label)
-_LOSS_ACTIONS = {0: (POSCTL, "Position"), 1: (POSCTL, "Position (Altitude needs RC)"),
-                 2: (POSCTL, "Position (Manual needs RC)"), 3: (RTL, "Return"),
-                 4: (LAND, "Land"), 5: (HOLD, "Hold"), 6: (None, "Terminate"),
-                 7: (None, "Disarm")}
+# COM_OBL_RC_ACT -> PX4 failsafe action (failsafe.cpp fromOffboardLossActParam)
+_OBL_ACTIONS = {0: "pos", 1: "alt", 2: "stab", 3: "rtl", 4: "land", 5: "hold",
+                6: "terminate", 7: "disarm"}
+# NAV_RCL_ACT -> action (failsafe.cpp fromNavDllOrRclActParam); 0 = disabled
+_RCL_ACTIONS = {0: None, 1: "hold", 2: "rtl", 3: "land", 5: "terminate", 6: "disarm"}
+_MODE_LABEL = {"POSCTL": "Position", "ALTCTL": "Altitude", "STABILIZED": "Stabilized",
+               "HOLD": "Hold", "RTL": "Return", "LAND": "Land"}
+_ACTION_LABEL = {"pos": "Position", "alt": "Altitude", "stab": "Stabilized", "hold": "Hold",
+                 "rtl": "Return", "land": "Land", "terminate": "Terminate", "disarm": "Disarm"}
 
 
 # --------------------------------------------------------------------------- parameters
@@ -108,22 +142,53 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("COM_DISARM_PRFLT", "f", 10.0, -1.0, 60.0, "s",
               "disarm when armed and not taken off for this long; <= 0: never"),
     ParamSpec("COM_OBL_RC_ACT", "i", 0, 0, 7, "-",
-              "offboard-loss action: 0 Position, 1 Altitude, 2 Manual, 3 Return, 4 Land, "
-              "5 Hold, 6 Terminate, 7 Disarm (no RC in the sim: 1, 2 act as Position)"),
+              "offboard-loss action: 0 Position, 1 Altitude, 2 Stabilized (0-2 need manual "
+              "control, else Hold), 3 Return, 4 Land, 5 Hold, 6 Terminate, 7 Disarm"),
     ParamSpec("COM_OF_LOSS_T", "f", 1.0, 0.0, 60.0, "s",
-              "offboard setpoints missing this long = offboard lost"),
+              "offboard signal: a setpoint younger than this; older = offboard lost"),
+    ParamSpec("COM_RCL_EXCEPT", "i", 0, 0, 7, "-",
+              "manual-control loss ignored in: bit 0 Mission, bit 1 Hold and other auto "
+              "modes, bit 2 Offboard"),
+    ParamSpec("COM_RC_LOSS_T", "f", 0.5, 0.0, 35.0, "s",
+              "manual control (MANUAL_CONTROL) missing this long = manual control lost"),
+    ParamSpec("COM_RC_OVERRIDE", "i", 1, 0, 3, "-",
+              "moving the sticks takes over: bit 0 in auto modes, bit 1 in Offboard"),
+    ParamSpec("COM_RC_STICK_OV", "f", 30.0, 5.0, 80.0, "%",
+              "stick movement that takes over (COM_RC_OVERRIDE)"),
     ParamSpec("MAV_SYS_ID", "i", 1, 1, 250, "-", "system id of this vehicle", readonly=True),
+    ParamSpec("MC_ACRO_P_MAX", "f", 720.0, 0.0, 1800.0, "deg/s", "ACRO: pitch rate at full stick"),
+    ParamSpec("MC_ACRO_R_MAX", "f", 720.0, 0.0, 1800.0, "deg/s", "ACRO: roll rate at full stick"),
+    ParamSpec("MC_ACRO_Y_MAX", "f", 540.0, 0.0, 1800.0, "deg/s", "ACRO: yaw rate at full stick"),
     ParamSpec("MIS_TAKEOFF_ALT", "f", 2.5, 0.0, 80.0, "m",
               "takeoff altitude above home (MAV_CMD_NAV_TAKEOFF without altitude)"),
+    ParamSpec("MPC_HOLD_DZ", "f", 0.1, 0.0, 1.0, "-",
+              "stick deadzone: sticks inside it hold position / altitude"),
     ParamSpec("MPC_LAND_SPEED", "f", 0.7, 0.1, 3.0, "m/s", "descent speed of LAND and RTL"),
+    ParamSpec("MPC_MANTHR_MIN", "f", 0.08, 0.0, 1.0, "norm",
+              "STABILIZED/MANUAL/ACRO: thrust at zero throttle"),
+    ParamSpec("MPC_MAN_TILT_MAX", "f", 35.0, 0.0, 90.0, "deg",
+              "ALTCTL/STABILIZED: tilt at full stick"),
+    ParamSpec("MPC_MAN_Y_MAX", "f", 150.0, 0.0, 400.0, "deg/s", "yaw rate at full yaw stick"),
     ParamSpec("MPC_THR_HOVER", "f", 0.5, 0.05, 0.95, "norm",
               "hover thrust; initialised from the vehicle file's propulsion (reported, "
-              "like PX4's estimate: writing it does not change the physics)"),
+              "like PX4's estimate: writing it changes only the manual modes' thrust)"),
+    ParamSpec("MPC_VEL_MANUAL", "f", 10.0, 0.5, 20.0, "m/s",
+              "POSCTL: horizontal speed at full stick"),
+    ParamSpec("MPC_Z_P", "f", 1.0, 0.0, 2.0, "1/s", "ALTCTL: altitude hold P gain"),
+    ParamSpec("MPC_Z_VEL_I_ACC", "f", 2.0, 0.0, 3.0, "1/s^2", "ALTCTL: climb-rate I gain"),
+    ParamSpec("MPC_Z_VEL_MAX_DN", "f", 1.5, 0.5, 4.0, "m/s",
+              "POSCTL/ALTCTL: descent rate at zero throttle"),
+    ParamSpec("MPC_Z_VEL_MAX_UP", "f", 3.0, 0.5, 8.0, "m/s",
+              "POSCTL/ALTCTL: climb rate at full throttle"),
+    ParamSpec("MPC_Z_VEL_P_ACC", "f", 4.0, 2.0, 15.0, "1/s", "ALTCTL: climb-rate P gain"),
+    ParamSpec("NAV_RCL_ACT", "i", 2, 0, 6, "-",
+              "manual-control loss action: 0 off, 1 Hold, 2 Return, 3 Land, 5 Terminate, "
+              "6 Disarm"),
     ParamSpec("THR_MDL_FAC", "f", 0.0, 0.0, 1.0, "-",
               "thrust model factor rel_thrust = f u^2 + (1-f) u; from the vehicle file"),
-    ParamSpec("UAM_OF_ENTRY_T", "f", 1.0, 0.0, 10.0, "s",
-              "setpoints must have streamed at >= 2 Hz this long before OFFBOARD is "
-              "accepted (PX4 v1.16: more than a second); 0: one recent setpoint suffices"),
+    ParamSpec("UAM_OF_ENTRY_T", "f", 0.0, 0.0, 10.0, "s",
+              "ours, opt-in: setpoints must also have streamed at >= 2 Hz this long before "
+              "OFFBOARD is accepted; 0 (default, PX4): one recent setpoint suffices"),
     ParamSpec("UAM_OF_STALE_T", "f", 0.0, 0.0, 60.0, "s",
               "our staleness rule: an offboard stream whose content has not changed this "
               "long counts as lost; 0: off"),
@@ -230,19 +295,34 @@ class Outgoing:
     to: str = "origin"
 
 
-@dataclass(frozen=True)
-class _Setpoint:
-    kind: str                     # "attitude" | "rates" | "position" | "velocity"
-    q: tuple | None = None
-    rates: tuple | None = None
-    thrust: float | None = None
-    pos: tuple | None = None
-    vel: tuple | None = None
-    yaw: float | None = None
-
-
 def _statustext(severity: int, text: str) -> mavlink.MAVLink_statustext_message:
     return mavlink.MAVLink_statustext_message(severity, text[:50].encode("ascii", "replace"))
+
+
+def _quat_ned(vehicle) -> np.ndarray:
+    q = getattr(vehicle, "q_ned", None)
+    if q is not None:
+        return np.asarray(q, dtype=float)
+    r, p, y = (float(x) for x in vehicle.euler_ned_rad)
+    from uam_offboard.rotations import euler_zyx_to_quat
+    return euler_zyx_to_quat(r, p, y)
+
+
+def attitude_from_acceleration(acc_ned_m_s2, yaw_rad: float, hover_thrust_norm: float):
+    """PX4 ``PositionControl`` for an acceleration-only setpoint: the thrust along the
+    specific force (a - g), the heading ``yaw_rad`` (``bodyzToAttitude``), the collective
+    scaled by the hover thrust (``_accelerationControl``). Returns (q NED <- FRD, thrust)."""
+    a = np.nan_to_num(np.asarray(acc_ned_m_s2, dtype=float))
+    f = np.array([a[0], a[1], a[2] - G_M_S2])
+    n = float(np.linalg.norm(f))
+    bz = -f / n if n > 1e-6 else np.array([0.0, 0.0, 1.0])
+    xc = np.array([math.cos(yaw_rad), math.sin(yaw_rad), 0.0])
+    by = np.cross(bz, xc)
+    m = float(np.linalg.norm(by))
+    by = by / m if m > 1e-9 else np.array([0.0, 1.0, 0.0])
+    bx = np.cross(by, bz)
+    q = R_to_quat(np.column_stack([bx, by, bz]))
+    return q, min(max(hover_thrust_norm * n / G_M_S2, 0.0), 1.0)
 
 
 # --------------------------------------------------------------------------- commander
@@ -251,7 +331,7 @@ class Commander:
 
     def __init__(self, vehicle: VehicleLike, *, sysid: int = 1, compid: int = 1,
                  hover_thrust_norm: float = 0.5, thr_mdl_fac: float = 0.0,
-                 home_ned_m=(0.0, 0.0, 0.0), home_alt_amsl_m: float = 0.0):
+                 home_ned_m=(0.0, 0.0, 0.0), home_alt_amsl_m: float = 0.0, home=None):
         self.vehicle = vehicle
         self.sysid = sysid
         self.compid = compid
@@ -259,12 +339,20 @@ class Commander:
                                  THR_MDL_FAC=thr_mdl_fac)
         self.home_ned_m = np.asarray(home_ned_m, dtype=float)
         self.home_alt_amsl_m = float(home_alt_amsl_m)
+        if home is None:
+            from uam_offboard.sim.endpoint import Home
+            home = Home(alt_m=self.home_alt_amsl_m)
+        self.home = home
         self.armed = False
         self.mode = HOLD
         self.heartbeat_due = True           # send a HEARTBEAT at once (arm/mode change)
         self.failsafe_reason: str | None = None
         self.commands_handled = 0
+        self.setpoints_refused = 0
         self.arm_targets_rad = np.zeros(2)
+        self.sticks = Sticks()
+        self.terminated = False
+        self._t = 0.0
         self._arm_t = 0.0
         self._taken_off = False
         self._landed_since: float | None = None
@@ -272,11 +360,16 @@ class Commander:
                              float(vehicle.euler_ned_rad[2]))
         self._takeoff_target: np.ndarray | None = None
         self._rtl_phase = "return"
-        self._sp: _Setpoint | None = None
+        self._sp: Setpoint | None = None
         self._sp_last_t = -math.inf
         self._sp_stream_start_t = -math.inf
         self._sp_content_since_t = -math.inf
         self._sp_key: tuple | None = None
+        self._of_yaw: float | None = None      # integrated offboard yaw (yaw-rate setpoints)
+        self._of_yaw_t = 0.0
+        self._rc_required = False              # sticks seen while armed: their loss acts
+        self._stick_ref = None                 # sticks when an auto mode began (override)
+        self._texts_t: dict[str, float] = {}
         self._last_cmd: dict[tuple[int, int], tuple[tuple, float, tuple]] = {}
         self.vehicle.command_idle()
 
@@ -296,18 +389,33 @@ class Commander:
 
     @property
     def base_mode(self) -> int:
-        bm = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        """HEARTBEAT.base_mode as PX4's ``get_mavlink_mode_and_state`` (mavlink_main.cpp)."""
+        f = mavlink
+        bm = f.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
         if self.armed:
-            bm |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+            bm |= f.MAV_MODE_FLAG_SAFETY_ARMED
+        mode = self.mode
+        if mode is ACRO:
+            bm |= f.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+        elif mode in (MANUAL, STABILIZED, ALTCTL):
+            bm |= f.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | f.MAV_MODE_FLAG_STABILIZE_ENABLED
+        elif mode is POSCTL:
+            bm |= (f.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | f.MAV_MODE_FLAG_STABILIZE_ENABLED
+                   | f.MAV_MODE_FLAG_GUIDED_ENABLED)
+        else:   # auto modes and offboard
+            bm |= (f.MAV_MODE_FLAG_AUTO_ENABLED | f.MAV_MODE_FLAG_STABILIZE_ENABLED
+                   | f.MAV_MODE_FLAG_GUIDED_ENABLED)
         return bm
 
     @property
     def prearm_ok(self) -> bool:
         """SYS_STATUS PREARM_CHECK health: could the vehicle be armed (or is it armed)?"""
-        return self.armed or (self.mode not in (LAND, RTL) and bool(self.vehicle.landed))
+        return self.armed or (self._arm_refusal(self._t) is None)
 
     @property
     def system_status(self) -> int:
+        if self.terminated:
+            return mavlink.MAV_STATE_FLIGHT_TERMINATION
         return mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY
 
     def heartbeat(self) -> mavlink.MAVLink_heartbeat_message:
@@ -316,33 +424,58 @@ class Commander:
             self.mode.custom_mode, self.system_status, 3)
 
     def offboard_stream_ok(self, t_s: float) -> bool:
-        """Would OFFBOARD be accepted now (stream at >= 2 Hz for UAM_OF_ENTRY_T, fresh)?"""
-        if self._sp is None or t_s - self._sp_last_t > STREAM_MAX_GAP_S:
+        """The offboard signal (PX4 offboardCheck.cpp): a proof of life younger than
+        COM_OF_LOSS_T (and, opt-in, a >= 2 Hz stream for UAM_OF_ENTRY_T; not stale)."""
+        if self._sp is None or not t_s < self._sp_last_t + self.params["COM_OF_LOSS_T"]:
             return False
-        if t_s - self._sp_stream_start_t < self.params["UAM_OF_ENTRY_T"] - 1e-9:
+        entry_t = self.params["UAM_OF_ENTRY_T"]
+        if entry_t > 0.0 and (t_s - self._sp_last_t > STREAM_MAX_GAP_S
+                              or t_s - self._sp_stream_start_t < entry_t - 1e-9):
             return False
         return not self._stale(t_s)
+
+    def manual_control_ok(self, t_s: float) -> bool:
+        """Manual control present: MANUAL_CONTROL within COM_RC_LOSS_T."""
+        return self.sticks.present(t_s, self.params["COM_RC_LOSS_T"])
+
+    def mode_can_run(self, mode: FlightMode, t_s: float) -> bool:
+        """PX4 modeCanRun for the requirements the sim models."""
+        if mode in _MANUAL_MODES:
+            return self.manual_control_ok(t_s)
+        if mode is OFFBOARD:
+            return self.offboard_stream_ok(t_s)
+        if mode is MISSION:
+            return self.mission_available()
+        return True
+
+    def mission_available(self) -> bool:
+        return False
 
     # ------------------------------------------------------------------ messages
     def handle_message(self, msg: mavlink.MAVLink_message, t_s: float) -> list[Outgoing]:
         """Act on one decoded message addressed to us; returns what to send back."""
+        self._t = t_s
         typ = msg.get_type()
         if typ == "SET_ATTITUDE_TARGET":
-            self._on_attitude_target(msg, t_s)
-            return []
+            return self._on_setpoint(parse_attitude_target(msg), t_s)
         if typ == "SET_POSITION_TARGET_LOCAL_NED":
-            self._on_position_target(msg, t_s)
-            return []
+            return self._on_setpoint(parse_position_target_local(msg, _quat_ned(self.vehicle)),
+                                     t_s)
+        if typ == "SET_POSITION_TARGET_GLOBAL_INT":
+            return self._on_setpoint(parse_position_target_global(msg, self.home), t_s)
+        if typ == "MANUAL_CONTROL":
+            return self._on_manual_control(msg, t_s)
         if typ == "COMMAND_LONG":
             p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6,
                  msg.param7)
             return self.handle_command(msg.command, p, t_s, msg.get_srcSystem(),
                                        msg.get_srcComponent())
         if typ == "COMMAND_INT":
-            p = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y),
+            # PX4 handle_message_command_int: x, y are degE7 (param5/6 in degrees)
+            p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.x * 1e-7, msg.y * 1e-7,
                  msg.z)
             return self.handle_command(msg.command, p, t_s, msg.get_srcSystem(),
-                                       msg.get_srcComponent())
+                                       msg.get_srcComponent(), frame=msg.frame, is_int=True)
         if typ == "PARAM_REQUEST_LIST":
             return [Outgoing(self.params.param_value(s.name)) for s in self.params.specs]
         if typ == "PARAM_REQUEST_READ":
@@ -350,11 +483,14 @@ class Commander:
         if typ == "PARAM_SET":
             return self._on_param_set(msg)
         if typ == "SET_MODE":
-            # Legacy mode message (no COMMAND_ACK): base_mode + custom_mode.
+            # PX4 handle_message_set_mode: becomes VEHICLE_CMD_DO_SET_MODE, which the
+            # commander answers with a COMMAND_ACK (command 176) like any command.
             main = (msg.custom_mode >> 16) & 0xFF
             sub = (msg.custom_mode >> 24) & 0xFF
-            _result, out = self._set_mode(float(msg.base_mode), main, sub, t_s)
-            return _wrap(out)
+            return self.handle_command(mavlink.MAV_CMD_DO_SET_MODE,
+                                       (float(msg.base_mode), float(main), float(sub), 0.0, 0.0,
+                                        0.0, 0.0), t_s, msg.get_srcSystem(),
+                                       msg.get_srcComponent())
         return []
 
     def handles(self, msg_type: str) -> bool:
@@ -362,7 +498,8 @@ class Commander:
 
     # ------------------------------------------------------------------ commands
     def handle_command(self, command: int, p: tuple, t_s: float, src_sys: int = 0,
-                       src_comp: int = 0) -> list[Outgoing]:
+                       src_comp: int = 0, *, frame: int | None = None,
+                       is_int: bool = False) -> list[Outgoing]:
         """Execute a COMMAND_LONG/INT and return its COMMAND_ACK (plus any texts).
 
         MAVSDK resends an unacknowledged command with ``confirmation`` still 0, so a resend is
@@ -371,6 +508,7 @@ class Commander:
         and mode unchanged since. It gets ACCEPTED again without running twice (a takeoff
         resend does not move its target). Refused commands simply run again.
         """
+        self._t = t_s
         self.commands_handled += 1
         key = (command, tuple(_nan_safe(v) for v in p))
         last = self._last_cmd.get((src_sys, src_comp))
@@ -382,6 +520,7 @@ class Commander:
         if handler is None:
             return [Outgoing(self._ack(command, mavlink.MAV_RESULT_UNSUPPORTED, src_sys,
                                        src_comp))]
+        self._cmd_frame, self._cmd_is_int = frame, is_int
         result, extra = handler(self, p, t_s)
         extra = _wrap(extra)
         if command in _STATEFUL:
@@ -398,7 +537,13 @@ class Commander:
         if p[0] >= 0.5:
             return self._arm(t_s)
         force = math.isfinite(p[1]) and int(round(p[1])) == FORCE_DISARM_MAGIC
-        return self._disarm(t_s, "external command", force=force)
+        return self._disarm(t_s, "kill" if force else "external command", force=force)
+
+    def _cmd_terminate(self, p, t_s):
+        """MAV_CMD_DO_FLIGHTTERMINATION: param1 > 0.5 cuts the motors for good."""
+        if not (math.isfinite(p[0]) and p[0] > 0.5):
+            return mavlink.MAV_RESULT_ACCEPTED, []
+        return mavlink.MAV_RESULT_ACCEPTED, self._terminate("flight termination command")
 
     def _cmd_takeoff(self, p, t_s):
         if not self.armed:
@@ -422,8 +567,8 @@ class Commander:
         return mavlink.MAV_RESULT_ACCEPTED, self._enter(RTL, t_s)
 
     def _cmd_set_mode(self, p, t_s):
-        main = int(p[1]) if math.isfinite(p[1]) else 0
-        sub = int(p[2]) if math.isfinite(p[2]) else 0
+        main = int(p[1]) if math.isfinite(p[1]) and 0 <= p[1] < 256 else -1
+        sub = int(p[2]) if math.isfinite(p[2]) and 0 <= p[2] < 256 else -1
         return self._set_mode(p[0], main, sub, t_s)
 
     def _cmd_set_actuator(self, p, t_s):
@@ -445,22 +590,35 @@ class Commander:
         return mavlink.MAV_RESULT_ACCEPTED, []
 
     # ------------------------------------------------------------------ arming
+    def _arm_refusal(self, t_s: float) -> str | None:
+        """Why arming would be refused now (PX4's arming checks the sim models), or None."""
+        if self.terminated:
+            return "Arming denied: flight terminated"
+        if self.mode in (LAND, RTL):
+            return f"Arming denied: {self.mode.name} mode prevents arming"
+        if not self.vehicle.landed:
+            return "Arming denied: not landed"
+        if self.mode is OFFBOARD and not self.offboard_stream_ok(t_s):
+            return "Arming denied: no offboard setpoint stream"
+        if self.mode in _MANUAL_MODES and not self.manual_control_ok(t_s):
+            return "Arming denied: no manual control input"
+        if self.mode is MISSION and not self.mission_available():
+            return "Arming denied: no valid mission"
+        return None
+
     def _arm(self, t_s):
         if self.armed:
             return mavlink.MAV_RESULT_ACCEPTED, []
-        if self.mode in (LAND, RTL):
-            return mavlink.MAV_RESULT_DENIED, [
-                _statustext(4, f"Arming denied: {self.mode.name} mode prevents arming")]
-        if not self.vehicle.landed:
-            return mavlink.MAV_RESULT_DENIED, [_statustext(4, "Arming denied: not landed")]
-        if self.mode is OFFBOARD and not self.offboard_stream_ok(t_s):
-            return mavlink.MAV_RESULT_DENIED, [
-                _statustext(4, "Arming denied: no offboard setpoint stream")]
+        why = self._arm_refusal(t_s)
+        if why is not None:
+            return mavlink.MAV_RESULT_DENIED, [_statustext(4, why)]
         self.armed = True
         self._arm_t = t_s
         self._taken_off = False
         self._landed_since = None
+        self._rc_required = self.manual_control_ok(t_s)
         self.heartbeat_due = True
+        self.sticks.reset()
         self._drive()
         return mavlink.MAV_RESULT_ACCEPTED, [Outgoing(_statustext(6, "Armed by external command"),
                                                       "all")]
@@ -470,38 +628,69 @@ class Commander:
             return mavlink.MAV_RESULT_ACCEPTED, []
         if not self.vehicle.landed and not force:
             return mavlink.MAV_RESULT_DENIED, [_statustext(4, "Disarming denied: not landed")]
+        return mavlink.MAV_RESULT_ACCEPTED, self._force_disarm(why)
+
+    def _force_disarm(self, why: str) -> list[Outgoing]:
         self.armed = False
+        self._rc_required = False
         self.heartbeat_due = True
         self._drive()
-        return mavlink.MAV_RESULT_ACCEPTED, [Outgoing(_statustext(6, f"Disarmed ({why})"), "all")]
+        return [Outgoing(_statustext(6, f"Disarmed ({why})"), "all")]
+
+    def _terminate(self, why: str) -> list[Outgoing]:
+        self.terminated = True
+        out = [Outgoing(_statustext(mavlink.MAV_SEVERITY_EMERGENCY, f"Flight termination: {why}"),
+                        "all")]
+        if self.armed:
+            out += self._force_disarm("terminated")
+        self.heartbeat_due = True
+        return out
 
     # ------------------------------------------------------------------ modes
     def _set_mode(self, base_mode: float, main: int, sub: int, t_s: float):
-        if not math.isfinite(base_mode) or not (
-                int(base_mode) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED):
-            return mavlink.MAV_RESULT_UNSUPPORTED, [
-                _statustext(4, "Mode change: only PX4 custom modes")]
+        if not math.isfinite(base_mode) or not 0 <= base_mode < 256:
+            return mavlink.MAV_RESULT_DENIED, [_statustext(4, "Mode change: bad base mode")]
+        bm = int(base_mode)
+        if not bm & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            # PX4 Commander::handle_command DO_SET_MODE without custom mode: the base flags
+            if bm & mavlink.MAV_MODE_FLAG_AUTO_ENABLED:
+                mode = MISSION
+            elif bm & mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED:
+                if bm & mavlink.MAV_MODE_FLAG_GUIDED_ENABLED:
+                    mode = POSCTL
+                elif bm & mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED:
+                    mode = STABILIZED
+                else:
+                    mode = MANUAL
+            else:
+                return mavlink.MAV_RESULT_UNSUPPORTED, [
+                    _statustext(4, "Mode change: no mode in base_mode")]
+            return self._request_mode(mode, t_s)
         if main == MAIN_OFFBOARD:
-            if not self.offboard_stream_ok(t_s):
-                return mavlink.MAV_RESULT_DENIED, [Outgoing(_statustext(
-                    4, "Offboard denied: no setpoint stream"), "all")]
-            return mavlink.MAV_RESULT_ACCEPTED, self._enter(OFFBOARD, t_s)
-        if main == MAIN_POSCTL:
-            return mavlink.MAV_RESULT_ACCEPTED, self._enter(POSCTL, t_s)
+            return self._request_mode(OFFBOARD, t_s)
+        if main in _BY_MAIN:
+            if main == MAIN_POSCTL and sub not in (0, -1):
+                return mavlink.MAV_RESULT_DENIED, [_statustext(4, f"Mode POSCTL.{sub}: not available")]
+            return self._request_mode(_BY_MAIN[main], t_s)
         if main == MAIN_AUTO:
-            if sub == SUB_LOITER:
-                return mavlink.MAV_RESULT_ACCEPTED, self._enter(HOLD, t_s)
-            if sub == SUB_LAND:
-                return mavlink.MAV_RESULT_ACCEPTED, self._enter(LAND, t_s)
-            if sub == SUB_RTL:
-                return mavlink.MAV_RESULT_ACCEPTED, self._enter(RTL, t_s)
             if sub == SUB_TAKEOFF:
                 return self._cmd_takeoff((0, 0, 0, 0, 0, 0, math.nan), t_s)
+            if sub in _BY_AUTO_SUB:
+                return self._request_mode(_BY_AUTO_SUB[sub], t_s)
             return mavlink.MAV_RESULT_DENIED, [_statustext(4, f"Mode AUTO.{sub} not available")]
-        if main in _NEEDS_RC:
-            return mavlink.MAV_RESULT_DENIED, [
-                _statustext(4, f"Mode {_NEEDS_RC[main]} needs RC: not available")]
         return mavlink.MAV_RESULT_DENIED, [_statustext(4, f"Unknown mode {main}.{sub}")]
+
+    def _request_mode(self, mode: FlightMode, t_s: float):
+        """A mode change asked for from outside: refused when the mode cannot run."""
+        if mode is not self.mode and not self.mode_can_run(mode, t_s):
+            if mode is OFFBOARD:
+                why = "Offboard denied: no setpoint stream"
+            elif mode is MISSION:
+                why = "Mission denied: no valid mission"
+            else:
+                why = f"{mode.name} denied: no manual control input"
+            return mavlink.MAV_RESULT_DENIED, [Outgoing(_statustext(4, why), "all")]
+        return mavlink.MAV_RESULT_ACCEPTED, self._enter(mode, t_s)
 
     def _enter(self, mode: FlightMode, t_s: float) -> list[Outgoing]:
         """Switch mode (idempotent: the same mode keeps its targets)."""
@@ -510,12 +699,16 @@ class Commander:
         self.mode = mode
         self.heartbeat_due = True
         v = self.vehicle
-        if mode in (HOLD, POSCTL):
+        if mode is HOLD:
             self._hold_target = (np.array(v.pos_ned_m, dtype=float), float(v.euler_ned_rad[2]))
         if mode is RTL:
             self._rtl_phase = "return"
         if mode is OFFBOARD:
             self.failsafe_reason = None
+            self._of_yaw = None
+        if mode in _MANUAL_MODES:
+            self.sticks.reset()
+        self._stick_ref = self.sticks.last if mode in _AUTO_MODES or mode is OFFBOARD else None
         self._drive()
         return [Outgoing(_statustext(6, f"Mode: {mode.name}"), "all")]
 
@@ -527,8 +720,10 @@ class Commander:
             return
         mode = self.mode
         if mode is OFFBOARD:
-            self._apply_setpoint()
-        elif mode in (HOLD, POSCTL):
+            self._apply_setpoint(self._t)
+        elif mode in _MANUAL_MODES:
+            self._fly_manual(self._t)
+        elif mode is HOLD:
             if v.landed and not self._taken_off:
                 v.command_idle()      # armed on the ground: motors at idle until takeoff
             else:
@@ -536,7 +731,7 @@ class Commander:
                 v.command_position(pos.copy(), None, yaw)
         elif mode is TAKEOFF:
             v.command_position(self._takeoff_target.copy(), None, float(v.euler_ned_rad[2]))
-        elif mode is LAND:
+        elif mode is LAND or mode is MISSION:
             v.command_velocity(np.array([0.0, 0.0, self.params["MPC_LAND_SPEED"]]),
                                float(v.euler_ned_rad[2]))
         elif mode is RTL:
@@ -548,101 +743,109 @@ class Commander:
                 v.command_velocity(np.array([0.0, 0.0, self.params["MPC_LAND_SPEED"]]),
                                    float(v.euler_ned_rad[2]))
 
+    def _fly_manual(self, t_s: float) -> None:
+        v, s, p = self.vehicle, self.sticks, self.params
+        st = s.last
+        if v.landed and not (st is not None and st.throttle > 0.5 + p["MPC_HOLD_DZ"] / 2.0):
+            # on the ground: motors at idle until the pilot asks for more than hover
+            v.command_idle()
+            s.reset()
+            return
+        mode = self.mode
+        if mode is POSCTL:
+            s.posctl(v, t_s, p)
+        elif mode is ALTCTL:
+            s.altctl(v, t_s, p)
+        elif mode is ACRO:
+            s.acro(v, t_s, p)
+        else:
+            s.stabilized(v, t_s, p)
+
+    # ------------------------------------------------------------------ sticks
+    def _on_manual_control(self, msg, t_s: float) -> list[Outgoing]:
+        if getattr(msg, "target", 0) not in (0, self.sysid):
+            return []
+        st = self.sticks.receive(msg, t_s)
+        if self.armed:
+            self._rc_required = True
+        out: list[Outgoing] = []
+        bits = int(self.params["COM_RC_OVERRIDE"])
+        if self.armed and not self.vehicle.landed and (
+                (self.mode in _AUTO_MODES and bits & 1) or (self.mode is OFFBOARD and bits & 2)):
+            ref = self._stick_ref
+            if ref is None:
+                self._stick_ref = st
+            else:
+                moved = max(abs(st.pitch - ref.pitch), abs(st.roll - ref.roll),
+                            abs(st.yaw - ref.yaw), 2.0 * abs(st.throttle - ref.throttle))
+                if moved > p_frac(self.params["COM_RC_STICK_OV"]):
+                    out.append(Outgoing(_statustext(6, "Pilot took over using sticks"), "all"))
+                    out += self._enter(POSCTL, t_s)
+        if self.armed and self.mode in _MANUAL_MODES:
+            self._fly_manual(t_s)
+        return out
+
     # ------------------------------------------------------------------ setpoints
-    def _note_setpoint(self, sp: _Setpoint, key: tuple, t_s: float) -> None:
+    def _on_setpoint(self, got: Setpoint | Refused, t_s: float) -> list[Outgoing]:
+        if isinstance(got, Refused):
+            self.setpoints_refused += 1
+            return self._text_once(got.why, t_s)
         if t_s - self._sp_last_t > STREAM_MAX_GAP_S:
             self._sp_stream_start_t = t_s
-        if key != self._sp_key:
-            self._sp_key = key
+        if got.key != self._sp_key:
+            self._sp_key = got.key
             self._sp_content_since_t = t_s
         self._sp_last_t = t_s
-        self._sp = sp
+        prev = self._sp
+        self._sp = got
+        if got.yaw is not None or prev is None or prev.kind != got.kind:
+            self._of_yaw = None
         if self.armed and self.mode is OFFBOARD:
-            self._apply_setpoint()
+            self._apply_setpoint(t_s)
+        return []
 
-    def _on_attitude_target(self, msg, t_s: float) -> None:
-        m = msg.type_mask
-        thrust = float(msg.thrust)
-        if m & mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE:
-            thrust = self._sp.thrust if (self._sp and self._sp.thrust is not None) else math.nan
-        if not math.isfinite(thrust):
-            return
-        thrust = min(max(thrust, 0.0), 1.0)
-        rates = None
-        if (m & 7) != 7:
-            r = [float(msg.body_roll_rate), float(msg.body_pitch_rate), float(msg.body_yaw_rate)]
-            for i in range(3):
-                if m & (1 << i):
-                    r[i] = 0.0
-            if not all(math.isfinite(x) for x in r):
-                return
-            rates = tuple(r)
-        if m & mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE:
-            if rates is None:
-                return
-            sp = _Setpoint("rates", rates=rates, thrust=thrust)
-        else:
-            q = np.asarray(msg.q, dtype=float)
-            n = float(np.linalg.norm(q))
-            if not (math.isfinite(n) and n > 0.5):
-                return
-            sp = _Setpoint("attitude", q=tuple(q / n), rates=rates, thrust=thrust)
-        key = ("att", m, tuple(msg.q), msg.body_roll_rate, msg.body_pitch_rate,
-               msg.body_yaw_rate, msg.thrust)
-        self._note_setpoint(sp, key, t_s)
+    def _text_once(self, why: str, t_s: float) -> list[Outgoing]:
+        if not why or t_s - self._texts_t.get(why, -math.inf) < TEXT_REPEAT_S:
+            return []
+        self._texts_t[why] = t_s
+        return [Outgoing(_statustext(mavlink.MAV_SEVERITY_CRITICAL, why))]
 
-    def _on_position_target(self, msg, t_s: float) -> None:
-        m = msg.type_mask
-        frame = msg.coordinate_frame
-        if frame not in _POSITION_FRAMES:
-            return
-        v = self.vehicle
-        pos = vel = None
-        if not m & 7:
-            pos = np.array([msg.x, msg.y, msg.z], dtype=float)
-        if (m & 0x38) != 0x38:
-            vel = np.array([0.0 if m & 8 else msg.vx, 0.0 if m & 16 else msg.vy,
-                            0.0 if m & 32 else msg.vz], dtype=float)
-        if pos is None and vel is None:
-            return   # acceleration/force-only setpoints are not supported by the sim
-        for arr in (pos, vel):
-            if arr is not None and not np.all(np.isfinite(arr)):
-                return
-        if frame != mavlink.MAV_FRAME_LOCAL_NED:
-            c, s = math.cos(v.euler_ned_rad[2]), math.sin(v.euler_ned_rad[2])
-            rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-            if vel is not None:
-                vel = rz @ vel
-            if pos is not None and frame in (mavlink.MAV_FRAME_BODY_OFFSET_NED,
-                                             mavlink.MAV_FRAME_LOCAL_OFFSET_NED):
-                off = rz @ pos if frame == mavlink.MAV_FRAME_BODY_OFFSET_NED else pos
-                pos = np.asarray(v.pos_ned_m, dtype=float) + off
-        yaw = None if m & mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE else float(msg.yaw)
-        if yaw is not None and not math.isfinite(yaw):
-            yaw = None
-        if pos is not None:
-            sp = _Setpoint("position", pos=tuple(pos),
-                           vel=None if vel is None else tuple(vel), yaw=yaw)
-        else:
-            sp = _Setpoint("velocity", vel=tuple(vel), yaw=yaw)
-        key = ("pos", frame, m, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz, msg.afx, msg.afy,
-               msg.afz, msg.yaw, msg.yaw_rate)
-        self._note_setpoint(sp, key, t_s)
+    def _offboard_yaw(self, sp: Setpoint, t_s: float) -> float | None:
+        """The yaw setpoint: given, or integrated from the yaw rate (PX4 yawspeed), or None
+        (keep the heading)."""
+        if sp.yaw is not None:
+            return sp.yaw
+        if sp.yaw_rate is None:
+            return None
+        if self._of_yaw is None:
+            self._of_yaw = float(self.vehicle.euler_ned_rad[2])
+            self._of_yaw_t = t_s
+        dt = min(max(t_s - self._of_yaw_t, 0.0), 0.1)
+        self._of_yaw = math.remainder(self._of_yaw + sp.yaw_rate * dt, 2.0 * math.pi)
+        self._of_yaw_t = t_s
+        return self._of_yaw
 
-    def _apply_setpoint(self) -> None:
+    def _apply_setpoint(self, t_s: float) -> None:
         sp, v = self._sp, self.vehicle
         if sp is None:
             v.command_idle()
         elif sp.kind == "attitude":
             v.command_attitude(np.array(sp.q), sp.thrust,
-                               None if sp.rates is None else np.array(sp.rates))
+                               None if sp.yaw_rate is None else np.array([0.0, 0.0, sp.yaw_rate]))
         elif sp.kind == "rates":
             v.command_rates(np.array(sp.rates), sp.thrust)
-        elif sp.kind == "position":
-            v.command_position(np.array(sp.pos), None if sp.vel is None else np.array(sp.vel),
-                               sp.yaw)
         else:
-            v.command_velocity(np.array(sp.vel), sp.yaw)
+            yaw = self._offboard_yaw(sp, t_s)
+            if sp.pos is not None:
+                v.command_position(np.array(sp.pos),
+                                   None if sp.vel is None else np.array(sp.vel), yaw)
+            elif sp.vel is not None:
+                v.command_velocity(np.array(sp.vel), yaw)
+            else:
+                q, thrust = attitude_from_acceleration(
+                    sp.acc, float(v.euler_ned_rad[2]) if yaw is None else yaw,
+                    self.params["MPC_THR_HOVER"])
+                v.command_attitude(q, thrust)
 
     def _stale(self, t_s: float) -> bool:
         stale_t = self.params["UAM_OF_STALE_T"]
@@ -673,16 +876,24 @@ class Commander:
     # ------------------------------------------------------------------ time
     def update(self, t_s: float) -> list[Outgoing]:
         """Run the timed rules at sim time ``t_s`` (failsafes, mode progress, auto-disarm)."""
+        self._t = t_s
         out: list[Outgoing] = []
         v = self.vehicle
         landed = bool(v.landed)
         if self.armed and not landed:
             self._taken_off = True
-        if self.mode is OFFBOARD:
-            lost = t_s - self._sp_last_t > self.params["COM_OF_LOSS_T"]
+        if self.armed:
+            out += self._rc_loss(t_s)
+        if self.armed and self.mode is OFFBOARD:
+            lost = not t_s < self._sp_last_t + self.params["COM_OF_LOSS_T"]
             stale = not lost and self._stale(t_s)
             if lost or stale:
                 out += self._offboard_failsafe(t_s, "stale" if stale else "lost")
+            elif self._sp is not None and self._sp.kind == "trajectory" and \
+                    self._sp.yaw is None and self._sp.yaw_rate is not None:
+                self._apply_setpoint(t_s)          # the yaw keeps turning between messages
+        if self.armed and self.mode in _MANUAL_MODES:
+            self._fly_manual(t_s)
         if self.armed:
             if self.mode is TAKEOFF and abs(v.pos_ned_m[2] - self._takeoff_target[2]) < \
                     TAKEOFF_REACHED_M:
@@ -702,7 +913,7 @@ class Commander:
         return out
 
     def _auto_disarm(self, t_s: float, landed: bool) -> list[Outgoing]:
-        if not landed:
+        if not landed or not self.armed:
             self._landed_since = None
             return []
         if not self._taken_off:
@@ -717,31 +928,60 @@ class Commander:
             return self._force_disarm("landed")
         return []
 
-    def _force_disarm(self, why: str) -> list[Outgoing]:
-        self.armed = False
-        self.heartbeat_due = True
-        self._drive()
-        return [Outgoing(_statustext(6, f"Disarmed ({why})"), "all")]
+    def _rc_loss(self, t_s: float) -> list[Outgoing]:
+        """PX4 failsafe.cpp: manual control lost (sticks were there since arming)."""
+        if not self._rc_required or self.manual_control_ok(t_s):
+            return []
+        self._rc_required = False               # once; again only after sticks come back
+        except_bits = int(self.params["COM_RCL_EXCEPT"])
+        if (self.mode is MISSION and except_bits & 1) or (
+                self.mode in _AUTO_MODES and self.mode is not MISSION and except_bits & 2) or (
+                self.mode is OFFBOARD and except_bits & 4):
+            return []
+        action = _RCL_ACTIONS.get(int(self.params["NAV_RCL_ACT"]), "rtl")
+        if action is None:
+            if self.mode not in _MANUAL_MODES:
+                return []
+            action = "rtl"                      # the manual mode cannot run: mode fallback
+        reason = f"manual control lost > {self.params['COM_RC_LOSS_T']:g}s"
+        return self._failsafe(action, reason, t_s)
 
     def _offboard_failsafe(self, t_s: float, what: str) -> list[Outgoing]:
-        action = int(self.params["COM_OBL_RC_ACT"])
-        mode, label = _LOSS_ACTIONS.get(action, (POSCTL, "Position"))
+        action = _OBL_ACTIONS.get(int(self.params["COM_OBL_RC_ACT"]), "pos")
         if what == "lost":
             reason = f"offboard setpoints lost > {self.params['COM_OF_LOSS_T']:g}s"
         else:
             reason = f"offboard setpoints stale > {self.params['UAM_OF_STALE_T']:g}s"
+        return self._failsafe(action, reason, t_s)
+
+    def _failsafe(self, action: str, reason: str, t_s: float) -> list[Outgoing]:
+        """Run a failsafe action through PX4's fallback chain (framework.cpp
+        getSelectedAction): Position -> Altitude -> Stabilized -> Hold."""
+        chain = {"pos": (POSCTL, ALTCTL, STABILIZED, HOLD), "alt": (ALTCTL, STABILIZED, HOLD),
+                 "stab": (STABILIZED, HOLD), "hold": (HOLD,), "rtl": (RTL,), "land": (LAND,)}
         self.failsafe_reason = reason
+        mode = None
+        if action in chain:
+            mode = next(m for m in chain[action] if self.mode_can_run(m, t_s))
+            label = _MODE_LABEL[mode.name]
+        else:
+            label = _ACTION_LABEL[action]
         out = [Outgoing(_statustext(mavlink.MAV_SEVERITY_CRITICAL,
                                     f"Failsafe: {reason}, {label}"), "all")]
         if mode is None:
             # Terminate / Disarm: motors cut wherever the vehicle is (as PX4 does).
             self.mode = HOLD
+            self.heartbeat_due = True
             self._hold_target = (np.array(self.vehicle.pos_ned_m, dtype=float),
                                  float(self.vehicle.euler_ned_rad[2]))
-            out += self._force_disarm("terminated" if action == 6 else "offboard lost")
-            return out
-        out += self._enter(mode, t_s)
-        return out
+            if action == "terminate":
+                return out + self._terminate(reason)
+            return out + self._force_disarm("failsafe")
+        return out + self._enter(mode, t_s)
+
+
+def p_frac(percent: float) -> float:
+    return float(percent) / 100.0
 
 
 def _wrap(items) -> list[Outgoing]:
@@ -766,10 +1006,10 @@ _COMMANDS = {
     mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH: Commander._cmd_rtl,
     mavlink.MAV_CMD_DO_SET_MODE: Commander._cmd_set_mode,
     mavlink.MAV_CMD_DO_SET_ACTUATOR: Commander._cmd_set_actuator,
+    mavlink.MAV_CMD_DO_FLIGHTTERMINATION: Commander._cmd_terminate,
 }
 _STATEFUL = frozenset(_COMMANDS)
-_HANDLED = frozenset({"SET_ATTITUDE_TARGET", "SET_POSITION_TARGET_LOCAL_NED", "COMMAND_LONG",
+_HANDLED = frozenset({"SET_ATTITUDE_TARGET", "SET_POSITION_TARGET_LOCAL_NED",
+                      "SET_POSITION_TARGET_GLOBAL_INT", "MANUAL_CONTROL", "COMMAND_LONG",
                       "COMMAND_INT", "PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET",
                       "SET_MODE"})
-_POSITION_FRAMES = frozenset({mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_OFFSET_NED,
-                              mavlink.MAV_FRAME_BODY_NED, mavlink.MAV_FRAME_BODY_OFFSET_NED})

@@ -352,6 +352,14 @@ class Home:
             self.lat_deg))))
         return int(round(lat * 1e7)), int(round(lon * 1e7)), int(round((self.alt_m - d) * 1e3))
 
+    def to_local(self, lat_deg: float, lon_deg: float, alt_amsl_m: float) -> np.ndarray:
+        """(lat, lon deg, alt AMSL m) -> local NED about home: the inverse of to_global
+        (PX4 ``map_projection_project`` differs by < 1 mm within a few km)."""
+        n = math.radians(float(lat_deg) - self.lat_deg) * EARTH_RADIUS_M
+        e = math.radians(float(lon_deg) - self.lon_deg) * EARTH_RADIUS_M * math.cos(
+            math.radians(self.lat_deg))
+        return np.array([n, e, self.alt_m - float(alt_amsl_m)])
+
 
 def _px4_version(major, minor, patch) -> int:
     return (major << 24) | (minor << 16) | (patch << 8) | 0xFF   # 0xFF: FIRMWARE_VERSION_TYPE_OFFICIAL

@@ -167,7 +167,8 @@ class SimInstance:
                                   attitude_controller=_attitude_loop(cfg.attitude, model))
         self.commander = Commander(self.vehicle, sysid=self.sysid,
                                    hover_thrust_norm=prop.hover_thrust_norm,
-                                   thr_mdl_fac=prop.thr_mdl_fac, home_alt_amsl_m=cfg.home_alt_m)
+                                   thr_mdl_fac=prop.thr_mdl_fac, home_alt_amsl_m=cfg.home_alt_m,
+                                   home=self.home)
         local = lambda base: base + index if base else 0  # noqa: E731
         self.links: list[MavlinkLink] = []
         try:
