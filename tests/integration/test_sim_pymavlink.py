@@ -354,3 +354,168 @@ def test_live_status_on_a_terminal_leaves_stdout_to_ready_and_stats():
             proc.kill()
             proc.wait()
         os.close(master)
+
+
+# ------------------------------------------------------------------ a pilot on the GCS link
+class GcsPilot:
+    """A pymavlink ``mavutil`` GCS on the sim's GCS port, as a pilot's ground station is:
+    sends MANUAL_CONTROL at 20 Hz (wall) whenever it waits, switches modes with
+    ``set_mode_px4`` (COMMAND_LONG DO_SET_MODE, as MAVProxy and QGC do)."""
+
+    def __init__(self, port: int):
+        from pymavlink import mavutil
+
+        self.mavutil = mavutil
+        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255,
+                                               source_component=190)
+        self.sticks: tuple[int, int, int, int] | None = None
+        self.hb = None
+        self.pos = None
+        self.texts: list[str] = []
+        self._next_stick = 0.0
+
+    def close(self) -> None:
+        self.conn.close()
+
+    def pump(self, wall_s: float, until=None):
+        """Read (and send sticks) for up to ``wall_s``; returns the first message for which
+        ``until(msg)`` holds (None: just pump)."""
+        end = time.monotonic() + wall_s
+        while time.monotonic() < end:
+            now = time.monotonic()
+            if self.sticks is not None and now >= self._next_stick and self.conn.target_system:
+                self._next_stick = now + 0.05
+                self.conn.mav.manual_control_send(self.conn.target_system, *self.sticks, 0)
+            m = self.conn.recv_match(blocking=True, timeout=0.02)
+            if m is None:
+                continue
+            t = m.get_type()
+            if t == "HEARTBEAT" and m.get_srcSystem() == 1:
+                self.hb = m
+            elif t == "LOCAL_POSITION_NED":
+                self.pos = m
+            elif t == "STATUSTEXT":
+                self.texts.append(m.text)
+            if until is not None and until(m):
+                return m
+        if until is not None:
+            raise AssertionError(f"nothing matching within {wall_s:g} s")
+        return None
+
+    def set_mode(self, name: str) -> int:
+        """mavutil's PX4 mode switch; returns the ACK result, and checks that the heartbeat
+        with the new mode came no later than the ACK when it was accepted."""
+        before = self.hb
+        self.hb = None
+        self.conn.set_mode_px4(name, None, None)
+        ack = self.pump(3.0, lambda m: m.get_type() == "COMMAND_ACK" and m.command == 176)
+        if ack.result == 0:
+            assert self.hb is not None and self.mode() == name, (self.hb, name)
+        elif self.hb is None:
+            self.hb = before
+        return ack.result
+
+    def command(self, cmd: int, *p: float) -> int:
+        p = list(p) + [0.0] * (7 - len(p))
+        self.conn.mav.command_long_send(1, 1, cmd, 0, *p)
+        return self.pump(3.0, lambda m: m.get_type() == "COMMAND_ACK" and m.command == cmd).result
+
+    def mode(self) -> str:
+        return self.mavutil.interpret_px4_mode(self.hb.base_mode, self.hb.custom_mode)
+
+    def wait_mode(self, name: str, wall_s: float = 5.0):
+        return self.pump(wall_s, lambda m: m.get_type() == "HEARTBEAT"
+                         and m.get_srcSystem() == 1
+                         and self.mavutil.interpret_px4_mode(m.base_mode, m.custom_mode) == name)
+
+
+@contextlib.contextmanager
+def sim_and_pilot(*args: str):
+    port, gcs_port = free_udp_port(), free_udp_port()
+    with ScriptClient(port) as off, run_sim_process(offboard_port=port, gcs_port=gcs_port,
+                                                    args=list(args)) as sim:
+        pilot = GcsPilot(gcs_port)
+        try:
+            pilot.hb = pilot.conn.wait_heartbeat(timeout=5)
+            off.wait_type("HEARTBEAT", 5.0)
+            yield sim, off, pilot
+        finally:
+            pilot.close()
+
+
+def test_gcs_pilot_needs_sticks_flies_posctl_altctl_and_lands():
+    with sim_and_pilot("--speed", "2") as (sim, off, pilot):
+        m = off.mavlink
+        # no sticks: PX4 refuses the manual modes (mode_req_manual_control)
+        assert pilot.set_mode("POSCTL") == m.MAV_RESULT_DENIED
+        assert pilot.mode() == "LOITER"
+        pilot.sticks = (0, 0, 500, 0)                       # centred, throttle at hover
+        pilot.pump(0.3)
+        assert pilot.set_mode("POSCTL") == m.MAV_RESULT_ACCEPTED
+        assert pilot.hb.base_mode & m.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+        assert pilot.command(m.MAV_CMD_COMPONENT_ARM_DISARM, 1) == m.MAV_RESULT_ACCEPTED
+        pilot.pump(0.5)                                     # throttle centre: stays down
+        assert pilot.pos.z > -0.05
+        pilot.sticks = (0, 0, 1000, 0)                      # full throttle: climb
+        pilot.pump(5.0, lambda x: x.get_type() == "LOCAL_POSITION_NED" and x.z < -2.0)
+        pilot.sticks = (0, 0, 500, 0)                       # centre: hold that altitude
+        pilot.pump(1.5)
+        z0, x0 = pilot.pos.z, pilot.pos.x
+        pilot.pump(1.0)
+        assert abs(pilot.pos.z - z0) < 0.15 and abs(pilot.pos.x - x0) < 0.15
+        pilot.sticks = (1000, 0, 500, 0)                    # full forward: north (yaw 0)
+        pilot.pump(1.5)
+        assert pilot.pos.x > x0 + 3.0 and pilot.pos.vx > 2.0
+        assert abs(pilot.pos.y) < 0.5 and abs(pilot.pos.z - z0) < 0.5
+        pilot.sticks = (0, 0, 500, 0)                       # let go: stops and holds
+        pilot.pump(3.0)
+        x1 = pilot.pos.x
+        pilot.pump(1.0)
+        assert abs(pilot.pos.x - x1) < 0.2 and abs(pilot.pos.vx) < 0.3
+        # ALTCTL through the legacy SET_MODE message (acked with command 176, like PX4)
+        pilot.hb = None
+        pilot.conn.mav.set_mode_send(1, m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 2 << 16)
+        ack = pilot.pump(3.0, lambda x: x.get_type() == "COMMAND_ACK" and x.command == 176)
+        assert ack.result == m.MAV_RESULT_ACCEPTED and pilot.mode() == "ALTCTL"
+        pilot.pump(1.0)
+        assert abs(pilot.pos.z - z0) < 0.3                  # centre throttle: altitude held
+        # throttle down in POSCTL: descends, lands, auto-disarms (COM_DISARM_LAND)
+        assert pilot.set_mode("POSCTL") == m.MAV_RESULT_ACCEPTED
+        pilot.sticks = (0, 0, 0, 0)
+        pilot.pump(15.0, lambda x: x.get_type() == "HEARTBEAT" and x.get_srcSystem() == 1
+                   and not x.base_mode & 128)
+        assert pilot.pos.z > -0.1
+
+
+def test_gcs_pilot_takes_over_from_offboard_then_stick_loss_returns_home():
+    with sim_and_pilot("--speed", "2") as (sim, off, pilot):
+        m = off.mavlink
+        take_off_and_hold_offboard(off)
+        pilot.wait_mode("OFFBOARD", 3.0)
+        pilot.sticks = (0, 0, 500, 0)
+        pilot.pump(0.3)
+        # the pilot's switch to POSCTL wins although setpoints keep coming (PX4: a mode
+        # switch is always allowed; the offboard stream alone never switches back)
+        assert pilot.set_mode("POSCTL") == m.MAV_RESULT_ACCEPTED
+        off.position_setpoint((0.0, 0.0, -2.0))
+        pilot.pump(1.0)
+        assert pilot.mode() == "POSCTL"
+        # sticks stop: COM_RC_LOSS_T (0.5 s) later NAV_RCL_ACT 2 = Return
+        pilot.sticks = None
+        pilot.wait_mode("RTL", 3.0)
+        assert any("manual control lost" in t for t in pilot.texts)
+
+
+def test_gcs_kill_in_the_air_cuts_the_motors():
+    with sim_and_pilot("--speed", "2") as (sim, off, pilot):
+        m = off.mavlink
+        take_off_and_hold_offboard(off)
+        pilot.wait_mode("OFFBOARD", 3.0)
+        assert pilot.command(m.MAV_CMD_COMPONENT_ARM_DISARM, 0) == m.MAV_RESULT_DENIED
+        assert pilot.command(m.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196) == m.MAV_RESULT_ACCEPTED
+        t_kill_ms = pilot.pos.time_boot_ms
+        hb = pilot.pump(1.0, lambda x: x.get_type() == "HEARTBEAT" and x.get_srcSystem() == 1)
+        assert not hb.base_mode & 128
+        # motors off: down from 2 m in free fall (~0.65 s), not at MPC_LAND_SPEED (~3 s)
+        ground = pilot.pump(3.0, lambda x: x.get_type() == "LOCAL_POSITION_NED" and x.z > -0.15)
+        assert ground.time_boot_ms - t_kill_ms < 2000       # (5 Hz GCS position stream)
