@@ -282,7 +282,10 @@ def test_land_failsafe_descends_at_mpc_land_speed(cmd, veh):
     cmd.params.set("MPC_LAND_SPEED", 0.9)
     t = _fly_offboard(cmd, veh)
     cmd.update(t + 1.1)
-    assert veh.last[0] == "velocity" and veh.last[1] == (0.0, 0.0, 0.9)
+    # PX4 land: horizontal position held where the failsafe began, down at MPC_LAND_SPEED
+    kind, pos, vel, _ = veh.last
+    assert kind == "position" and pos[:2] == (1.0, 2.0) and math.isnan(pos[2])
+    assert math.isnan(vel[0]) and math.isnan(vel[1]) and vel[2] == 0.9
 
 
 def test_staleness_rule_off_by_default_unchanged_stream_keeps_offboard(cmd, veh):
@@ -337,7 +340,7 @@ def test_preflight_disarm_off_when_zero(cmd):
 def test_landing_ends_disarmed_after_com_disarm_land(cmd, veh):
     t = _fly_offboard(cmd, veh)
     assert acks(cmd.handle_command(mavlink.MAV_CMD_NAV_LAND, (0,) * 7, t)) == [ACC]
-    assert veh.last == ("velocity", (0.0, 0.0, 0.7), 0.0)
+    assert veh.last[0] == "position" and veh.last[2][2] == 0.7
     assert cmd.landed_state == mavlink.MAV_LANDED_STATE_LANDING
     veh.landed = True
     cmd.update(t + 1.0)
@@ -894,3 +897,101 @@ def test_flight_termination_cuts_the_motors_and_blocks_arming(cmd, veh):
     veh.landed = True
     assert acks(cmd.handle_command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0, 0, 0, 0, 0, 0),
                                    t + 5)) == [DEN]
+
+
+# ------------------------------------------------------------------ navigation commands
+def test_reposition_as_mavsdk_goto_location_sends_it_flies_there_in_hold(cmd, veh):
+    t = _fly_offboard(cmd, veh)
+    lat, lon, _ = cmd.home.to_global((20.0, -10.0, 0.0))
+    # MAVSDK goto_location: COMMAND_INT, frame GLOBAL_INT, param2 = CHANGE_MODE, yaw [rad]
+    msg = mavlink.MAVLink_command_int_message(1, 1, mavlink.MAV_FRAME_GLOBAL_INT,
+                                              mavlink.MAV_CMD_DO_REPOSITION, 0, 0, -1, 1, 0,
+                                              0.5, lat, lon, 488.0 + 6.0)
+    outs = cmd.handle_message(msg, t + 0.1)
+    assert acks(outs) == [ACC] and cmd.mode.name == "HOLD"
+    kind, pos, vel, yaw = veh.last
+    assert kind == "position" and pos == pytest.approx((20.0, -10.0, -6.0), abs=0.02)
+    assert yaw == pytest.approx(0.5)
+
+
+def test_reposition_relative_altitude_speed_and_nan_keeps_the_horizontal(cmd, veh):
+    t = _fly_offboard(cmd, veh)
+    outs = cmd.handle_command(mavlink.MAV_CMD_DO_REPOSITION,
+                              (2.0, 1, 0, math.nan, math.nan, math.nan, 4.0), t,
+                              frame=mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+    assert acks(outs) == [ACC]
+    assert cmd._hold_target[0] == pytest.approx((1.0, 2.0, -4.0))   # here, 4 m above home
+    assert cmd._hold_speed == 2.0
+
+
+def test_reposition_refused_when_disarmed_or_below_home(cmd, veh):
+    assert acks(cmd.handle_command(mavlink.MAV_CMD_DO_REPOSITION,
+                                   (-1, 1, 0, math.nan, 47.4, 8.5, 490.0), 0.0)) == [DEN]
+    t = _fly_offboard(cmd, veh)
+    assert acks(cmd.handle_command(mavlink.MAV_CMD_DO_REPOSITION,
+                                   (-1, 1, 0, math.nan, math.nan, math.nan, 480.0), t)) == [DEN]
+
+
+def test_change_speed_caps_the_hold_target_speed(cmd, veh):
+    t = _fly_offboard(cmd, veh)
+    cmd.handle_command(mavlink.MAV_CMD_DO_REPOSITION,
+                       (-1, 1, 0, math.nan, math.nan, math.nan, 495.0), t)
+    assert cmd._hold_speed == 5.0                                    # MPC_XY_CRUISE
+    assert acks(cmd.handle_command(mavlink.MAV_CMD_DO_CHANGE_SPEED, (1, 1.5, -1, 0, 0, 0, 0),
+                                   t + 0.1)) == [ACC]
+    assert cmd._hold_speed == 1.5
+    assert acks(cmd.handle_command(mavlink.MAV_CMD_DO_CHANGE_SPEED, (2, 1.5, -1, 0, 0, 0, 0),
+                                   t + 0.2)) == [UNS]
+
+
+def test_orbit_circles_the_centre_clockwise_facing_it(cmd, veh):
+    t = _fly_offboard(cmd, veh)
+    lat, lon, _ = cmd.home.to_global((1.0, 2.0, 0.0))
+    outs = cmd.handle_command(mavlink.MAV_CMD_DO_ORBIT, (3.0, 1.5, 0, 0, lat * 1e-7,
+                                                         lon * 1e-7, 488.0 + 3.0), t)
+    assert acks(outs) == [ACC] and cmd.mode.name == "ORBIT"
+    assert cmd.heartbeat().custom_mode == px4_custom_mode(3, 1)
+    pts = []
+    for i in range(1, 41):
+        cmd.update(t + 0.05 * i)
+        kind, pos, vel, yaw = veh.last
+        pts.append(pos)
+        assert kind == "position"
+        assert math.hypot(pos[0] - 1.0, pos[1] - 2.0) == pytest.approx(3.0, abs=0.02)
+        assert math.hypot(vel[0], vel[1]) == pytest.approx(1.5)
+        # facing the centre
+        assert yaw == pytest.approx(math.atan2(2.0 - pos[1], 1.0 - pos[0]), abs=5e-3)
+    # 2 s at 1.5 m/s on r = 3: 1 rad clockwise (bearing grows: north -> east)
+    th0 = math.atan2(pts[0][1] - 2.0, pts[0][0] - 1.0)
+    th1 = math.atan2(pts[-1][1] - 2.0, pts[-1][0] - 1.0)
+    assert math.remainder(th1 - th0, 2 * math.pi) == pytest.approx(1.5 / 3.0 * 1.95, rel=0.05)
+
+
+def test_orbit_refused_on_the_ground(cmd):
+    assert acks(cmd.handle_command(mavlink.MAV_CMD_DO_ORBIT, (3.0,) + (math.nan,) * 6, 0.0)) \
+        == [DEN]
+
+
+def test_rtl_climbs_to_the_cone_altitude_returns_and_lands_at_home(cmd, veh):
+    t = _fly_offboard(cmd, veh)                   # at (1, 2, -3), 2.24 m from home
+    veh.pos_ned_m = np.array([6.0, 8.0, -2.0])    # 10 m from home, 2 m up
+    assert acks(cmd.handle_command(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, (0,) * 7, t)) == [ACC]
+    # PX4 cone: d = RTL_MIN_DIST = 10 m, 45 deg -> 10 m above home (< RTL_RETURN_ALT 60)
+    kind, pos, _, _ = veh.last
+    assert kind == "position" and pos == pytest.approx((6.0, 8.0, -10.0))
+    veh.pos_ned_m = np.array([6.0, 8.0, -9.8])
+    cmd.update(t + 1)
+    assert veh.last[1] == pytest.approx((0.0, 0.0, -10.0))      # return at that altitude
+    veh.pos_ned_m = np.array([0.5, 0.5, -10.0])
+    outs = cmd.update(t + 2)                                   # within NAV_ACC_RAD: land
+    assert "RTL: landing at home" in texts(outs)
+    kind, pos, vel, _ = veh.last
+    assert pos[:2] == (0.0, 0.0) and vel[2] == 0.7
+    assert cmd.landed_state == mavlink.MAV_LANDED_STATE_LANDING
+
+
+def test_rtl_near_home_returns_low(cmd, veh):
+    t = _fly_offboard(cmd, veh)
+    veh.pos_ned_m = np.array([1.0, 0.0, -0.5])    # within NAV_ACC_RAD (2 m)
+    cmd.handle_command(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, (0,) * 7, t)
+    assert veh.last[1] == pytest.approx((1.0, 0.0, -2.0))      # 2 d = 2 m above home

@@ -68,6 +68,7 @@ DUPLICATE_WINDOW_S = 2.5                 # MAVSDK resends an unacked command for
 TAKEOFF_REACHED_M = 0.2                  # |z - z_target| below which takeoff is done [m]
 RTL_ARRIVED_M = 0.5                      # horizontal distance to home to start landing [m]
 MAX_TAKEOFF_ALT_M = 500.0                # takeoff altitudes above home beyond this: DENIED [m]
+_INT32_MAX = 2**31 - 1
 TEXT_REPEAT_S = 5.0                      # the same refusal text at most this often [s]
 
 MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO, MAIN_ACRO, MAIN_OFFBOARD, MAIN_STABILIZED = (
@@ -102,10 +103,11 @@ LAND = FlightMode(MAIN_AUTO, SUB_LAND, "LAND")
 ACRO = FlightMode(MAIN_ACRO, 0, "ACRO")
 OFFBOARD = FlightMode(MAIN_OFFBOARD, 0, "OFFBOARD")
 STABILIZED = FlightMode(MAIN_STABILIZED, 0, "STABILIZED")
+ORBIT = FlightMode(MAIN_POSCTL, 1, "ORBIT")     # PX4 NAVIGATION_STATE_ORBIT (POSCTL sub 1)
 MODES_BY_NAME = {m.name: m for m in (MANUAL, ALTCTL, POSCTL, HOLD, TAKEOFF, MISSION, RTL, LAND,
-                                     ACRO, OFFBOARD, STABILIZED)}
+                                     ACRO, OFFBOARD, STABILIZED, ORBIT)}
 _MANUAL_MODES = (MANUAL, ALTCTL, POSCTL, ACRO, STABILIZED)   # mode_req_manual_control
-_AUTO_MODES = (HOLD, TAKEOFF, MISSION, RTL, LAND)
+_AUTO_MODES = (HOLD, TAKEOFF, MISSION, RTL, LAND, ORBIT)
 _BY_MAIN = {MAIN_MANUAL: MANUAL, MAIN_ALTCTL: ALTCTL, MAIN_POSCTL: POSCTL, MAIN_ACRO: ACRO,
             MAIN_STABILIZED: STABILIZED}
 _BY_AUTO_SUB = {SUB_LOITER: HOLD, SUB_RTL: RTL, SUB_LAND: LAND, SUB_MISSION: MISSION}
@@ -181,9 +183,21 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("MPC_Z_VEL_MAX_UP", "f", 3.0, 0.5, 8.0, "m/s",
               "POSCTL/ALTCTL: climb rate at full throttle"),
     ParamSpec("MPC_Z_VEL_P_ACC", "f", 4.0, 2.0, 15.0, "1/s", "ALTCTL: climb-rate P gain"),
+    ParamSpec("MPC_XY_CRUISE", "f", 5.0, 0.5, 20.0, "m/s",
+              "horizontal speed of auto modes (goto/DO_REPOSITION, RTL, missions)"),
+    ParamSpec("NAV_ACC_RAD", "f", 2.0, 0.05, 200.0, "m",
+              "acceptance radius: a waypoint or home is reached within this"),
     ParamSpec("NAV_RCL_ACT", "i", 2, 0, 6, "-",
               "manual-control loss action: 0 off, 1 Hold, 2 Return, 3 Land, 5 Terminate, "
               "6 Disarm"),
+    ParamSpec("RTL_CONE_ANG", "i", 45, 0, 90, "deg",
+              "RTL return-altitude cone half angle within RTL_MIN_DIST; 0: no cone"),
+    ParamSpec("RTL_DESCEND_ALT", "f", 30.0, 0.0, 500.0, "m",
+              "RTL: descend to this above home before landing"),
+    ParamSpec("RTL_MIN_DIST", "f", 10.0, 0.5, 100.0, "m",
+              "RTL: within this of home the cone lowers the return altitude"),
+    ParamSpec("RTL_RETURN_ALT", "f", 60.0, 0.0, 500.0, "m",
+              "RTL: return altitude above home (at most; see RTL_CONE_ANG)"),
     ParamSpec("THR_MDL_FAC", "f", 0.0, 0.0, 1.0, "-",
               "thrust model factor rel_thrust = f u^2 + (1-f) u; from the vehicle file"),
     ParamSpec("UAM_OF_ENTRY_T", "f", 0.0, 0.0, 10.0, "s",
@@ -359,7 +373,13 @@ class Commander:
         self._hold_target = (np.array(vehicle.pos_ned_m, dtype=float),
                              float(vehicle.euler_ned_rad[2]))
         self._takeoff_target: np.ndarray | None = None
-        self._rtl_phase = "return"
+        self._rtl_phase = "climb"
+        self._rtl_alt_z = 0.0                  # RTL return altitude (NED z)
+        self._hold_speed: float | None = None  # DO_REPOSITION / DO_CHANGE_SPEED cap
+        self._land_xy: np.ndarray | None = None
+        self._orbit: dict | None = None
+        self._cmd_frame: int | None = None
+        self._cmd_is_int = False
         self._sp: Setpoint | None = None
         self._sp_last_t = -math.inf
         self._sp_stream_start_t = -math.inf
@@ -381,7 +401,7 @@ class Commander:
             if self.armed and self.mode is TAKEOFF:
                 return mavlink.MAV_LANDED_STATE_TAKEOFF
             return mavlink.MAV_LANDED_STATE_ON_GROUND
-        if self.mode is LAND or (self.mode is RTL and self._rtl_phase == "land"):
+        if self.mode is LAND or (self.mode is RTL and self._rtl_phase in ("descend", "land")):
             return mavlink.MAV_LANDED_STATE_LANDING
         if self.mode is TAKEOFF:
             return mavlink.MAV_LANDED_STATE_TAKEOFF
@@ -472,8 +492,10 @@ class Commander:
                                        msg.get_srcComponent())
         if typ == "COMMAND_INT":
             # PX4 handle_message_command_int: x, y are degE7 (param5/6 in degrees)
-            p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.x * 1e-7, msg.y * 1e-7,
-                 msg.z)
+            # (INT32_MAX: "not given", as NaN in COMMAND_LONG)
+            x = math.nan if msg.x == _INT32_MAX else msg.x * 1e-7
+            y = math.nan if msg.y == _INT32_MAX else msg.y * 1e-7
+            p = (msg.param1, msg.param2, msg.param3, msg.param4, x, y, msg.z)
             return self.handle_command(msg.command, p, t_s, msg.get_srcSystem(),
                                        msg.get_srcComponent(), frame=msg.frame, is_int=True)
         if typ == "PARAM_REQUEST_LIST":
@@ -701,8 +723,11 @@ class Commander:
         v = self.vehicle
         if mode is HOLD:
             self._hold_target = (np.array(v.pos_ned_m, dtype=float), float(v.euler_ned_rad[2]))
+            self._hold_speed = None
+        if mode is LAND or mode is MISSION:
+            self._land_xy = np.array(v.pos_ned_m[:2], dtype=float)
         if mode is RTL:
-            self._rtl_phase = "return"
+            self._rtl_start()
         if mode is OFFBOARD:
             self.failsafe_reason = None
             self._of_yaw = None
@@ -724,24 +749,183 @@ class Commander:
         elif mode in _MANUAL_MODES:
             self._fly_manual(self._t)
         elif mode is HOLD:
-            if v.landed and not self._taken_off:
+            if v.landed and not self._taken_off and self._hold_speed is None:
                 v.command_idle()      # armed on the ground: motors at idle until takeoff
             else:
                 pos, yaw = self._hold_target
-                v.command_position(pos.copy(), None, yaw)
+                v.command_position(pos.copy(), None, yaw, self._hold_speed)
+        elif mode is ORBIT:
+            self._fly_orbit(self._t)
         elif mode is TAKEOFF:
             v.command_position(self._takeoff_target.copy(), None, float(v.euler_ned_rad[2]))
         elif mode is LAND or mode is MISSION:
-            v.command_velocity(np.array([0.0, 0.0, self.params["MPC_LAND_SPEED"]]),
-                               float(v.euler_ned_rad[2]))
+            self._descend_at(self._land_xy)
         elif mode is RTL:
-            if self._rtl_phase == "return":
-                z = min(float(v.pos_ned_m[2]), self.home_ned_m[2] - self.params["MIS_TAKEOFF_ALT"])
-                target = np.array([self.home_ned_m[0], self.home_ned_m[1], z])
-                v.command_position(target, None, float(v.euler_ned_rad[2]))
+            home, cruise = self.home_ned_m, self.params["MPC_XY_CRUISE"]
+            yaw = float(v.euler_ned_rad[2])
+            if self._rtl_phase == "climb":
+                v.command_position(np.array([v.pos_ned_m[0], v.pos_ned_m[1], self._rtl_alt_z]),
+                                   None, yaw, cruise)
+            elif self._rtl_phase == "return":
+                v.command_position(np.array([home[0], home[1], self._rtl_alt_z]), None, yaw,
+                                   cruise)
+            elif self._rtl_phase == "descend":
+                v.command_position(np.array([home[0], home[1],
+                                             home[2] - self.params["RTL_DESCEND_ALT"]]),
+                                   None, yaw, cruise)
             else:
-                v.command_velocity(np.array([0.0, 0.0, self.params["MPC_LAND_SPEED"]]),
-                                   float(v.euler_ned_rad[2]))
+                self._descend_at(home[:2])
+
+    def _descend_at(self, xy) -> None:
+        """PX4 land: hold the horizontal position, descend at MPC_LAND_SPEED."""
+        v = self.vehicle
+        if xy is None:
+            xy = np.array(v.pos_ned_m[:2], dtype=float)
+        v.command_position(np.array([xy[0], xy[1], np.nan]),
+                           np.array([np.nan, np.nan, self.params["MPC_LAND_SPEED"]]),
+                           float(v.euler_ned_rad[2]))
+
+    # ------------------------------------------------------------------ navigation
+    def _rtl_start(self) -> None:
+        """PX4 navigator/rtl.cpp calculate_return_alt_from_cone_half_angle (home as the
+        destination): the return altitude, then climb -> return -> descend -> land."""
+        v, p, home = self.vehicle, self.params, self.home_ned_m
+        d = math.hypot(v.pos_ned_m[0] - home[0], v.pos_ned_m[1] - home[1])
+        acc_rad = p["NAV_ACC_RAD"]
+        ret = p["RTL_RETURN_ALT"]
+        cone = p["RTL_CONE_ANG"]
+        if cone > 0:
+            if d <= acc_rad:
+                ret = 2.0 * d
+            else:
+                if d <= p["RTL_MIN_DIST"]:
+                    ret = min(d / math.tan(math.radians(min(max(cone, 1.0), 89.0))), ret)
+                ret = max(ret, 2.0 * acc_rad)
+        alt_now = home[2] - float(v.pos_ned_m[2])
+        self._rtl_alt_z = home[2] - max(ret, alt_now)
+        self._rtl_phase = "climb"
+
+    def _rtl_progress(self) -> list[Outgoing]:
+        v, home = self.vehicle, self.home_ned_m
+        d = math.hypot(v.pos_ned_m[0] - home[0], v.pos_ned_m[1] - home[1])
+        phase = self._rtl_phase
+        if phase == "climb" and v.pos_ned_m[2] <= self._rtl_alt_z + 0.3:
+            self._rtl_phase = "return"
+        elif phase == "return" and d < self.params["NAV_ACC_RAD"]:
+            above = home[2] - float(v.pos_ned_m[2])
+            self._rtl_phase = "descend" if above > self.params["RTL_DESCEND_ALT"] + 0.3 \
+                else "land"
+        elif phase == "descend" and home[2] - float(v.pos_ned_m[2]) <= \
+                self.params["RTL_DESCEND_ALT"] + 0.3:
+            self._rtl_phase = "land"
+        if self._rtl_phase == phase:
+            return []
+        self._drive()
+        if self._rtl_phase == "land":
+            return [Outgoing(_statustext(6, "RTL: landing at home"), "all")]
+        return []
+
+    def _global_target(self, p, keep: np.ndarray) -> np.ndarray | None:
+        """params 5, 6, 7 of a DO_REPOSITION/DO_ORBIT -> local NED (NaN = keep ``keep``'s
+        axis); altitude by the COMMAND_INT frame (relative frames above home, else AMSL)."""
+        lat, lon, alt = p[4], p[5], p[6]
+        out = keep.copy()
+        if math.isfinite(lat) and math.isfinite(lon):
+            if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+                return None
+            out[:2] = self.home.to_local(lat, lon, self.home.alt_m)[:2]
+        if math.isfinite(alt):
+            rel = self._cmd_frame in (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                                      mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+            out[2] = self.home_ned_m[2] - (alt if rel else alt - self.home_alt_amsl_m)
+        if float(np.linalg.norm(out - np.asarray(self.vehicle.pos_ned_m))) > 1e5:
+            return None
+        return out
+
+    def _cmd_reposition(self, p, t_s):
+        """MAV_CMD_DO_REPOSITION (MAVSDK goto_location): Hold at the new position (PX4
+        Commander switches to AUTO.LOITER, navigator flies there at param1 or MPC_XY_CRUISE
+        with the yaw param4 [rad], NaN = keep)."""
+        if not self.armed:
+            return mavlink.MAV_RESULT_DENIED, [_statustext(4, "Reposition denied: disarmed")]
+        target = self._global_target(p, np.asarray(self.vehicle.pos_ned_m, dtype=float))
+        if target is None:
+            return mavlink.MAV_RESULT_DENIED, [_statustext(4, "Reposition denied: bad position")]
+        if target[2] > self.home_ned_m[2]:
+            return mavlink.MAV_RESULT_DENIED, [_statustext(4, "Reposition denied: below home")]
+        speed = p[0] if math.isfinite(p[0]) and p[0] > 0 else self.params["MPC_XY_CRUISE"]
+        yaw = float(p[3]) if math.isfinite(p[3]) else float(self.vehicle.euler_ned_rad[2])
+        out = self._enter(HOLD, t_s) if self.mode is not HOLD else []
+        self._hold_target = (target, math.remainder(yaw, 2.0 * math.pi))
+        self._hold_speed = float(speed)
+        self._taken_off = self._taken_off or not self.vehicle.landed
+        self._drive()
+        return mavlink.MAV_RESULT_ACCEPTED, out
+
+    def _cmd_change_speed(self, p, t_s):
+        """MAV_CMD_DO_CHANGE_SPEED: param1 0/1 (air/ground speed) sets the horizontal speed
+        of the running auto mode; -1 (or NaN) keeps it; climb/descent types unsupported."""
+        kind, speed = p[0], p[1]
+        if not math.isfinite(kind) or int(kind) not in (0, 1):
+            return mavlink.MAV_RESULT_UNSUPPORTED, [_statustext(4, "Change speed: only speed type 0 or 1")]
+        if not math.isfinite(speed) or speed < 0:
+            return mavlink.MAV_RESULT_ACCEPTED, []
+        if not 0.1 <= speed <= 20.0:
+            return mavlink.MAV_RESULT_DENIED, [_statustext(4, f"Change speed: {speed:g} m/s out of range")]
+        self._hold_speed = float(speed)
+        if self._orbit is not None:
+            self._orbit["v"] = math.copysign(min(float(speed), 10.0), self._orbit["v"])
+        self._drive()
+        return mavlink.MAV_RESULT_ACCEPTED, []
+
+    def _cmd_orbit(self, p, t_s):
+        """MAV_CMD_DO_ORBIT (PX4 FlightTaskOrbit): param1 radius (> 0 clockwise), param2
+        tangential speed (NaN: 1 m/s), param3 yaw behaviour (0: front to centre, 1: hold
+        yaw, 2 uncontrolled = hold, 3 tangent), params 5-7 centre (NaN: here)."""
+        if not self.armed or self.vehicle.landed:
+            return mavlink.MAV_RESULT_DENIED, [_statustext(4, "Orbit denied: not flying")]
+        r = p[0] if math.isfinite(p[0]) and p[0] != 0 else 1.0
+        if not 1.0 <= abs(r) <= 1000.0:
+            return mavlink.MAV_RESULT_DENIED, [_statustext(4, f"Orbit denied: radius {r:g} m")]
+        here = np.asarray(self.vehicle.pos_ned_m, dtype=float)
+        centre = self._global_target(p, here)
+        if centre is None:
+            return mavlink.MAV_RESULT_DENIED, [_statustext(4, "Orbit denied: bad centre")]
+        v = p[1] if math.isfinite(p[1]) and p[1] > 0 else 1.0
+        v = min(v, 10.0)
+        yaw_mode = int(p[2]) if math.isfinite(p[2]) and 0 <= p[2] <= 4 else 0
+        if not (math.isfinite(p[4]) and math.isfinite(p[5])) and self._orbit is not None \
+                and self.mode is ORBIT:
+            centre[:2] = self._orbit["c"][:2]     # MAVLink: NaN = the current centre
+        rel = here[:2] - centre[:2]
+        theta = math.atan2(rel[1], rel[0]) if float(np.hypot(*rel)) > 1e-6 else 0.0
+        self._orbit = {"c": centre, "r": abs(r), "v": math.copysign(v, r), "theta": theta,
+                       "t": t_s, "yaw_mode": yaw_mode, "yaw": float(self.vehicle.euler_ned_rad[2])}
+        return mavlink.MAV_RESULT_ACCEPTED, self._enter(ORBIT, t_s) if self.mode is not ORBIT \
+            else self._refresh_orbit()
+
+    def _refresh_orbit(self) -> list[Outgoing]:
+        self._drive()
+        return []
+
+    def _fly_orbit(self, t_s: float) -> None:
+        o, v = self._orbit, self.vehicle
+        if o is None:
+            return
+        dt = min(max(t_s - o["t"], 0.0), 0.1)
+        o["t"] = t_s
+        w = o["v"] / o["r"]                        # clockwise (radius > 0) = theta grows
+        o["theta"] = math.remainder(o["theta"] + w * dt, 2.0 * math.pi)
+        th, r, c = o["theta"], o["r"], o["c"]
+        pos = np.array([c[0] + r * math.cos(th), c[1] + r * math.sin(th), c[2]])
+        vel = np.array([-math.sin(th), math.cos(th), 0.0]) * w * r
+        if o["yaw_mode"] == 0:
+            yaw = math.atan2(c[1] - pos[1], c[0] - pos[0])       # front to the centre
+        elif o["yaw_mode"] == 3:
+            yaw = math.atan2(vel[1], vel[0])                     # along the tangent
+        else:
+            yaw = o["yaw"]
+        v.command_position(pos, vel, yaw)
 
     def _fly_manual(self, t_s: float) -> None:
         v, s, p = self.vehicle, self.sticks, self.params
@@ -902,13 +1086,10 @@ class Commander:
                 self.heartbeat_due = True
                 self._drive()
                 out.append(Outgoing(_statustext(6, "Takeoff done: Mode: HOLD"), "all"))
-            elif self.mode is RTL and self._rtl_phase == "return":
-                d = math.hypot(v.pos_ned_m[0] - self.home_ned_m[0],
-                               v.pos_ned_m[1] - self.home_ned_m[1])
-                if d < RTL_ARRIVED_M:
-                    self._rtl_phase = "land"
-                    self._drive()
-                    out.append(Outgoing(_statustext(6, "RTL: landing at home"), "all"))
+            elif self.mode is RTL:
+                out += self._rtl_progress()
+            elif self.mode is ORBIT:
+                self._fly_orbit(t_s)
             out += self._auto_disarm(t_s, landed)
         return out
 
@@ -1007,6 +1188,9 @@ _COMMANDS = {
     mavlink.MAV_CMD_DO_SET_MODE: Commander._cmd_set_mode,
     mavlink.MAV_CMD_DO_SET_ACTUATOR: Commander._cmd_set_actuator,
     mavlink.MAV_CMD_DO_FLIGHTTERMINATION: Commander._cmd_terminate,
+    mavlink.MAV_CMD_DO_REPOSITION: Commander._cmd_reposition,
+    mavlink.MAV_CMD_DO_CHANGE_SPEED: Commander._cmd_change_speed,
+    mavlink.MAV_CMD_DO_ORBIT: Commander._cmd_orbit,
 }
 _STATEFUL = frozenset(_COMMANDS)
 _HANDLED = frozenset({"SET_ATTITUDE_TARGET", "SET_POSITION_TARGET_LOCAL_NED",
