@@ -995,3 +995,126 @@ def test_rtl_near_home_returns_low(cmd, veh):
     veh.pos_ned_m = np.array([1.0, 0.0, -0.5])    # within NAV_ACC_RAD (2 m)
     cmd.handle_command(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, (0,) * 7, t)
     assert veh.last[1] == pytest.approx((1.0, 0.0, -2.0))      # 2 d = 2 m above home
+
+
+# ------------------------------------------------------------------ missions and geofence
+def _upload(cmd, items, t=0.0, mission_type=0):
+    """The GCS side of the upload; returns every message the vehicle sent."""
+    sent = []
+    outs = cmd.handle_message(mavlink.MAVLink_mission_count_message(1, 1, len(items),
+                                                                    mission_type), t)
+    sent += [o.msg for o in outs]
+    while True:
+        reqs = [m for m in sent if m.get_type() == "MISSION_REQUEST_INT"]
+        acks_ = [m for m in sent if m.get_type() == "MISSION_ACK"]
+        if acks_:
+            return sent
+        seq = reqs[-1].seq
+        sent = sent + [o.msg for o in cmd.handle_message(items[seq], t)]
+
+
+def wp(seq, n_e_alt, cmd_id=mavlink.MAV_CMD_NAV_WAYPOINT, home=None, p1=0.0, p2=0.0,
+       mission_type=0, frame=mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+    lat, lon, _ = home.to_global((n_e_alt[0], n_e_alt[1], 0.0))
+    return mavlink.MAVLink_mission_item_int_message(1, 1, seq, frame, cmd_id, 0, 1, p1, p2, 0,
+                                                    math.nan, lat, lon, n_e_alt[2],
+                                                    mission_type)
+
+
+def test_mission_upload_download_clear_like_px4(cmd):
+    items = [wp(i, (i * 5.0, 0.0, 3.0), home=cmd.home) for i in range(3)]
+    sent = _upload(cmd, items)
+    assert [m.seq for m in sent if m.get_type() == "MISSION_REQUEST_INT"] == [0, 1, 2]
+    ack = [m for m in sent if m.get_type() == "MISSION_ACK"]
+    assert len(ack) == 1 and ack[0].type == 0
+    outs = cmd.handle_message(mavlink.MAVLink_mission_request_list_message(1, 1, 0), 1.0)
+    assert outs[0].msg.get_type() == "MISSION_COUNT" and outs[0].msg.count == 3
+    got = cmd.handle_message(mavlink.MAVLink_mission_request_int_message(1, 1, 1, 0), 1.0)
+    assert got[0].msg.x == items[1].x and got[0].msg.z == 3.0
+    assert cmd.mission_current_message().total == 3
+    outs = cmd.handle_message(mavlink.MAVLink_mission_clear_all_message(1, 1, 0), 2.0)
+    assert outs[0].msg.get_type() == "MISSION_ACK" and outs[0].msg.type == 0
+    assert not cmd.mission_available()
+
+
+def test_mission_upload_rerequests_a_missing_item_then_gives_up(cmd):
+    items = [wp(i, (i * 5.0, 0.0, 3.0), home=cmd.home) for i in range(2)]
+    cmd.handle_message(mavlink.MAVLink_mission_count_message(1, 1, 2, 0), 0.0)
+    cmd.handle_message(items[0], 0.1)
+    outs = cmd.update(0.7)                                  # item 1 did not come
+    assert [o.msg.seq for o in outs if o.msg.get_type() == "MISSION_REQUEST_INT"] == [1]
+    for k in range(1, 8):
+        outs = cmd.update(0.7 + 0.6 * k)
+    assert not cmd.mission_available()                      # the old (empty) list stays
+
+
+def test_mission_item_in_a_local_frame_is_refused(cmd):
+    items = [wp(0, (1.0, 0.0, 3.0), home=cmd.home, frame=mavlink.MAV_FRAME_LOCAL_NED)]
+    sent = _upload(cmd, items)
+    assert sent[-2].type == mavlink.MAV_MISSION_UNSUPPORTED_FRAME or \
+        any(m.get_type() == "MISSION_ACK" and m.type == mavlink.MAV_MISSION_UNSUPPORTED_FRAME
+            for m in sent)
+
+
+def test_mission_flies_waypoints_in_order_with_reached_and_rtl_after(cmd, veh):
+    items = [wp(0, (10.0, 0.0, 3.0), home=cmd.home), wp(1, (10.0, 10.0, 3.0), home=cmd.home),
+             mavlink.MAVLink_mission_item_int_message(1, 1, 2, 2, 20, 0, 1, 0, 0, 0, 0, 0, 0,
+                                                      0, 0)]
+    _upload(cmd, items)
+    assert set_mode(cmd, 4, 4, 0.0) == [ACC]
+    cmd.handle_command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0, 0, 0, 0, 0, 0), 0.0)
+    cmd.update(0.05)
+    # on the ground: a vertical takeoff first, to the item's 3 m
+    assert veh.last[1] == pytest.approx((0.0, 0.0, -3.0), abs=1e-6)
+    veh.landed = False
+    veh.pos_ned_m = np.array([0.0, 0.0, -3.0])
+    cmd.update(0.1)
+    assert veh.last[1] == pytest.approx((10.0, 0.0, -3.0), abs=0.02)
+    reached = []
+    veh.pos_ned_m = np.array([8.5, 0.0, -3.0])                    # within NAV_ACC_RAD
+    reached += [o.msg.seq for o in cmd.update(1.0)
+                if o.msg.get_type() == "MISSION_ITEM_REACHED"]
+    assert veh.last[1] == pytest.approx((10.0, 10.0, -3.0), abs=0.02)
+    assert cmd.mission_current_message().seq == 1
+    veh.pos_ned_m = np.array([10.0, 9.0, -3.2])
+    reached += [o.msg.seq for o in cmd.update(2.0)
+                if o.msg.get_type() == "MISSION_ITEM_REACHED"]
+    assert reached == [0, 1, 2] and cmd.mode.name == "RTL"        # the RTL item
+
+
+def test_mission_mode_denied_without_a_mission(cmd):
+    assert set_mode(cmd, 4, 4, 0.0) == [DEN]
+
+
+def test_geofence_polygon_upload_and_breach_runs_gf_action(cmd, veh):
+    corners = [(-5.0, -5.0), (-5.0, 5.0), (5.0, 5.0), (5.0, -5.0)]
+    items = [wp(i, (n, e, 0.0), cmd_id=mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
+                home=cmd.home, p1=4, mission_type=1, frame=mavlink.MAV_FRAME_GLOBAL_INT)
+             for i, (n, e) in enumerate(corners)]
+    sent = _upload(cmd, items, mission_type=1)
+    assert [m.type for m in sent if m.get_type() == "MISSION_ACK"] == [0]
+    assert not cmd.fence.empty
+    t = _fly_offboard(cmd, veh)                    # at (1, 2): inside
+    stream(cmd, t, t + 0.2, changing=True)
+    assert cmd.mode.name == "OFFBOARD"
+    veh.pos_ned_m = np.array([6.0, 2.0, -3.0])     # out through the north side
+    outs = cmd.update(t + 0.3)
+    assert cmd.mode.name == "HOLD"                 # GF_ACTION 2 (PX4 default): Hold
+    assert any("Failsafe: geofence violated, Hold" in x for x in texts(outs))
+
+
+def test_geofence_circle_return_and_arming_outside_refused(cmd, veh):
+    cmd.params.set("GF_ACTION", 3)
+    items = [wp(0, (20.0, 0.0, 0.0), cmd_id=mavlink.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION,
+                home=cmd.home, p1=5.0, mission_type=1, frame=mavlink.MAV_FRAME_GLOBAL_INT)]
+    _upload(cmd, items, mission_type=1)
+    outs = cmd.handle_command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0, 0, 0, 0, 0, 0), 0.0)
+    assert acks(outs) == [DEN] and "Arming denied: vehicle outside geofence" in texts(outs)
+
+
+def test_broken_fence_polygon_is_refused(cmd):
+    items = [wp(i, (i, 0.0, 0.0), cmd_id=mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
+                home=cmd.home, p1=2, mission_type=1) for i in range(2)]
+    sent = _upload(cmd, items, mission_type=1)
+    assert any(m.get_type() == "MISSION_ACK" and m.type == mavlink.MAV_MISSION_INVALID
+               for m in sent) and cmd.fence.empty

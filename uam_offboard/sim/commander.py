@@ -45,6 +45,8 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from uam_offboard.rotations import R_to_quat  # noqa: E402
+from uam_offboard.sim.geofence import Fence, fence_from_items  # noqa: E402
+from uam_offboard.sim.mission import MissionProtocol  # noqa: E402
 from uam_offboard.sim.setpoints import (  # noqa: E402
     Refused,
     Setpoint,
@@ -157,6 +159,13 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
               "moving the sticks takes over: bit 0 in auto modes, bit 1 in Offboard"),
     ParamSpec("COM_RC_STICK_OV", "f", 30.0, 5.0, 80.0, "%",
               "stick movement that takes over (COM_RC_OVERRIDE)"),
+    ParamSpec("GF_ACTION", "i", 2, 0, 5, "-",
+              "geofence breach action: 0 none, 1 warning, 2 Hold, 3 Return, 4 Terminate, "
+              "5 Land"),
+    ParamSpec("GF_MAX_HOR_DIST", "f", 0.0, 0.0, 10000.0, "m",
+              "geofence: at most this far from home horizontally; 0: off"),
+    ParamSpec("GF_MAX_VER_DIST", "f", 0.0, 0.0, 10000.0, "m",
+              "geofence: at most this high above home; 0: off"),
     ParamSpec("MAV_SYS_ID", "i", 1, 1, 250, "-", "system id of this vehicle", readonly=True),
     ParamSpec("MC_ACRO_P_MAX", "f", 720.0, 0.0, 1800.0, "deg/s", "ACRO: pitch rate at full stick"),
     ParamSpec("MC_ACRO_R_MAX", "f", 720.0, 0.0, 1800.0, "deg/s", "ACRO: roll rate at full stick"),
@@ -339,8 +348,280 @@ def attitude_from_acceleration(acc_ned_m_s2, yaw_rad: float, hover_thrust_norm: 
     return q, min(max(hover_thrust_norm * n / G_M_S2, 0.0), 1.0)
 
 
+# --------------------------------------------------------------------------- missions
+_NAV_POSITION_CMDS = frozenset({mavlink.MAV_CMD_NAV_WAYPOINT, mavlink.MAV_CMD_NAV_LOITER_UNLIM,
+                                mavlink.MAV_CMD_NAV_LOITER_TIME, mavlink.MAV_CMD_NAV_LAND,
+                                mavlink.MAV_CMD_NAV_TAKEOFF})
+_MISSION_CMDS = _NAV_POSITION_CMDS | {mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH,
+                                      mavlink.MAV_CMD_NAV_DELAY}
+_REL_FRAMES = (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+_ABS_FRAMES = (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT)
+NAV_MC_ALT_RAD_M = 0.8     # PX4 NAV_MC_ALT_RAD: vertical acceptance of a waypoint [m]
+
+
+class _MissionMixin:
+    """AUTO.MISSION, the geofence and the mission protocol glue (PX4 navigator
+    ``mission.cpp`` / ``mission_block.cpp``, ``geofence.cpp``)."""
+
+    # ------------------------------------------------------------------ protocol
+    def _on_mission_message(self, msg, t_s):
+        typ = msg.get_type()
+        if typ == "MISSION_SET_CURRENT":
+            ok = self._set_mission_current(int(msg.seq))
+            return [] if not ok else [Outgoing(self.mission_current_message(), "all")]
+        outs = _wrap(self.missions.handle(msg, t_s))
+        if mavlink.MAV_MISSION_TYPE_FENCE in self.missions.changed:
+            self.missions.changed.discard(mavlink.MAV_MISSION_TYPE_FENCE)
+            fence, _ = fence_from_items(self.missions.lists[mavlink.MAV_MISSION_TYPE_FENCE],
+                                        self.home)
+            self.fence = fence or Fence()
+            self._fence_breached = False
+        if mavlink.MAV_MISSION_TYPE_MISSION in self.missions.changed:
+            self.missions.changed.discard(mavlink.MAV_MISSION_TYPE_MISSION)
+            self._mis_i, self._mis_done, self._mis_phase = 0, False, "start"
+            outs.append(Outgoing(self.mission_current_message(), "all"))
+        return outs
+
+    def _validate_upload(self, mission_type, items):
+        if mission_type == mavlink.MAV_MISSION_TYPE_FENCE:
+            _, why = fence_from_items(items, self.home)
+            return None if why is None else (mavlink.MAV_MISSION_INVALID, why)
+        if mission_type != mavlink.MAV_MISSION_TYPE_MISSION:
+            return None
+        for it in items:
+            if it.command in _NAV_POSITION_CMDS:
+                if it.frame not in _REL_FRAMES + _ABS_FRAMES:
+                    return (mavlink.MAV_MISSION_UNSUPPORTED_FRAME,
+                            f"Mission item {it.seq}: frame {it.frame} unsupported")
+            elif it.command not in _MISSION_CMDS and not 176 <= it.command < 300 and \
+                    not 500 <= it.command < 3000:
+                return (mavlink.MAV_MISSION_UNSUPPORTED,
+                        f"Mission item {it.seq}: command {it.command} unsupported")
+        return None
+
+    def _set_mission_current(self, seq: int) -> bool:
+        items = self.missions.lists[mavlink.MAV_MISSION_TYPE_MISSION]
+        if not 0 <= seq < max(len(items), 1):
+            return False
+        self._mis_i, self._mis_done, self._mis_phase = seq, False, "start"
+        if self.mode is MISSION:
+            self._drive()
+        return True
+
+    def _cmd_set_mission_current(self, p, t_s):
+        seq = int(p[0]) if math.isfinite(p[0]) else -1
+        if not self._set_mission_current(seq):
+            return mavlink.MAV_RESULT_DENIED, []
+        return mavlink.MAV_RESULT_ACCEPTED, [Outgoing(self.mission_current_message(), "all")]
+
+    def mission_current_message(self):
+        items = self.missions.lists[mavlink.MAV_MISSION_TYPE_MISSION]
+        n = len(items)
+        if n == 0:
+            state = mavlink.MISSION_STATE_NO_MISSION
+        elif self._mis_done:
+            state = mavlink.MISSION_STATE_COMPLETE
+        elif self.mode is MISSION:
+            state = mavlink.MISSION_STATE_ACTIVE
+        elif self._mis_i > 0:
+            state = mavlink.MISSION_STATE_PAUSED
+        else:
+            state = mavlink.MISSION_STATE_NOT_STARTED
+        seq = min(self._mis_i, max(n - 1, 0))
+        return mavlink.MAVLink_mission_current_message(seq, n, state,
+                                                       1 if self.mode is MISSION else 2)
+
+    # ------------------------------------------------------------------ flying it
+    def _mission_items(self):
+        return self.missions.lists[mavlink.MAV_MISSION_TYPE_MISSION]
+
+    def _mission_begin(self) -> None:
+        if self._mis_done or self._mis_i >= len(self._mission_items()):
+            self._mis_i, self._mis_done = 0, False
+        self._mis_phase = "start"
+        self._mis_target = None
+
+    def _item_target(self, it) -> np.ndarray:
+        v = self.vehicle
+        here = np.asarray(v.pos_ned_m, dtype=float)
+        out = here.copy()
+        if math.isfinite(it.lat_deg) and math.isfinite(it.lon_deg) and (
+                it.lat_deg != 0.0 or it.lon_deg != 0.0):
+            out[:2] = self.home.to_local(it.lat_deg, it.lon_deg, self.home.alt_m)[:2]
+        if math.isfinite(it.alt_m):
+            rel = it.frame in _REL_FRAMES
+            out[2] = self.home_ned_m[2] - (it.alt_m if rel else it.alt_m - self.home_alt_amsl_m)
+        return out
+
+    def _mission_drive(self) -> None:
+        v = self.vehicle
+        if self._mis_target is None:
+            pos, yaw = np.array(v.pos_ned_m, dtype=float), float(v.euler_ned_rad[2])
+            if v.landed and not self._taken_off:
+                v.command_idle()
+                return
+            v.command_position(pos, None, yaw)
+            return
+        if self._mis_phase == "land":
+            self._descend_at(self._mis_target[:2])
+            return
+        speed = self._mis_speed or self.params["MPC_XY_CRUISE"]
+        v.command_position(self._mis_target.copy(), None, self._mis_yaw, speed)
+
+    def _mission_step(self, t_s: float) -> list:
+        """Advance AUTO.MISSION: the current item's target, acceptance, hold, next."""
+        items = self._mission_items()
+        v = self.vehicle
+        out: list = []
+        for _ in range(len(items) + 1):           # DO items complete at once
+            if self._mis_done or self._mis_i >= len(items):
+                if not self._mis_done:
+                    self._mis_done = True
+                    out.append(Outgoing(self.mission_current_message(), "all"))
+                    out.append(Outgoing(_statustext(6, "Mission finished, loitering"), "all"))
+                    self._mis_target = np.array(v.pos_ned_m, dtype=float)
+                    self._mis_phase = "hold"
+                    self._drive()
+                return out
+            it = items[self._mis_i]
+            if self._mis_phase == "start":
+                done = self._mission_start_item(it, t_s)
+                if done is None:                  # RTL: the mode changed
+                    out.append(Outgoing(mavlink.MAVLink_mission_item_reached_message(it.seq),
+                                        "all"))
+                    return out + self._enter(RTL, t_s)
+                if done:
+                    out += self._mission_next(it)
+                    continue
+                self._drive()
+                return out
+            if self._mission_item_done(it, t_s):
+                out += self._mission_next(it)
+                continue
+            self._drive()
+            return out
+        return out
+
+    def _mission_start_item(self, it, t_s: float):
+        """Set up item ``it``; True = already complete, None = hands over to RTL."""
+        v, p = self.vehicle, self.params
+        cmd = it.command
+        if cmd == mavlink.MAV_CMD_DO_CHANGE_SPEED:
+            if math.isfinite(it.param2) and it.param2 > 0 and int(it.param1) in (0, 1):
+                self._mis_speed = float(it.param2)
+            return True
+        if cmd == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            return None
+        if cmd not in _NAV_POSITION_CMDS and cmd != mavlink.MAV_CMD_NAV_DELAY:
+            return True                           # other DO_* items: accepted, no effect
+        if cmd == mavlink.MAV_CMD_NAV_DELAY:
+            self._mis_target = np.array(v.pos_ned_m, dtype=float)
+            self._mis_hold_until = t_s + max(it.param1, 0.0) if math.isfinite(it.param1) \
+                else t_s
+            self._mis_phase = "hold"
+            return False
+        target = self._item_target(it)
+        if cmd == mavlink.MAV_CMD_NAV_TAKEOFF:
+            target[:2] = v.pos_ned_m[:2]
+        if cmd == mavlink.MAV_CMD_NAV_LAND:
+            target[2] = float(v.pos_ned_m[2])     # go there at this altitude, then descend
+        if v.landed and cmd != mavlink.MAV_CMD_NAV_LAND:
+            # PX4 mission: on the ground, a vertical takeoff first (MIS_TAKEOFF_ALT at least)
+            z_min = self.home_ned_m[2] - p["MIS_TAKEOFF_ALT"]
+            self._mis_climb_z = min(target[2], z_min)
+            self._mis_target = np.array([v.pos_ned_m[0], v.pos_ned_m[1], self._mis_climb_z])
+            self._mis_after = target
+            self._mis_phase = "takeoff"
+        else:
+            self._mis_target = target
+            self._mis_phase = "goto"
+        yaw = it.param4 if cmd == mavlink.MAV_CMD_NAV_WAYPOINT else math.nan
+        if math.isfinite(yaw):
+            self._mis_yaw = math.radians(yaw)
+        else:
+            d = target[:2] - np.asarray(v.pos_ned_m[:2], dtype=float)
+            self._mis_yaw = math.atan2(d[1], d[0]) if float(np.hypot(*d)) > 1.0 else \
+                float(v.euler_ned_rad[2])
+        self._taken_off = self._taken_off or not v.landed
+        return False
+
+    def _mission_item_done(self, it, t_s: float) -> bool:
+        v, p = self.vehicle, self.params
+        pos = np.asarray(v.pos_ned_m, dtype=float)
+        tgt = self._mis_target
+        if self._mis_phase == "takeoff":
+            if abs(pos[2] - tgt[2]) < 0.3:
+                if it.command == mavlink.MAV_CMD_NAV_TAKEOFF:
+                    return True
+                self._mis_target = self._mis_after
+                self._mis_phase = "goto"
+            return False
+        if self._mis_phase == "hold":
+            return t_s >= self._mis_hold_until
+        if self._mis_phase == "land":
+            return bool(v.landed)
+        acc = it.param2 if it.command == mavlink.MAV_CMD_NAV_WAYPOINT and \
+            math.isfinite(it.param2) and it.param2 > 0 else p["NAV_ACC_RAD"]
+        if it.command == mavlink.MAV_CMD_NAV_TAKEOFF:
+            return abs(pos[2] - tgt[2]) < 0.3
+        if float(np.hypot(*(pos[:2] - tgt[:2]))) > acc or abs(pos[2] - tgt[2]) > NAV_MC_ALT_RAD_M:
+            return False
+        if it.command == mavlink.MAV_CMD_NAV_LAND:
+            self._mis_phase = "land"
+            return False
+        hold = it.param1 if it.command in (mavlink.MAV_CMD_NAV_WAYPOINT,
+                                           mavlink.MAV_CMD_NAV_LOITER_TIME) else 0.0
+        if it.command == mavlink.MAV_CMD_NAV_LOITER_UNLIM:
+            hold = math.inf
+        if math.isfinite(hold) and hold <= 0:
+            return True
+        self._mis_hold_until = t_s + (hold if math.isfinite(hold) else math.inf)
+        self._mis_phase = "hold"
+        return False
+
+    def _mission_next(self, it) -> list:
+        self._mis_i += 1
+        self._mis_phase = "start"
+        return [Outgoing(mavlink.MAVLink_mission_item_reached_message(it.seq), "all"),
+                Outgoing(self.mission_current_message(), "all")]
+
+    # ------------------------------------------------------------------ geofence
+    def _inside_fence(self) -> bool:
+        p = self.params
+        pos = np.asarray(self.vehicle.pos_ned_m, dtype=float)
+        home = self.home_ned_m
+        hor, ver = p["GF_MAX_HOR_DIST"], p["GF_MAX_VER_DIST"]
+        if hor > 0 and float(np.hypot(*(pos[:2] - home[:2]))) > hor:
+            return False
+        if ver > 0 and home[2] - pos[2] > ver:
+            return False
+        return self.fence.inside(pos)
+
+    def _geofence_check(self, t_s: float) -> list:
+        """PX4 navigator geofence: a breach in the air runs GF_ACTION once (again only
+        after the vehicle was back inside)."""
+        if not self.armed or self.vehicle.landed:
+            return []
+        inside = self._inside_fence()
+        if inside:
+            self._fence_breached = False
+            return []
+        if self._fence_breached:
+            return []
+        self._fence_breached = True
+        action = int(self.params["GF_ACTION"])
+        if action == 0:
+            return []
+        if action == 1:
+            return [Outgoing(_statustext(mavlink.MAV_SEVERITY_CRITICAL,
+                                         "Geofence violated: warning"), "all")]
+        kind = {2: "hold", 3: "rtl", 4: "terminate", 5: "land"}[action]
+        return self._failsafe(kind, "geofence violated", t_s)
+
+
+
 # --------------------------------------------------------------------------- commander
-class Commander:
+class Commander(_MissionMixin):
     """PX4-like mode and arming logic for one vehicle (see the module docstring)."""
 
     def __init__(self, vehicle: VehicleLike, *, sysid: int = 1, compid: int = 1,
@@ -379,6 +660,18 @@ class Commander:
         self._land_xy: np.ndarray | None = None
         self._orbit: dict | None = None
         self._cmd_frame: int | None = None
+        self.missions = MissionProtocol(self._validate_upload)
+        self.fence = Fence()
+        self._fence_breached = False
+        self._mis_i = 0                        # current mission item
+        self._mis_phase = "start"
+        self._mis_hold_until = 0.0
+        self._mis_speed: float | None = None
+        self._mis_target: np.ndarray | None = None
+        self._mis_yaw: float | None = None
+        self._mis_done = False
+        self._mis_climb_z = 0.0
+        self._mis_after: np.ndarray | None = None
         self._cmd_is_int = False
         self._sp: Setpoint | None = None
         self._sp_last_t = -math.inf
@@ -469,7 +762,7 @@ class Commander:
         return True
 
     def mission_available(self) -> bool:
-        return False
+        return bool(self.missions.lists[mavlink.MAV_MISSION_TYPE_MISSION])
 
     # ------------------------------------------------------------------ messages
     def handle_message(self, msg: mavlink.MAVLink_message, t_s: float) -> list[Outgoing]:
@@ -485,6 +778,8 @@ class Commander:
             return self._on_setpoint(parse_position_target_global(msg, self.home), t_s)
         if typ == "MANUAL_CONTROL":
             return self._on_manual_control(msg, t_s)
+        if typ.startswith("MISSION_"):
+            return self._on_mission_message(msg, t_s)
         if typ == "COMMAND_LONG":
             p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6,
                  msg.param7)
@@ -626,6 +921,8 @@ class Commander:
             return "Arming denied: no manual control input"
         if self.mode is MISSION and not self.mission_available():
             return "Arming denied: no valid mission"
+        if int(self.params["GF_ACTION"]) > 0 and not self._inside_fence():
+            return "Arming denied: vehicle outside geofence"
         return None
 
     def _arm(self, t_s):
@@ -724,8 +1021,10 @@ class Commander:
         if mode is HOLD:
             self._hold_target = (np.array(v.pos_ned_m, dtype=float), float(v.euler_ned_rad[2]))
             self._hold_speed = None
-        if mode is LAND or mode is MISSION:
+        if mode is LAND:
             self._land_xy = np.array(v.pos_ned_m[:2], dtype=float)
+        if mode is MISSION:
+            self._mission_begin()
         if mode is RTL:
             self._rtl_start()
         if mode is OFFBOARD:
@@ -758,8 +1057,10 @@ class Commander:
             self._fly_orbit(self._t)
         elif mode is TAKEOFF:
             v.command_position(self._takeoff_target.copy(), None, float(v.euler_ned_rad[2]))
-        elif mode is LAND or mode is MISSION:
+        elif mode is LAND:
             self._descend_at(self._land_xy)
+        elif mode is MISSION:
+            self._mission_drive()
         elif mode is RTL:
             home, cruise = self.home_ned_m, self.params["MPC_XY_CRUISE"]
             yaw = float(v.euler_ned_rad[2])
@@ -1061,7 +1362,7 @@ class Commander:
     def update(self, t_s: float) -> list[Outgoing]:
         """Run the timed rules at sim time ``t_s`` (failsafes, mode progress, auto-disarm)."""
         self._t = t_s
-        out: list[Outgoing] = []
+        out: list[Outgoing] = _wrap(self.missions.update(t_s))
         v = self.vehicle
         landed = bool(v.landed)
         if self.armed and not landed:
@@ -1090,6 +1391,9 @@ class Commander:
                 out += self._rtl_progress()
             elif self.mode is ORBIT:
                 self._fly_orbit(t_s)
+            elif self.mode is MISSION:
+                out += self._mission_step(t_s)
+            out += self._geofence_check(t_s)
             out += self._auto_disarm(t_s, landed)
         return out
 
@@ -1191,9 +1495,14 @@ _COMMANDS = {
     mavlink.MAV_CMD_DO_REPOSITION: Commander._cmd_reposition,
     mavlink.MAV_CMD_DO_CHANGE_SPEED: Commander._cmd_change_speed,
     mavlink.MAV_CMD_DO_ORBIT: Commander._cmd_orbit,
+    mavlink.MAV_CMD_DO_SET_MISSION_CURRENT: Commander._cmd_set_mission_current,
 }
 _STATEFUL = frozenset(_COMMANDS)
-_HANDLED = frozenset({"SET_ATTITUDE_TARGET", "SET_POSITION_TARGET_LOCAL_NED",
+_HANDLED = frozenset({"MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM",
+                      "MISSION_REQUEST_LIST", "MISSION_REQUEST_INT", "MISSION_REQUEST",
+                      "MISSION_CLEAR_ALL", "MISSION_ACK", "MISSION_SET_CURRENT",
+                      "SET_ATTITUDE_TARGET", "SET_POSITION_TARGET_LOCAL_NED",
                       "SET_POSITION_TARGET_GLOBAL_INT", "MANUAL_CONTROL", "COMMAND_LONG",
                       "COMMAND_INT", "PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET",
                       "SET_MODE"})
+

@@ -63,6 +63,7 @@ STREAMABLE = {
     ID.MAVLINK_MSG_ID_ODOMETRY: "ODOMETRY",
     ID.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: "NAMED_VALUE_FLOAT",
     ID.MAVLINK_MSG_ID_DEBUG_VECT: "DEBUG_VECT",
+    ID.MAVLINK_MSG_ID_MISSION_CURRENT: "MISSION_CURRENT",
 }
 ARM_VALUE_NAMES = ("ARM_Q1", "ARM_Q2", "ARM_DQ1", "ARM_DQ2")
 TRUTH_NAMES = ("DIST_F", "DIST_T", "ARM_RF", "ARM_RT", "WIND")
@@ -85,6 +86,7 @@ def OFFBOARD_STREAMS_HZ(telemetry_hz: float) -> dict[int, float]:
         ID.MAVLINK_MSG_ID_GPS_RAW_INT: 5.0,
         ID.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
         ID.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
+        ID.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
     }
 
 
@@ -103,6 +105,7 @@ def GCS_STREAMS_HZ(telemetry_hz: float) -> dict[int, float]:
         ID.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
         ID.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5,
         ID.MAVLINK_MSG_ID_HOME_POSITION: 0.2,
+        ID.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
     }
 
 
@@ -489,6 +492,8 @@ class Telemetry:
                     for name, vec in truth_vectors(v.truth)]
         if msg_id == ID.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             return [self._version]
+        if msg_id == ID.MAVLINK_MSG_ID_MISSION_CURRENT and hasattr(cmd, "mission_current_message"):
+            return [cmd.mission_current_message()]
         return []
 
     def _autopilot_version(self):
