@@ -1118,3 +1118,57 @@ def test_broken_fence_polygon_is_refused(cmd):
     sent = _upload(cmd, items, mission_type=1)
     assert any(m.get_type() == "MISSION_ACK" and m.type == mavlink.MAV_MISSION_INVALID
                for m in sent) and cmd.fence.empty
+
+
+# ------------------------------------------------------------------ battery
+def _set(cmd, name, value, integer=False):
+    wire = struct.unpack("<f", struct.pack("<i", int(value)))[0] if integer else float(value)
+    typ = mavlink.MAV_PARAM_TYPE_INT32 if integer else mavlink.MAV_PARAM_TYPE_REAL32
+    return cmd.handle_message(mavlink.MAVLink_param_set_message(1, 1, name.encode(), wire, typ),
+                              0.0)
+
+
+def test_battery_drains_with_thrust_only_while_armed(cmd, veh):
+    veh.thrust_norm = 0.42                                  # hover (fixture)
+    cmd.update(0.0)
+    cmd.update(100.0)
+    assert cmd.battery.remaining == 1.0                     # disarmed: no drain
+    t = _fly_offboard(cmd, veh, t_end=100.0)
+    for k in range(1, 121):
+        cmd.handle_message(att_sp(0.5 + 1e-4 * k), t + k)
+        cmd.update(t + k)
+    # 120 s at hover of UAM_BAT_FLIGHT_S = 1200 s: 10 % used
+    assert cmd.battery.remaining == pytest.approx(0.9, abs=0.002)
+    msg = cmd.battery.status_message(cmd.params)
+    assert msg.battery_remaining == 90 and msg.current_consumed == pytest.approx(500, abs=5)
+    v = msg.voltages[0] / 1000.0
+    assert 4 * 3.6 < v < 4 * 4.05
+
+
+@pytest.mark.parametrize("act, first, second", [(0, "OFFBOARD", "OFFBOARD"),
+                                                (3, "RTL", "LAND"), (2, "LAND", "LAND")])
+def test_low_battery_failsafe_follows_com_low_bat_act(cmd, veh, act, first, second):
+    cmd.params.set("COM_LOW_BAT_ACT", act)
+    veh.thrust_norm = 0.42
+    t = _fly_offboard(cmd, veh)
+    _set(cmd, "UAM_BAT_START", 0.10)
+    outs = cmd.update(t + 0.01)
+    assert any("Battery low: 10% remaining" in x for x in texts(outs))
+    assert cmd.mode.name == "OFFBOARD"
+    _set(cmd, "UAM_BAT_START", 0.065)
+    cmd.battery.warning = 1
+    cmd.handle_message(att_sp(0.51), t + 0.02)
+    outs = cmd.update(t + 0.02)
+    assert cmd.mode.name == first
+    assert any("Battery critical" in x for x in texts(outs))
+    cmd.battery.remaining = 0.04
+    cmd.handle_message(att_sp(0.52), t + 0.03)
+    cmd.update(t + 0.03)
+    assert cmd.mode.name == second
+
+
+def test_arming_refused_with_a_critical_battery(cmd):
+    _set(cmd, "UAM_BAT_START", 0.05)
+    cmd.update(0.0)
+    outs = cmd.handle_command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0, 0, 0, 0, 0, 0), 0.1)
+    assert acks(outs) == [DEN] and "Arming denied: battery level too low" in texts(outs)

@@ -45,6 +45,8 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from uam_offboard.rotations import R_to_quat  # noqa: E402
+from uam_offboard.sim.battery import LABEL as BAT_LABEL  # noqa: E402
+from uam_offboard.sim.battery import WARNING_CRITICAL, WARNING_EMERGENCY, Battery  # noqa: E402
 from uam_offboard.sim.geofence import Fence, fence_from_items  # noqa: E402
 from uam_offboard.sim.mission import MissionProtocol  # noqa: E402
 from uam_offboard.sim.setpoints import (  # noqa: E402
@@ -141,6 +143,17 @@ class ParamSpec:
 
 
 PARAM_SPECS: tuple[ParamSpec, ...] = (
+    ParamSpec("BAT1_CAPACITY", "f", 5000.0, 100.0, 100000.0, "mAh", "battery capacity"),
+    ParamSpec("BAT1_N_CELLS", "i", 4, 1, 14, "-", "battery cells in series"),
+    ParamSpec("BAT1_R_INTERNAL", "f", 0.005, 0.0, 0.2, "Ohm", "battery internal resistance"),
+    ParamSpec("BAT1_V_CHARGED", "f", 4.05, 3.6, 4.4, "V", "cell voltage when full"),
+    ParamSpec("BAT1_V_EMPTY", "f", 3.6, 2.8, 4.0, "V", "cell voltage when empty"),
+    ParamSpec("BAT_CRIT_THR", "f", 0.07, 0.03, 0.5, "norm", "critical battery level"),
+    ParamSpec("BAT_EMERGEN_THR", "f", 0.05, 0.03, 0.5, "norm", "emergency battery level"),
+    ParamSpec("BAT_LOW_THR", "f", 0.15, 0.03, 0.5, "norm", "low battery level (warning)"),
+    ParamSpec("COM_LOW_BAT_ACT", "i", 0, 0, 3, "-",
+              "low-battery action: 0 warning, 1 Return at critical, 2 Land at critical, "
+              "3 Return at critical then Land at emergency"),
     ParamSpec("COM_DISARM_LAND", "f", 2.0, -1.0, 20.0, "s",
               "disarm this long after landing; < 0: never"),
     ParamSpec("COM_DISARM_PRFLT", "f", 10.0, -1.0, 60.0, "s",
@@ -209,6 +222,11 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
               "RTL: return altitude above home (at most; see RTL_CONE_ANG)"),
     ParamSpec("THR_MDL_FAC", "f", 0.0, 0.0, 1.0, "-",
               "thrust model factor rel_thrust = f u^2 + (1-f) u; from the vehicle file"),
+    ParamSpec("UAM_BAT_FLIGHT_S", "f", 1200.0, 10.0, 36000.0, "s",
+              "ours: a full battery lasts this long at hover thrust (drain is proportional "
+              "to the thrust, armed only)"),
+    ParamSpec("UAM_BAT_START", "f", 1.0, 0.0, 1.0, "norm",
+              "ours: the battery's charge; writing it sets the charge now (a test knob)"),
     ParamSpec("UAM_OF_ENTRY_T", "f", 0.0, 0.0, 10.0, "s",
               "ours, opt-in: setpoints must also have streamed at >= 2 Hz this long before "
               "OFFBOARD is accepted; 0 (default, PX4): one recent setpoint suffices"),
@@ -661,6 +679,7 @@ class Commander(_MissionMixin):
         self._orbit: dict | None = None
         self._cmd_frame: int | None = None
         self.missions = MissionProtocol(self._validate_upload)
+        self.battery = Battery()
         self.fence = Fence()
         self._fence_breached = False
         self._mis_i = 0                        # current mission item
@@ -921,6 +940,8 @@ class Commander(_MissionMixin):
             return "Arming denied: no manual control input"
         if self.mode is MISSION and not self.mission_available():
             return "Arming denied: no valid mission"
+        if self.battery.warning >= WARNING_CRITICAL:
+            return "Arming denied: battery level too low"
         if int(self.params["GF_ACTION"]) > 0 and not self._inside_fence():
             return "Arming denied: vehicle outside geofence"
         return None
@@ -1353,6 +1374,8 @@ class Commander(_MissionMixin):
             return [Outgoing(_statustext(4, f"Param {name[:16]}: unknown"))]
         value = self.params.decode_wire(name, msg.param_value, msg.param_type)
         why = self.params.set(name, value)
+        if why is None and name == "UAM_BAT_START":
+            self.battery = Battery(remaining=float(value))
         out = [Outgoing(self.params.param_value(name), "all")]
         if why is not None:
             out.append(Outgoing(_statustext(4, why)))
@@ -1367,6 +1390,10 @@ class Commander(_MissionMixin):
         landed = bool(v.landed)
         if self.armed and not landed:
             self._taken_off = True
+        level = self.battery.update(t_s, self.armed, float(getattr(v, "thrust_norm", 0.0)),
+                                    self.params)
+        if level is not None:
+            out += self._battery_warning(level, t_s)
         if self.armed:
             out += self._rc_loss(t_s)
         if self.armed and self.mode is OFFBOARD:
@@ -1412,6 +1439,24 @@ class Commander(_MissionMixin):
         if land_t >= 0.0 and t_s - self._landed_since >= land_t:
             return self._force_disarm("landed")
         return []
+
+    def _battery_warning(self, level: int, t_s: float) -> list[Outgoing]:
+        """PX4 failsafe.cpp fromBatteryWarningActParam with COM_LOW_BAT_ACT."""
+        pct = self.battery.remaining * 100.0
+        out = [Outgoing(_statustext(mavlink.MAV_SEVERITY_CRITICAL if level >= WARNING_CRITICAL
+                                    else mavlink.MAV_SEVERITY_WARNING,
+                                    f"Battery {BAT_LABEL[level]}: {pct:.0f}% remaining"), "all")]
+        if not self.armed or self.vehicle.landed:
+            return out
+        act = int(self.params["COM_LOW_BAT_ACT"])
+        action = None
+        if level == WARNING_CRITICAL:
+            action = {1: "rtl", 2: "land", 3: "rtl"}.get(act)
+        elif level == WARNING_EMERGENCY:
+            action = {1: "rtl", 2: "land", 3: "land"}.get(act)
+        if action is None:
+            return out
+        return out + self._failsafe(action, f"battery {BAT_LABEL[level]}", t_s)
 
     def _rc_loss(self, t_s: float) -> list[Outgoing]:
         """PX4 failsafe.cpp: manual control lost (sticks were there since arming)."""

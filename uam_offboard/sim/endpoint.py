@@ -43,7 +43,7 @@ __all__ = [
 ]
 
 EARTH_RADIUS_M = 6378137.0            # WGS-84 equatorial radius (flat-earth offsets) [m]
-BATTERY_VOLTAGE_MV = 15200            # not simulated: a 4S pack at 3.8 V/cell [mV]
+BATTERY_VOLTAGE_MV = 15200            # without a commander battery (tests): 4S at 3.8 V/cell [mV]
 PX4_VERSION = (1, 15, 0)              # reported as flight_sw_version (PX4 encoding)
 
 ID = mavlink  # message-id constants below read as ID.MAVLINK_MSG_ID_...
@@ -459,9 +459,15 @@ class Telemetry:
             good = sum(link.counters.rx_messages for link in self.links)
             drop = int(round(1e4 * errors / (errors + good))) if errors + good else 0
             present = self.SENSORS | mavlink.MAV_SYS_STATUS_PREARM_CHECK
+            bat = getattr(cmd, "battery", None)
+            if bat is not None:
+                v_mv = int(round(bat.voltage_v(cmd.params) * 1000))
+                i_ca, pct = int(round(bat.current_a * 100)), int(round(bat.remaining * 100))
+            else:
+                v_mv, i_ca, pct = BATTERY_VOLTAGE_MV, -1, 100
             return [mavlink.MAVLink_sys_status_message(
                 present, present, self.SENSORS | prearm, min(int(self.load_permille), 1000),
-                BATTERY_VOLTAGE_MV, -1, 100, min(drop, 10000), min(errors, 65535), 0, 0, 0, 0)]
+                min(v_mv, 65534), i_ca, pct, min(drop, 10000), min(errors, 65535), 0, 0, 0, 0)]
         if msg_id == ID.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             return [mavlink.MAVLink_extended_sys_state_message(
                 mavlink.MAV_VTOL_STATE_UNDEFINED, cmd.landed_state)]
@@ -470,6 +476,8 @@ class Telemetry:
             return [mavlink.MAVLink_home_position_message(
                 lat, lon, alt, *_vec3(cmd.home_ned_m), [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
                 t_us)]
+        if msg_id == ID.MAVLINK_MSG_ID_BATTERY_STATUS and getattr(cmd, "battery", None) is not None:
+            return [cmd.battery.status_message(cmd.params)]
         if msg_id == ID.MAVLINK_MSG_ID_BATTERY_STATUS:
             cells = [BATTERY_VOLTAGE_MV] + [65535] * 9
             return [mavlink.MAVLink_battery_status_message(
