@@ -1079,7 +1079,8 @@ def test_mission_flies_waypoints_in_order_with_reached_and_rtl_after(cmd, veh):
     veh.pos_ned_m = np.array([10.0, 9.0, -3.2])
     reached += [o.msg.seq for o in cmd.update(2.0)
                 if o.msg.get_type() == "MISSION_ITEM_REACHED"]
-    assert reached == [0, 1, 2] and cmd.mode.name == "RTL"        # the RTL item
+    # the RTL item switches to RTL without a MISSION_ITEM_REACHED (as PX4; MAVSDK relies on it)
+    assert reached == [0, 1] and cmd.mode.name == "RTL"
 
 
 def test_mission_mode_denied_without_a_mission(cmd):

@@ -504,10 +504,13 @@ class _MissionMixin:
             it = items[self._mis_i]
             if self._mis_phase == "start":
                 done = self._mission_start_item(it, t_s)
-                if done is None:                  # RTL: the mode changed
-                    out.append(Outgoing(mavlink.MAVLink_mission_item_reached_message(it.seq),
-                                        "all"))
-                    return out + self._enter(RTL, t_s)
+                if done is None:
+                    # RTL item: the mission is over and the mode changes; PX4 sends no
+                    # MISSION_ITEM_REACHED for it (MAVSDK's progress counts on that:
+                    # MissionImpl rtl_correction)
+                    self._mis_done = True
+                    out += self._enter(RTL, t_s)
+                    return out + [Outgoing(self.mission_current_message(), "all")]
                 if done:
                     out += self._mission_next(it)
                     continue

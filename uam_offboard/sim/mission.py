@@ -20,7 +20,6 @@ Items are kept as :class:`Item` (the fields of MISSION_ITEM_INT, lat/lon in degr
 
 from __future__ import annotations
 
-import math
 import os
 from dataclasses import dataclass, replace
 
@@ -84,7 +83,6 @@ _GLOBAL_FRAMES = frozenset({mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_I
                             mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
                             mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT,
                             mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT})
-_ITEM_FIELDS_FINITE = ("param1", "param2", "param3", "param4", "lat_deg", "lon_deg", "alt_m")
 
 
 class MissionProtocol:
@@ -170,11 +168,7 @@ class MissionProtocol:
         seq = int(msg.seq)
         if seq != len(up["items"]):
             return [self._request(up, t_s)] if seq > len(up["items"]) else []
-        item = Item.from_message(msg)
-        if not all(math.isfinite(getattr(item, f)) or f.startswith("param")
-                   for f in _ITEM_FIELDS_FINITE):
-            self._up = None
-            return [self._ack(src, mavlink.MAV_MISSION_INVALID, mt)]
+        item = Item.from_message(msg)       # NaN fields are "not given" (PX4 keeps them)
         up["items"].append(replace(item, seq=seq, mission_type=mt))
         up["tries"] = 0
         if len(up["items"]) < up["count"]:
