@@ -15,10 +15,13 @@ from __future__ import annotations
 import contextlib
 import math
 import os
+import pty
+import shutil
 import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -32,7 +35,7 @@ from uam_offboard.sim.launch import ScriptClient, free_udp_port, run_sim_process
 pytestmark = pytest.mark.integration
 
 CORPUS = Path(__file__).resolve().parents[1] / "clients"
-PARALLEL = int(os.environ.get("UAM_CLIENTS_PARALLEL", "3"))
+PARALLEL = int(os.environ.get("UAM_CLIENTS_PARALLEL", "5"))
 
 OFFBOARD = 6 << 16
 HOLD = (4 << 16) | (3 << 24)
@@ -154,7 +157,8 @@ class Case:
     speed: float = 3.0
     timeout_s: float = 60.0
     after: object = None         # f(sim_client_gcs, record): extra checks on the GCS link
-    stdin: str | None = None     # text fed to the process (MAVProxy's console)
+    feed: tuple = ()             # ((wall delay s, console line), ...) typed on a pty (MAVProxy);
+                                 # the process is ended after the last line + 2 s
 
 
 PY = sys.executable
@@ -172,7 +176,10 @@ def native(script: str, **kw) -> Case:
 
 def pym(script: str, **kw) -> Case:
     return Case(f"pymavlink/{script}", (PY, str(CORPUS / "pymavlink" / f"{script}.py"),
-                                        "{url}"), **kw)
+                                        "{pym}"), **kw)
+
+
+MAVPROXY = str(Path(sys.executable).parent / "mavproxy.py")
 
 
 def _read_params(gcs: ScriptClient, rec: Record) -> None:
@@ -205,25 +212,66 @@ CASES = [
     grpc("orbit"),
     grpc("geofence", after=_download_fence),
     grpc("params", after=_read_params),
+    native("takeoff_and_land"),
+    native("offboard_position_ned"),
+    native("goto"),
+    native("mission", timeout_s=90.0),
+    pym("takeoff_land"),
+    pym("offboard_velocity"),
+    pym("mission_upload"),
+    # MAVProxy as a GCS (on the API port: the observer holds the GCS port), typing what a
+    # user types at its console; PX4 custom modes with `long DO_SET_MODE 1 <main> <sub>`
+    Case("mavproxy/gcs_modes", (PY, MAVPROXY, "--master={pym}", "--source-system=250",
+                                "--nodtr", "--state-basedir={tmp}"),
+         feed=((5.0, "long DO_SET_MODE 1 3 0"), (1.0, "arm throttle"),
+               (1.0, "long DO_SET_MODE 1 4 2"), (3.0, "long DO_SET_MODE 1 4 3"),
+               (1.5, "long DO_SET_MODE 1 4 5"), (5.0, "status")), timeout_s=40.0),
 ]
+
+
+def _type_lines(fd: int, feed, proc) -> None:
+    """Type ``feed`` lines on the pty at their delays, then end the process (a console
+    program does not exit by itself)."""
+    for delay, line in feed:
+        time.sleep(delay)
+        if proc.poll() is not None:
+            return
+        with contextlib.suppress(OSError):
+            os.write(fd, (line + "\n").encode())
+    time.sleep(2.0)
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, sig)
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            proc.wait(2.0)
+            return
 
 
 def run_case(case: Case) -> Record:
     port, gcs_port = free_udp_port(), free_udp_port()
     env = dict(os.environ, MAVSDK_SERVER_PORT=str(free_tcp_port()), PYTHONUNBUFFERED="1")
     obs = Observer(gcs_port)
-    argv = [a.format(url=f"udpin://127.0.0.1:{port}", gcs=gcs_port,
-                     udp=f"udp:127.0.0.1:{port}") for a in case.argv]
+    tmp = tempfile.mkdtemp(prefix="uam-client-")
+    argv = [a.format(url=f"udpin://127.0.0.1:{port}", pym=f"udpin:127.0.0.1:{port}", tmp=tmp)
+            for a in case.argv]
     try:
         with run_sim_process(offboard_port=port, gcs_port=gcs_port,
                              args=["--speed", f"{case.speed:g}"]):
             obs.start()
             t0 = time.monotonic()
-            proc = subprocess.Popen(argv, env=env, stdin=subprocess.PIPE if case.stdin else
+            master_fd = slave_fd = None
+            if case.feed:
+                master_fd, slave_fd = pty.openpty()     # MAVProxy's console wants a tty
+            proc = subprocess.Popen(argv, env=env, stdin=slave_fd if case.feed else
                                     subprocess.DEVNULL, stdout=subprocess.PIPE,
-                                    stderr=subprocess.PIPE, text=True, start_new_session=True)
+                                    stderr=subprocess.PIPE, text=True, start_new_session=True,
+                                    cwd=tmp)
+            if slave_fd is not None:
+                os.close(slave_fd)
+                threading.Thread(target=_type_lines, args=(master_fd, case.feed, proc),
+                                 daemon=True).start()
             try:
-                out, err = proc.communicate(case.stdin, timeout=case.timeout_s)
+                out, err = proc.communicate(timeout=case.timeout_s)
             except subprocess.TimeoutExpired:
                 with contextlib.suppress(ProcessLookupError):
                     os.killpg(proc.pid, signal.SIGKILL)
@@ -232,6 +280,8 @@ def run_case(case: Case) -> Record:
             finally:
                 with contextlib.suppress(ProcessLookupError):
                     os.killpg(proc.pid, signal.SIGKILL)   # mavsdk_server & co
+                if master_fd is not None:
+                    os.close(master_fd)
             rec = obs.rec
             rec.returncode, rec.stdout, rec.stderr = proc.returncode, out, err
             rec.wall_s = time.monotonic() - t0
@@ -247,19 +297,35 @@ def run_case(case: Case) -> Record:
     finally:
         obs.stop()
         obs.client.close()
+        shutil.rmtree(tmp, ignore_errors=True)
     return rec
 
 
 @pytest.fixture(scope="module")
 def records():
+    # the longest scripts first (their own waits dominate; the pool overlaps them)
+    order = sorted(CASES, key=lambda c: -_EXPECTED_WALL_S.get(c.name, 10.0))
     with ThreadPoolExecutor(max_workers=PARALLEL) as pool:
-        futures = {c.name: pool.submit(run_case, c) for c in CASES}
+        futures = {c.name: pool.submit(run_case, c) for c in order}
         return {name: f.result() for name, f in futures.items()}
 
 
-def rec_of(records, name: str) -> Record:
+# wall seconds each case took on the 2-core machine (ordering only)
+_EXPECTED_WALL_S = {"mavsdk_grpc/offboard_position_ned": 26, "mavsdk_grpc/offboard_velocity_ned": 24,
+                    "mavsdk_grpc/offboard_velocity_body": 21, "mavproxy/gcs_modes": 20,
+                    "mavsdk_grpc/orbit": 20, "mavsdk_native/offboard_position_ned": 19,
+                    "mavsdk_grpc/goto": 17, "mavsdk_native/goto": 16,
+                    "mavsdk_grpc/offboard_position_velocity_ned": 16,
+                    "mavsdk_grpc/offboard_attitude": 16, "mavsdk_grpc/takeoff_and_land": 15,
+                    "mavsdk_grpc/mission": 14, "pymavlink/offboard_velocity": 14}
+
+
+def rec_of(records, name: str, *, ended_by_us: bool = False) -> Record:
     r = records[name]
-    assert r.returncode == 0, r.summary()
+    if ended_by_us:                         # a console program: we end it (SIGTERM)
+        assert r.returncode in (0, 1, -signal.SIGTERM, -signal.SIGKILL), r.summary()
+    else:
+        assert r.returncode == 0, r.summary()
     return r
 
 
@@ -341,7 +407,8 @@ def test_grpc_mission(records):
     for target in ((n, 0.0), (n, e), (0.0, e)):
         d = min(math.hypot(p[1] - target[0], p[2] - target[1])
                 for p in r.positions(mode=MISSION))
-        assert d < 2.0 + 0.3, (target, d)                # NAV_ACC_RAD
+        # MAVSDK sends fly-through waypoints with param2 = 3 m acceptance (PX4 uses it)
+        assert d < 3.0 + 0.5, (target, d)
     assert r.ends_disarmed_on_ground(), r.summary()
     last = r.pos[-1]
     assert math.hypot(last[1], last[2]) < 1.0            # landed at home
@@ -375,3 +442,77 @@ def test_grpc_params(records):
     assert r.extra["MPC_XY_CRUISE"] == pytest.approx(3.5)
     assert r.extra["COM_OBL_RC_ACT"] == 4
     assert "MIS_TAKEOFF_ALT: 2.5" in r.stdout and "MAV_SYS_ID: 1" in r.stdout
+
+
+# ------------------------------------------------------------------ MAVSDK 4 native
+def test_native_takeoff_and_land(records):
+    r = rec_of(records, "mavsdk_native/takeoff_and_land")
+    assert r.saw_mode(TAKEOFF) and r.saw_mode(LAND), r.summary()
+    assert r.closest(0.0, 0.0, -2.5, mode=HOLD) < 0.4, r.summary()
+    assert r.ends_disarmed_on_ground(), r.summary()
+
+
+def test_native_offboard_position_ned(records):
+    r = rec_of(records, "mavsdk_native/offboard_position_ned")
+    assert r.saw_mode(OFFBOARD), r.summary()
+    for target in ((0.0, 0.0, -4.0), (4.0, 0.0, -4.0), (4.0, -4.0, -4.0)):
+        assert r.closest(*target, mode=OFFBOARD) < 0.5, (target, r.summary())
+    t_off = r.first_time(OFFBOARD)
+    yaws = [a[3] for a in r.att if a[0] > t_off]
+    assert max(abs(y) for y in yaws) > math.radians(170)        # faced south at the end
+    assert r.ends_disarmed_on_ground(), r.summary()
+
+
+def test_native_goto_then_return_to_launch(records):
+    r = rec_of(records, "mavsdk_native/goto")
+    e = 1.06e-4 * math.pi / 180 * 6378137.0 * math.cos(math.radians(47.397742))
+    assert r.closest(0.0, e, -4.0, mode=HOLD) < 0.6, r.summary()
+    assert r.saw_mode(RTL) and r.ends_disarmed_on_ground(), r.summary()
+    assert math.hypot(r.pos[-1][1], r.pos[-1][2]) < 1.0            # back home
+
+
+def test_native_mission(records):
+    r = rec_of(records, "mavsdk_native/mission")
+    assert r.saw_mode(MISSION) and r.saw_mode(RTL), r.summary()
+    assert r.reached == [0, 1, 2, 3], r.summary()               # 2 waypoints + speed items
+    n = 4e-5 * math.pi / 180 * 6378137.0
+    e = -6e-5 * math.pi / 180 * 6378137.0 * math.cos(math.radians(47.397742))
+    for target in ((n, 0.0, -3.0), (n, e, -3.0)):
+        assert r.closest(*target, mode=MISSION) < 1.0 + 0.3, (target, r.summary())
+    assert r.ends_disarmed_on_ground(), r.summary()
+
+
+# ------------------------------------------------------------------ pymavlink, MAVProxy
+def test_pymavlink_takeoff_land(records):
+    r = rec_of(records, "pymavlink/takeoff_land")
+    assert r.saw_mode(TAKEOFF) and r.saw_mode(LAND), r.summary()
+    assert r.closest(0.0, 0.0, -3.0, mode=HOLD) < 0.4, r.summary()
+    assert r.ends_disarmed_on_ground(), r.summary()
+
+
+def test_pymavlink_offboard_velocity(records):
+    r = rec_of(records, "pymavlink/offboard_velocity")
+    assert r.saw_mode(OFFBOARD), r.summary()
+    ps = r.positions(mode=OFFBOARD)
+    assert min(p[6] for p in ps) < -0.8 and max(p[5] for p in ps) > 0.8, r.summary()
+    assert max(p[2] for p in ps) > 5.0                 # 3 s wall east at 1 m/s, speed 3
+    assert r.ends_disarmed_on_ground(), r.summary()
+
+
+def test_pymavlink_mission_upload(records):
+    r = rec_of(records, "pymavlink/mission_upload")
+    assert r.saw_mode(MISSION) and r.saw_mode(RTL), r.summary()
+    assert r.reached == [0, 1], r.summary()
+    assert r.ends_disarmed_on_ground(), r.summary()
+    assert math.hypot(r.pos[-1][1], r.pos[-1][2]) < 1.0
+
+
+def test_mavproxy_gcs_switches_modes_as_px4_allows(records):
+    r = rec_of(records, "mavproxy/gcs_modes", ended_by_us=True)
+    assert "Detected vehicle 1:1" in r.stdout, r.summary()
+    assert not r.saw_mode(POSCTL)                        # no sticks: refused
+    assert any("POSCTL denied: no manual control input" in t for t in r.texts)
+    t_to, t_hold, t_rtl = r.first_time(TAKEOFF), r.first_time(HOLD), r.first_time(RTL)
+    assert t_to is not None and t_rtl is not None and t_rtl > t_to, r.summary()
+    assert r.ever_armed() and r.ends_disarmed_on_ground(), r.summary()
+    assert t_hold is not None
