@@ -511,10 +511,10 @@ def test_random_well_formed_messages_never_raise_nor_command_non_finite_values(v
     def val():
         return float(rng.choice(specials)) if rng.random() < 0.5 else float(rng.normal(0, 5))
 
-    cmds = [400, 22, 21, 20, 176, 187, 31337]
-    for i in range(5000):
+    cmds = [400, 22, 21, 20, 176, 187, 31337, 192, 34, 178, 185, 224]
+    for i in range(8000):
         t = i * 0.01
-        kind = i % 5
+        kind = i % 8
         if kind == 0:
             msg = mavlink.MAVLink_command_long_message(1, 1, int(rng.choice(cmds)), 0,
                                                        *[val() for _ in range(7)])
@@ -530,19 +530,53 @@ def test_random_well_formed_messages_never_raise_nor_command_non_finite_values(v
             name = rng.choice([b"COM_OBL_RC_ACT", b"COM_OF_LOSS_T", b"MAV_SYS_ID", b"\xff\xfe"])
             msg = mavlink.MAVLink_param_set_message(1, 1, bytes(name), val(),
                                                     int(rng.integers(0, 11)))
-        else:
+        elif kind == 4:
             msg = mavlink.MAVLink_command_int_message(
-                1, 1, 0, int(rng.choice(cmds)), 0, 0, *[val() for _ in range(4)],
-                int(rng.integers(-2**31, 2**31)), int(rng.integers(-2**31, 2**31)), val())
+                1, 1, int(rng.integers(0, 12)), int(rng.choice(cmds)), 0, 0,
+                *[val() for _ in range(4)], int(rng.integers(-2**31, 2**31)),
+                int(rng.integers(-2**31, 2**31)), val())
+        elif kind == 5:
+            msg = mavlink.MAVLink_manual_control_message(
+                int(rng.choice([0, 1, 7])), *[int(rng.integers(-32768, 32768)) for _ in range(4)],
+                0)
+        elif kind == 6:
+            msg = mavlink.MAVLink_set_position_target_global_int_message(
+                0, 1, 1, int(rng.integers(0, 12)), int(rng.integers(0, 4096)),
+                int(rng.integers(-2**31, 2**31)), int(rng.integers(-2**31, 2**31)),
+                *[val() for _ in range(9)])
+        else:
+            pick = int(rng.integers(0, 5))
+            mt = int(rng.integers(0, 3))
+            if pick == 0:
+                msg = mavlink.MAVLink_mission_count_message(1, 1, int(rng.integers(0, 700)), mt)
+            elif pick == 1:
+                msg = mavlink.MAVLink_mission_item_int_message(
+                    1, 1, int(rng.integers(0, 5)), int(rng.integers(0, 12)),
+                    int(rng.choice([16, 20, 21, 22, 19, 17, 178, 5001, 5003, 9999])), 0, 1,
+                    *[val() for _ in range(4)], int(rng.integers(-2**31, 2**31)),
+                    int(rng.integers(-2**31, 2**31)), val(), mt)
+            elif pick == 2:
+                msg = mavlink.MAVLink_mission_request_int_message(1, 1, int(rng.integers(0, 9)),
+                                                                  mt)
+            elif pick == 3:
+                msg = mavlink.MAVLink_mission_set_current_message(1, 1, int(rng.integers(0, 9)))
+            else:
+                msg = mavlink.MAVLink_set_mode_message(1, int(rng.integers(0, 256)),
+                                                       int(rng.integers(0, 2**32)))
         veh.landed = bool(rng.random() < 0.5)
         cmd.handle_message(msg, t)
         cmd.update(t)
         commanded.append(veh.last)
-    # Then every command the vehicle got was finite (None = "not set", NaN-free)
+    # Then no command the vehicle got had an infinite value, and all but position and
+    # velocity setpoints (where NaN is PX4's "axis not set") were finite
     for c in commanded:
-        for part in c[1:]:
-            if part is not None:
-                assert np.all(np.isfinite(np.asarray(part, dtype=float))), c
+        for k, part in enumerate(c[1:]):
+            if part is None:
+                continue
+            a = np.asarray(part, dtype=float)
+            assert not np.any(np.isinf(a)), c
+            if not (c[0] in ("position", "velocity") and k in (0, 1)):
+                assert np.all(np.isfinite(a)), c
     for name in ("COM_OF_LOSS_T", "COM_OBL_RC_ACT"):
         spec = cmd.params.spec(name)
         assert spec.lo <= cmd.params[name] <= spec.hi
