@@ -70,7 +70,6 @@ FORCE_DISARM_MAGIC = 21196               # MAV_CMD_COMPONENT_ARM_DISARM param2 (
 STREAM_MAX_GAP_S = 0.5                   # >= 2 Hz: a gap longer than this breaks the stream [s]
 DUPLICATE_WINDOW_S = 2.5                 # MAVSDK resends an unacked command for 2 s [s]
 TAKEOFF_REACHED_M = 0.2                  # |z - z_target| below which takeoff is done [m]
-RTL_ARRIVED_M = 0.5                      # horizontal distance to home to start landing [m]
 MAX_TAKEOFF_ALT_M = 500.0                # takeoff altitudes above home beyond this: DENIED [m]
 _INT32_MAX = 2**31 - 1
 TEXT_REPEAT_S = 5.0                      # the same refusal text at most this often [s]
@@ -1226,12 +1225,10 @@ class Commander(_MissionMixin):
         theta = math.atan2(rel[1], rel[0]) if float(np.hypot(*rel)) > 1e-6 else 0.0
         self._orbit = {"c": centre, "r": abs(r), "v": math.copysign(v, r), "theta": theta,
                        "t": t_s, "yaw_mode": yaw_mode, "yaw": float(self.vehicle.euler_ned_rad[2])}
-        return mavlink.MAV_RESULT_ACCEPTED, self._enter(ORBIT, t_s) if self.mode is not ORBIT \
-            else self._refresh_orbit()
-
-    def _refresh_orbit(self) -> list[Outgoing]:
-        self._drive()
-        return []
+        if self.mode is ORBIT:
+            self._drive()                       # a new orbit while orbiting: at once
+            return mavlink.MAV_RESULT_ACCEPTED, []
+        return mavlink.MAV_RESULT_ACCEPTED, self._enter(ORBIT, t_s)
 
     def _fly_orbit(self, t_s: float) -> None:
         o, v = self._orbit, self.vehicle
