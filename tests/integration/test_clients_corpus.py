@@ -407,8 +407,9 @@ def test_grpc_mission(records):
     for target in ((n, 0.0), (n, e), (0.0, e)):
         d = min(math.hypot(p[1] - target[0], p[2] - target[1])
                 for p in r.positions(mode=MISSION))
-        # MAVSDK sends fly-through waypoints with param2 = 3 m acceptance (PX4 uses it)
-        assert d < 3.0 + 0.5, (target, d)
+        # MAVSDK sends fly-through waypoints with param2 = 3 m acceptance (PX4 uses it); the
+        # GCS link samples positions at 5 Hz of sim time, 1 m apart at the mission's 5 m/s
+        assert d < 3.0 + 1.2, (target, d)
     assert r.ends_disarmed_on_ground(), r.summary()
     last = r.pos[-1]
     assert math.hypot(last[1], last[2]) < 1.0            # landed at home
