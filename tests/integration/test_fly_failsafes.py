@@ -28,7 +28,6 @@ from test_fly_support import (
     MODE_HOLD,
     MODE_LAND,
     MODE_OFFBOARD,
-    MODE_POSCTL,
     GcsMonitor,
     LinkProxy,
     fly_env,
@@ -145,9 +144,10 @@ def test_lost_link_leaves_it_to_the_vehicle_then_lands_when_back(tmp_path):
         summary, runner = fly_in_process(mission, f"udpin://127.0.0.1:{app_port}", tmp_path,
                                          tick_hook=hook)
         assert_landed_disarmed(mon, drop["t"])
-    # the vehicle's own failsafe (COM_OF_LOSS_T = 1 s -> COM_OBL_RC_ACT 0: Position) acted
-    # while nothing got through; the app landed it once the link was back
-    t_pos = mon.first_time(MODE_POSCTL, after=drop["t"])
+    # the vehicle's own failsafe (COM_OF_LOSS_T = 1 s -> COM_OBL_RC_ACT 0: Position, which
+    # needs a pilot's sticks; with none PX4 falls through to Hold) acted while nothing got
+    # through; the app landed it once the link was back
+    t_pos = mon.first_time(MODE_HOLD, after=drop["t"])
     assert t_pos is not None and 0.9 < t_pos - drop["t"] < 2.0
     t_land = mon.first_time(MODE_LAND, after=drop["t"])
     assert t_land is not None and t_land > drop["t"] + 3.0

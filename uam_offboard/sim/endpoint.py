@@ -56,7 +56,7 @@ __all__ = [
 ]
 
 EARTH_RADIUS_M = 6378137.0            # WGS-84 equatorial radius (flat-earth offsets) [m]
-BATTERY_VOLTAGE_MV = 15200            # not simulated: a 4S pack at 3.8 V/cell [mV]
+BATTERY_VOLTAGE_MV = 15200            # without a commander battery (tests): 4S at 3.8 V/cell [mV]
 PX4_VERSION = (1, 15, 0)              # reported as flight_sw_version (PX4 encoding)
 PEER_SILENCE_S = 3.0                  # a peer silent this long (wall) counts as gone [s]
 
@@ -77,6 +77,7 @@ STREAMABLE = {
     ID.MAVLINK_MSG_ID_ODOMETRY: "ODOMETRY",
     ID.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: "NAMED_VALUE_FLOAT",
     ID.MAVLINK_MSG_ID_DEBUG_VECT: "DEBUG_VECT",
+    ID.MAVLINK_MSG_ID_MISSION_CURRENT: "MISSION_CURRENT",
 }
 ARM_VALUE_NAMES = ("ARM_Q1", "ARM_Q2", "ARM_DQ1", "ARM_DQ2")
 TRUTH_NAMES = ("DIST_F", "DIST_T", "ARM_RF", "ARM_RT", "WIND")
@@ -99,6 +100,7 @@ def OFFBOARD_STREAMS_HZ(telemetry_hz: float) -> dict[int, float]:
         ID.MAVLINK_MSG_ID_GPS_RAW_INT: 5.0,
         ID.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
         ID.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
+        ID.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
     }
 
 
@@ -117,6 +119,7 @@ def GCS_STREAMS_HZ(telemetry_hz: float) -> dict[int, float]:
         ID.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
         ID.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5,
         ID.MAVLINK_MSG_ID_HOME_POSITION: 0.2,
+        ID.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
     }
 
 
@@ -415,6 +418,14 @@ class Home:
             self.lat_deg))))
         return int(round(lat * 1e7)), int(round(lon * 1e7)), int(round((self.alt_m - d) * 1e3))
 
+    def to_local(self, lat_deg: float, lon_deg: float, alt_amsl_m: float) -> np.ndarray:
+        """(lat, lon deg, alt AMSL m) -> local NED about home: the inverse of to_global
+        (PX4 ``map_projection_project`` differs by < 1 mm within a few km)."""
+        n = math.radians(float(lat_deg) - self.lat_deg) * EARTH_RADIUS_M
+        e = math.radians(float(lon_deg) - self.lon_deg) * EARTH_RADIUS_M * math.cos(
+            math.radians(self.lat_deg))
+        return np.array([n, e, self.alt_m - float(alt_amsl_m)])
+
 
 def _px4_version(major, minor, patch) -> int:
     return (major << 24) | (minor << 16) | (patch << 8) | 0xFF   # 0xFF: FIRMWARE_VERSION_TYPE_OFFICIAL
@@ -511,9 +522,15 @@ class Telemetry:
             good = sum(link.counters.rx_messages for link in self.links)
             drop = int(round(1e4 * errors / (errors + good))) if errors + good else 0
             present = self.SENSORS | mavlink.MAV_SYS_STATUS_PREARM_CHECK
+            bat = getattr(cmd, "battery", None)
+            if bat is not None:
+                v_mv = int(round(bat.voltage_v(cmd.params) * 1000))
+                i_ca, pct = int(round(bat.current_a * 100)), int(round(bat.remaining * 100))
+            else:
+                v_mv, i_ca, pct = BATTERY_VOLTAGE_MV, -1, 100
             return [mavlink.MAVLink_sys_status_message(
                 present, present, self.SENSORS | prearm, min(int(self.load_permille), 1000),
-                BATTERY_VOLTAGE_MV, -1, 100, min(drop, 10000), min(errors, 65535), 0, 0, 0, 0)]
+                min(v_mv, 65534), i_ca, pct, min(drop, 10000), min(errors, 65535), 0, 0, 0, 0)]
         if msg_id == ID.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             return [mavlink.MAVLink_extended_sys_state_message(
                 mavlink.MAV_VTOL_STATE_UNDEFINED, cmd.landed_state)]
@@ -522,6 +539,8 @@ class Telemetry:
             return [mavlink.MAVLink_home_position_message(
                 lat, lon, alt, *_vec3(cmd.home_ned_m), [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
                 t_us)]
+        if msg_id == ID.MAVLINK_MSG_ID_BATTERY_STATUS and getattr(cmd, "battery", None) is not None:
+            return [cmd.battery.status_message(cmd.params)]
         if msg_id == ID.MAVLINK_MSG_ID_BATTERY_STATUS:
             cells = [BATTERY_VOLTAGE_MV] + [65535] * 9
             return [mavlink.MAVLink_battery_status_message(
@@ -544,6 +563,8 @@ class Telemetry:
                     for name, vec in truth_vectors(v.truth)]
         if msg_id == ID.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             return [self._version]
+        if msg_id == ID.MAVLINK_MSG_ID_MISSION_CURRENT and hasattr(cmd, "mission_current_message"):
+            return [cmd.mission_current_message()]
         return []
 
     def _autopilot_version(self):
