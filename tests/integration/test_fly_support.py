@@ -51,9 +51,25 @@ class GcsMonitor(threading.Thread):
         self.texts: list[tuple[float, str]] = []
         self._quit = threading.Event()
         self._q1 = None
+        self.sticks: tuple[int, int, int, int] | None = None   # MANUAL_CONTROL x, y, z, r
+
+    def hold_sticks(self, x: int = 0, y: int = 0, z: int = 500, r: int = 0) -> None:
+        """Be a pilot with a transmitter: from now on send MANUAL_CONTROL (centred sticks by
+        default, throttle mid = hold altitude) about every 50 ms, as PX4 needs before it
+        accepts POSCTL/ALTCTL (mode_req_manual_control) and to keep them (COM_RC_LOSS_T)."""
+        self.sticks = (int(x), int(y), int(z), int(r))
+
+    def _send_sticks(self) -> None:
+        c = self.client
+        if self.sticks is None or c.remote is None:
+            return
+        msg = c.mavlink.MAVLink_manual_control_message(1, *self.sticks, 0)
+        c.sock.sendto(msg.pack(c.mav), c.remote)
+        c.mav.seq = (c.mav.seq + 1) & 0xFF
 
     def run(self) -> None:
         while not self._quit.is_set():
+            self._send_sticks()
             for m in self.client.recv(0.05):
                 t = time.monotonic()
                 kind = m.get_type()

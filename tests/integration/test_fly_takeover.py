@@ -90,6 +90,7 @@ def test_a_mode_switch_from_the_gcs_hands_the_vehicle_to_the_pilot(tmp_path):
 
     with LinkProxy(app_port) as proxy, GcsMonitor(gcs) as mon, \
             run_sim_process(offboard_port=proxy.sim_side_port, gcs_port=gcs):
+        mon.hold_sticks()   # the pilot's transmitter is on (PX4 refuses POSCTL without it)
         summary, runner = fly(mission, f"udpin://127.0.0.1:{app_port}", tmp_path, hook)
         assert mon.ack_of(MAV_CMD_DO_SET_MODE, ev["t"]) == 0
         t_mode = mon.first_time(MODE_POSCTL, after=ev["t"])
@@ -158,6 +159,7 @@ def test_a_switch_right_after_engaging_stops_mavsdks_resend_too(tmp_path):
 
     with LinkProxy(app_port) as proxy, GcsMonitor(gcs) as mon, \
             run_sim_process(offboard_port=proxy.sim_side_port, gcs_port=gcs):
+        mon.hold_sticks()
         summary, runner = fly(mission, f"udpin://127.0.0.1:{app_port}", tmp_path, hook)
         t_mode = mon.first_time(MODE_POSCTL, after=ev["t"])
     assert summary["end_kind"] == "pilot_takeover" and summary["takeover"]["mode"] == "POSCTL"
@@ -181,14 +183,15 @@ def test_px4s_own_failsafe_is_autopilot_failsafe_exit_5_and_hands_off(tmp_path):
     with LinkProxy(app_port) as proxy, GcsMonitor(gcs) as mon, \
             run_sim_process(offboard_port=proxy.sim_side_port, gcs_port=gcs):
         summary, runner = fly(mission, f"udpin://127.0.0.1:{app_port}", tmp_path, hook)
-        t_pos = mon.first_time(MODE_POSCTL, after=ev["t"])
+        # COM_OBL_RC_ACT 0 (Position) needs a pilot's sticks; with none PX4 falls to Hold
+        t_hold = mon.first_time(MODE_HOLD, after=ev["t"])
         time.sleep(0.3)
-        modes = mon.changes_after(t_pos)
+        modes = mon.changes_after(t_hold)
     assert any("Failsafe" in txt for _, txt in mon.texts)
     assert summary["end_kind"] == "autopilot_failsafe" and summary["exit_code"] == 5
-    assert summary["takeover"]["mode"] == "POSCTL"
+    assert summary["takeover"]["mode"] == "HOLD"
     _, commands = sent_after(proxy, app_saw(summary, runner))
-    assert commands == [] and MODE_HOLD not in modes and MODE_LAND not in modes
+    assert commands == [] and MODE_LAND not in modes
 
 
 def test_setpoint_sends_that_keep_failing_end_the_flight_like_stale_telemetry(tmp_path):
