@@ -23,6 +23,7 @@ _COMMAND_MODULES = (
     "uam_offboard.study.cli",      # reproduce
     "uam_offboard.records.cli",    # report, replay
     "uam_offboard.model.cli",      # demo (plant demo)
+    "uam_offboard.campaign.cli",   # campaign
 )
 
 

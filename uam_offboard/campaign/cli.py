@@ -1,0 +1,210 @@
+"""``uam-offboard campaign SPEC``: fly a robustness campaign (docs/campaigns.md).
+
+Exit codes: 0 done (report written; ``--run``: the re-flown numbers equal the recorded ones
+where a record exists); 1 ``--run`` flew different numbers than recorded; 2 bad campaign
+file or flags (one line naming the file, key and what was expected).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import yaml
+
+from uam_offboard.campaign.spec import FACTORS, CampaignSpecError, RunSpec, load_spec
+
+#: factors ``fly --sim`` can be told through the mission file it flies
+EXPRESSIBLE = {"wind_gear": "sim.wind_gear", "turbulence": "sim.turbulence",
+               "disturbance": "sim.disturbance", "rate_hz": "loop_rate_hz",
+               "attitude_lead_s": "controller.attitude_lead_s"}
+#: why the others cannot be, yet
+_WHY = {
+    "setpoint_delay_s": "real transport over MAVLink (measure it in the flight summary)",
+    "telemetry_delay_s": "real transport over MAVLink",
+    "body_mass_scale": "`fly --vehicle` gives the app and the sim the same vehicle file",
+    "link_mass_scale": "`fly --vehicle` gives the app and the sim the same vehicle file",
+    "link_length_scale": "`fly --vehicle` gives the app and the sim the same vehicle file",
+    "inertia_scale": "`fly --vehicle` gives the app and the sim the same vehicle file",
+    "hover_thrust_error_frac": "the app's thrust model and the sim share the vehicle file",
+    "motor_time_constant_s": "no sim flag (a vehicle file's propulsion section would also "
+                             "change the app's view)",
+    "arm_servo_lag_s": "no sim flag for the servo",
+    "arm_servo_rate_max_rad_s": "no sim flag for the servo",
+    "wind_speed_m_s": "no sim flag for the wind speed (gears only)",
+    "wind_direction_deg": "no sim flag for the wind direction",
+    "gust_sigma_scale": "no sim flag for the gust intensity",
+    "turbulence_w20_m_s": "no sim flag for the Dryden intensity",
+    "att_p_scale": "no sim flag for PX4's attitude gains",
+    "rate_p_scale": "no sim flag for PX4's rate gains",
+    "rate_i_scale": "no sim flag for PX4's rate gains",
+    "rate_d_scale": "no sim flag for PX4's rate gains",
+}
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "campaign", help="fly a robustness campaign: missions x controllers x randomized "
+        "factors, on all cores or a Ray cluster",
+        description="Fly every run of a campaign file in process (faster than real time), "
+                    "stream per-run JSON lines to OUT/runs.jsonl, then write statistics, "
+                    "figures and OUT/report.md. See docs/campaigns.md.")
+    p.add_argument("spec", metavar="SPEC", help="campaign YAML (campaigns/*.yaml)")
+    p.add_argument("--runs", type=int, metavar="N", help="number of draws (default: the "
+                   "spec's runs); each draw flies every mission x controller")
+    p.add_argument("--jobs", type=int, metavar="N", help="local worker processes (default: "
+                   "all cores)")
+    p.add_argument("--ray", metavar="ADDRESS", help="run on a Ray cluster: 'auto' (the "
+                   "cluster `ray start` made on this machine), host:port, or 'local' (a "
+                   "private instance)")
+    p.add_argument("--out", metavar="DIR", help="output folder (default: campaign_out/NAME)")
+    p.add_argument("--resume", action="store_true", help="continue the results in --out, "
+                   "flying only the runs not yet recorded")
+    p.add_argument("--batch-s", type=float, default=3.0, metavar="S",
+                   help="CPU seconds of work per task (default 3)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--run", type=int, metavar="K", help="re-fly draw K only (every mission "
+                   "x controller, or --controller) and print its numbers")
+    p.add_argument("--controller", metavar="LABEL", help="with --run: this controller only")
+    p.add_argument("--write-mission", metavar="DIR", help="with --run: write each run as a "
+                   "mission + simulator settings that `fly --sim` flies over MAVLink")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    spec = load_spec(args.spec)
+    if args.runs is not None and args.runs < 1:
+        raise CampaignSpecError("<command line>", "--runs", "expected N >= 1", args.runs)
+    if args.jobs is not None and args.jobs < 1:
+        raise CampaignSpecError("<command line>", "--jobs", "expected N >= 1", args.jobs)
+    if not args.batch_s > 0:
+        raise CampaignSpecError("<command line>", "--batch-s", "expected S > 0", args.batch_s)
+    out = Path(args.out) if args.out else Path("campaign_out") / spec.name
+    if args.write_mission and args.run is None:
+        raise CampaignSpecError("<command line>", "--write-mission", "needs --run K",
+                                has_got=False)
+    if args.controller and args.run is None:
+        raise CampaignSpecError("<command line>", "--controller", "needs --run K",
+                                has_got=False)
+    if args.run is not None:
+        return _rerun(spec, args, out)
+    from uam_offboard.campaign.analysis import table, write_report
+    from uam_offboard.campaign.execute import run_campaign
+    recs = run_campaign(spec, out, n_runs=args.runs, jobs=args.jobs, ray_address=args.ray,
+                        resume=args.resume, batch_s=args.batch_s, quiet=args.quiet)
+    summary = write_report(spec, recs, out)
+    print(table(summary))
+    print(f"report: {out / 'report.md'}")
+    return 0
+
+
+def _rerun(spec, args, out: Path) -> int:
+    from uam_offboard.campaign.adapter import fly_run
+    from uam_offboard.campaign.execute import RESULTS, read_results
+    if args.run < 0:
+        raise CampaignSpecError("<command line>", "--run", "expected K >= 0", args.run)
+    runs = spec.runs_for(args.run)
+    if args.controller:
+        runs = [r for r in runs if r.controller.label == args.controller]
+        if not runs:
+            raise CampaignSpecError(spec.file, "controllers", f"no controller labelled "
+                                    f"{args.controller!r} (have "
+                                    f"{[c.label for c in spec.controllers]})", has_got=False)
+    recorded = {r["key"]: r for r in read_results(out / RESULTS)}
+    status = 0
+    for r in runs:
+        rec = fly_run(r)
+        old = recorded.get(r.key)
+        same = None
+        if old is not None:
+            same = all(_eq(old.get(k), rec.get(k)) for k in _COMPARED)
+            status = status or (0 if same else 1)
+        print(json.dumps({"key": r.key, "same_as_recorded": same, **{
+            k: rec.get(k) for k in ("mean_abs_error_m", "max_abs_error_m",
+                                    "convergence_time_s", "robustness_error_m", "diverged",
+                                    "error")}}))
+        if args.write_mission:
+            path = write_mission(r, Path(args.write_mission))
+            print(f"wrote {path} (fly it: uam-offboard fly {path} --sim)")
+    return status
+
+
+_COMPARED = ("mean_abs_error_m", "max_abs_error_m", "convergence_time_s",
+             "robustness_error_m", "diverged")
+
+
+def _eq(a, b) -> bool:
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(_eq(x, y) for x, y in zip(a, b, strict=True))
+    if isinstance(a, float) and isinstance(b, float):
+        return a == b or (math.isnan(a) and math.isnan(b))
+    return a == b
+
+
+def write_mission(run: RunSpec, out_dir: Path) -> Path:
+    """Write ``run`` as a mission file (+ ``.settings.json``) for ``fly --sim``; the
+    settings say which factors the file expresses and which it cannot yet."""
+    from uam_offboard.campaign.adapter import _gains_json, _mission
+    from uam_offboard.mission import load_mission
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CampaignSpecError("--write-mission", None, f"cannot create {out_dir} ({exc})",
+                                has_got=False) from None
+    raw = yaml.safe_load(Path(run.mission).read_text(encoding="utf-8"))
+    base = _mission(run.mission)
+    f = run.factors
+    raw["name"] = f"{base.name}_{_safe(run.controller.label)}_k{run.k}"
+    raw["description"] = (f"campaign run k={run.k}: {base.name}, "
+                          f"{run.controller.label} (uam-offboard campaign --run {run.k})")
+    ctl = raw.setdefault("controller", {})
+    ctl["name"] = run.controller.name
+    ctl["gains"] = json.loads(_gains_json(run.mission, run.controller))
+    if f["attitude_lead_s"] is not None:
+        ctl["attitude_lead_s"] = float(f["attitude_lead_s"])
+    if f["rate_hz"] is not None:
+        raw["loop_rate_hz"] = float(f["rate_hz"])
+    sim = raw.setdefault("sim", {})
+    sim["seed"] = int(run.sim_seed)
+    gear = 2 if f["wind_speed_m_s"] is not None else f["wind_gear"]
+    if gear is not None:
+        sim["wind_gear"] = int(gear)
+    if f["turbulence"] is not None:
+        sim["turbulence"] = bool(f["turbulence"])
+    if f["disturbance"] is not None:
+        sim["disturbance"] = f["disturbance"]
+    path = out_dir / f"{raw['name']}.yaml"
+    path.write_text(f"# written by: uam-offboard campaign --run {run.k} --write-mission\n"
+                    f"# not expressed (see {path.stem}.settings.json): "
+                    + ", ".join(_not_expressed(f)) + "\n"
+                    + yaml.safe_dump(raw, sort_keys=False), encoding="utf-8")
+    load_mission(path)          # what we wrote must be a valid mission
+    settings = {"run": run.key, "k": run.k, "sim_seed": run.sim_seed, "factors": f,
+                "expressed": {n: EXPRESSIBLE[n] for n in EXPRESSIBLE if f[n] is not None},
+                "not_expressed": {n: _WHY.get(n, "no flag yet") for n in _not_expressed(f)},
+                "fly": f"uam-offboard fly {path} --sim"}
+    (out_dir / f"{raw['name']}.settings.json").write_text(json.dumps(settings, indent=1))
+    return path
+
+
+def _not_expressed(f: dict) -> list[str]:
+    """Factors away from their default that the mission file cannot carry."""
+    out = []
+    for n, fac in FACTORS.items():
+        if n in EXPRESSIBLE or n == "wind_speed_m_s" and f[n] is None:
+            continue
+        if f[n] != fac.default:
+            out.append(n)
+    return out
+
+
+def _safe(s: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_" else "_" for c in s)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    from uam_offboard.cli import main
+    sys.exit(main(["campaign", *sys.argv[1:]]))
