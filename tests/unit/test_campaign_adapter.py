@@ -1,0 +1,88 @@
+"""fly_run: every applied factor reaches the flight, runs are exact re-flights."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import pytest
+
+import uam_offboard.app.offline as offline
+from uam_offboard.campaign import adapter
+from uam_offboard.campaign.adapter import _vehicle_arguments, fly_run, vehicle_kwargs
+from uam_offboard.campaign.spec import FACTORS, spec_from_mapping
+from uam_offboard.sim.vehicle import SimVehicle
+
+ROOT = Path(__file__).resolve().parents[2]
+HOVER = str(ROOT / "campaigns" / "missions" / "hover_short.yaml")
+
+
+def one_run(controller="cngftsm", **fixed):
+    s = spec_from_mapping({"seed": 3, "missions": [HOVER], "controllers": [controller],
+                           "factors": fixed}, file="t.yaml")
+    return s.runs_for(0)[0]
+
+
+def test_truth_arguments_reach_the_vehicle_and_the_binding_is_restored():
+    f = {n: fac.default for n, fac in FACTORS.items()}
+    f.update(body_mass_scale=1.2, link_mass_scale=0.5, link_length_scale=1.1,
+             inertia_scale=2.0, motor_time_constant_s=0.07, arm_servo_lag_s=0.4,
+             arm_servo_rate_max_rad_s=1.5, wind_speed_m_s=3.5, wind_direction_deg=10.0,
+             gust_sigma_scale=2.0, turbulence_w20_m_s=4.0, att_p_scale=0.5,
+             rate_p_scale=1.5, rate_i_scale=0.0, rate_d_scale=2.0)
+    kw = vehicle_kwargs(f)
+    nominal, prop = adapter.controller_view()
+    with _vehicle_arguments(kw, nominal):
+        v = offline.SimVehicle(nominal, prop, dt_s=1e-3, seed=1, wind_gear=2)
+        with pytest.raises(RuntimeError, match="other params"):
+            offline.SimVehicle(dataclasses.replace(nominal), prop)
+    assert offline.SimVehicle is SimVehicle
+    p = v.params
+    assert p.body_mass_kg == pytest.approx(1.2 * nominal.body_mass_kg)
+    assert p.link1_mass_kg == pytest.approx(0.5 * nominal.link1_mass_kg)
+    assert p.link2_length_m == pytest.approx(1.1 * nominal.link2_length_m)
+    assert p.body_inertia_kg_m2[0] == pytest.approx(2.0 * nominal.body_inertia_kg_m2[0])
+    assert p.link1_inertia_kg_m2[1] == pytest.approx(
+        0.5 * 1.1 ** 2 * nominal.link1_inertia_kg_m2[1])
+    assert v.propulsion.motor_time_constant_s == 0.07
+    assert v.propulsion.hover_thrust_norm == prop.hover_thrust_norm   # the truth's own
+    assert v.arm_servo.wn_rad_s == pytest.approx(2.0 / 0.4)
+    assert v.arm_servo.rate_max_rad_s == 1.5
+    assert v.wind_params.gear_speeds_m_s[2] == 3.5
+    assert v.wind_params.wind_to_azimuth_deg == 10.0
+    assert v.wind_params.gust_sigma_frac[0] == pytest.approx(0.4)
+    assert v.wind_params.turbulence_w20_m_s == 4.0
+    assert v.attitude_gains.att_p[0] == pytest.approx(3.25)
+    assert v.attitude_gains.rate_p[0] == pytest.approx(30.0)
+    assert v.attitude_gains.rate_i == (0.0, 0.0, 0.0)
+    assert v.attitude_gains.rate_d[0] == pytest.approx(0.8)
+
+
+def test_a_run_is_an_exact_reflight_and_factors_change_it():
+    base = fly_run(one_run())
+    assert base["error"] is None and base["completed"] and not base["diverged"]
+    again = fly_run(one_run())
+    for k in ("mean_abs_error_m", "max_abs_error_m", "convergence_time_s",
+              "robustness_error_m"):
+        assert again[k] == base[k]
+    # each of these factors must change the flight (none is silently ignored)
+    for name, value in (("arm_servo_lag_s", 0.45), ("hover_thrust_error_frac", 0.15),
+                        ("body_mass_scale", 1.15), ("setpoint_delay_s", 0.04),
+                        ("motor_time_constant_s", 0.08), ("rate_p_scale", 0.5),
+                        ("wind_speed_m_s", 4.0), ("disturbance", "paper")):
+        rec = fly_run(one_run(**{name: value}))
+        assert rec["error"] is None, rec["error"]
+        assert rec["mean_abs_error_m"] != base["mean_abs_error_m"], name
+
+
+def test_robustness_is_zero_for_the_undisturbed_twin_itself():
+    f = {"wind_gear": 0, "disturbance": "none", "turbulence": False}
+    rec = fly_run(one_run(**f))
+    assert rec["robustness_error_m"] == pytest.approx(0.0, abs=1e-12)
+    assert fly_run(one_run())["robustness_error_m"] > 1e-5      # hover_short: wind gear 1
+
+
+def test_a_failed_flight_is_a_record_not_an_exception():
+    rec = fly_run(one_run(telemetry_delay_s=0.0095))     # >= one 10 ms period minus a step
+    assert rec["diverged"] and rec["divergence_reason"] == "exception"
+    assert "telemetry_delay_s" in rec["error"]
