@@ -86,3 +86,26 @@ def test_a_failed_flight_is_a_record_not_an_exception():
     rec = fly_run(one_run(telemetry_delay_s=0.0095))     # >= one 10 ms period minus a step
     assert rec["diverged"] and rec["divergence_reason"] == "exception"
     assert "telemetry_delay_s" in rec["error"]
+
+
+def test_a_flight_that_never_reaches_tracking_is_a_divergence_with_no_errors():
+    # a draw of campaigns/robustness.yaml (k=2) where NGFTSM's approach never settles at
+    # the start point: the summary has no tracking errors
+    polygon = str(ROOT / "missions" / "polygon_1m8.yaml")
+    f = {"setpoint_delay_s": 0.024822836705828532, "telemetry_delay_s": 0.0056926984155820926,
+         "body_mass_scale": 0.9727573230921078, "link_mass_scale": 0.9277144314425144,
+         "link_length_scale": 1.0339476279936046, "inertia_scale": 1.014058113260071,
+         "hover_thrust_error_frac": -0.0877063031723514,
+         "motor_time_constant_s": 0.04649976125342253, "arm_servo_lag_s": 0.18171652884107828,
+         "wind_speed_m_s": 3.5400792939258525, "wind_direction_deg": 257.7792684565743,
+         "gust_sigma_scale": 0.8485292413322053, "turbulence": False,
+         "turbulence_w20_m_s": 6.891074582068269, "att_p_scale": 0.8827727650129175,
+         "rate_p_scale": 1.0435030706361599, "rate_i_scale": 0.7169678139526032,
+         "rate_d_scale": 0.923995581949881}
+    s = spec_from_mapping({"seed": 20261216, "missions": [polygon], "controllers": ["ngftsm"],
+                           "factors": f}, file="t.yaml")
+    rec = fly_run(s.runs_for(2)[0])
+    assert rec["error"] is None
+    assert not rec["completed"] and rec["diverged"]
+    assert rec["divergence_reason"] == "tracking phase not completed"
+    assert rec["mean_error_m"] is None and rec["convergence_time_s"] is None

@@ -225,16 +225,19 @@ def fly_run(run: RunSpec) -> dict:
     try:
         gj = _gains_json(run.mission, run.controller)
         doc = _fly(run.mission, run.controller.name, gj, f, run.sim_seed, run.robustness)
-        mean = [float(x) for x in doc["mean_abs_error_m"]]
-        mx = [float(x) for x in doc["max_abs_error_m"]]
-        rec.update(completed=bool(doc["completed"]), mean_abs_error_m=mean,
-                   mean_error_m=max(mean), max_abs_error_m=mx, max_error_m=max(mx),
-                   rms_error_m=[float(x) for x in doc["rms_error_m"]],
-                   convergence_time_s=float(doc["convergence_time_s"]),
+        completed = bool(doc["completed"])
+        mean = _floats(doc["mean_abs_error_m"])
+        mx = _floats(doc["max_abs_error_m"])
+        have = completed and None not in mean + mx
+        rec.update(completed=completed, mean_abs_error_m=mean,
+                   mean_error_m=max(mean) if have else None, max_abs_error_m=mx,
+                   max_error_m=max(mx) if have else None,
+                   rms_error_m=_floats(doc["rms_error_m"]),
+                   convergence_time_s=_float(doc["convergence_time_s"]) if have else None,
                    failsafes=len(doc.get("failsafes") or []),
                    invalid_setpoints=int(doc["offline"]["invalid_setpoints"]),
                    tracking_samples=int(doc["tracking_samples"]))
-        if run.robustness:
+        if run.robustness and have:
             e = _tracking_errors(doc)
             e0 = _twin(run.mission, run.controller.name, gj, f["rate_hz"],
                        f["attitude_lead_s"])
@@ -245,7 +248,7 @@ def fly_run(run: RunSpec) -> dict:
         reason = None
         if not rec["completed"]:
             reason = "tracking phase not completed"
-        elif not all(math.isfinite(x) for x in mean + mx):
+        elif not have or not all(math.isfinite(x) for x in mean + mx):
             reason = "non-finite error"
         elif rec["max_error_m"] > run.divergence_max_error_m:
             reason = f"max error {rec['max_error_m']:.3f} m > {run.divergence_max_error_m} m"
@@ -258,6 +261,14 @@ def fly_run(run: RunSpec) -> dict:
     rec["wall_s"] = round(time.perf_counter() - t_wall, 4)
     rec["pid"] = os.getpid()
     return rec
+
+
+def _float(x):
+    return None if x is None else float(x)
+
+
+def _floats(xs) -> list:
+    return [_float(x) for x in xs]
 
 
 def fly_batch(runs: list[RunSpec]) -> list[dict]:

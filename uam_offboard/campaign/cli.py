@@ -66,6 +66,8 @@ def register(subparsers) -> None:
     p.add_argument("--batch-s", type=float, default=3.0, metavar="S",
                    help="CPU seconds of work per task (default 3)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--report-only", action="store_true", help="fly nothing: write the "
+                   "statistics, figures and report.md from the runs already in --out")
     p.add_argument("--run", type=int, metavar="K", help="re-fly draw K only (every mission "
                    "x controller, or --controller) and print its numbers")
     p.add_argument("--controller", metavar="LABEL", help="with --run: this controller only")
@@ -74,7 +76,16 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
+def _on_signal(signum, frame):
+    raise SystemExit(128 + signum)
+
+
 def run(args: argparse.Namespace) -> int:
+    import signal
+    # SIGTERM/SIGHUP unwind like Ctrl-C: the workers are stopped, every finished record is
+    # already on disk (--resume continues), exit 128 + signal
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, _on_signal)
     spec = load_spec(args.spec)
     if args.runs is not None and args.runs < 1:
         raise CampaignSpecError("<command line>", "--runs", "expected N >= 1", args.runs)
@@ -92,9 +103,18 @@ def run(args: argparse.Namespace) -> int:
     if args.run is not None:
         return _rerun(spec, args, out)
     from uam_offboard.campaign.analysis import table, write_report
-    from uam_offboard.campaign.execute import run_campaign
-    recs = run_campaign(spec, out, n_runs=args.runs, jobs=args.jobs, ray_address=args.ray,
-                        resume=args.resume, batch_s=args.batch_s, quiet=args.quiet)
+    from uam_offboard.campaign.execute import RESULTS, read_results, run_campaign
+    if args.report_only:
+        recs = read_results(out / RESULTS)
+        if not recs:
+            raise CampaignSpecError("--out", None, f"no results in {out / RESULTS}",
+                                    has_got=False)
+        wanted = {r.key for r in spec.all_runs(args.runs)} if args.runs else None
+        recs = [r for r in recs if wanted is None or r["key"] in wanted]
+    else:
+        recs = run_campaign(spec, out, n_runs=args.runs, jobs=args.jobs,
+                            ray_address=args.ray, resume=args.resume, batch_s=args.batch_s,
+                            quiet=args.quiet)
     summary = write_report(spec, recs, out)
     print(table(summary))
     print(f"report: {out / 'report.md'}")

@@ -114,10 +114,27 @@ class ResultsFile:
 
 
 # --------------------------------------------------------------------------- backends
-def _worker_init() -> None:
+def _worker_init(parent_pid: int) -> None:
     # one worker = one core: keep numpy's BLAS from oversubscribing
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    # a worker never outlives its campaign: if the driver dies (even by SIGKILL), exit
+    import threading
+
+    def watch() -> None:
+        while True:
+            time.sleep(0.5)
+            if os.getppid() != parent_pid:
+                os._exit(0)
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
     from uam_offboard.campaign import adapter  # noqa: F401 - load numba's cache once
+
+
+def _terminate(pool: cf.ProcessPoolExecutor) -> None:
+    """Stop the workers now (an interrupted campaign must not leave them flying)."""
+    for proc in list((getattr(pool, "_processes", None) or {}).values()):
+        if proc.is_alive():
+            proc.terminate()
+    pool.shutdown(wait=True, cancel_futures=True)
 
 
 def local_results(work: list[list[RunSpec]], jobs: int, *, max_retries: int = 3
@@ -132,10 +149,11 @@ def local_results(work: list[list[RunSpec]], jobs: int, *, max_retries: int = 3
     tries = 0
     while todo:
         pool = cf.ProcessPoolExecutor(max_workers=jobs, mp_context=ctx,
-                                      initializer=_worker_init)
+                                      initializer=_worker_init, initargs=(os.getpid(),))
         pending: dict[cf.Future, int] = {}
         queue = list(todo)
         broken = False
+        finished = False
         try:
             while queue or pending:
                 while queue and len(pending) < 2 * jobs:
@@ -153,8 +171,12 @@ def local_results(work: list[list[RunSpec]], jobs: int, *, max_retries: int = 3
                     yield from recs
                 if broken:
                     break
+            finished = True
         finally:
-            pool.shutdown(wait=not broken, cancel_futures=True)
+            if finished and not broken:
+                pool.shutdown(wait=True)
+            else:                        # broken, interrupted or the consumer stopped
+                _terminate(pool)
         if broken:
             tries += 1
             if tries > max_retries:
