@@ -150,3 +150,47 @@ def test_a_dead_local_worker_gets_its_runs_flown_again(tmp_path, monkeypatch, jo
     assert marker.exists()                       # a worker did die (os._exit)
     assert sorted(r["key"] for r in recs) == sorted(r.key for r in spec.all_runs(3))
     assert len(keys(tmp_path / "o")) == len(recs)
+
+
+def _children(pid: int) -> list[int]:
+    r = subprocess.run(["pgrep", "-P", str(pid)], capture_output=True, text=True)
+    return [int(x) for x in r.stdout.split()]
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+@pytest.mark.parametrize("sig, rc", [(signal.SIGTERM, 128 + signal.SIGTERM),
+                                     (signal.SIGKILL, -signal.SIGKILL)])
+def test_workers_never_outlive_the_driver(tmp_path, sig, rc):
+    out = tmp_path / "s"
+    proc = subprocess.Popen([sys.executable, "-m", "uam_offboard", "campaign", str(SMOKE),
+                             "--runs", "40", "--jobs", "2", "--batch-s", "0.1", "--out",
+                             str(out), "--quiet"], cwd=ROOT, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
+    workers: list[int] = []
+    try:
+        deadline = time.monotonic() + 120
+        while len(keys(out)) < 2:
+            assert proc.poll() is None and time.monotonic() < deadline
+            time.sleep(0.05)
+        workers = _children(proc.pid)
+        assert workers
+        os.kill(proc.pid, sig)                  # the driver only, not its group
+        assert proc.wait(timeout=30) == rc
+        deadline = time.monotonic() + 15
+        while any(_alive(p) for p in workers) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not [p for p in workers if _alive(p)], "worker processes left running"
+        n = len(keys(out))
+        assert 2 <= n < 80
+    finally:
+        for p in [proc.pid, *workers]:
+            if _alive(p):
+                os.kill(p, signal.SIGKILL)
+        proc.wait(timeout=30)
