@@ -194,3 +194,28 @@ def test_workers_never_outlive_the_driver(tmp_path, sig, rc):
             if _alive(p):
                 os.kill(p, signal.SIGKILL)
         proc.wait(timeout=30)
+
+
+def test_progress_bar_with_eta_and_live_medians_on_a_terminal(tmp_path):
+    import pty
+    master, slave = pty.openpty()
+    env = {**os.environ, "COLUMNS": "200", "TERM": "xterm"}
+    proc = subprocess.Popen([sys.executable, "-m", "uam_offboard", "campaign", str(SMOKE),
+                             "--runs", "2", "--jobs", "1", "--out", str(tmp_path / "p")],
+                            cwd=ROOT, stdout=slave, stderr=subprocess.PIPE, env=env)
+    os.close(slave)
+    chunks = []
+    while True:
+        try:
+            data = os.read(master, 65536)
+        except OSError:
+            break
+        if not data:
+            break
+        chunks.append(data)
+    os.close(master)
+    assert proc.wait(timeout=120) == 0, proc.stderr.read().decode()
+    proc.stderr.close()
+    text = b"".join(chunks).decode(errors="replace")
+    assert "ETA" in text and "4/4" in text
+    assert "median cngftsm" in text and "mm" in text
