@@ -36,3 +36,16 @@ def test_ray_matches_local_streams_and_retries_a_lost_worker(tmp_path):
     for r in recs:
         for k in _KEYS:
             assert r[k] == local[r["key"]][k], (r["key"], k)
+
+
+def test_ray_auto_without_a_cluster_is_one_clear_line(tmp_path):
+    import os
+    import subprocess
+    import sys
+    env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
+    r = subprocess.run([sys.executable, "-m", "uam_offboard", "campaign", str(SMOKE), "--ray",
+                        "auto", "--out", str(tmp_path / "o"), "--runs", "1"], cwd=ROOT,
+                       capture_output=True, text=True, timeout=120, env=env)
+    assert r.returncode == 2, r.stderr
+    assert "no Ray cluster" in r.stderr and "ray start --head" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1, r.stderr

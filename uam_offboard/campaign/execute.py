@@ -200,7 +200,13 @@ def ray_results(work: list[list[RunSpec]], address: str | None, *, max_retries: 
         kw.setdefault("log_to_driver", False)
         if "address" not in kw:
             kw.setdefault("include_dashboard", False)
-        ray.init(**kw)
+        try:
+            ray.init(**kw)
+        except ConnectionError as exc:
+            first = (str(exc).strip().splitlines() or [""])[0]
+            raise CampaignSpecError("--ray", None, f"no Ray cluster at {address!r} ({first}); "
+                                    "start one with `ray start --head`, or use --ray local",
+                                    has_got=False) from None
         started = True
     try:
         remote = ray.remote(max_retries=max_retries)(fly_batch)
