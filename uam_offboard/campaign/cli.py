@@ -199,7 +199,7 @@ def write_mission(run: RunSpec, out_dir: Path) -> Path:
     path = out_dir / f"{raw['name']}.yaml"
     path.write_text(f"# written by: uam-offboard campaign --run {run.k} --write-mission\n"
                     f"# not expressed (see {path.stem}.settings.json): "
-                    + ", ".join(_not_expressed(f)) + "\n"
+                    + (", ".join(_not_expressed(f)) or "none") + "\n"
                     + yaml.safe_dump(raw, sort_keys=False), encoding="utf-8")
     load_mission(path)          # what we wrote must be a valid mission
     settings = {"run": run.key, "k": run.k, "sim_seed": run.sim_seed, "factors": f,

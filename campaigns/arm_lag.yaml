@@ -1,0 +1,11 @@
+# How the arm servo's lag costs tracking accuracy: the paper's hover (Sec. 5.1, the arm
+# swinging, Eq. 39-40 disturbances) with the servo lag swept from 20 ms to 0.5 s and every
+# other factor at its default; CNGFTSM (COM-based design + RBF) against NGFTSM. Run:
+#   nice -n 10 uam-offboard campaign campaigns/arm_lag.yaml --out campaign_out/arm_lag
+name: arm_lag
+seed: 17
+runs: 40
+missions: [../missions/hover.yaml]
+controllers: [cngftsm, ngftsm]
+factors:
+  arm_servo_lag_s: {dist: uniform, low: 0.02, high: 0.5}
