@@ -65,3 +65,20 @@ def test_statistics_divergence_robustness_and_factor_ranking(tmp_path):
     md = (tmp_path / "report.md").read_text()
     assert "![error_cdf_hover_short.png](error_cdf_hover_short.png)" in md
     assert (tmp_path / "factors_hover_short.png").stat().st_size > 1000
+
+
+def test_the_total_lag_is_ranked_beside_its_parts():
+    from uam_offboard.campaign.analysis import factor_ranking, ranked_factors
+    spec = spec_from_mapping({"seed": 4, "missions": [HOVER], "controllers": ["cngftsm"],
+                              "factors": {n: {"dist": "uniform", "low": 0.0, "high": 0.03}
+                                          for n in ("setpoint_delay_s",
+                                                    "motor_time_constant_s")}},
+                             file="l.yaml")
+    assert ranked_factors(spec)[-1] == "lag_total_s"
+    recs = []
+    for k in range(60):
+        f = spec.draw(k)
+        lag = f["setpoint_delay_s"] + f["telemetry_delay_s"] + f["motor_time_constant_s"]
+        recs.append({"factors": f, "mean_error_m": lag ** 3})   # only the sum matters
+    top = factor_ranking(recs, ranked_factors(spec))[0]
+    assert top["factor"] == "lag_total_s" and top["rho"] == pytest.approx(1.0)

@@ -14,7 +14,8 @@ Definitions (docs/campaigns.md):
   |e(t) - e_0(t)| per axis, e_0 the same controller flying the undisturbed twin of the draw
   (adapter.twin_factors), averaged over the axes; the paper calls a controller robust below
   1 mm (``robust_threshold_m``): reported as the fraction of runs below it.
-- factor ranking: Spearman's rank correlation rho between each randomized factor and
+- factor ranking: Spearman's rank correlation rho between each randomized factor (and each
+  quantity of ``DERIVED`` built from them, e.g. the total lag) and
   ``mean_error_m`` over one controller's runs, with a two-sided p-value from Fisher's z
   (z = atanh(rho) sqrt((n - 3) / 1.06), Fieller, Hartley & Pearson 1957; no SciPy needed).
 """
@@ -75,6 +76,33 @@ def spearman(x, y) -> tuple[float, float]:
     return rho, float(math.erfc(abs(z) / math.sqrt(2.0)))
 
 
+#: quantities derived from several factors, ranked beside them (name -> (unit, doc, fn))
+DERIVED = {
+    "lag_total_s": ("s", "setpoint delay + telemetry delay + motor time constant: the lag "
+                    "between the controller's decision and the force it asks for",
+                    lambda f: f["setpoint_delay_s"] + f["telemetry_delay_s"]
+                    + f["motor_time_constant_s"]),
+}
+_DERIVED_FROM = {"lag_total_s": ("setpoint_delay_s", "telemetry_delay_s",
+                                 "motor_time_constant_s")}
+
+
+def _value(r: dict, name: str):
+    if name in DERIVED:
+        return DERIVED[name][2](r["factors"])
+    return r["factors"].get(name)
+
+
+def _unit(name: str) -> str:
+    return DERIVED[name][0] if name in DERIVED else FACTORS[name].unit
+
+
+def ranked_factors(spec: CampaignSpec) -> list[str]:
+    """The randomized factors, plus each derived quantity one of whose parts varies."""
+    rand = spec.randomized()
+    return rand + [d for d, parts in _DERIVED_FROM.items() if set(parts) & set(rand)]
+
+
 def _numeric(v):
     if isinstance(v, bool):
         return float(v)
@@ -89,7 +117,7 @@ def factor_ranking(recs: list[dict], factors: list[str]) -> list[dict]:
          for r in recs]
     out = []
     for f in factors:
-        x = [_numeric(r["factors"].get(f)) for r in recs]
+        x = [_numeric(_value(r, f)) for r in recs]
         rho, p = spearman(x, y)
         if math.isfinite(rho):
             out.append({"factor": f, "rho": rho, "p": p, "n": len(recs)})
@@ -106,7 +134,7 @@ def _groups(recs: list[dict]) -> dict[tuple[str, str], list[dict]]:
 
 def summarize(spec: CampaignSpec, recs: list[dict]) -> dict:
     """Per (mission, controller): statistics and the factor ranking."""
-    rand = spec.randomized()
+    rand = ranked_factors(spec)
     out = {"name": spec.name, "seed": spec.seed, "runs": len(recs), "groups": []}
     for (mission, ctl), rs in sorted(_groups(recs).items(),
                                      key=lambda kv: (kv[0][0], _order(spec, kv[0][1]))):
@@ -184,14 +212,13 @@ def figures(spec: CampaignSpec, recs: list[dict], summary: dict, out_dir: Path) 
         fig, axs = plt.subplots(1, len(top), figsize=(3.6 * len(top), 3.6), squeeze=False)
         for ax, fac in zip(axs[0], top, strict=True):
             for lab in labels:
-                pts = [(_numeric(r["factors"][fac]), 1e3 * r["mean_error_m"]) for r in rs
+                pts = [(_numeric(_value(r, fac)), 1e3 * r["mean_error_m"]) for r in rs
                        if r["controller"] == lab]
                 if pts:
                     x, y = zip(*pts, strict=True)
                     ax.scatter(x, y, s=8, alpha=0.6, label=lab)
             ax.set_yscale("log")
-            unit = FACTORS[fac].unit
-            ax.set_xlabel(f"{fac} ({unit})")
+            ax.set_xlabel(f"{fac} ({_unit(fac)})")
             ax.set_title(f"max |rho| {best[fac]:.2f}", fontsize=9)
             ax.grid(True, which="both", alpha=0.3)
         axs[0][0].set_ylabel("mean error, worst axis (mm)")
