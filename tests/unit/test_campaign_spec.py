@@ -23,7 +23,8 @@ def spec(factors=None, **kw):
 
 
 def test_shipped_specs_load():
-    for name in ("smoke.yaml", "robustness.yaml"):
+    for name in ("smoke.yaml", "robustness.yaml", "gains_cngftsm.yaml", "robustness_lam2.yaml",
+                 "arm_lag.yaml"):
         s = load_spec(ROOT / "campaigns" / name)
         assert s.missions and s.controllers and s.randomized()
 
