@@ -5,7 +5,8 @@
   without the robustness twin's trace; ratio to real time for a 40 s flight; the top of a
   cProfile of one run (where the time goes, for the owners of app/ and sim/).
 - ``campaign_throughput``: runs/s of the same run on 1 and 2 local processes and on a local
-  2-CPU Ray instance (if installed), and the scaling efficiency rate(2) / (2 rate(1)).
+  2-CPU Ray instance (if installed), and the scaling efficiency rate(2) / (2 rate(1)),
+  from the first run's start to the last result (worker start-up excluded).
   Wall clock on a shared machine: compare ratios, not absolutes.
 """
 
@@ -61,17 +62,22 @@ def bench_run() -> dict:
 
 
 def _rate(n: int, jobs: int | None, ray: bool = False) -> float:
+    """Runs/s from the first result to the last (process start and imports excluded)."""
     from uam_offboard.campaign.execute import batches, local_results, ray_results
     work = batches(_runs(n), 2.0)
-    t0 = time.perf_counter()
     stream = ray_results(work, None) if ray else local_results(work, jobs)
-    got = sum(1 for _ in stream)
+    t0 = None
+    got = 0
+    for rec in stream:
+        got += 1
+        if t0 is None:
+            t0 = time.perf_counter() - rec["wall_s"]     # the first run's own start
     assert got == n
     return n / (time.perf_counter() - t0)
 
 
 def bench_throughput() -> dict:
-    n = 24
+    n = 48
     r1 = _rate(n, 1)
     r2 = _rate(n, 2)
     out = {"runs": n, "local_1_runs_s": round(r1, 2), "local_2_runs_s": round(r2, 2),
