@@ -109,3 +109,21 @@ def test_a_flight_that_never_reaches_tracking_is_a_divergence_with_no_errors():
     assert not rec["completed"] and rec["diverged"]
     assert rec["divergence_reason"] == "tracking phase not completed"
     assert rec["mean_error_m"] is None and rec["convergence_time_s"] is None
+
+
+def test_options_the_loop_sets_itself_are_merged_field_by_field():
+    # the flight core's fly_offline passes the mission's wind (direction) to SimVehicle
+    from uam_offboard.sim.wind import WindParams
+    f = {n: fac.default for n, fac in FACTORS.items()}
+    f.update(gust_sigma_scale=2.0)
+    nominal, prop = adapter.controller_view()
+    with _vehicle_arguments(vehicle_kwargs(f), nominal):
+        v = offline.SimVehicle(nominal, prop, wind=WindParams(wind_to_azimuth_deg=30.0))
+        with pytest.raises(RuntimeError, match="sets 'arm_servo' itself"):
+            offline.SimVehicle(nominal, prop, arm_servo="fast")
+    assert v.wind_params.wind_to_azimuth_deg == 30.0          # the mission's, kept
+    assert v.wind_params.gust_sigma_frac[0] == pytest.approx(0.4)   # the factor's
+    f.update(wind_direction_deg=200.0)
+    with _vehicle_arguments(vehicle_kwargs(f), nominal):
+        v = offline.SimVehicle(nominal, prop, wind=WindParams(wind_to_azimuth_deg=30.0))
+    assert v.wind_params.wind_to_azimuth_deg == 200.0         # a drawn direction wins

@@ -135,11 +135,10 @@ def _vehicle_arguments(kw: dict, expect_params: UamParams):
             raise RuntimeError("campaign adapter: fly_offline built its vehicle from other "
                                "params than the adapter passed; update campaign/adapter.py")
         extra = {k: v for k, v in kw.items() if k not in ("params", "propulsion")}
-        clash = set(extra) & set(given)
-        if clash:
-            raise RuntimeError(f"campaign adapter: fly_offline now sets {sorted(clash)} "
-                               "itself; update campaign/adapter.py")
-        return SimVehicle(kw["params"], kw["propulsion"], **given, **extra)
+        args = dict(given)
+        for k, mine in extra.items():
+            args[k] = _merge_option(k, given[k], mine) if k in given else mine
+        return SimVehicle(kw["params"], kw["propulsion"], **args)
 
     with _LOCK:
         if offline.SimVehicle is not SimVehicle:
@@ -150,6 +149,19 @@ def _vehicle_arguments(kw: dict, expect_params: UamParams):
             yield
         finally:
             offline.SimVehicle = SimVehicle
+
+
+def _merge_option(name: str, given, mine):
+    """``fly_offline`` passes ``name`` itself (e.g. ``wind`` from the mission's ``sim:``
+    section): keep its value and lay over it only the fields the campaign's factors moved
+    away from the defaults. Anything but a parameter dataclass cannot be merged: fail."""
+    if not (dataclasses.is_dataclass(given) and type(given) is type(mine)):
+        raise RuntimeError(f"campaign adapter: fly_offline now sets {name!r} itself; "
+                           "update campaign/adapter.py")
+    default = type(mine)()
+    moved = {f.name: getattr(mine, f.name) for f in dataclasses.fields(mine)
+             if getattr(mine, f.name) != getattr(default, f.name)}
+    return dataclasses.replace(given, **moved)
 
 
 def twin_factors(f: dict) -> dict:
