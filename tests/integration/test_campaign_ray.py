@@ -35,7 +35,7 @@ def test_ray_matches_local_streams_and_retries_a_lost_worker(tmp_path):
     assert [r["key"] for r in seen] == [r["key"] for r in lines]   # streamed as they came
     for r in recs:
         for k in _KEYS:
-            assert r[k] == local[r["key"]][k], (r["key"], k)
+            assert r.get(k) == local[r["key"]].get(k), (r["key"], k)
 
 
 def test_ray_auto_without_a_cluster_is_one_clear_line(tmp_path):

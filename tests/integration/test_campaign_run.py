@@ -98,8 +98,9 @@ def test_killed_campaign_resumes_losing_only_runs_in_flight(tmp_path):
     recorded = {x["key"]: x for x in read_results(out / RESULTS)}
     for run in (spec.runs_for(0)[0], spec.runs_for(n_runs - 1)[1]):
         again = fly_run(run)
-        for k in ("mean_abs_error_m", "max_abs_error_m", "robustness_error_m"):
-            assert again[k] == recorded[run.key][k]
+        # (a run that ended in a failsafe has no robustness figure: then both lack it)
+        for k in ("mean_abs_error_m", "max_abs_error_m", "robustness_error_m", "completed"):
+            assert again.get(k) == recorded[run.key].get(k)
 
 
 def test_run_k_reflies_exactly_and_writes_a_mission_for_fly_sim(tmp_path):

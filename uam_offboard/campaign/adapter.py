@@ -213,14 +213,14 @@ def _tracking_errors(doc: dict) -> np.ndarray:
     return e[mask] if e.ndim == 2 else np.zeros((0, 3))
 
 
-#: seed of the undisturbed twin: without wind and turbulence nothing in it is random
-TWIN_SEED = 0
-
-
 @lru_cache(maxsize=64)
-def _twin(mission_path: str, law: str, gains_json: str, rate_hz, lead_s) -> np.ndarray:
+def _twin(mission_path: str, law: str, gains_json: str, rate_hz, lead_s,
+          sim_seed: int) -> np.ndarray:
+    """The undisturbed twin flies the run's own seed: the simulator's estimator noise (the
+    mission's ``sim.sensors`` profile) is then the same realisation in both flights, so the
+    difference is the disturbances' doing alone, as the paper's metric means it."""
     f = twin_factors({"rate_hz": rate_hz, "attitude_lead_s": lead_s})
-    return _tracking_errors(_fly(mission_path, law, gains_json, f, TWIN_SEED, True))
+    return _tracking_errors(_fly(mission_path, law, gains_json, f, sim_seed, True))
 
 
 def fly_run(run: RunSpec) -> dict:
@@ -252,7 +252,7 @@ def fly_run(run: RunSpec) -> dict:
         if run.robustness and have:
             e = _tracking_errors(doc)
             e0 = _twin(run.mission, run.controller.name, gj, f["rate_hz"],
-                       f["attitude_lead_s"])
+                       f["attitude_lead_s"], run.sim_seed)
             n = min(len(e), len(e0))
             rob = (np.mean(np.abs(e[:n] - e0[:n]), axis=0) if n else np.full(3, math.nan))
             rec["robustness_axes_m"] = [float(x) for x in rob]
