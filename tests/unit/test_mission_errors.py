@@ -90,7 +90,7 @@ def test_empty_file_misses_segments(tmp_path):
     (HOLD + "loop_rate_hz: 500\n", "loop_rate_hz", 4, ("expected a value <= 250.0 [Hz]", "500")),
     (HOLD + "loop_rate_hz: 5\n", "loop_rate_hz", 4, ("expected a value >= 10.0 [Hz]",)),
     ("segments:\n  - type: hold\n    duration_s: -1\n", "segments[0].duration_s", 3,
-     ("expected a value > 0.0 [s]", "-1")),
+     ("expected a value >= 0.001 [s]", "-1")),
     (HOLD + "sim:\n  wind_gear: 3\n", "sim.wind_gear", 5, ("expected one of [0, 1, 2]", "3")),
     (HOLD + "controller:\n  name: pid\n", "controller.name", 5,
      ("expected one of ['cngftsm', 'ngftsm', 'sm', 'smpid']",)),
@@ -198,7 +198,7 @@ def test_spiral_leaving_the_geofence(tmp_path):
 
 def test_box_geofence_and_its_keys(tmp_path):
     seg = "segments:\n  - type: waypoints\n    vertices_m: [[3, 0, 0]]\n    speed_m_s: 0.5\n"
-    expect_error(tmp_path, seg + "safety:\n  geofence: {shape: box, min_m: [-2, -2, -1], "
+    expect_error(tmp_path, seg + "safety:\n  geofence: {shape: box, min_m: [-2, -2, 0], "
                  "max_m: [2, 2, 5]}\n", "segments[0]", 2, "leaves the geofence", "box")
     expect_error(tmp_path, seg + "safety:\n  geofence:\n    shape: box\n    max_m: [9, 9, 9]\n",
                  "safety.geofence.min_m", 6, "missing required key")

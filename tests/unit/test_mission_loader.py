@@ -12,6 +12,7 @@ import pytest
 from uam_offboard.control.types import Reference
 from uam_offboard.errors import MissionError
 from uam_offboard.mission import Mission, load_mission
+from uam_offboard.mission.cli import format_plan
 from uam_offboard.mission.plan import tilt_needed_deg
 from uam_offboard.mission.trajectory import MIN_JERK_PEAK_ACC, MIN_JERK_PEAK_SPEED
 
@@ -271,7 +272,7 @@ def test_plan_of_a_spiral_and_vertical_acceleration_in_the_tilt(tmp_path):
 
 def test_plan_text_and_json_name_the_figures(tmp_path):
     m = load_mission(MISSIONS / "polygon_1m8.yaml")
-    text = str(m.plan())
+    text = format_plan(m.plan())
     for word in ("duration", "path length", "peak speed", "peak acceleration", "tilt",
                  "polygon", "cngftsm", "100 Hz", "geofence", "wind gear 2"):
         assert word in text

@@ -65,7 +65,7 @@ def _setup_logging(log_dir: Path) -> logging.Handler:
 def run(args: argparse.Namespace) -> int:
     from uam_offboard.errors import ConfigError
     from uam_offboard.mission import load_mission
-    from uam_offboard.mission.cli import parse_overrides
+    from uam_offboard.mission.cli import parse_overrides, vehicle_limits
 
     overrides = parse_overrides(args.overrides)
     if args.wind is not None:
@@ -74,7 +74,8 @@ def run(args: argparse.Namespace) -> int:
         overrides["controller.name"] = args.controller
     if args.rate is not None:
         overrides["loop_rate_hz"] = args.rate
-    mission = load_mission(args.mission, overrides or None)
+    mission = load_mission(args.mission, overrides or None,
+                           vehicle=vehicle_limits(args.vehicle))
     if args.sim and args.connect:
         raise ConfigError("<command line>", "--connect", "give --connect or --sim, not both",
                           args.connect)

@@ -22,7 +22,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from uam_offboard.config import LineMap, from_mapping, load_yaml
 from uam_offboard.errors import ConfigError, MissionError
@@ -31,6 +30,8 @@ from uam_offboard.mission.plan import Plan, SegmentPlan, sample_path, tilt_neede
 from uam_offboard.mission.schema import (
     ARM_KEYS,
     GEOFENCE_KEYS,
+    MAX_MISSION_S,
+    MIN_DURATION_S,
     SEGMENT_TYPES,
     HoldSpec,
     MissionFile,
@@ -48,66 +49,61 @@ from uam_offboard.mission.trajectory import (
     SmoothTrapezoid,
     SpiralPiece,
 )
+from uam_offboard.mission.vehicle import THRUST_MARGIN, VehicleLimits
 
-__all__ = ["load_mission"]
+__all__ = ["load_mission", "check_thrust_margin", "MAX_PIECES"]
+
+MAX_PIECES = 10_000      # pieces of the compiled reference (legs, holds, moves) per mission
 
 _SAME_POINT_M = 1e-6     # [m] closer than this: the same point
 _JUMP_TOL = 1e-6         # position [m], velocity [m/s], acceleration [m/s^2] step reported
 _LIMIT_TOL = 1e-9        # relative slack when comparing a figure with its limit
 
 
-def load_mission(path: str | Path, overrides: Mapping[str, Any] | None = None) -> Mission:
+def load_mission(path: str | Path, overrides: Mapping[str, Any] | None = None, *,
+                 vehicle: VehicleLimits | None = None) -> Mission:
     """Read, validate and compile a mission file.
 
     ``overrides`` maps dotted keys (``"sim.wind_gear"``) or nested mappings to values laid
-    over the file. Raises :class:`MissionError` (a ConfigError) with one clear message.
+    over the file. ``vehicle`` is what the thrust limits are checked against (default: the
+    paper's vehicle at hover thrust 0.5; see :mod:`uam_offboard.mission.vehicle`).
+    Raises :class:`MissionError` (a ConfigError) with one clear message.
+
+    The file is read by the bounded safe loader of :mod:`uam_offboard.config` (size, depth,
+    node count after alias expansion, number length, duplicate keys).
     """
     file = str(path)
+    vehicle = vehicle or VehicleLimits.paper()
     try:
         data, lines = load_yaml(path)
     except ConfigError as exc:
         raise _as_mission_error(exc) from None
-    _reject_duplicate_keys(Path(path), file)
-    mission = _build(data, lines, file, file)
+    mission = _build(data, lines, file, file, vehicle)
     if overrides:
         merged, keys = _apply_overrides(data, overrides)
         kept = {k: v for k, v in lines.items()
                 if not any(k == o or k.startswith((o + ".", o + "[")) for o in keys)}
-        mission = _build(merged, kept, f"{file} (overrides: {', '.join(keys)})", file)
+        mission = _build(merged, kept, f"{file} (overrides: {', '.join(keys)})", file, vehicle)
     return mission
 
 
-def _build(data: Any, lines: LineMap, file: str, source: str) -> Mission:
+def _build(data: Any, lines: LineMap, file: str, source: str,
+           vehicle: VehicleLimits) -> Mission:
     try:
-        return _Builder(data, lines, file, source).build()
+        return _Builder(data, lines, file, source, vehicle).build()
     except ConfigError as exc:
         raise _as_mission_error(exc) from None
 
 
+def check_thrust_margin(mission: Mission, vehicle: VehicleLimits) -> None:
+    """Check an already loaded mission's thrust limits against ``vehicle`` (e.g. with the
+    hover thrust read from the real vehicle's MPC_THR_HOVER before flight). Raises the same
+    MissionError as load_mission would (key safety.thrust_max_norm / thrust_min_norm)."""
+    b = _Builder({}, {}, mission.source_file, mission.source_file, vehicle)
+    b.check_thrust(mission.safety, sample_path(mission.path))
+
+
 # --------------------------------------------------------------------------- helpers
-def _reject_duplicate_keys(path: Path, file: str) -> None:
-    """YAML lets a repeated key silently replace the first one; in a mission that hides a
-    mistake (two ``type:`` in one segment), so it is an error naming both lines."""
-    node = yaml.compose(path.read_text(encoding="utf-8"), Loader=yaml.SafeLoader)
-    stack = [(node, "")]
-    while stack:
-        node, prefix = stack.pop()
-        if isinstance(node, yaml.MappingNode):
-            seen: dict[str, int] = {}
-            for k, v in node.value:
-                name = str(k.value)
-                key = f"{prefix}.{name}" if prefix else name
-                line = k.start_mark.line + 1
-                if name in seen:
-                    raise MissionError(file, key, f"duplicate key (first given on line "
-                                       f"{seen[name]}); expected each key once", line=line,
-                                       has_got=False)
-                seen[name] = line
-                stack.append((v, key))
-        elif isinstance(node, yaml.SequenceNode):
-            stack.extend((v, f"{prefix}[{i}]") for i, v in enumerate(node.value))
-
-
 def _as_mission_error(exc: ConfigError) -> MissionError:
     """The same message and fields, as a MissionError."""
     if isinstance(exc, MissionError):
@@ -168,11 +164,13 @@ def _parent(key: str) -> str | None:
 class _Builder:
     """One pass over a parsed file (``data`` + ``lines``) producing a Mission."""
 
-    def __init__(self, data: Any, lines: LineMap, file: str, source: str):
+    def __init__(self, data: Any, lines: LineMap, file: str, source: str,
+                 vehicle: VehicleLimits):
         self.data = data
         self.lines = lines
         self.file = file
         self.source = source
+        self.vehicle = vehicle
 
     # ----------------------------------------------------------------- errors
     def line_of(self, key: str | None) -> int | None:
@@ -208,11 +206,21 @@ class _Builder:
             self.fail("segments", "expected a list of at least one segment", [])
         segments, pieces = [], []
         current = np.zeros(3)
+        total_s = 0.0
         for i, raw in enumerate(spec.segments):
             seg = self.segment_spec(i, raw)
             new = self.compile_segment(i, seg, current)
             segments.append(seg)
             pieces.extend(new)
+            if len(pieces) > MAX_PIECES:
+                self.fail(f"segments[{i}]", f"the reference has more than {MAX_PIECES} pieces "
+                          "(legs, holds, moves) by the end of this segment; expected fewer",
+                          has_got=False)
+            total_s += sum(p.duration_s for p in new)
+            if not total_s <= MAX_MISSION_S:
+                self.fail(f"segments[{i}]", f"the mission lasts {total_s:.6g} s by the end of "
+                          f"this segment; expected at most {MAX_MISSION_S:g} s (the longest "
+                          "tracking phase, docs/missions.md)", has_got=False)
             current = new[-1].end_pos
         path = PiecewisePath(pieces)
         seg_starts = []
@@ -223,7 +231,9 @@ class _Builder:
         controller = self.controller(spec)
         start = np.array((0.0, 0.0, spec.takeoff.altitude_m))
         samples = sample_path(path)
+        self.check_finite(segments, path, samples)
         self.check_reference(spec, segments, path, samples, start)
+        self.check_thrust(spec.safety, samples)
         plan = self.plan(spec, segments, path, samples, start, arm_profile, arm_text,
                          seg_starts)
         start.setflags(write=False)
@@ -254,6 +264,9 @@ class _Builder:
                 if not lo < hi:
                     self.fail(f"safety.geofence.max_m[{ax}]", f"expected > min_m[{ax}] = {lo:g}",
                               hi)
+            if fence.min_m[2] < 0.0:
+                self.fail("safety.geofence.min_m[2]", "expected >= 0 m (the ground, where home "
+                          "is): a fence below the ground is not a limit", fence.min_m[2])
         if not s.thrust_min_norm < s.thrust_max_norm:
             self.fail("safety.thrust_max_norm", f"expected > safety.thrust_min_norm = "
                       f"{s.thrust_min_norm:g}", s.thrust_max_norm)
@@ -310,9 +323,9 @@ class _Builder:
                 self.fail(f"arm.keyframes_rad[{j}]", "expected a list of 2 joint angles "
                           "[phi1, phi2] [rad]", list(f))
         for j in range(1, len(times)):
-            if not times[j] > times[j - 1]:
-                self.fail(f"arm.times_s[{j}]", f"expected > the previous time "
-                          f"{times[j - 1]:g} s (increasing)", times[j])
+            if not times[j] >= times[j - 1] + MIN_DURATION_S:
+                self.fail(f"arm.times_s[{j}]", f"expected >= the previous time "
+                          f"{times[j - 1]:g} s + {MIN_DURATION_S:g} s (increasing)", times[j])
         if times[-1] > duration_s + _LIMIT_TOL:
             self.fail(f"arm.times_s[{len(times) - 1}]", f"expected <= the mission's duration "
                       f"{duration_s:g} s", times[-1])
@@ -334,6 +347,9 @@ class _Builder:
     def segment_spec(self, i: int, raw: dict):
         key = f"segments[{i}]"
         kind = raw.get("type")
+        if kind is not None and not isinstance(kind, str):
+            self.fail(f"{key}.type", f"expected a segment name, one of "
+                      f"{sorted(SEGMENT_TYPES)}", kind)
         if kind is None:
             self.fail(f"{key}.type", f"missing required key; expected one of "
                       f"{sorted(SEGMENT_TYPES)}", has_got=False)
@@ -387,6 +403,11 @@ class _Builder:
 
     def compile_segment(self, i: int, seg, current: np.ndarray) -> list:
         key = f"segments[{i}]"
+        for name in ("smoothing_s", "ramp_s"):
+            value = getattr(seg, name, 0.0)
+            if 0.0 < value < MIN_DURATION_S:
+                self.fail(f"{key}.{name}", f"expected 0 (none) or >= {MIN_DURATION_S:g} s",
+                          value)
         if isinstance(seg, HoldSpec):
             target = current if seg.position_m is None else np.array(seg.position_m)
             if seg.smoothing_s > seg.duration_s:
@@ -438,6 +459,9 @@ class _Builder:
                               f"vertices_m[{j}]; expected a different point",
                               list(seg.vertices_m[k]))
             mode = self.pace(i, seg, n)
+            if seg.laps * n + 1 > MAX_PIECES:
+                self.fail(f"{key}.laps", f"{seg.laps} laps of {n} sides is more than "
+                          f"{MAX_PIECES} legs; expected fewer", seg.laps)
             out = []
             if np.linalg.norm(verts[0] - current) >= _SAME_POINT_M:
                 if mode == "durations":
@@ -486,6 +510,49 @@ class _Builder:
             return f"{key}.smoothing_s"
         return key
 
+    def check_finite(self, segments, path, samples) -> None:
+        """The last line of defence behind the ranges: a reference that overflowed (inf/NaN
+        from extreme but individually valid numbers) is refused, naming its segment."""
+        bad = ~(np.isfinite(samples.pos_m).all(axis=1) & np.isfinite(samples.vel_m_s).all(axis=1)
+                & np.isfinite(samples.acc_m_s2).all(axis=1))
+        if np.any(bad):
+            k = int(np.argmax(bad))
+            i = int(path.pieces[samples.piece[k]].segment)
+            self.fail(f"segments[{i}]", f"the reference is not finite at t = "
+                      f"{samples.t_s[k]:.6g} s (numbers too large or too small to fly); "
+                      "expected moderate distances, speeds and durations", has_got=False)
+
+    def check_thrust(self, s, samples) -> None:
+        """Thrust limits against the vehicle (rule in mission/vehicle.py, docs/missions.md)."""
+        v = self.vehicle
+        model = v.thrust
+        g = model.gravity_m_s2
+        force = samples.acc_m_s2 + np.array((0.0, 0.0, g))    # specific thrust [m/s^2]
+        need = np.linalg.norm(force, axis=1)
+        mass = model.mass_kg
+        ceiling_norm = min(s.thrust_max_norm, v.max_thrust_norm)
+        ceiling_n = model.thrust_n(ceiling_norm)
+        need_n = (1.0 + THRUST_MARGIN) * mass * float(need.max())
+        if ceiling_n < need_n:
+            capped = (f" (capped by the vehicle's own {v.max_thrust_norm:g})"
+                      if v.max_thrust_norm < s.thrust_max_norm else "")
+            need_norm = model.thrust_norm(need_n)
+            fix = (f"expected >= {need_norm:.3g}" if need_n <= model.thrust_n(v.max_thrust_norm)
+                   else "the vehicle cannot give it at all")
+            self.fail("safety.thrust_max_norm", f"the thrust ceiling {ceiling_norm:g}"
+                      f"{capped} gives {ceiling_n:.3g} N but holding {mass:g} kg on this "
+                      f"reference needs {need_n:.3g} N ({mass:g} kg x peak "
+                      f"{float(need.max()):.3g} m/s^2 x (1 + {THRUST_MARGIN:g} margin); "
+                      f"{v.source}); {fix}", s.thrust_max_norm)
+        floor_n = model.thrust_n(s.thrust_min_norm)
+        low_n = (1.0 - THRUST_MARGIN) * mass * float(need.min())
+        if floor_n > low_n:
+            self.fail("safety.thrust_min_norm", f"the thrust floor {s.thrust_min_norm:g} gives "
+                      f"{floor_n:.3g} N, more than {low_n:.3g} N ({mass:g} kg x lowest "
+                      f"{float(need.min()):.3g} m/s^2 x (1 - {THRUST_MARGIN:g} margin); "
+                      f"{v.source}): the vehicle could not descend; expected <= "
+                      f"{model.thrust_norm(low_n):.3g}", s.thrust_min_norm)
+
     def check_reference(self, spec: MissionFile, segments, path, samples, start) -> None:
         s = spec.safety
         fence = s.geofence
@@ -499,18 +566,19 @@ class _Builder:
         speed = np.linalg.norm(samples.vel_m_s, axis=1)
         tilt = tilt_needed_deg(samples.acc_m_s2)
         pos = samples.pos_m + start
+        bounds = _segment_bounds(seg_of, len(segments))
         for i, seg in enumerate(segments):
-            m = seg_of == i
-            if not np.any(m):
+            a, b = bounds[i], bounds[i + 1]
+            if a == b:
                 continue
-            k = int(np.argmax(np.where(m, speed, -1.0)))
+            k = a + int(np.argmax(speed[a:b]))
             if speed[k] > s.max_speed_m_s * (1 + _LIMIT_TOL):
                 key = self.pace_key(i, seg)
                 got = getattr(seg, key.rsplit(".", 1)[1], None) if "." in key else None
                 self.fail(key, f"the reference needs {speed[k]:.3f} m/s at t = "
                           f"{samples.t_s[k]:.2f} s; expected <= safety.max_speed_m_s = "
                           f"{s.max_speed_m_s:g} m/s", _jsonable(got), has_got=got is not None)
-            k = int(np.argmax(np.where(m, tilt, -1.0)))
+            k = a + int(np.argmax(tilt[a:b]))
             if tilt[k] > s.max_tilt_deg * (1 + _LIMIT_TOL):
                 key = self.pace_key(i, seg)
                 got = getattr(seg, key.rsplit(".", 1)[1], None) if "." in key else None
@@ -552,8 +620,9 @@ class _Builder:
         tilt = tilt_needed_deg(A)
         seg_plans = []
         ends = list(seg_starts[1:]) + [path.duration_s]
+        bounds = _segment_bounds(seg_of, len(segments))
         for i, seg in enumerate(segments):
-            m = seg_of == i
+            m = slice(bounds[i], bounds[i + 1])
             seg_plans.append(SegmentPlan(
                 index=i, type=seg.type, start_s=float(seg_starts[i]), end_s=float(ends[i]),
                 path_length_m=float(steps[m].sum()), peak_speed_m_s=float(speed[m].max()),
@@ -576,6 +645,12 @@ class _Builder:
             controller=spec.controller.name, gains=_jsonable(dict(spec.controller.gains)),
             loop_rate_hz=spec.loop_rate_hz, safety=safety,
             takeoff=dataclasses.asdict(spec.takeoff), sim=dataclasses.asdict(spec.sim))
+
+
+def _segment_bounds(seg_of: np.ndarray, n: int) -> np.ndarray:
+    """Sample index ranges of each segment: segment i is samples[b[i]:b[i + 1]] (the samples
+    are in time order, so every segment's are contiguous); O(N) for any number of segments."""
+    return np.searchsorted(seg_of, np.arange(n + 1), side="left")
 
 
 def _jsonable(x: Any) -> Any:

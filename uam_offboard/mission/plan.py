@@ -5,11 +5,13 @@ The tilt needed to produce a horizontal acceleration a_h while accelerating vert
 a_z is ``atan(|a_h| / (g + a_z))`` (thrust along the body z axis, g = 9.81 m/s^2).
 Figures come from sampling the precomputed reference densely (every 5 ms, piece ends
 included); the closed forms they must match are pinned by the tests.
+
+Pure data: rendering a plan for the terminal is the command line's job
+(:func:`uam_offboard.mission.cli.format_plan`).
 """
 
 from __future__ import annotations
 
-import io
 import math
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -113,70 +115,3 @@ class Plan:
         d["segments"] = [asdict(s) for s in self.segments]
         d["discontinuities"] = list(self.discontinuities)
         return d
-
-    def __rich__(self):
-        from rich.console import Group
-        from rich.table import Table
-        from rich.text import Text
-
-        head = Text()
-        head.append(f"{self.name}", style="bold")
-        head.append(f"  ({self.source_file})")
-        if self.description:
-            head.append(f"\n{self.description}")
-
-        figs = Table(title="plan of the tracking phase", show_header=False, box=None,
-                     pad_edge=False)
-        figs.add_column("figure", style="cyan")
-        figs.add_column("value")
-        figs.add_row("duration", f"{self.duration_s:.2f} s")
-        figs.add_row("path length", f"{self.path_length_m:.3f} m")
-        figs.add_row("peak speed", f"{self.peak_speed_m_s:.3f} m/s")
-        figs.add_row("peak acceleration", f"{self.peak_acc_m_s2:.3f} m/s^2")
-        figs.add_row("peak jerk", f"{self.peak_jerk_m_s3:.3f} m/s^3")
-        figs.add_row("peak tilt needed", f"{self.peak_tilt_deg:.2f} deg "
-                     f"(limit {self.safety['max_tilt_deg']:g} deg)")
-        figs.add_row("start point", f"{list(self.start_pos_m)} m from home (z up)")
-        figs.add_row("altitude range", f"{self.altitude_range_m[0]:.2f} .. "
-                     f"{self.altitude_range_m[1]:.2f} m")
-        figs.add_row("farthest from home", f"{self.max_distance_from_home_m:.2f} m horizontally")
-        figs.add_row("arm", f"{self.arm}; peak joint rate {self.peak_arm_rate_rad_s:.3f} rad/s")
-        gains = ", ".join(f"{k}={v}" for k, v in self.gains.items()) or "defaults"
-        figs.add_row("controller", f"{self.controller} (gains: {gains})")
-        figs.add_row("loop rate", f"{self.loop_rate_hz:g} Hz")
-        s = self.safety
-        figs.add_row("safety", f"geofence {s['geofence']}; min altitude {s['min_altitude_m']:g}"
-                     f" m; max speed {s['max_speed_m_s']:g} m/s; tilt <= {s['max_tilt_deg']:g}"
-                     f" deg; thrust {s['thrust_min_norm']:g}..{s['thrust_max_norm']:g}; stale "
-                     f"telemetry {s['stale_telemetry_s']:g} s; watchdog "
-                     f"{s['watchdog_timeout_s']:g} s; link lost {s['link_lost_s']:g} s")
-        k = self.takeoff
-        figs.add_row("takeoff", f"{k['method']} to {k['altitude_m']:g} m, climb "
-                     f"{k['climb_speed_m_s']:g} m/s, settle {k['settle_s']:g} s")
-        m = self.sim
-        figs.add_row("sim only", f"wind gear {m['wind_gear']}, disturbance {m['disturbance']},"
-                     f" turbulence {'on' if m['turbulence'] else 'off'}, seed {m['seed']}")
-
-        segs = Table(title="segments (peaks per segment)")
-        for col, just in (("#", "right"), ("type", "left"), ("t0 s", "right"),
-                          ("t1 s", "right"), ("len m", "right"), ("v m/s", "right"),
-                          ("a m/s^2", "right"), ("tilt°", "right")):
-            segs.add_column(col, justify=just, no_wrap=True)
-        segs.add_column("what", justify="left")
-        for sp in self.segments:
-            segs.add_row(str(sp.index), sp.type, f"{sp.start_s:.2f}", f"{sp.end_s:.2f}",
-                         f"{sp.path_length_m:.3f}", f"{sp.peak_speed_m_s:.3f}",
-                         f"{sp.peak_acc_m_s2:.3f}", f"{sp.peak_tilt_deg:.2f}", sp.detail)
-        parts = [head, figs, segs]
-        if self.discontinuities:
-            warn = Text("the reference jumps (not flyable as is):\n", style="yellow")
-            warn.append("\n".join(f"  - {d}" for d in self.discontinuities))
-            parts.append(warn)
-        return Group(*parts)
-
-    def __str__(self) -> str:
-        from rich.console import Console
-
-        buf = io.StringIO()
-        Console(file=buf, width=110, color_system=None, force_terminal=False).print(self)
-        return buf.getvalue()

@@ -38,11 +38,21 @@ __all__ = [
     "StepsSpec",
     "SEGMENT_TYPES",
     "MissionFile",
+    "MAX_MISSION_S",
+    "MIN_DURATION_S",
+    "MIN_SPEED_M_S",
+    "MAX_SEGMENTS",
+    "MAX_POINTS",
 ]
 
 CONTROLLERS = ("cngftsm", "ngftsm", "sm", "smpid")
 _BIG_M = 10000.0  # [m] bound on any coordinate (10 km): catches unit mistakes (mm for m)
-_LONG_S = 86400.0  # [s] bound on any duration (one day)
+MAX_MISSION_S = 3600.0  # [s] longest tracking phase: one hour, beyond any multirotor battery
+_LONG_S = MAX_MISSION_S  # [s] bound on any single duration
+MIN_DURATION_S = 1e-3  # [s] shortest meaningful duration (a quarter of a 250 Hz period)
+MIN_SPEED_M_S = 1e-3  # [m/s] slowest meaningful cruise speed (1 mm/s)
+MAX_SEGMENTS = 1000  # segments per mission
+MAX_POINTS = 1000  # vertices, set-points, durations or keyframes per list
 
 
 # --------------------------------------------------------------------------- safety
@@ -85,7 +95,8 @@ class SafetySpec:
     geofence: Geofence = param(default_factory=Geofence, unit="-",
                                doc="allowed region, relative to home")
     min_altitude_m: float = param(0.5, unit="m", doc="lowest height above home the tracking "
-                                  "reference may reach (ground clearance)", lo=-_BIG_M, hi=_BIG_M)
+                                  "reference may reach (ground clearance; 0 = the ground, a "
+                                  "limit below it is refused)", lo=0.0, hi=_BIG_M)
     max_tilt_deg: float = param(35.0, unit="deg", doc="largest roll/pitch commanded; the "
                                 "reference may not need more", lo=1.0, hi=80.0)
     max_speed_m_s: float = param(2.0, unit="m/s", doc="largest speed of the reference and of "
@@ -160,10 +171,11 @@ class ArmSpec:
                                             lo=0.0, lo_open=True, hi=math.pi, length=2)
     times_s: tuple[float, ...] | None = param(None, unit="s", doc="keyframes: times (from the "
                                               "start of tracking), increasing", lo=0.0,
-                                              hi=_LONG_S)
+                                              hi=_LONG_S, min_len=1, max_len=MAX_POINTS)
     keyframes_rad: tuple[tuple[float, ...], ...] | None = param(
         None, unit="rad", doc="keyframes: [phi1, phi2] at each time; minimum-jerk between "
-        "them (the arm is at rest at each keyframe)", lo=-math.pi, hi=math.pi)
+        "them (the arm is at rest at each keyframe)", lo=-math.pi, hi=math.pi, min_len=1,
+        max_len=MAX_POINTS)
 
 
 @dataclass(frozen=True)
@@ -194,7 +206,7 @@ class HoldSpec:
     """Stay at a point. Without ``position_m``: where the previous segment ended."""
 
     type: str = param(unit="-", doc="'hold'", choices=("hold",))
-    duration_s: float = param(unit="s", doc="how long", lo=0.0, lo_open=True, hi=_LONG_S)
+    duration_s: float = param(unit="s", doc="how long", lo=MIN_DURATION_S, hi=_LONG_S)
     position_m: tuple[float, float, float] | None = param(
         None, unit="m", doc="point to hold, from the start point (a different point than the "
         "current one is a step, see smoothing_s)", lo=-_BIG_M, hi=_BIG_M, length=3)
@@ -210,15 +222,15 @@ class WaypointsSpec:
     type: str = param(unit="-", doc="'waypoints'", choices=("waypoints",))
     vertices_m: tuple[tuple[float, ...], ...] = param(
         unit="m", doc=_POINTS_DOC + " to visit after the segment's start (one leg each)",
-        lo=-_BIG_M, hi=_BIG_M)
+        lo=-_BIG_M, hi=_BIG_M, min_len=1, max_len=MAX_POINTS)
     speed_m_s: float | None = param(None, unit="m/s", doc="cruise speed of every leg (smooth "
-                                    "trapezoid); give this or durations_s", lo=0.0,
-                                    lo_open=True, hi=30.0)
+                                    "trapezoid); give this or durations_s", lo=MIN_SPEED_M_S,
+                                    hi=30.0)
     accel_m_s2: float = param(0.5, unit="m/s^2", doc="peak acceleration of the speed ramps "
                               "(with speed_m_s)", lo=0.01, hi=20.0)
     durations_s: tuple[float, ...] | None = param(
         None, unit="s", doc="duration of each leg (minimum-jerk); give this or speed_m_s",
-        lo=0.0, lo_open=True, hi=_LONG_S)
+        lo=MIN_DURATION_S, hi=_LONG_S, min_len=1, max_len=MAX_POINTS)
 
 
 @dataclass(frozen=True)
@@ -228,15 +240,16 @@ class PolygonSpec:
 
     type: str = param(unit="-", doc="'polygon'", choices=("polygon",))
     vertices_m: tuple[tuple[float, ...], ...] = param(
-        unit="m", doc=_POINTS_DOC + " (>= 3 corners, not collinear)", lo=-_BIG_M, hi=_BIG_M)
+        unit="m", doc=_POINTS_DOC + " (>= 3 corners, not collinear)", lo=-_BIG_M, hi=_BIG_M,
+        max_len=MAX_POINTS)
     speed_m_s: float | None = param(None, unit="m/s", doc="cruise speed of every side (smooth "
-                                    "trapezoid); give this or durations_s", lo=0.0,
-                                    lo_open=True, hi=30.0)
+                                    "trapezoid); give this or durations_s", lo=MIN_SPEED_M_S,
+                                    hi=30.0)
     accel_m_s2: float = param(0.5, unit="m/s^2", doc="peak acceleration of the speed ramps "
                               "(with speed_m_s)", lo=0.01, hi=20.0)
     durations_s: tuple[float, ...] | None = param(
         None, unit="s", doc="duration of each side, one per vertex (minimum-jerk); give this "
-        "or speed_m_s", lo=0.0, lo_open=True, hi=_LONG_S)
+        "or speed_m_s", lo=MIN_DURATION_S, hi=_LONG_S, min_len=1, max_len=MAX_POINTS)
     laps: int = param(1, unit="-", doc="how many times around", lo=1, hi=1000)
 
 
@@ -246,9 +259,9 @@ class SpiralSpec:
     y = c_y + r cos(omega w + phase), z = c_z + climb w, with w the spiral's clock."""
 
     type: str = param(unit="-", doc="'spiral'", choices=("spiral",))
-    duration_s: float = param(unit="s", doc="how long (ramps included)", lo=0.0, lo_open=True,
+    duration_s: float = param(unit="s", doc="how long (ramps included)", lo=MIN_DURATION_S,
                               hi=_LONG_S)
-    radius_m: float = param(0.5, unit="m", doc="radius r", lo=0.0, lo_open=True, hi=_BIG_M)
+    radius_m: float = param(0.5, unit="m", doc="radius r", lo=1e-3, hi=_BIG_M)
     omega_rad_s: float = param(1.0, unit="rad/s", doc="angular rate (negative: the other way)",
                                lo=-20.0, hi=20.0)
     climb_m_s: float = param(0.5, unit="m/s", doc="vertical rate (negative: descend)",
@@ -270,9 +283,10 @@ class StepsSpec:
 
     type: str = param(unit="-", doc="'steps'", choices=("steps",))
     setpoints_m: tuple[tuple[float, ...], ...] = param(
-        unit="m", doc=_POINTS_DOC, lo=-_BIG_M, hi=_BIG_M)
+        unit="m", doc=_POINTS_DOC, lo=-_BIG_M, hi=_BIG_M, min_len=1, max_len=MAX_POINTS)
     durations_s: tuple[float, ...] = param(unit="s", doc="how long each set-point is held",
-                                           lo=0.0, lo_open=True, hi=_LONG_S)
+                                           lo=MIN_DURATION_S, hi=_LONG_S, min_len=1,
+                                           max_len=MAX_POINTS)
     smoothing_s: float = param(0.0, unit="s", doc="replace each step by a minimum-jerk move "
                                "of this duration starting at the step time (0: true steps, "
                                "not flyable)", lo=0.0, hi=_LONG_S)
@@ -293,9 +307,11 @@ class MissionFile:
     """Top level of a mission file."""
 
     segments: tuple[dict, ...] = param(unit="-", doc="the tracking phase: a list of "
-                                       "segments, each a mapping with a 'type'")
-    name: str = param("", unit="-", doc="short name (default: the file name)")
-    description: str = param("", unit="-", doc="one or two lines shown by check")
+                                       "segments, each a mapping with a 'type'",
+                                       max_len=MAX_SEGMENTS)
+    name: str = param("", unit="-", doc="short name (default: the file name)", max_len=100)
+    description: str = param("", unit="-", doc="one or two lines shown by check",
+                             max_len=1000)
     yaw_rad: float = param(0.0, unit="rad", doc="heading held during the mission (z-up: "
                            "0 = north, positive towards west)", lo=-math.pi, hi=math.pi)
     loop_rate_hz: float = param(100.0, unit="Hz", doc="control loop rate", lo=10.0, hi=250.0)
