@@ -88,6 +88,7 @@ class _SafeLimitedLoader(yaml.SafeLoader):
         self.depth = 0
         self.nodes = 0
         self.key_of: dict[int, str] = {}   # id(node) -> dotted key (filled by _walk)
+        self.alias_marks: dict[tuple[int, int], yaml.Mark] = {}  # (id(seq), index) -> mark
 
     def fail(self, node_or_mark, expected: str) -> None:
         mark = getattr(node_or_mark, "start_mark", node_or_mark)
@@ -96,6 +97,9 @@ class _SafeLimitedLoader(yaml.SafeLoader):
                           has_got=False)
 
     def compose_node(self, parent, index):
+        if isinstance(parent, yaml.SequenceNode) and self.check_event(yaml.AliasEvent):
+            # an alias item carries the anchor's marks: remember where the alias itself is
+            self.alias_marks[(id(parent), index)] = self.peek_event().start_mark
         self.nodes += 1
         if self.nodes > MAX_NODES:
             self.fail(self.peek_event().start_mark, f"too many YAML nodes; expected at most "
@@ -145,7 +149,8 @@ def _key_label(node: yaml.Node) -> str:
     return "<complex key>"
 
 
-def _walk(root: yaml.Node, file: str, key_of: dict[int, str]) -> LineMap:
+def _walk(root: yaml.Node, file: str, key_of: dict[int, str],
+          alias_marks: dict[tuple[int, int], yaml.Mark]) -> LineMap:
     """Visit the node graph as the constructed data will be (aliases expanded), without
     recursion: record the line of every key (dotted path -> 1-based line) and refuse alias
     loops, alias bombs (more than MAX_NODES nodes once expanded), nesting deeper than
@@ -179,7 +184,8 @@ def _walk(root: yaml.Node, file: str, key_of: dict[int, str]) -> LineMap:
         elif isinstance(node, yaml.SequenceNode):
             for i, v in enumerate(node.value):
                 key = f"{path}[{i}]"
-                lines.setdefault(key, v.start_mark.line + 1)
+                mark = alias_marks.get((id(node), i), v.start_mark)
+                lines.setdefault(key, mark.line + 1)
                 children.append((v, key, depth + 1, entry))
         stack.extend(reversed(children))   # visit in document order: an anchor before its aliases
     return lines
@@ -244,7 +250,7 @@ def parse_yaml(text: str, file: str) -> tuple[Any, LineMap]:
         node = loader.get_single_node()
         lines: LineMap = {}
         if node is not None:
-            lines = _walk(node, file, loader.key_of)
+            lines = _walk(node, file, loader.key_of, loader.alias_marks)
             data = loader.construct_document(node)
         else:
             data = None

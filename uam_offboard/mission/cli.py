@@ -10,9 +10,8 @@ import argparse
 import io
 import json
 
-import yaml
-
-from uam_offboard.errors import MissionError
+from uam_offboard.config import parse_yaml
+from uam_offboard.errors import ConfigError, MissionError
 from uam_offboard.mission.plan import Plan
 
 
@@ -61,10 +60,10 @@ def parse_overrides(items: list[str]) -> dict:
             raise MissionError("<command line>", "--set", "expected KEY=VALUE "
                                "(e.g. sim.wind_gear=2)", item)
         try:
-            out[key.strip()] = yaml.safe_load(text)
-        except yaml.YAMLError:
-            raise MissionError("<command line>", key.strip(), "expected a YAML value",
-                               text) from None
+            out[key.strip()] = parse_yaml(text, "<command line>")[0]
+        except ConfigError as exc:
+            raise MissionError("<command line>", key.strip(), f"expected a YAML value "
+                               f"({exc.expected})", text) from None
     return out
 
 

@@ -596,9 +596,8 @@ class _Builder:
             self.fail(f"segments[{seg_of[k]}]", f"the reference leaves the geofence "
                       f"({fence.describe()}) at t = {samples.t_s[k]:.2f} s, at {_vec(pos[k])} m "
                       "from home; expected it to stay inside", has_got=False)
-        low = pos[:, 2] < s.min_altitude_m - 1e-9
-        if np.any(low):
-            k = int(np.argmax(low))
+        k = int(np.argmin(pos[:, 2]))
+        if pos[k, 2] < s.min_altitude_m - 1e-9:   # the lowest point of the reference
             self.fail(f"segments[{seg_of[k]}]", f"the reference goes down to "
                       f"{pos[k, 2]:.2f} m above home at t = {samples.t_s[k]:.2f} s; expected "
                       f">= safety.min_altitude_m = {s.min_altitude_m:g} m", has_got=False)
