@@ -245,8 +245,9 @@ def read_text_limited(path: str | Path, what: str = "a YAML file") -> str:
 def parse_yaml(text: str, file: str) -> tuple[Any, LineMap]:
     """Parse one YAML document with the safe, bounded loader; return (data, line map).
     Every failure is a ConfigError naming ``file`` (and the line and key where known)."""
-    loader = _SafeLimitedLoader(text, file)
+    loader = None
     try:
+        loader = _SafeLimitedLoader(text, file)   # the reader refuses control characters
         node = loader.get_single_node()
         lines: LineMap = {}
         if node is not None:
@@ -261,7 +262,8 @@ def parse_yaml(text: str, file: str) -> tuple[Any, LineMap]:
         raise ConfigError(file, None, f"invalid YAML ({problem})", line=line,
                           has_got=False) from None
     finally:
-        loader.dispose()
+        if loader is not None:
+            loader.dispose()
     return data, lines
 
 
