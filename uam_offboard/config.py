@@ -96,6 +96,15 @@ class _SafeLimitedLoader(yaml.SafeLoader):
         raise ConfigError(self.file, key, expected, line=mark.line + 1 if mark else None,
                           has_got=False)
 
+    def fetch_flow_collection_start(self, TokenClass):
+        # the scanner looks up to 1024 characters ahead at every open bracket (a flow key may
+        # follow); a run of thousands of '[' makes that quadratic before the composer sees
+        # any depth, so flow nesting is bounded here, where it is counted
+        if self.flow_level >= MAX_DEPTH:
+            self.fail(self.get_mark(), f"nested too deeply; expected at most {MAX_DEPTH} "
+                      "levels of mappings and lists")
+        super().fetch_flow_collection_start(TokenClass)
+
     def compose_node(self, parent, index):
         if isinstance(parent, yaml.SequenceNode) and self.check_event(yaml.AliasEvent):
             # an alias item carries the anchor's marks: remember where the alias itself is
@@ -259,6 +268,13 @@ def parse_yaml(text: str, file: str) -> tuple[Any, LineMap]:
         mark = getattr(exc, "problem_mark", None)
         line = mark.line + 1 if mark is not None else None
         problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        context = getattr(exc, "context", None)
+        if context and not context.startswith("while "):   # e.g. a duplicate anchor
+            cmark = getattr(exc, "context_mark", None)
+            at = f" (line {cmark.line + 1})" if cmark is not None else ""
+            problem = f"{context}{at}, {problem}"
+        if isinstance(exc, yaml.reader.ReaderError) and isinstance(exc.position, int):
+            line = text.count("\n", 0, exc.position) + 1   # a control character
         raise ConfigError(file, None, f"invalid YAML ({problem})", line=line,
                           has_got=False) from None
     finally:
