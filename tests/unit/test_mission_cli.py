@@ -84,3 +84,30 @@ def test_docs_describe_every_key_of_the_format():
     assert missing == []
     for kind in schema.SEGMENT_TYPES:
         assert f"`{kind}`" in docs
+
+
+def test_the_mission_core_does_not_import_rich():
+    """Rendering is the command line's job (issue 14: mission/plan.py imported rich)."""
+    import ast
+
+    pkg = ROOT / "uam_offboard" / "mission"
+    for path in sorted(pkg.glob("*.py")):
+        if path.name == "cli.py":
+            continue
+        tree = ast.parse(path.read_text())
+        names = {a.name.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.Import)
+                 for a in n.names}
+        names |= {n.module.split(".")[0] for n in ast.walk(tree)
+                  if isinstance(n, ast.ImportFrom) and n.module}
+        assert "rich" not in names, path.name
+
+
+def test_format_plan_is_the_table_check_prints(capsys):
+    from uam_offboard.mission import load_mission
+    from uam_offboard.mission.cli import format_plan
+
+    text = format_plan(load_mission(MISSIONS / "hover.yaml").plan())
+    assert main(["check", str(MISSIONS / "hover.yaml")]) == 0
+    out = capsys.readouterr().out
+    for line in ("duration            30.00 s", "peak tilt needed", "segments (peaks per segment)"):
+        assert line in text and line in out
