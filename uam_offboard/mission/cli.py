@@ -9,10 +9,13 @@ from __future__ import annotations
 import argparse
 import io
 import json
+from typing import TYPE_CHECKING
 
 from uam_offboard.config import parse_yaml
 from uam_offboard.errors import ConfigError, MissionError
-from uam_offboard.mission.plan import Plan
+
+if TYPE_CHECKING:   # importing the mission package here would load it for --help
+    from uam_offboard.mission.plan import Plan
 
 
 def register(subparsers) -> None:
