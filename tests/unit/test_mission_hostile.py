@@ -61,10 +61,11 @@ ISSUE_CASES = [
      "safety.thrust_max_norm", 5, ("the thrust ceiling 0.3 gives 16.5 N",
                                    "needs 34.3 N (2.8 kg x peak 9.81 m/s^2 x (1 + 0.25 margin)",
                                    "expected >= 0.625", "got 0.3")),
-    ("mission_lasting_decades", "segments:\n  - type: hold\n    duration_s: 1.0e+9\n",
-     "segments[0].duration_s", 3, ("expected a value <= 3600.0 [s]",)),
-    ("null_gains", HOLD + "controller:\n  gains: null\n", "controller.gains", 5,
-     ("expected a mapping", "got None")),
+    ("mission_lasting_years", "segments:\n  - type: polygon\n"
+     "    vertices_m: [[0, 0, 0], [1, 0, 0], [1, 1, 0]]\n    durations_s: [86400, 86400, 86400]\n"
+     "    laps: 1000\n", "segments[0].durations_s[0]", 4, ("expected a value <= 3600.0 [s]",)),
+    ("null_gains_block", HOLD + "controller:\n  gains:\n    position: null\n",
+     "controller.gains.position", 6, ("expected a mapping of SurfaceGains keys", "got None")),
 ]
 
 
@@ -254,8 +255,8 @@ def test_limits_are_generous_for_real_files():
      ("expected a mapping of ControllerSpec keys (for all defaults write {})", "got None")),
     (HOLD + "safety:\n", "safety", 4, ("expected a mapping of SafetySpec keys",)),
     (HOLD + "safety:\n  geofence: null\n", "safety.geofence", 5, ("Geofence keys",)),
-    (HOLD + "controller:\n  gains:\n    position: null\n", "controller.gains.position", 6,
-     ("expected a mapping of SurfaceGains keys",)),
+    (HOLD + "controller:\n  gains: null\n", "controller.gains", 5,
+     ("expected a mapping", "got None")),
     (HOLD + "takeoff: [1, 2]\n", "takeoff", 4, ("expected a mapping of TakeoffSpec keys",)),
     (HOLD + "name: {a: 1}\n", "name", 4, ("expected a string",)),
     (HOLD + "name: 3\n", "name", 4, ("expected a string",)),
