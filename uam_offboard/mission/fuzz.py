@@ -185,8 +185,10 @@ def _mutate_data(rng: random.Random, data: Any) -> tuple[Any, str]:
     if op == "null_parent" and path:
         return _set(data, path[:-1], None) if len(path) > 1 else {path[0]: None}, \
             f"null at {'.'.join(map(str, path[:-1])) or '<root>'}"
-    if op == "nest":
-        return _set(data, path, _deep(rng.choice((5, 31, 40, 200)))), f"deep nest at {where}"
+    if op == "nest" and len(path) < 60:
+        # nested lists deeper than the loader's limit; bounded so that the generator's own
+        # (recursive) YAML dumper of --full runs can write them
+        return _set(data, path, _deep(rng.choice((5, 31, 40, 100)))), f"deep nest at {where}"
     value = _copy_tree(rng.choice(_HOSTILE_VALUES))
     return _set(data, path, value), f"retype {where} -> {type(value).__name__}"
 
