@@ -65,8 +65,8 @@ def param(default: Any = dataclasses.MISSING, *, unit: str, doc: str,
 
 # --------------------------------------------------------------------------- YAML + lines
 # Limits of the safe loader (docs/missions.md, "Hostile files"). A mission file is about
-# 2 KiB, 300 nodes deep 6; these bound the work and memory of reading ANY file to well under a
-# second whatever it holds (alias bombs, alias loops, deep nesting, huge numbers).
+# 2 KiB, ~150 nodes, 6 levels deep; these bound the work and memory of reading ANY file to well
+# under a second whatever it holds (alias bombs, alias loops, deep nesting, huge numbers).
 MAX_FILE_BYTES = 64 * 1024    # [B] larger files are refused before parsing (30x a mission)
 MAX_DEPTH = 32                # nesting levels of mappings/lists, aliases expanded
 MAX_NODES = 10_000            # YAML nodes (mappings, lists, scalars), aliases expanded
