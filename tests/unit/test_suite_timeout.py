@@ -92,3 +92,19 @@ def test_cpu_hog_refuses_unbounded_runs():
     assert _hog("--seconds", "0").returncode == 2
     assert _hog("--seconds", "1e9").returncode == 2
     assert _hog("--procs", "0").returncode == 2
+
+
+def test_machine_lag_sees_a_stalled_thread(machine_lag):
+    """The probe measures what the machine delivers: while one long C call holds the GIL
+    (a big power, which never releases it) the probe thread cannot wake, and its lateness
+    covers most of that call."""
+    import time
+
+    time.sleep(0.05)
+    assert machine_lag.samples > 0
+    t0 = time.monotonic()
+    _ = 7 ** 600_000          # ~0.1-0.3 s in C, GIL held
+    held_s = time.monotonic() - t0
+    time.sleep(0.05)
+    assert held_s > 0.02
+    assert machine_lag.worst_s >= 0.5 * (held_s - machine_lag.period_s)
