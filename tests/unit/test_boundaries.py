@@ -151,8 +151,6 @@ def test_the_telemetry_cache_knows_no_simulator_names():
         assert name not in text, name
 
 
-@pytest.mark.xfail(strict=True, reason="mission/plan.py imports rich (fieldsafe-mission "
-                   "branch): drop this mark when that lands")
 def test_mission_does_not_import_rich():
     bad = [f"{mod}:{line}" for mod, imps in GRAPH.items() if _layer(mod) == "mission"
            and not mod.endswith(".cli") for target, _, line in imps if target.startswith("rich")]

@@ -44,7 +44,7 @@ def vehicle_limits(path: str | None):
     if path is None:
         return VehicleLimits.paper()
     from uam_offboard.model.params import load_vehicle_file
-    from uam_offboard.sim.propulsion import PropulsionParams
+    from uam_offboard.model.propulsion import PropulsionParams
 
     params, prop_raw = load_vehicle_file(path)
     prop = PropulsionParams.from_mapping(prop_raw, file=str(path))
