@@ -77,6 +77,10 @@ def test_polygon_in_wind_gear_2_tracks_within_the_papers_bound(tmp_path):
     mission = write_mission(
         tmp_path, "polygon_1m8",
         takeoff={"altitude_m": 1.8, "settle_s": 1.0},
+        # this test is about tracking; the 0.3 s staleness rule has its own tests
+        # (test_fly_failsafes). Beside one CPU hog on 2 cores the sim's telemetry reached
+        # the app 0.306-0.309 s late in 2 of 3 runs (issue 11, item 9), tripping it here.
+        safety={"stale_telemetry_s": 1.0},
         segments=[{"type": "hold", "duration_s": 1.0},
                   {"type": "polygon", "vertices_m": sides, "speed_m_s": 0.3,
                    "accel_m_s2": 0.3, "laps": 1}])
