@@ -40,7 +40,8 @@ def test_fly_sim_hover_with_arm_swing_completes_and_lands(tmp_path):
     mission = write_mission(
         tmp_path, "hover", takeoff={"altitude_m": 1.2, "settle_s": 1.0},
         segments=[{"type": "hold", "duration_s": 5.0}],
-        sim={"disturbance": "none", "wind_gear": 0, "seed": 1})
+        sim={"disturbance": "none", "wind_gear": 0, "seed": 1},
+        safety={"stale_telemetry_s": 1.0})   # load, not staleness: see the polygon test
     out = tmp_path / "summary.json"
     proc = subprocess.run(
         [sys.executable, "-m", "uam_offboard", "fly", str(mission), "--sim", "--quiet",
