@@ -98,9 +98,11 @@ def run(args: argparse.Namespace) -> int:
     status = _StatusLine() if not args.quiet else None
     server = SimServer(cfg, status_callback=status)
     server.open()
-    print(server.ready_line(), flush=True)
     previous = {s: signal.signal(s, lambda *_: server.stop()) for s in (signal.SIGINT,
                                                                            signal.SIGTERM)}
+    # READY only once the handlers are in: a SIGTERM right after READY (a loaded machine
+    # widens that window) must stop the sim cleanly, not kill it
+    print(server.ready_line(), flush=True)
     if args.exit_with_parent:
         _watch_parent(args.exit_with_parent, server.stop)
     try:
