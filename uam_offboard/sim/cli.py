@@ -116,7 +116,8 @@ def run(args: argparse.Namespace) -> int:
     status = _StatusLine() if not args.quiet else None
     server = SimServer(cfg, status_callback=status)
     server.open()
-    # handlers first: a supervisor may signal the moment it reads READY
+    # handlers first: a supervisor may signal the moment it reads READY (a loaded machine
+    # widens that window), and a SIGTERM then must stop the sim cleanly, not kill it
     previous = {s: signal.signal(s, lambda *_: server.stop()) for s in (signal.SIGINT,
                                                                            signal.SIGTERM)}
     print(server.ready_line(), flush=True)
