@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from uam_offboard.cli import main
-from uam_offboard.study.disturbances import paper_disturbance
+from uam_offboard.model.disturbances import paper_disturbance
 from uam_offboard.study.metrics import robustness, run_metrics, segment_metrics
 from uam_offboard.study.runner import reference_at, setpoint_changes
 from uam_offboard.study.study import run_study
@@ -96,3 +96,11 @@ def test_reproduce_cli_quick_writes_the_documented_json(tmp_path, capsys):
             assert set(m["per_axis"]) == {"x", "y", "z"}
     assert data["settings"]["quick"] is True and data["settings"]["duration_s"] == 3.0
     assert "Table 4" in capsys.readouterr().out
+
+
+def test_disturbances_live_with_the_model_and_the_old_path_reexports_them():
+    from uam_offboard.model import disturbances as new
+    from uam_offboard.study import disturbances as old
+
+    assert old.paper_disturbance_into is new.paper_disturbance_into
+    assert old.paper_disturbance is new.paper_disturbance

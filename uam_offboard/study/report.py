@@ -94,7 +94,7 @@ def write_report(data: dict, figures: list[Path], out: Path) -> Path:
               "baselines get the same linear gains. Its errors are larger than the idealised study's, "
               "as they must be, and its ranking is what we check.",
               "- **Disturbance reading.** Eq. (39)-(40) are garbled in print; our reading is in "
-              "`uam_offboard/study/disturbances.py`. A different reading changes the 10-30 s errors.",
+              "`uam_offboard/model/disturbances.py`. A different reading changes the 10-30 s errors.",
               "- **Convergence metric.** The paper defines convergence time only as 'the time taken to "
               "complete trajectory tracking'; our precise definition (metrics.py) is one reasonable "
               "reading, so Table 3 compares shapes more than digits.", ""]

@@ -25,7 +25,7 @@ from uam_offboard.control.config import ControllerConfig, default_config
 from uam_offboard.control.controller import pack_gains
 from uam_offboard.model.params import UamParams
 from uam_offboard.model.plant import ACTUATION, ARM_MODES, PAPER_SWING, _step, _swing_eval
-from uam_offboard.study.disturbances import paper_disturbance_into
+from uam_offboard.model.disturbances import paper_disturbance_into
 
 __all__ = ["SCENARIOS", "SQUARE_POINTS", "Run", "RunResult", "run_one", "reference_at",
            "setpoint_changes"]
