@@ -229,3 +229,33 @@ def test_invalid_vehicle_files_are_rejected_with_file_key_and_expectation(tmp_pa
 def test_missing_vehicle_file(tmp_path):
     with pytest.raises(ConfigError, match=r"nope\.yaml: file not found"):
         UamParams.from_yaml(tmp_path / "nope.yaml")
+
+
+def test_swing_clip_first_two_events_conserve_the_com_at_rest():
+    """The first 5 s of the clip test above at 10 ms steps (fast enough for the mutation
+    run under the interpreter): the events at 2 acos(pi/6) and 2 (pi - acos(pi/6)) s, the
+    COM at rest through both, the joints on the exact clipped profile."""
+    p0 = P.replace(gravity_m_s2=0.0)
+    plant = Plant(p0, actuation="full", arm="swing", dt_s=0.01)
+    model = UamModel(p0)
+    x = plant.initial_state()
+    M, _ = model.mass_gravity(x[0:8])
+    x[8:11] = -np.linalg.solve(M[0:3, 0:3], M[0:3, 6:8] @ x[14:16])
+    b = math.acos(math.pi / 6)
+    plant.events = 0
+    worst = 0.0
+    for k in range(500):
+        x = plant.step(k * plant.dt_s, x, np.zeros(8))
+        worst = max(worst, float(np.abs(model.com(x[0:8], x[8:16])[1]).max()))
+        t = (k + 1) * plant.dt_s
+        if k == int(2 * b / 0.01) - 1:      # phi2 = cos(0.5 t) starts held at pi/6
+            assert plant.events == 0
+            assert x[15] == 0.0 and x[7] == pytest.approx(math.pi / 6, abs=1e-12)
+        if k == int(2 * b / 0.01) + 1:      # and leaves the clip at 2 acos(pi/6)
+            assert plant.events == 1
+            assert x[15] == pytest.approx(-0.5 * math.sin(0.5 * t), abs=1e-12)
+    assert plant.events == 2
+    assert worst < 1e-7
+    a, ad, _ = plant.arm_profile(5.0)
+    np.testing.assert_allclose(x[6:8], a, atol=1e-12)
+    np.testing.assert_allclose(x[14:16], ad, atol=1e-12)

@@ -1,0 +1,198 @@
+#!/usr/bin/env python3
+"""Mutation testing of the control laws and the model (issue 15 item 6), with cosmic-ray.
+
+    nice -n 10 python tools/mutation.py [--sample N] [--seed S] [--timeout S] [--json PATH]
+
+What it does:
+1. copies the tree (``uam_offboard/``, ``tests/``, ``pyproject.toml``, ``vehicles/``) into a
+   temporary directory: cosmic-ray edits the files it mutates in place, so it never runs in
+   the working tree;
+2. ``cosmic-ray init`` over ``uam_offboard/control`` and ``uam_offboard/model`` (without
+   ``model/_generated.py``, which tools/gen_model.py writes and test_model.py compares to an
+   independent transcription, and without ``model/cli.py``, print-only glue);
+3. keeps the operators that change arithmetic, comparisons, constants, logic and control
+   flow (``KEPT_OPERATORS``); drops the ones that cannot say anything here: bitwise
+   operators on floats (TypeError at once: counting them would inflate the ratio), identity
+   comparisons (``is``) of numbers, and the removal of decorators (``@njit`` is a no-op under
+   ``NUMBA_DISABLE_JIT``: an equivalent mutant);
+4. draws a uniform random sample of ``--sample`` of those mutants (fixed seed; 0 = all) and
+   runs the fast test subset (``TESTS``) against each with ``NUMBA_DISABLE_JIT=1`` (a jitted
+   mutant would otherwise recompile for every run), the first failure ending the run;
+5. prints the kill ratio with its 95 % Wilson interval and every survivor (file, line,
+   operator, source line); ``--json`` writes them.
+
+A baseline run of the subset on the unmutated copy must pass first.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import random
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+MODULES = ["uam_offboard/control", "uam_offboard/model"]
+EXCLUDED = ["uam_offboard/model/_generated.py", "uam_offboard/model/cli.py"]
+TESTS = [
+    "tests/unit/test_control_equations.py",
+    "tests/unit/test_control.py",
+    "tests/unit/test_control_attitude.py",
+    "tests/unit/test_model.py",
+]
+# deselected: 30 s of swing under the interpreter (test_model.py has a 5 s version)
+DESELECT = ["tests/unit/test_model.py::test_swing_clip_events_conserve_momentum_of_the_free_body",
+            # three closed loops stay (one per law family); the other five repeat them
+            *[f"tests/unit/test_control.py::test_closed_loop_converges_and_lyapunov_decreases[{c}]"
+              for c in ("ngftsm-full", "sm-full", "smpid-full", "ngftsm-underactuated",
+                        "sm-underactuated")]]
+KEPT_OPERATORS = (
+    "core/NumberReplacer",
+    "core/ReplaceBinaryOperator_Add_Sub", "core/ReplaceBinaryOperator_Sub_Add",
+    "core/ReplaceBinaryOperator_Mul_Div", "core/ReplaceBinaryOperator_Div_Mul",
+    "core/ReplaceBinaryOperator_Mul_Add", "core/ReplaceBinaryOperator_Add_Mul",
+    "core/ReplaceBinaryOperator_Pow_Mul", "core/ReplaceBinaryOperator_Mod_Mul",
+    "core/ReplaceComparisonOperator_",          # all, except the Is/IsNot targets (below)
+    "core/ReplaceUnaryOperator_Delete_", "core/ReplaceUnaryOperator_USub_UAdd",
+    "core/AddNot", "core/ReplaceAndWithOr", "core/ReplaceOrWithAnd",
+    "core/ReplaceTrueWithFalse", "core/ReplaceFalseWithTrue",
+    "core/ZeroIterationForLoop", "core/ReplaceBreakWithContinue",
+    "core/ReplaceContinueWithBreak", "core/ExceptionReplacer",
+)
+
+
+def _kept(op: str) -> bool:
+    if not op.startswith(KEPT_OPERATORS):
+        return False
+    if op.startswith("core/ReplaceComparisonOperator_") and (op.endswith("_Is")
+                                                             or op.endswith("_IsNot")):
+        return False
+    return True
+
+
+def _copy_tree(dst: Path) -> None:
+    ign = shutil.ignore_patterns("__pycache__", "*.nbi", "*.nbc", "*.pyc", ".pytest_cache")
+    for name in ("uam_offboard", "tests", "vehicles", "missions"):
+        if (ROOT / name).exists():
+            shutil.copytree(ROOT / name, dst / name, ignore=ign)
+    shutil.copy2(ROOT / "pyproject.toml", dst / "pyproject.toml")
+
+
+def _test_command() -> str:
+    parts = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider",
+             "-o", "addopts=", *TESTS, *[f"--deselect={d}" for d in DESELECT]]
+    return " ".join(parts)
+
+
+def _wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    if n == 0:
+        return 0.0, 1.0
+    p = k / n
+    d = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / d
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return c - h, c + h
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--sample", type=int, default=400, help="mutants to run (0 = all kept)")
+    ap.add_argument("--seed", type=int, default=15)
+    ap.add_argument("--timeout", type=float, default=120.0, help="seconds per mutant")
+    ap.add_argument("--json", type=Path, help="write the results here")
+    ap.add_argument("--keep", action="store_true", help="keep the temporary copy")
+    args = ap.parse_args(argv)
+    from cosmic_ray.work_db import WorkDB, use_db
+    from cosmic_ray.work_item import TestOutcome, WorkerOutcome, WorkResult
+
+    tmp = Path(tempfile.mkdtemp(prefix="uam-mutation-"))
+    try:
+        _copy_tree(tmp)
+        env = dict(os.environ, NUMBA_DISABLE_JIT="1", PYTHONPATH=str(tmp),
+                   PYTHONDONTWRITEBYTECODE="1")
+        cmd = _test_command()
+        cfg = tmp / "cosmic-ray.toml"
+        cfg.write_text(
+            "[cosmic-ray]\n"
+            f"module-path = {json.dumps(MODULES)}\n"
+            f"timeout = {args.timeout}\n"
+            f"excluded-modules = {json.dumps(EXCLUDED)}\n"
+            f"test-command = {json.dumps(cmd)}\n\n"
+            "[cosmic-ray.distributor]\nname = \"local\"\n")
+        t0 = time.perf_counter()
+        base = subprocess.run(cmd, shell=True, cwd=tmp, env=env, capture_output=True, text=True)
+        t_base = time.perf_counter() - t0
+        probe = subprocess.run([sys.executable, "-c", "import uam_offboard; print(uam_offboard.__file__)"],
+                               cwd=tmp, env=env, capture_output=True, text=True).stdout.strip()
+        if not probe.startswith(str(tmp)):
+            print(f"the copy does not shadow the installed package: {probe}", file=sys.stderr)
+            return 2
+        if base.returncode != 0:
+            print(base.stdout[-3000:], file=sys.stderr)
+            print("baseline test run failed on the unmutated copy", file=sys.stderr)
+            return 2
+        print(f"baseline: the subset passes in {t_base:.1f} s ({cmd})")
+        session = tmp / "session.sqlite"
+        subprocess.run(["cosmic-ray", "init", str(cfg), str(session)], cwd=tmp, env=env,
+                       check=True, capture_output=True)
+        with use_db(str(session), WorkDB.Mode.open) as db:
+            items = list(db.pending_work_items)
+            kept = [w for w in items if all(_kept(m.operator_name) for m in w.mutations)]
+            rng = random.Random(args.seed)
+            chosen = kept if args.sample <= 0 or args.sample >= len(kept) else rng.sample(kept, args.sample)
+            chosen_ids = {w.job_id for w in chosen}
+            skip = [w.job_id for w in items if w.job_id not in chosen_ids]
+            db.set_multiple_results(skip, WorkResult(output="not in the sample or operator dropped",
+                                                     worker_outcome=WorkerOutcome.SKIPPED))
+        print(f"mutants: {len(items)} generated, {len(kept)} with kept operators, "
+              f"{len(chosen)} sampled (seed {args.seed})", flush=True)
+        t0 = time.perf_counter()
+        subprocess.run(["cosmic-ray", "exec", str(cfg), str(session)], cwd=tmp, env=env,
+                       check=True)
+        wall = time.perf_counter() - t0
+        killed, survived, incompetent = 0, [], 0
+        with use_db(str(session), WorkDB.Mode.open) as db:
+            for item, res in db.completed_work_items:
+                if item.job_id not in chosen_ids:
+                    continue
+                if res.worker_outcome != WorkerOutcome.NORMAL or res.test_outcome == TestOutcome.INCOMPETENT:
+                    incompetent += 1
+                elif res.test_outcome == TestOutcome.KILLED:
+                    killed += 1
+                else:
+                    m = item.mutations[0]
+                    src = (ROOT / m.module_path).read_text().splitlines()[m.start_pos[0] - 1]
+                    survived.append({"file": str(m.module_path), "line": m.start_pos[0],
+                                     "operator": m.operator_name.split("/")[-1],
+                                     "occurrence": m.occurrence, "source": src.strip(),
+                                     "diff": res.diff})
+        n = killed + len(survived)
+        lo, hi = _wilson(killed, n)
+        print(f"\nkilled {killed} / {n} = {100.0 * killed / max(n, 1):.1f} % "
+              f"(95 % interval {100 * lo:.1f}-{100 * hi:.1f} %); {incompetent} incompetent "
+              f"(mutant does not run: not counted); {wall:.0f} s")
+        for s in sorted(survived, key=lambda s: (s["file"], s["line"])):
+            print(f"SURVIVED {s['file']}:{s['line']} {s['operator']}: {s['source']}")
+        if args.json:
+            args.json.write_text(json.dumps({
+                "killed": killed, "survived": survived, "incompetent": incompetent,
+                "ratio": killed / max(n, 1), "wilson95": [lo, hi], "sampled": len(chosen),
+                "kept": len(kept), "generated": len(items), "seed": args.seed,
+                "test_command": cmd, "wall_s": wall}, indent=1))
+        return 0
+    finally:
+        if args.keep:
+            print(f"kept {tmp}")
+        else:
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
