@@ -104,3 +104,95 @@ def test_disturbances_live_with_the_model_and_the_old_path_reexports_them():
 
     assert old.paper_disturbance_into is new.paper_disturbance_into
     assert old.paper_disturbance is new.paper_disturbance
+
+
+# ------------------------------------------------------------ study options and ablations
+def test_reach_metric_is_the_first_entry_after_the_peak_settle_the_last_exit():
+    dt, tau = 1e-3, 0.2
+    t = np.arange(0, 10, dt)
+    e = 0.01 * np.exp(-t / tau)
+    e[(t > 3.0) & (t < 3.2)] += 0.002          # a later excursion of 4 band widths
+    c_settle, _, band = segment_metrics(e, dt, 0.0, 10.0, "settle")
+    c_reach, _, _ = segment_metrics(e, dt, 0.0, 10.0, "reach")
+    assert band == pytest.approx(5e-4, rel=1e-3)
+    assert c_reach == pytest.approx(tau * math.log(20), abs=2e-3)
+    assert c_settle == pytest.approx(3.2, abs=2e-3)
+    rise = np.r_[np.linspace(0, 0.01, 200), 0.01 * np.exp(-t[:9800] / tau)]   # hover-like
+    c, _, _ = segment_metrics(rise, dt, 0.0, 10.0, "reach")
+    assert c == pytest.approx(0.2 + tau * math.log(20), abs=3e-3)
+    with pytest.raises(ValueError, match="metric"):
+        segment_metrics(e, dt, 0.0, 10.0, "median")
+
+
+def test_every_ablation_row_changes_exactly_one_option():
+    import dataclasses
+
+    from uam_offboard.study.ablation import ABLATIONS
+    from uam_offboard.study.runner import StudyOptions
+
+    base = dataclasses.asdict(StudyOptions())
+    names = [a.name for a in ABLATIONS]
+    assert names[0] == "baseline" and len(set(names)) == len(names)
+    causes = set()
+    for a in ABLATIONS[1:]:
+        diff = {k for k, v in dataclasses.asdict(a.options).items() if v != base[k]}
+        if a.name == "paper_readings":
+            assert diff == {"metric", "feedforward", "smpid_kp_ki"}
+        else:
+            assert len(diff) == 1, (a.name, diff)
+            causes.add(a.cause.split(" (")[0])
+    assert {"tilt limit and attitude coupling", "command filter", "metric window",
+            "arm geometry", "disturbance reading", "integration step"} <= causes
+
+
+def test_study_options_are_checked():
+    from uam_offboard.study.runner import StudyOptions
+
+    for bad in (dict(arm="folded"), dict(metric="x"), dict(disturbance_frame="ned"),
+                dict(dt_s=0.0), dict(dt_s=0.1)):
+        with pytest.raises(ValueError):
+            StudyOptions(**bad)
+
+
+def test_regulation_form_grows_the_spiral_error_as_the_papers_figures_do():
+    """Issue 15 item 4: without the reference's velocity and acceleration, SM's spiral error
+    is ~5x its hover error (paper: 0.112 vs 0.023 m), NGFTSM's peak is ~0.037 m (paper 0.032-0.038)."""
+    from uam_offboard.study.runner import Run, StudyOptions, run_one
+
+    reg = StudyOptions(feedforward=False)
+    sm_ff = run_one(Run("sm", "spiral", "full", True, duration_s=8.0)).err[3000:, 0:3]
+    sm_reg = run_one(Run("sm", "spiral", "full", True, duration_s=8.0, options=reg)).err[3000:, 0:3]
+    sm_hover = run_one(Run("sm", "hover", "full", True, duration_s=8.0, options=reg)).err[3000:, 0:3]
+    assert np.abs(sm_reg).mean() > 3 * np.abs(sm_ff).mean()
+    assert np.abs(sm_reg).mean() > 3 * np.abs(sm_hover).mean()   # 5.3x over the 30 s
+    assert 0.10 < np.abs(sm_reg).max() < 0.16
+    ng = run_one(Run("ngftsm", "spiral", "full", True, duration_s=8.0, options=reg)).err[3000:, 0:3]
+    assert 0.025 < np.abs(ng).max() < 0.05
+
+
+def test_tilt_limit_and_massless_arm_both_remove_the_slow_convergence():
+    """Issue 15 item 1: the M12 coupling is the cause: either a 1 deg tilt limit or no arm
+    brings NGFTSM's hover convergence from ~0.9 s to ~0.2 s."""
+    from uam_offboard.study.runner import Run, StudyOptions, run_one, setpoint_changes
+
+    conv = {}
+    for name, o in (("base", StudyOptions()), ("tilt", StudyOptions(max_tilt_deg=1.0)),
+                    ("massless", StudyOptions(arm="massless"))):
+        r = run_one(Run("ngftsm", "hover", "full", True, duration_s=10.0, options=o))
+        conv[name] = run_metrics(r.err[:, 0:3], 1e-3, setpoint_changes("hover", 10.0))["convergence_time_s"]
+    assert conv["base"] > 0.6 and conv["tilt"] < 0.3 and conv["massless"] < 0.3, conv
+
+
+def test_reproduce_cli_ablations_key_and_options(tmp_path):
+    path = tmp_path / "r.json"
+    assert main(["reproduce", "--quick", "--only", "hover", "--variant", "full", "--ablations",
+                 "--metric", "reach", "--json", str(path), "--jobs", "1"]) == 0
+    data = json.loads(path.read_text())
+    from uam_offboard.study.ablation import ABLATIONS
+
+    assert list(data["ablations"]) == [a.name for a in ABLATIONS]
+    row = data["ablations"]["tilt_1deg"]
+    assert set(row["convergence_time_s"]["hover"]) == {"cngftsm", "ngftsm", "sm", "smpid"}
+    assert data["settings"]["options"]["metric"] == "reach"
+    assert set(data["variants"]["full"]["hover"]["sm"]) >= {"convergence_time_s", "steady_state_error_m"}
+    assert main(["reproduce", "--quick", "--dt", "0.5"]) == 2

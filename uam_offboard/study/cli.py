@@ -23,6 +23,21 @@ def register(sub) -> None:
                    help="run only this actuation variant (repeatable)")
     p.add_argument("--jobs", type=int, default=None, metavar="N",
                    help="worker processes (default: all cores)")
+    p.add_argument("--ablations", action="store_true",
+                   help="also run the ablation table (full variant, one cause switched per row; "
+                        "~10x the study's runs) into the report and the JSON key 'ablations'")
+    o = p.add_argument_group("study options (readings of the paper; docs/reproduce.md)")
+    o.add_argument("--metric", choices=("settle", "reach"), default="settle",
+                   help="convergence time: last exit from the band (settle) or first entry after the peak (reach)")
+    o.add_argument("--no-feedforward", action="store_true",
+                   help="regulation form of Eq. 16-18: no reference velocity / acceleration")
+    o.add_argument("--disturbance-frame", choices=("generalised", "body"), default="generalised",
+                   help="Eq. (40) as Euler-coordinate torques or as body torques")
+    o.add_argument("--arm", choices=("swing", "held", "massless"), default="swing",
+                   help="the arm: the Section 5 swing, held hanging, or no arm")
+    o.add_argument("--max-tilt-deg", type=float, default=None,
+                   help="override the desired attitude's tilt limit")
+    o.add_argument("--dt", type=float, default=1e-3, metavar="S", help="integration / control step")
     p.set_defaults(func=run)
 
 
@@ -46,13 +61,38 @@ def _table(results, variant, key, title, fmt):
     return t
 
 
+def _ablation_table(ab):
+    from rich.table import Table
+
+    t = Table(title="Ablations (full variant): hover / square / spiral", title_justify="left")
+    t.add_column("row")
+    t.add_column("metric")
+    for c in CONTROLLERS:
+        t.add_column(c.upper(), justify="right")
+    for name, row in ab.items():
+        for key, label, fmt in (("convergence_time_s", "conv s", "{:.2f}"),
+                                ("steady_state_error_m", "ss m", "{:.1e}"),
+                                ("robustness_error_m", "rob m", "{:.1e}")):
+            cells = ["/".join(fmt.format(row[key][s][c]) for s in row[key]) for c in CONTROLLERS]
+            t.add_row(name if key == "convergence_time_s" else "", label, *cells)
+    return t
+
+
 def run(args) -> int:
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
+    from uam_offboard.study.runner import StudyOptions
     from uam_offboard.study.study import results_json, run_study
 
     console = Console(stderr=False)
+    try:
+        options = StudyOptions(feedforward=not args.no_feedforward,
+                               disturbance_frame=args.disturbance_frame, arm=args.arm,
+                               max_tilt_deg=args.max_tilt_deg, dt_s=args.dt, metric=args.metric)
+    except ValueError as exc:
+        console.print(f"[red]reproduce: {exc}[/red]")
+        return 2
     scenarios = tuple(args.only) if args.only else ("hover", "square", "spiral")
     variants = tuple(args.variant) if args.variant else VARIANTS
     duration = 3.0 if args.quick else 30.0
@@ -61,8 +101,22 @@ def run(args) -> int:
                   TimeElapsedColumn(), console=console, transient=True) as prog:
         bar = prog.add_task("runs", total=2 * n_tasks)
         results, info = run_study(scenarios=scenarios, variants=variants, duration_s=duration,
-                                  jobs=args.jobs, progress=lambda r: prog.advance(bar, 2))
-    data = results_json(results, info, quick=args.quick)
+                                  jobs=args.jobs, progress=lambda r: prog.advance(bar, 2),
+                                  options=options)
+    data = results_json(results, info, quick=args.quick, options=options)
+    if args.ablations:
+        from uam_offboard.study.ablation import ABLATIONS, ablation_tables
+
+        with Progress(TextColumn("[bold]ablations"), BarColumn(),
+                      TextColumn("{task.completed}/{task.total} runs"), TimeElapsedColumn(),
+                      console=console, transient=True) as prog:
+            bar = prog.add_task("runs", total=2 * len(scenarios) * len(CONTROLLERS) * len(ABLATIONS))
+            ab, ab_info = run_study(scenarios=scenarios, variants=("full",), duration_s=duration,
+                                    jobs=args.jobs, progress=lambda r: prog.advance(bar, 2),
+                                    options=[a.options for a in ABLATIONS])
+        data["ablations"] = ablation_tables(ab)
+        data["timing"]["ablations_wall_s"] = ab_info["wall_s"]
+        console.print(_ablation_table(data["ablations"]))
     for variant, per in data["variants"].items():
         for key, title, fmt in TABLES:
             console.print(_table(per, variant, key, title, fmt))

@@ -11,6 +11,11 @@ spiral one), on the 1 kHz position error e_i(t) = p_d,i(t) - p_i(t):
   of that tail, so that a steady state that oscillates with the disturbance or the arm swing
   counts as settled); T_i = (last instant in W with |e_i - e_ss| > band) - t0. Averaged over
   axes and segments: ``convergence_time_s``.
+  The ``reach`` reading (a study option, docs/reproduce.md): T_i = first instant after the
+  peak |e_i - e_ss| at which the error is within the band - how a reader takes "the time to
+  reach the steady-state error" off the paper's Figures 3, 5 and 8, where a curve that has
+  come down to its steady level has converged even if it later wanders within a few band
+  widths (the disturbance's sinusoids, the arm's swing).
 - **steady-state error**: mean |e_i(t)| over t in [t0 + max(T_i, 1 s), t1) of every segment
   (the transient excluded, at least 1 s). Averaged over axes: ``steady_state_error_m``.
 - **robustness error**: mean |p_i,disturbed(t) - p_i,undisturbed(t)| over the whole run,
@@ -36,8 +41,9 @@ def settling_window(t0: float, t1: float) -> tuple[float, float]:
     return t0, min(t1, nxt)
 
 
-def segment_metrics(e: np.ndarray, dt: float, t0: float, t1: float):
-    """(convergence time, steady-state samples |e|, band) of one axis over one segment."""
+def segment_metrics(e: np.ndarray, dt: float, t0: float, t1: float, metric: str = "settle"):
+    """(convergence time, steady-state samples |e|, band) of one axis over one segment;
+    ``metric`` ``settle`` (last exit from the band) or ``reach`` (first entry after the peak)."""
     w0, w1 = settling_window(t0, t1)
     i0, i1 = int(round(w0 / dt)), int(round(w1 / dt))
     win = e[i0:i1]
@@ -47,19 +53,26 @@ def segment_metrics(e: np.ndarray, dt: float, t0: float, t1: float):
     spread = float(np.percentile(tail, 95) - np.percentile(tail, 5))  # oscillating steady state
     dev = np.abs(win - e_ss)
     band = max(SETTLE_FRACTION * float(dev.max()), BAND_FLOOR_M, spread)
-    out = np.nonzero(dev > band)[0]
-    conv = 0.0 if out.size == 0 else (out[-1] + 1) * dt
+    if metric == "reach":
+        k = int(np.argmax(dev))
+        inside = np.nonzero(dev[k:] <= band)[0]
+        conv = 0.0 if dev[k] <= band else ((k + inside[0]) * dt if inside.size else n * dt)
+    elif metric == "settle":
+        out = np.nonzero(dev > band)[0]
+        conv = 0.0 if out.size == 0 else (out[-1] + 1) * dt
+    else:
+        raise ValueError(f"metric: expected settle|reach, got {metric!r}")
     start = int(round((t0 + max(conv, MIN_TRANSIENT_S)) / dt))
     return conv, np.abs(e[start:int(round(t1 / dt))]), band
 
 
-def run_metrics(err_pos: np.ndarray, dt: float, segments) -> dict:
+def run_metrics(err_pos: np.ndarray, dt: float, segments, metric: str = "settle") -> dict:
     """Per-axis and averaged convergence time and steady-state error of one run."""
     per_axis = {}
     for a, name in enumerate(AXES):
         convs, samples = [], []
         for t0, t1 in segments:
-            c, ss, _ = segment_metrics(err_pos[:, a], dt, t0, t1)
+            c, ss, _ = segment_metrics(err_pos[:, a], dt, t0, t1, metric)
             convs.append(c)
             samples.append(ss)
         allss = np.concatenate(samples) if samples else np.zeros(0)

@@ -14,6 +14,7 @@ phi1 = sin(0.5 t) in +-pi/3, phi2 = cos(0.5 t) in +-pi/6 throughout):
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -23,11 +24,11 @@ from numba import njit
 from uam_offboard.control import kernels as K
 from uam_offboard.control.config import ControllerConfig, default_config
 from uam_offboard.control.controller import pack_gains
+from uam_offboard.model.disturbances import paper_disturbance_into
 from uam_offboard.model.params import UamParams
 from uam_offboard.model.plant import ACTUATION, ARM_MODES, PAPER_SWING, _step, _swing_eval
-from uam_offboard.model.disturbances import paper_disturbance_into
 
-__all__ = ["SCENARIOS", "SQUARE_POINTS", "Run", "RunResult", "run_one", "reference_at",
+__all__ = ["SCENARIOS", "SQUARE_POINTS", "StudyOptions", "Run", "RunResult", "run_one", "reference_at",
            "setpoint_changes"]
 
 SCENARIOS = ("hover", "square", "spiral")
@@ -39,7 +40,10 @@ LOG_EVERY = 10  # decimation of the full trace (100 Hz); errors are kept at 1 kH
 
 
 @njit(cache=True, nogil=True)
-def _reference(scen, t, ref, swing):
+def _reference(scen, t, ref, swing, ff=True, arm_mode=1):
+    """r(t) of the scenario; ``ff`` False zeroes the reference's velocity and acceleration
+    (the regulation form of Eq. 16-18 the paper's figures suggest, docs/reproduce.md);
+    ``arm_mode`` 0 keeps the arm at rest hanging (the 'arm held' ablation)."""
     for i in range(K.N_REF):
         ref[i] = 0.0
     if scen == 1:  # square, Eq. (41): (0,0,0) for t <= 5, then one corner per 5 s
@@ -51,6 +55,11 @@ def _reference(scen, t, ref, swing):
         ref[K.R_POS], ref[K.R_POS + 1], ref[K.R_POS + 2] = 0.5 * s, 0.5 * c, 0.5 * t
         ref[K.R_VEL], ref[K.R_VEL + 1], ref[K.R_VEL + 2] = 0.5 * c, -0.5 * s, 0.5
         ref[K.R_ACC], ref[K.R_ACC + 1] = -0.5 * s, -0.5 * c
+        if not ff:
+            for i in range(6):
+                ref[K.R_VEL + i] = 0.0
+    if arm_mode != 1:
+        return
     tmp = np.empty(3)
     for j in range(2):
         _swing_eval(t, swing, j, tmp)
@@ -60,9 +69,13 @@ def _reference(scen, t, ref, swing):
 
 
 @njit(cache=True, nogil=True)
-def _simulate(scen, act, n, dt, with_dist, prm, g, centers, arm_prm, err, full):
+def _simulate(scen, act, n, dt, with_dist, prm, g, centers, arm_prm, err, full,
+              ff=True, dist_body=False, arm_mode=1):
     """err (n, 6): position and attitude errors at every step; full (n // LOG_EVERY, 22):
-    t, p (3), p_d (3), Phi (3), Phi_d (3), tau_p (3), s_pos (3), thrust. Returns #invalid."""
+    t, p (3), p_d (3), Phi (3), Phi_d (3), tau_p (3), s_pos (3), thrust. Returns #invalid.
+
+    ``dist_body``: Eq. (40) read as body-frame torques (tau_Phi = Q(Phi)^T tau_b, Eq. 2)
+    instead of generalised Euler torques; ``arm_mode`` 1 = the paper's swing, 0 = held."""
     nc = centers.shape[1]
     Wp = np.zeros((3, nc))
     Wa = np.zeros((3, nc))
@@ -71,15 +84,16 @@ def _simulate(scen, act, n, dt, with_dist, prm, g, centers, arm_prm, err, full):
     ref = np.empty(K.N_REF)
     x = np.zeros(16)
     tmp = np.empty(3)
-    for j in range(2):  # arm on its profile at t = 0, body at rest at the origin
-        _swing_eval(0.0, arm_prm, j, tmp)
-        x[6 + j] = tmp[0]
-        x[14 + j] = tmp[1]
+    if arm_mode == 1:
+        for j in range(2):  # arm on its profile at t = 0, body at rest at the origin
+            _swing_eval(0.0, arm_prm, j, tmp)
+            x[6 + j] = tmp[0]
+            x[14 + j] = tmp[1]
     dist = np.zeros(8)
     u = np.zeros(8)
     nxt = np.empty(16)
     bad = 0
-    _reference(scen, 0.0, ref, arm_prm)
+    _reference(scen, 0.0, ref, arm_prm, ff, arm_mode)
     for k in range(n):
         t = k * dt  # ref holds r(t): computed for the previous step's error
         ok = K.controller_step(t, dt, x[0:8], x[8:16], ref, prm, g, centers, Wp, Wa, st,
@@ -95,11 +109,18 @@ def _simulate(scen, act, n, dt, with_dist, prm, g, centers, arm_prm, err, full):
                 u[1 + i] = out[K.O_TAU_B + i]
         if with_dist:
             paper_disturbance_into(t, dist)
-        _step(t, x, dt, u, dist, prm, act, 1, arm_prm, arm_prm[0:2], nxt)
+            if dist_body:  # generalised torque of a body torque tau_b: Q(Phi)^T tau_b
+                cph, sph = math.cos(x[3]), math.sin(x[3])
+                cth, sth = math.cos(x[4]), math.sin(x[4])
+                bx, by, bz = dist[3], dist[4], dist[5]
+                dist[3] = bx
+                dist[4] = cph * by - sph * bz
+                dist[5] = -sth * bx + sph * cth * by + cph * cth * bz
+        _step(t, x, dt, u, dist, prm, act, arm_mode, arm_prm, arm_prm[0:2], nxt)
         for i in range(16):
             x[i] = nxt[i]
         # errors after the step against r(t + dt), which the next step's control reuses
-        _reference(scen, (k + 1) * dt, ref, arm_prm)
+        _reference(scen, (k + 1) * dt, ref, arm_prm, ff, arm_mode)
         for i in range(3):
             err[k, i] = ref[K.R_POS + i] - x[i]
             e = out[K.O_EUL_DF + i] - x[3 + i]
@@ -136,6 +157,67 @@ def setpoint_changes(scenario: str, duration_s: float) -> list[tuple[float, floa
 
 
 @dataclass(frozen=True)
+class StudyOptions:
+    """Readings of the paper and set-up choices the study can switch (issue 15: each is a
+    row of the ablation table, docs/reproduce.md). Defaults = the published study's reading.
+
+    - ``feedforward``: the position law gets the reference's velocity and acceleration
+      (Eq. 16-18 as printed: e = p_d - p, its derivative and pddot_d); False = the
+      regulation form, e_dot = -pdot and no pddot_d (what the paper's spiral figures show);
+    - ``disturbance_frame``: ``generalised`` (Eq. 40 as torques on the Euler coordinates,
+      Eq. 12's tau_Phi) or ``body`` (body-frame torques mapped by Q^T, Eq. 2);
+    - ``arm``: ``swing`` (Section 5), ``held`` (at rest, hanging) or ``massless``;
+    - ``max_tilt_deg`` / ``cmd_filter_wn_rad_s``: override the controller's (None = keep);
+    - ``dt_s``: the integration and control step;
+    - ``metric``: ``settle`` (last exit from the band) or ``reach`` (first entry after the
+      peak), metrics.py;
+    - ``smpid_kp_ki``: SMPID position (kp, ki) override; (10, 25) puts both roots of
+      s^2 + kp s + ki at -5 rad/s (the default (8, 4) has a slow root at -0.54 rad/s).
+    """
+
+    feedforward: bool = True
+    disturbance_frame: str = "generalised"
+    arm: str = "swing"
+    max_tilt_deg: float | None = None
+    cmd_filter_wn_rad_s: float | None = None
+    dt_s: float = DT_S
+    metric: str = "settle"
+    smpid_kp_ki: tuple[float, float] | None = None
+
+    def __post_init__(self):
+        if self.disturbance_frame not in ("generalised", "body"):
+            raise ValueError(f"disturbance_frame: expected generalised|body, got {self.disturbance_frame!r}")
+        if self.arm not in ("swing", "held", "massless"):
+            raise ValueError(f"arm: expected swing|held|massless, got {self.arm!r}")
+        if self.metric not in ("settle", "reach"):
+            raise ValueError(f"metric: expected settle|reach, got {self.metric!r}")
+        if not (0.0 < self.dt_s <= 0.01):
+            raise ValueError(f"dt_s: expected 0 < dt_s <= 0.01, got {self.dt_s!r}")
+
+    def config_for(self, cfg: ControllerConfig) -> ControllerConfig:
+        ch = {}
+        if self.max_tilt_deg is not None:
+            ch["max_tilt_deg"] = self.max_tilt_deg
+        if self.cmd_filter_wn_rad_s is not None:
+            ch["cmd_filter_wn_rad_s"] = self.cmd_filter_wn_rad_s
+        if self.smpid_kp_ki is not None:
+            kp, ki = self.smpid_kp_ki
+            ch["smpid_position"] = dataclasses.replace(cfg.smpid_position, kp=(float(kp),) * 3,
+                                                       ki=(float(ki),) * 3)
+        return dataclasses.replace(cfg, **ch) if ch else cfg
+
+    def params_for(self, params: UamParams) -> UamParams:
+        if self.arm != "massless":
+            return params
+        return params.replace(link1_mass_kg=0.0, link2_mass_kg=0.0,
+                              link1_inertia_kg_m2=(0.0, 0.0, 0.0),
+                              link2_inertia_kg_m2=(0.0, 0.0, 0.0))
+
+
+DEFAULT_OPTIONS = StudyOptions()
+
+
+@dataclass(frozen=True)
 class Run:
     controller: str
     scenario: str
@@ -143,6 +225,7 @@ class Run:
     disturbance: bool
     duration_s: float = DURATION_S
     dt_s: float = DT_S
+    options: StudyOptions = DEFAULT_OPTIONS
 
 
 @dataclass
@@ -156,17 +239,21 @@ class RunResult:
 
 def run_one(run: Run, config: ControllerConfig | None = None,
             params: UamParams | None = None) -> RunResult:
-    params = params or UamParams.paper()
-    cfg = config or default_config(run.controller, run.variant)
+    opt = run.options
+    params = opt.params_for(params or UamParams.paper())
+    cfg = opt.config_for(config or default_config(run.controller, run.variant))
     g = pack_gains(cfg)
     rbf = cfg.rbf_position
     centers = np.array([rbf.centers_e, rbf.centers_edot], dtype=np.float64)
-    n = int(round(run.duration_s / run.dt_s))
+    dt = opt.dt_s if opt.dt_s != DT_S else run.dt_s
+    n = int(round(run.duration_s / dt))
     err = np.zeros((n, 6))
     full = np.zeros(((n + LOG_EVERY - 1) // LOG_EVERY, 22))
     arm_prm = np.concatenate([PAPER_SWING.vector(), [12.0, 1.0]])
-    res = _simulate(SCENARIOS.index(run.scenario), ACTUATION[run.variant], n, run.dt_s,
-                    run.disturbance, params.as_vector(), g, centers, arm_prm, err, full)
+    res = _simulate(SCENARIOS.index(run.scenario), ACTUATION[run.variant], n, dt,
+                    run.disturbance, params.as_vector(), g, centers, arm_prm, err, full,
+                    opt.feedforward, opt.disturbance_frame == "body",
+                    1 if opt.arm == "swing" else 0)
     assert ARM_MODES["swing"] == 1
     return RunResult(run=run, diverged=res < 0, invalid_steps=max(res, 0), err=err,
                      trace=full)

@@ -3,6 +3,7 @@ actuation variants, run in parallel, with the paper's Tables 3-5 beside our figu
 
 from __future__ import annotations
 
+import dataclasses
 import multiprocessing as mp
 import os
 import platform
@@ -17,11 +18,13 @@ from uam_offboard import __version__
 from uam_offboard.control.config import CONTROLLERS, VARIANTS
 from uam_offboard.study.metrics import robustness, run_metrics
 from uam_offboard.study.runner import (
+    DEFAULT_OPTIONS,
     DT_S,
     DURATION_S,
     LOG_EVERY,
     SCENARIOS,
     Run,
+    StudyOptions,
     run_one,
     setpoint_changes,
 )
@@ -54,6 +57,7 @@ class Task:
     scenario: str
     variant: str
     duration_s: float = DURATION_S
+    options: StudyOptions = DEFAULT_OPTIONS
 
 
 @dataclass
@@ -69,20 +73,23 @@ class TaskResult:
 
 def run_task(task: Task) -> TaskResult:
     t0 = time.perf_counter()
-    rd = run_one(Run(task.controller, task.scenario, task.variant, True, task.duration_s))
-    rn = run_one(Run(task.controller, task.scenario, task.variant, False, task.duration_s))
+    o = task.options
+    rd = run_one(Run(task.controller, task.scenario, task.variant, True, task.duration_s, options=o))
+    rn = run_one(Run(task.controller, task.scenario, task.variant, False, task.duration_s, options=o))
     segs = setpoint_changes(task.scenario, task.duration_s)
-    m = run_metrics(rd.err[:, 0:3], DT_S, segs)
+    dt = o.dt_s
+    m = run_metrics(rd.err[:, 0:3], dt, segs, o.metric)
     rob, rob_axes = robustness(rd.err, rn.err)
     m["robustness_error_m"] = rob
     for a, v in rob_axes.items():
         m["per_axis"][a]["robustness_error_m"] = v
-    att = np.abs(rd.err[int(1.0 / DT_S):, 3:6]).mean(axis=0)
+    att = np.abs(rd.err[int(1.0 / dt):, 3:6]).mean(axis=0)
     m["attitude_error_rad"] = {"roll": float(att[0]), "pitch": float(att[1]), "yaw": float(att[2])}
     m["diverged"] = bool(rd.diverged or rn.diverged)
     m["invalid_steps"] = int(rd.invalid_steps + rn.invalid_steps)
+    every = max(1, int(round(LOG_EVERY * DT_S / dt)))   # 100 Hz whatever the step
     return TaskResult(task=task, metrics=m, diverged=m["diverged"],
-                      err=rd.err[::LOG_EVERY].copy(), err_nodist=rn.err[::LOG_EVERY, 0:3].copy(),
+                      err=rd.err[::every].copy(), err_nodist=rn.err[::every, 0:3].copy(),
                       trace=rd.trace, wall_s=time.perf_counter() - t0)
 
 
@@ -92,9 +99,13 @@ def _warm() -> None:
 
 def run_study(*, scenarios=SCENARIOS, variants=VARIANTS, controllers=CONTROLLERS,
               duration_s: float = DURATION_S, jobs: int | None = None,
-              progress: Callable[[TaskResult], None] | None = None) -> tuple[list[TaskResult], dict]:
-    """Run every task (both disturbance settings each), in ``jobs`` processes."""
-    tasks = [Task(c, s, v, duration_s) for v in variants for s in scenarios for c in controllers]
+              progress: Callable[[TaskResult], None] | None = None,
+              options: StudyOptions | list[StudyOptions] = DEFAULT_OPTIONS) -> tuple[list[TaskResult], dict]:
+    """Run every task (both disturbance settings each), in ``jobs`` processes; a list of
+    ``options`` runs every task once per entry (the ablations)."""
+    opts = options if isinstance(options, list) else [options]
+    tasks = [Task(c, s, v, duration_s, o) for o in opts for v in variants for s in scenarios
+             for c in controllers]
     jobs = max(1, min(jobs or os.cpu_count() or 1, len(tasks)))
     _warm()  # compile / load the numba cache once; forked workers inherit it
     t0 = time.perf_counter()
@@ -122,7 +133,8 @@ def run_study(*, scenarios=SCENARIOS, variants=VARIANTS, controllers=CONTROLLERS
     return results, info
 
 
-def results_json(results: list[TaskResult], info: dict, *, quick: bool) -> dict:
+def results_json(results: list[TaskResult], info: dict, *, quick: bool,
+                 options: StudyOptions | None = None) -> dict:
     variants: dict = {}
     for r in results:
         t = r.task
@@ -135,12 +147,13 @@ def results_json(results: list[TaskResult], info: dict, *, quick: bool) -> dict:
         "paper": PAPER_TABLES,
         "settings": {
             "duration_s": results[0].task.duration_s if results else DURATION_S,
-            "dt_s": DT_S, "integrator": "RK4, fixed step", "quick": quick,
+            "dt_s": (options or StudyOptions()).dt_s, "integrator": "RK4, fixed step", "quick": quick,
             "disturbance": "Eq. (39)-(40), read per docs/reproduce.md",
             "arm": "phi1 = sin(0.5 t) in +-pi/3, phi2 = cos(0.5 t) in +-pi/6 (prescribed)",
             "square_last_segment": "25 < t <= 30",
             "seed": 0, "deterministic": True,
             "metrics": "uam_offboard/study/metrics.py (docstring)",
+            "options": dataclasses.asdict(options or StudyOptions()),
         },
         "timing": info,
         "versions": {"uam_offboard": __version__, "numpy": numpy.__version__,
