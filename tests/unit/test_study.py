@@ -196,3 +196,21 @@ def test_reproduce_cli_ablations_key_and_options(tmp_path):
     assert data["settings"]["options"]["metric"] == "reach"
     assert set(data["variants"]["full"]["hover"]["sm"]) >= {"convergence_time_s", "steady_state_error_m"}
     assert main(["reproduce", "--quick", "--dt", "0.5"]) == 2
+
+
+def test_ngftsm_equals_sm_at_table_2_beta_and_differs_when_the_terminal_term_works():
+    """Issue 15 item 3: underactuated, alpha = lambda = c = k = 10: with beta = 400 NGFTSM and
+    SM are one law (errors within 1e-5 m, fast-terminal share ~1e-5); with beta = 0.05 the
+    |e|^(5/3) term carries ~10 % of the effort and the runs part."""
+    from uam_offboard.study.runner import StudyOptions
+    from uam_offboard.study.study import Task, run_task
+
+    def pair(o):
+        ng = run_task(Task("ngftsm", "hover", "underactuated", 5.0, o))
+        sm = run_task(Task("sm", "hover", "underactuated", 5.0, o))
+        return ng, float(np.abs(ng.err[:, :3] - sm.err[:, :3]).max())
+
+    ng, d = pair(StudyOptions())
+    assert d < 1e-5 and ng.metrics["fast_terminal_share"]["mean"] < 1e-4
+    ng, d = pair(StudyOptions(ngftsm_beta=0.05))
+    assert d > 1e-3 and ng.metrics["fast_terminal_share"]["mean"] > 0.03

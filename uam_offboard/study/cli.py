@@ -38,6 +38,9 @@ def register(sub) -> None:
     o.add_argument("--max-tilt-deg", type=float, default=None,
                    help="override the desired attitude's tilt limit")
     o.add_argument("--dt", type=float, default=1e-3, metavar="S", help="integration / control step")
+    o.add_argument("--ngftsm-beta", type=float, default=None, metavar="B",
+                   help="NGFTSM/CNGFTSM position beta (Lambda = 1/B; Table 2: 400, where the "
+                        "fast-terminal term is idle and NGFTSM = SM at equal linear gains)")
     p.set_defaults(func=run)
 
 
@@ -89,7 +92,8 @@ def run(args) -> int:
     try:
         options = StudyOptions(feedforward=not args.no_feedforward,
                                disturbance_frame=args.disturbance_frame, arm=args.arm,
-                               max_tilt_deg=args.max_tilt_deg, dt_s=args.dt, metric=args.metric)
+                               max_tilt_deg=args.max_tilt_deg, dt_s=args.dt, metric=args.metric,
+                               ngftsm_beta=args.ngftsm_beta)
     except ValueError as exc:
         console.print(f"[red]reproduce: {exc}[/red]")
         return 2

@@ -67,6 +67,42 @@ def write_figures(results, out: Path) -> list[Path]:
         by_variant.setdefault(r.task.variant, []).append(r)
     for variant, rs in by_variant.items():
         files.append(_radar(plt, rs, out / f"{variant}_radar.png", variant))
+    files += _term_shares(plt, results, out)
+    return files
+
+
+def _term_shares(plt, results, out: Path) -> list[Path]:
+    """Issue 15 item 3: the share of NGFTSM's fast-terminal (Lambda H) and global (Gamma
+    Theta) parts in the position law's effort over time, one figure per variant."""
+    from uam_offboard.control.config import default_config
+    from uam_offboard.study.metrics import ngftsm_term_shares
+
+    files = []
+    by_variant: dict = {}
+    for r in results:
+        if r.task.controller == "ngftsm":
+            by_variant.setdefault(r.task.variant, []).append(r)
+    for variant, rs in by_variant.items():
+        fig, axs = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
+        for r in rs:
+            pg = r.task.options.config_for(default_config("ngftsm", variant)).position
+            sh = ngftsm_term_shares(r.trace[:, 22:25], r.trace[:, 25:28], pg.alpha,
+                                    [1.0 / b for b in pg.beta], pg.lam, pg.mu / pg.nu, pg.k)
+            t = r.trace[:, 0]
+            axs[0].semilogy(t, np.maximum(sh["terminal"], 1e-9), lw=0.9,
+                            label=f"{r.task.scenario} (mean {sh['terminal_mean']:.1e})")
+            axs[1].plot(t, sh["global"], lw=0.9, label=r.task.scenario)
+        beta = r.task.options.config_for(default_config("ngftsm", variant)).position.beta[0]
+        axs[0].set_ylabel("fast-terminal share")
+        axs[0].set_title(f"NGFTSM position law, {variant}: share of |Lambda (dH + lambda H)| "
+                         f"(beta = {beta:g}) and |Gamma (dTheta + lambda Theta)| in the effort",
+                         fontsize=9)
+        axs[1].set_ylabel("global (Gamma) share")
+        axs[1].set_xlabel("t (s)")
+        for ax in axs:
+            ax.legend(fontsize=7)
+            ax.grid(alpha=0.3)
+        files.append(_save(fig, out / f"{variant}_ngftsm_term_shares.png", plt))
     return files
 
 

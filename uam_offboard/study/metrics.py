@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["AXES", "segment_metrics", "run_metrics", "robustness"]
+__all__ = ["AXES", "segment_metrics", "run_metrics", "robustness", "ngftsm_term_shares"]
 
 AXES = ("x", "y", "z")
 DISTURBANCE_SWITCHES_S = (10.0, 20.0, 30.0)
@@ -94,3 +94,34 @@ def robustness(err_dist: np.ndarray, err_nodist: np.ndarray) -> tuple[float, dic
     mean |e_nodist - e_dist|)."""
     d = np.abs(err_dist[:, 0:3] - err_nodist[:, 0:3]).mean(axis=0)
     return float(d.mean()), {a: float(d[i]) for i, a in enumerate(AXES)}
+
+
+def ngftsm_term_shares(e: np.ndarray, ed: np.ndarray, alpha, inv_beta, lam, munu: float,
+                       k: int = 1) -> dict:
+    """Share of each part of the NGFTSM position law (Eq. 17-18, without the switching term
+    and the feed-forward) in its effort, per sample and axis:
+
+        u = Gamma dTheta + Lambda dH + lambda s,  s = edot + Gamma Theta + Lambda H
+          = [edot (1 + ...)]  +  Gamma (dTheta + lambda Theta)  +  Lambda (dH + lambda H)
+
+    Returns the time series (n,) of the fast-terminal share |Lambda (dH + lambda H)| / sum of
+    the three magnitudes (averaged over axes) and its mean and peak; ``global`` is the
+    same for the Gamma (Theta) part, ``damping`` for lambda edot."""
+    e = np.asarray(e, float)
+    ed = np.asarray(ed, float)
+    a = np.asarray(alpha, float)
+    ib = np.asarray(inv_beta, float)
+    lm = np.asarray(lam, float)
+    theta = e ** k
+    dtheta = k * e ** (k - 1) * ed if k > 1 else ed
+    H = np.abs(e) ** munu * np.sign(e)
+    dH = munu * np.abs(e) ** (munu - 1.0) * ed
+    glob = np.abs(a * (dtheta + lm * theta))
+    term = np.abs(ib * (dH + lm * H))
+    damp = np.abs(lm * ed)
+    tot = glob + term + damp
+    with np.errstate(invalid="ignore", divide="ignore"):
+        sh_t = np.where(tot > 0, term / tot, 0.0).mean(axis=1)
+        sh_g = np.where(tot > 0, glob / tot, 0.0).mean(axis=1)
+    return {"terminal": sh_t, "global": sh_g, "terminal_mean": float(sh_t.mean()),
+            "terminal_max": float(sh_t.max()), "global_mean": float(sh_g.mean())}

@@ -71,8 +71,10 @@ def _reference(scen, t, ref, swing, ff=True, arm_mode=1):
 @njit(cache=True, nogil=True)
 def _simulate(scen, act, n, dt, with_dist, prm, g, centers, arm_prm, err, full,
               ff=True, dist_body=False, arm_mode=1):
-    """err (n, 6): position and attitude errors at every step; full (n // LOG_EVERY, 22):
-    t, p (3), p_d (3), Phi (3), Phi_d (3), tau_p (3), s_pos (3), thrust. Returns #invalid.
+    """err (n, 6): position and attitude errors at every step; full (n // LOG_EVERY, 28):
+    t, p (3), p_d (3), Phi (3), Phi_d (3), tau_p (3), s_pos (3), thrust, F_hat_x, valid,
+    then the position law's own e (3) and edot (3) (COM-based in the underactuated
+    variant; for the share of each term, study/metrics.py). Returns #invalid.
 
     ``dist_body``: Eq. (40) read as body-frame torques (tau_Phi = Q(Phi)^T tau_b, Eq. 2)
     instead of generalised Euler torques; ``arm_mode`` 1 = the paper's swing, 0 = held."""
@@ -138,6 +140,9 @@ def _simulate(scen, act, n, dt, with_dist, prm, g, centers, arm_prm, err, full,
             full[r, 19] = out[K.O_THRUST]
             full[r, 20] = out[K.O_FH_POS]
             full[r, 21] = 1.0 if ok else 0.0
+            for i in range(3):
+                full[r, 22 + i] = out[K.O_E_POS + i]
+                full[r, 25 + i] = out[K.O_EDOT_POS + i]
         if not (abs(x[0]) < 1e3 and abs(x[1]) < 1e3 and abs(x[2]) < 1e3):
             return -1  # diverged
     return bad
@@ -172,7 +177,10 @@ class StudyOptions:
     - ``metric``: ``settle`` (last exit from the band) or ``reach`` (first entry after the
       peak), metrics.py;
     - ``smpid_kp_ki``: SMPID position (kp, ki) override; (10, 25) puts both roots of
-      s^2 + kp s + ki at -5 rad/s (the default (8, 4) has a slow root at -0.54 rad/s).
+      s^2 + kp s + ki at -5 rad/s (the default (8, 4) has a slow root at -0.54 rad/s);
+    - ``ngftsm_beta``: NGFTSM/CNGFTSM position beta override (Lambda = 1/beta): with
+      Table 2's 400 the fast-terminal term is ~1e-4 of the linear one and NGFTSM with
+      alpha = lambda = c = k is SM; beta ~ 1 gives that term a share of the effort.
     """
 
     feedforward: bool = True
@@ -183,6 +191,7 @@ class StudyOptions:
     dt_s: float = DT_S
     metric: str = "settle"
     smpid_kp_ki: tuple[float, float] | None = None
+    ngftsm_beta: float | None = None
 
     def __post_init__(self):
         if self.disturbance_frame not in ("generalised", "body"):
@@ -191,6 +200,8 @@ class StudyOptions:
             raise ValueError(f"arm: expected swing|held|massless, got {self.arm!r}")
         if self.metric not in ("settle", "reach"):
             raise ValueError(f"metric: expected settle|reach, got {self.metric!r}")
+        if self.ngftsm_beta is not None and not self.ngftsm_beta > 0.0:
+            raise ValueError(f"ngftsm_beta: expected > 0, got {self.ngftsm_beta!r}")
         if not (0.0 < self.dt_s <= 0.01):
             raise ValueError(f"dt_s: expected 0 < dt_s <= 0.01, got {self.dt_s!r}")
 
@@ -200,6 +211,8 @@ class StudyOptions:
             ch["max_tilt_deg"] = self.max_tilt_deg
         if self.cmd_filter_wn_rad_s is not None:
             ch["cmd_filter_wn_rad_s"] = self.cmd_filter_wn_rad_s
+        if self.ngftsm_beta is not None and cfg.name in ("ngftsm", "cngftsm"):
+            ch["position"] = dataclasses.replace(cfg.position, beta=(float(self.ngftsm_beta),) * 3)
         if self.smpid_kp_ki is not None:
             kp, ki = self.smpid_kp_ki
             ch["smpid_position"] = dataclasses.replace(cfg.smpid_position, kp=(float(kp),) * 3,
@@ -234,7 +247,7 @@ class RunResult:
     diverged: bool
     invalid_steps: int
     err: np.ndarray      # (n, 6) position (m) and attitude (rad) errors, 1 kHz
-    trace: np.ndarray    # (n // 10, 22) decimated full trace
+    trace: np.ndarray    # (n // 10, 28) decimated full trace
 
 
 def run_one(run: Run, config: ControllerConfig | None = None,
@@ -248,7 +261,7 @@ def run_one(run: Run, config: ControllerConfig | None = None,
     dt = opt.dt_s if opt.dt_s != DT_S else run.dt_s
     n = int(round(run.duration_s / dt))
     err = np.zeros((n, 6))
-    full = np.zeros(((n + LOG_EVERY - 1) // LOG_EVERY, 22))
+    full = np.zeros(((n + LOG_EVERY - 1) // LOG_EVERY, 28))
     arm_prm = np.concatenate([PAPER_SWING.vector(), [12.0, 1.0]])
     res = _simulate(SCENARIOS.index(run.scenario), ACTUATION[run.variant], n, dt,
                     run.disturbance, params.as_vector(), g, centers, arm_prm, err, full,

@@ -16,7 +16,7 @@ import numpy as np
 
 from uam_offboard import __version__
 from uam_offboard.control.config import CONTROLLERS, VARIANTS
-from uam_offboard.study.metrics import robustness, run_metrics
+from uam_offboard.study.metrics import ngftsm_term_shares, robustness, run_metrics
 from uam_offboard.study.runner import (
     DEFAULT_OPTIONS,
     DT_S,
@@ -85,6 +85,15 @@ def run_task(task: Task) -> TaskResult:
         m["per_axis"][a]["robustness_error_m"] = v
     att = np.abs(rd.err[int(1.0 / dt):, 3:6]).mean(axis=0)
     m["attitude_error_rad"] = {"roll": float(att[0]), "pitch": float(att[1]), "yaw": float(att[2])}
+    if task.controller in ("ngftsm", "cngftsm"):
+        from uam_offboard.control.config import default_config
+
+        cfg = o.config_for(default_config(task.controller, task.variant))
+        pg = cfg.position
+        sh = ngftsm_term_shares(rd.trace[:, 22:25], rd.trace[:, 25:28], pg.alpha,
+                                [1.0 / b for b in pg.beta], pg.lam, pg.mu / pg.nu, pg.k)
+        m["fast_terminal_share"] = {"mean": sh["terminal_mean"], "max": sh["terminal_max"],
+                                    "global_mean": sh["global_mean"]}
     m["diverged"] = bool(rd.diverged or rn.diverged)
     m["invalid_steps"] = int(rd.invalid_steps + rn.invalid_steps)
     every = max(1, int(round(LOG_EVERY * DT_S / dt)))   # 100 Hz whatever the step
