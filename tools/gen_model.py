@@ -134,10 +134,17 @@ def emit(q, qd, P, M, C, G) -> str:
         '"""',
         "# ruff: noqa",
         "import math",
+        "from collections import namedtuple",
         "",
         "from numba import njit",
         "",
+        "from uam_offboard import _numba_cache",
+        "",
+        "_numba_cache.install()  # caches keyed by every kernel source (no manual wipe)",
+        "",
         f"PRM_NAMES = {PRM_NAMES!r}",
+        "# named indices of the parameter vector: prm[PRM.g], numba-constant",
+        'PRM = namedtuple("Prm", PRM_NAMES)(*range(len(PRM_NAMES)))',
         "",
         "",
         "@njit(cache=True, fastmath=False, nogil=True)",
@@ -198,10 +205,8 @@ def main() -> int:
     print(f"derived in {time.time() - t0:.1f} s", file=sys.stderr)
     src = emit(q, qd, P, M, C, G) + emit_mass_gravity(q, P, M, G)
     OUT.write_text(src)
-    # numba's on-disk cache keys a function by its own file only: the kernels of dynamics.py
-    # and plant.py inline this file's code, so their caches must go when it changes.
-    for f in (OUT.parent / "__pycache__").glob("*.nb[ic]"):
-        f.unlink()
+    # no cache wipe: uam_offboard/_numba_cache.py keys every kernel's cache by a hash of all
+    # kernel sources, this file included
     print(f"wrote {OUT} ({len(src.splitlines())} lines) in {time.time() - t0:.1f} s",
           file=sys.stderr)
     return 0

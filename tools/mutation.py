@@ -18,6 +18,7 @@ What it does:
 4. draws a uniform random sample of ``--sample`` of those mutants (fixed seed; 0 = all) and
    runs the fast test subset (``TESTS``) against each with ``NUMBA_DISABLE_JIT=1`` (a jitted
    mutant would otherwise recompile for every run), the first failure ending the run;
+   (only the tests that can see the mutated module, ``TESTS_FOR``);
 5. prints the kill ratio with its 95 % Wilson interval and every survivor (file, line,
    operator, source line); ``--json`` writes them.
 
@@ -47,6 +48,18 @@ TESTS = [
     "tests/unit/test_control_attitude.py",
     "tests/unit/test_model.py",
 ]
+# the tests that can see a mutant of each module (the copy is a git repository: the test
+# command asks git which file the mutant changed and runs only these, fastest first)
+TESTS_FOR = {
+    "uam_offboard/model/disturbances.py": [
+        "tests/unit/test_study.py::test_disturbance_reading_of_eq_39_40",
+        "tests/unit/test_study.py::test_disturbances_live_with_the_model_and_the_old_path_reexports_them"],
+    "uam_offboard/model/reference.py": ["tests/unit/test_model.py"],
+    "uam_offboard/control/thrust.py": ["tests/unit/test_control.py::test_thrust_model_matches_px4_formula_and_hovers"],
+    "uam_offboard/control/attitude.py": ["tests/unit/test_control_attitude.py"],
+    "uam_offboard/model/plant.py": ["tests/unit/test_model.py", "tests/unit/test_control.py",
+                                    "tests/unit/test_control_attitude.py"],
+}
 # deselected: 30 s of swing under the interpreter (test_model.py has a 5 s version)
 DESELECT = ["tests/unit/test_model.py::test_swing_clip_events_conserve_momentum_of_the_free_body",
             # three closed loops stay (one per law family); the other five repeat them
@@ -85,10 +98,23 @@ def _copy_tree(dst: Path) -> None:
     shutil.copy2(ROOT / "pyproject.toml", dst / "pyproject.toml")
 
 
+def _pytest_args(tests: list[str]) -> list[str]:
+    return [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider",
+            "-o", "addopts=", *tests, *[f"--deselect={d}" for d in DESELECT]]
+
+
 def _test_command() -> str:
-    parts = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider",
-             "-o", "addopts=", *TESTS, *[f"--deselect={d}" for d in DESELECT]]
-    return " ".join(parts)
+    return f"{sys.executable} {Path(__file__).resolve()} --run-tests"
+
+
+def _run_tests() -> int:
+    """The test command of one mutant (cwd = the copy): the subset for the changed file."""
+    changed = subprocess.run(["git", "diff", "--name-only"], capture_output=True, text=True,
+                             check=True).stdout.split()
+    tests = TESTS
+    if len(changed) == 1 and changed[0] in TESTS_FOR:
+        tests = TESTS_FOR[changed[0]]
+    return subprocess.run(_pytest_args(tests)).returncode
 
 
 def _wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -107,14 +133,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=15)
     ap.add_argument("--timeout", type=float, default=120.0, help="seconds per mutant")
     ap.add_argument("--json", type=Path, help="write the results here")
+    ap.add_argument("--budget-s", type=float, default=math.inf,
+                    help="stop starting new mutants after this many seconds (the ones run so far "
+                         "are a uniform sample: they run in random order)")
     ap.add_argument("--keep", action="store_true", help="keep the temporary copy")
+    ap.add_argument("--run-tests", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.run_tests:
+        return _run_tests()
     from cosmic_ray.work_db import WorkDB, use_db
     from cosmic_ray.work_item import TestOutcome, WorkerOutcome, WorkResult
 
     tmp = Path(tempfile.mkdtemp(prefix="uam-mutation-"))
     try:
         _copy_tree(tmp)
+        git = ["git", "-c", "user.name=mutation", "-c", "user.email=mutation@localhost"]
+        subprocess.run(["git", "init", "-q"], cwd=tmp, check=True)
+        subprocess.run(["git", "add", "-A"], cwd=tmp, check=True)
+        subprocess.run([*git, "commit", "-qm", "unmutated"], cwd=tmp, check=True)
         env = dict(os.environ, NUMBA_DISABLE_JIT="1", PYTHONPATH=str(tmp),
                    PYTHONDONTWRITEBYTECODE="1")
         cmd = _test_command()
@@ -127,7 +163,9 @@ def main(argv: list[str] | None = None) -> int:
             f"test-command = {json.dumps(cmd)}\n\n"
             "[cosmic-ray.distributor]\nname = \"local\"\n")
         t0 = time.perf_counter()
-        base = subprocess.run(cmd, shell=True, cwd=tmp, env=env, capture_output=True, text=True)
+        base = subprocess.run(_pytest_args(TESTS + [t for v in TESTS_FOR.values() for t in v
+                                                    if t.startswith("tests/unit/test_study")]),
+                              cwd=tmp, env=env, capture_output=True, text=True)
         t_base = time.perf_counter() - t0
         probe = subprocess.run([sys.executable, "-c", "import uam_offboard; print(uam_offboard.__file__)"],
                                cwd=tmp, env=env, capture_output=True, text=True).stdout.strip()
@@ -153,15 +191,23 @@ def main(argv: list[str] | None = None) -> int:
                                                      worker_outcome=WorkerOutcome.SKIPPED))
         print(f"mutants: {len(items)} generated, {len(kept)} with kept operators, "
               f"{len(chosen)} sampled (seed {args.seed})", flush=True)
+        # run the sample in a random order (so that a run cut by --budget-s is still a
+        # uniform sample), each mutant through cosmic-ray's own mutate-test-restore step
+        from cosmic_ray.mutating import mutate_and_test
+
+        order = list(chosen)
+        rng.shuffle(order)
+        os.environ.update(env)
+        os.chdir(tmp)
+        killed, survived, incompetent, done = 0, [], 0, 0
         t0 = time.perf_counter()
-        subprocess.run(["cosmic-ray", "exec", str(cfg), str(session)], cwd=tmp, env=env,
-                       check=True)
-        wall = time.perf_counter() - t0
-        killed, survived, incompetent = 0, [], 0
         with use_db(str(session), WorkDB.Mode.open) as db:
-            for item, res in db.completed_work_items:
-                if item.job_id not in chosen_ids:
-                    continue
+            for item in order:
+                if time.perf_counter() - t0 > args.budget_s:
+                    break
+                res = mutate_and_test(item.mutations, cmd, args.timeout)
+                db.set_result(item.job_id, res)
+                done += 1
                 if res.worker_outcome != WorkerOutcome.NORMAL or res.test_outcome == TestOutcome.INCOMPETENT:
                     incompetent += 1
                 elif res.test_outcome == TestOutcome.KILLED:
@@ -173,18 +219,24 @@ def main(argv: list[str] | None = None) -> int:
                                      "operator": m.operator_name.split("/")[-1],
                                      "occurrence": m.occurrence, "source": src.strip(),
                                      "diff": res.diff})
+                    print(f"  survived: {m.module_path}:{m.start_pos[0]} {m.operator_name}", flush=True)
+                if done % 10 == 0:
+                    print(f"  {done}/{len(order)} run, {killed} killed, {len(survived)} survived "
+                          f"({time.perf_counter() - t0:.0f} s)", flush=True)
+        wall = time.perf_counter() - t0
+        os.chdir(ROOT)
         n = killed + len(survived)
         lo, hi = _wilson(killed, n)
         print(f"\nkilled {killed} / {n} = {100.0 * killed / max(n, 1):.1f} % "
               f"(95 % interval {100 * lo:.1f}-{100 * hi:.1f} %); {incompetent} incompetent "
-              f"(mutant does not run: not counted); {wall:.0f} s")
+              f"(mutant does not run: not counted); {done} of {len(chosen)} sampled run in {wall:.0f} s")
         for s in sorted(survived, key=lambda s: (s["file"], s["line"])):
             print(f"SURVIVED {s['file']}:{s['line']} {s['operator']}: {s['source']}")
         if args.json:
             args.json.write_text(json.dumps({
                 "killed": killed, "survived": survived, "incompetent": incompetent,
                 "ratio": killed / max(n, 1), "wilson95": [lo, hi], "sampled": len(chosen),
-                "kept": len(kept), "generated": len(items), "seed": args.seed,
+                "kept": len(kept), "generated": len(items), "seed": args.seed, "run": done,
                 "test_command": cmd, "wall_s": wall}, indent=1))
         return 0
     finally:

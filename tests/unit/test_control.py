@@ -154,7 +154,7 @@ def test_rbf_estimator_learns_a_constant_disturbance():
         u = np.zeros(8)
         u[0:6] = o[0:6]
         x = plant.step(k * 1e-3, x, u, dist)
-    fx = o[K.O_FH_POS]
+    fx = o[K.OUT.f_hat_pos_nwu_m_s2]
     assert fx == pytest.approx(5.0 / params.total_mass_kg, rel=0.01)
     assert abs(x[0]) < 1e-4
 
@@ -189,10 +189,10 @@ def test_closed_loop_converges_and_lyapunov_decreases(variant, name):
             u = np.zeros(8)
             u[0:6] = o[0:6]
         else:
-            u = np.array([o[K.O_THRUST], *o[K.O_TAU_B:K.O_TAU_B + 3], 0.0, 0.0])
+            u = np.array([o[K.OUT.thrust_n], *o[K.OUT.torque_b_flu_nm:K.OUT.torque_b_flu_nm + 3], 0.0, 0.0])
         x = plant.step(k * 1e-3, x, u)
         if k % 100 == 50:
-            V.append(0.5 * float(np.sum(o[K.O_S_POS:K.O_S_POS + 3] ** 2)))
+            V.append(0.5 * float(np.sum(o[K.OUT.s_pos_nwu_m_s:K.OUT.s_pos_nwu_m_s + 3] ** 2)))
     V = np.array(V) / V[0]
     assert np.abs(x[0:3]).max() < 1e-3
     assert V[-1] < 1e-3
@@ -271,3 +271,11 @@ def test_thrust_model_matches_px4_formula_and_hovers():
 def test_controller_attitude_matches_rotation_helpers():
     R = euler_zyx_to_R(0.1, -0.2, 0.3)
     assert R_to_euler_zyx(R) == pytest.approx((0.1, -0.2, 0.3))
+
+
+def test_thrust_model_hover_range_is_inclusive_5_to_95_percent():
+    assert ThrustModel(hover_thrust_norm=0.05).hover_thrust_norm == 0.05
+    assert ThrustModel(hover_thrust_norm=0.95).hover_thrust_norm == 0.95
+    for bad in (0.049, 0.951):
+        with pytest.raises(ValueError, match="hover_thrust_norm"):
+            ThrustModel(hover_thrust_norm=bad)

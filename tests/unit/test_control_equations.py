@@ -393,6 +393,19 @@ def test_com_reference_matches_the_model_com_and_its_rates():
     assert np.linalg.norm(rdd) > 0.01
 
 
+def test_com_reference_with_a_mount_offset_and_a_tilted_yawed_body():
+    """c = p + R(Phi) r_b with every component of r_b nonzero (mount offset in y): the
+    controller's COM reference (its own R and r_b) must agree with the model's com_kernel."""
+    params = P.replace(arm_mount_offset_m=(0.03, 0.04, -0.02))
+    cfg = default_config("ngftsm", "underactuated")
+    ctl = UamController(cfg, params)
+    st = _state(pos=(0.5, -0.2, 1.0), eul=(0.3, -0.25, 1.1), arm=(0.4, -0.3))
+    out = ctl.step(0.0, st, _ref(pos=(0.5, -0.2, 1.0), yaw=1.1, arm=(0.4, -0.3)), 1e-3)
+    np.testing.assert_allclose(out.e_pos_m, 0.0, atol=1e-12)
+    c, _, rb = UamModel(params).com(np.r_[st.pos_m, st.euler_rad, st.arm_rad], np.zeros(8))
+    assert np.all(np.abs(rb) > 1e-3) and np.linalg.norm(c - st.pos_m) > 0.05
+
+
 # ------------------------------------------------------------------ Table 2 defaults
 def test_full_defaults_are_table_2():
     c = default_config("cngftsm", "full")

@@ -259,3 +259,12 @@ def test_swing_clip_first_two_events_conserve_the_com_at_rest():
     a, ad, _ = plant.arm_profile(5.0)
     np.testing.assert_allclose(x[6:8], a, atol=1e-12)
     np.testing.assert_allclose(x[14:16], ad, atol=1e-12)
+
+
+def test_arm_mount_offset_range_is_inclusive_plus_minus_2_m(tmp_path):
+    ok = write(tmp_path, "model:\n  arm_mount_offset_m: [2.0, -2.0, 0.0]\n")
+    assert UamParams.from_yaml(ok).arm_mount_offset_m == (2.0, -2.0, 0.0)
+    for bad in ("[2.01, 0.0, 0.0]", "[0.0, -2.01, 0.0]"):
+        p = write(tmp_path, f"model:\n  arm_mount_offset_m: {bad}\n")
+        with pytest.raises(ConfigError, match="arm_mount_offset_m"):
+            UamParams.from_yaml(p)

@@ -53,4 +53,4 @@ class NgftsmAttitude:
                              self.centers, self.W, self.state, thrust_norm > 0.05, self.out)
         if not ok:
             return np.zeros(3)
-        return self.out[K.O_TAU_B:K.O_TAU_B + 3].copy()
+        return self.out[K.OUT.torque_b_flu_nm:K.OUT.torque_b_flu_nm + 3].copy()

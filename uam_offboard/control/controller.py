@@ -15,66 +15,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from uam_offboard.control import kernels as K
-from uam_offboard.control.config import CONTROLLERS, ControllerConfig, default_config
+from uam_offboard.control import layout as L
+from uam_offboard.control.config import ControllerConfig, default_config
+from uam_offboard.control.layout import pack_gains, pack_reference
 from uam_offboard.control.types import Reference, VehicleState
 from uam_offboard.model.params import UamParams
 from uam_offboard.rotations import euler_rates_matrix_Q
 
-__all__ = ["UamController", "ControlOutput", "pack_gains", "pack_reference",
+__all__ = ["UamController", "ControlOutput", "OUTPUT_ALIASES", "pack_gains", "pack_reference",
            "state_to_q", "desired_attitude_from_force"]
-
-
-def pack_gains(cfg: ControllerConfig) -> np.ndarray:
-    g = np.zeros(K.N_GAINS)
-    for loop, (sg, sm, pid, rbf) in enumerate((
-        (cfg.position, cfg.sm_position, cfg.smpid_position, cfg.rbf_position),
-        (cfg.attitude, cfg.sm_attitude, cfg.smpid_attitude, cfg.rbf_attitude),
-    )):
-        b = loop * K.LOOP
-        g[b + K.G_ALPHA:b + K.G_ALPHA + 3] = sg.alpha
-        g[b + K.G_INV_BETA:b + K.G_INV_BETA + 3] = [1.0 / v for v in sg.beta]
-        g[b + K.G_LAM:b + K.G_LAM + 3] = sg.lam
-        g[b + K.G_ETA:b + K.G_ETA + 3] = sg.eta
-        g[b + K.G_K] = sg.k
-        g[b + K.G_MUNU] = sg.mu / sg.nu
-        g[b + K.G_BL] = sg.boundary_layer
-        g[b + K.G_SM_C:b + K.G_SM_C + 3] = sm.c
-        g[b + K.G_SM_K:b + K.G_SM_K + 3] = sm.k
-        g[b + K.G_SM_EPS:b + K.G_SM_EPS + 3] = sm.eps
-        g[b + K.G_SM_BL] = sm.boundary_layer
-        g[b + K.G_PID_KP:b + K.G_PID_KP + 3] = pid.kp
-        g[b + K.G_PID_KI:b + K.G_PID_KI + 3] = pid.ki
-        g[b + K.G_PID_K:b + K.G_PID_K + 3] = pid.k
-        g[b + K.G_PID_EPS:b + K.G_PID_EPS + 3] = pid.eps
-        g[b + K.G_PID_IMAX] = pid.i_max
-        g[b + K.G_PID_BL] = pid.boundary_layer
-        g[b + K.G_RBF_B] = rbf.width
-        g[b + K.G_RBF_INV_DELTA] = 1.0 / rbf.delta
-        g[b + K.G_RBF_WMAX] = rbf.w_max
-        g[b + K.G_RBF_SIGMA] = rbf.sigma
-    g[K.G_MAX_TILT] = math.radians(cfg.max_tilt_deg)
-    g[K.G_TMIN] = cfg.thrust_min_n
-    g[K.G_TMAX] = cfg.thrust_max_n
-    g[K.G_WN] = cfg.cmd_filter_wn_rad_s
-    g[K.G_ZETA] = cfg.cmd_filter_zeta
-    g[K.G_USE_COM] = 1.0 if cfg.use_com else 0.0
-    g[K.G_KIND] = CONTROLLERS.index(cfg.name)
-    g[K.G_VARIANT] = 0 if cfg.variant == "full" else 1
-    g[K.G_EMAX] = cfg.position_error_limit_m
-    return g
-
-
-def pack_reference(ref: Reference, out: np.ndarray | None = None) -> np.ndarray:
-    r = np.empty(K.N_REF) if out is None else out
-    r[K.R_POS:K.R_POS + 3] = ref.pos_m
-    r[K.R_VEL:K.R_VEL + 3] = ref.vel_m_s
-    r[K.R_ACC:K.R_ACC + 3] = ref.acc_m_s2
-    r[K.R_YAW] = ref.yaw_rad
-    r[K.R_YAWRATE] = ref.yaw_rate_rad_s
-    r[K.R_ARM:K.R_ARM + 2] = ref.arm_rad
-    r[K.R_ARMRATE:K.R_ARMRATE + 2] = ref.arm_rate_rad_s
-    r[K.R_ARMACC:K.R_ARMACC + 2] = ref.arm_acc_rad_s2
-    return r
 
 
 def state_to_q(state: VehicleState) -> tuple[np.ndarray, np.ndarray]:
@@ -91,27 +40,56 @@ def state_to_q(state: VehicleState) -> tuple[np.ndarray, np.ndarray]:
     return q, qd
 
 
+# old field names of ControlOutput (before units and frames were in every name) -> new
+OUTPUT_ALIASES = {
+    "tau_p_n": "tau_p_nwu_n", "force_limited_n": "force_limited_nwu_n",
+    "quat_d": "quat_d_nwu_flu", "euler_d_rad": "euler_d_zyx_rad",
+    "euler_d_filtered_rad": "euler_d_filtered_zyx_rad", "tau_phi": "tau_phi_euler_nm",
+    "torque_b_nm": "torque_b_flu_nm", "s_pos": "s_pos_nwu_m_s", "s_att": "s_att_rad_s",
+    "f_hat_pos": "f_hat_pos_nwu_m_s2", "f_hat_att": "f_hat_att_rad_s2",
+    "e_pos_m": "e_pos_nwu_m", "e_att_rad": "e_att_zyx_rad",
+}
+_SCALARS = {"thrust_n": float, "valid": None, "limited": None}
+_VECTORS = [(n, k) for n, k, _ in L.OUT_FIELDS if n not in _SCALARS]
+_VSLICES = tuple((n, L.OUT_LAYOUT.slice(n)) for n, _ in _VECTORS)
+
+
 @dataclass(slots=True)
 class ControlOutput:
-    """One controller step's result (z-up world). ``valid`` False means: send nothing."""
+    """One controller step's result. ``valid`` False means: send nothing.
+
+    Fields and their units/frames: control/layout.py ``OUT_FIELDS`` (``nwu`` world z-up,
+    ``flu`` body, ``zyx`` Euler angles, ``euler`` generalised Euler coordinates). The names
+    of ``OUTPUT_ALIASES`` (before units and frames were in every name) still read.
+    """
 
     valid: bool
     reason: str
-    tau_p_n: np.ndarray          # commanded generalised force on p (Eq. 19), N
-    force_limited_n: np.ndarray  # after tilt and thrust limits (what the thrust can give)
-    thrust_n: float              # ||limited force|| (Eq. 20)
-    quat_d: np.ndarray           # desired attitude, world(NWU) <- body(FLU), w first
-    euler_d_rad: np.ndarray      # Eq. (22) (roll, pitch, yaw)
-    euler_d_filtered_rad: np.ndarray
-    tau_phi: np.ndarray          # generalised attitude torque (Eq. 25)
-    torque_b_nm: np.ndarray      # the same as body torques (FLU)
-    s_pos: np.ndarray
-    s_att: np.ndarray
-    f_hat_pos: np.ndarray        # RBF estimates (acceleration units), Eq. (28)
-    f_hat_att: np.ndarray
-    e_pos_m: np.ndarray
-    e_att_rad: np.ndarray
+    tau_p_nwu_n: np.ndarray          # commanded generalised force on p (Eq. 19)
+    force_limited_nwu_n: np.ndarray  # after tilt and thrust limits (what the thrust can give)
+    thrust_n: float                  # ||limited force|| (Eq. 20), along body z
+    quat_d_nwu_flu: np.ndarray       # desired attitude, world(NWU) <- body(FLU), w first
+    euler_d_zyx_rad: np.ndarray      # Eq. (22) (roll, pitch, yaw)
+    euler_d_filtered_zyx_rad: np.ndarray
+    tau_phi_euler_nm: np.ndarray     # generalised attitude torque (Eq. 25)
+    torque_b_flu_nm: np.ndarray      # the same as body torques
+    s_pos_nwu_m_s: np.ndarray
+    s_att_rad_s: np.ndarray
+    f_hat_pos_nwu_m_s2: np.ndarray   # RBF estimates (acceleration units), Eq. (28)
+    f_hat_att_rad_s2: np.ndarray
+    e_pos_nwu_m: np.ndarray
+    e_att_zyx_rad: np.ndarray
     limited: bool
+    acc_cmd_nwu_m_s2: np.ndarray     # pddot of Eq. (18)
+    edot_pos_nwu_m_s: np.ndarray
+
+
+for _old, _new in OUTPUT_ALIASES.items():
+    setattr(ControlOutput, _old, property(lambda self, n=_new: getattr(self, n),
+                                          doc=f"deprecated name of ``{_new}``"))
+_missing = {n for n, _ in _VECTORS} ^ (set(ControlOutput.__dataclass_fields__) - {"valid", "reason", "limited", "thrust_n"})
+if _missing:
+    raise RuntimeError(f"ControlOutput and layout.OUT_FIELDS disagree: {sorted(_missing)}")
 
 
 class UamController:
@@ -173,27 +151,27 @@ class UamController:
         if not np.all(np.isfinite(f)):
             raise ValueError(f"f_hat_pos_m_s2: expected 3 finite numbers, got {f!r}")
         g = self.g
-        kind = int(g[K.G_KIND])
-        if kind == K.KIND_CNGFTSM:
-            h = np.exp(-(self.centers[0] ** 2 + self.centers[1] ** 2) / g[K.G_RBF_B] ** 2)
+        kind = int(g[K.GLOBAL.kind])
+        if kind == K.KIND.CNGFTSM:
+            h = np.exp(-(self.centers[0] ** 2 + self.centers[1] ** 2) / g[K.GLOBAL.pos + K.GAIN.rbf_width] ** 2)
             hh = float(h @ h)
             if hh <= 1e-300:
                 return False
-            w_max = g[K.G_RBF_WMAX]
+            w_max = g[K.GLOBAL.pos + K.GAIN.rbf_w_max]
             for i in range(3):
                 w = f[i] * h / hh
                 n = float(np.linalg.norm(w))
                 self.W_pos[i] = w if n <= w_max else w * (w_max / n)
             return True
-        if kind == K.KIND_SMPID:
+        if kind == K.KIND.SMPID:
             ok = True
             for i in range(3):
-                k = g[K.G_PID_K + i]
-                eps = g[K.G_PID_EPS + i]
-                ki = g[K.G_PID_KI + i]
-                bl = g[K.G_PID_BL]
+                k = g[K.GLOBAL.pos + K.GAIN.pid_k + i]
+                eps = g[K.GLOBAL.pos + K.GAIN.pid_eps + i]
+                ki = g[K.GLOBAL.pos + K.GAIN.pid_ki + i]
+                bl = g[K.GLOBAL.pos + K.GAIN.pid_bl]
                 if ki <= 0.0:
-                    self.state[K.S_INT_POS + i] = 0.0
+                    self.state[K.STATE.int_pos_m_s + i] = 0.0
                     ok = False
                     continue
                 # solve k s + eps sat(s) = -F_i for s (monotonic in s)
@@ -204,11 +182,11 @@ class UamController:
                 elif k > 0.0:
                     s = -(f[i] + math.copysign(eps, -f[i])) / k
                 else:
-                    self.state[K.S_INT_POS + i] = 0.0
+                    self.state[K.STATE.int_pos_m_s + i] = 0.0
                     ok = False
                     continue
-                imax = g[K.G_PID_IMAX]
-                self.state[K.S_INT_POS + i] = min(max(s / ki, -imax), imax)
+                imax = g[K.GLOBAL.pos + K.GAIN.pid_i_max]
+                self.state[K.STATE.int_pos_m_s + i] = min(max(s / ki, -imax), imax)
             return ok
         return False
 
@@ -223,10 +201,10 @@ class UamController:
         inversion (tau s + 1) gives it back below about 1 / lead_s. Roll and pitch are
         scaled down together if the lead would tilt beyond ``max_tilt_deg``.
         docs/flying.md, "Attitude-loop lead"."""
-        eul = self.out[K.O_EUL_D:K.O_EUL_D + 3].copy()
-        if lead_s <= 0.0 or self.state[K.S_FILT_INIT] < 0.5:
+        eul = self.out[K.OUT.euler_d_zyx_rad:K.OUT.euler_d_zyx_rad + 3].copy()
+        if lead_s <= 0.0 or self.state[K.STATE.filt_init] < 0.5:
             return eul
-        eul += lead_s * self.state[K.S_FILT_V:K.S_FILT_V + 3]
+        eul += lead_s * self.state[K.STATE.filt_rate_zyx_rad_s:K.STATE.filt_rate_zyx_rad_s + 3]
         lim = math.cos(math.radians(max_tilt_deg))
         if math.cos(eul[0]) * math.cos(eul[1]) < lim:
             lo, hi = 0.0, 1.0      # bisection on the common scale of roll and pitch
@@ -261,32 +239,21 @@ class UamController:
             return self._invalid("state not convertible (Euler singularity)")
         pack_reference(ref, self._ref)
         o = self.step_raw(t_s, dt_s, q, qd, self._ref, adapt)
-        if o[K.O_VALID] < 0.5:
+        if o[K.OUT.valid] < 0.5:
             return self._invalid("non-finite state, reference or dt")
         return self._wrap(o, True, "")
 
     def _invalid(self, reason: str) -> ControlOutput:
         self.out[:] = np.nan
-        self.out[K.O_VALID] = 0.0
+        self.out[K.OUT.valid] = 0.0
         return self._wrap(self.out, False, reason)
 
     @staticmethod
     def _wrap(o: np.ndarray, valid: bool, reason: str) -> ControlOutput:
         return ControlOutput(
-            valid=valid, reason=reason,
-            tau_p_n=o[K.O_TAU_P:K.O_TAU_P + 3].copy(),
-            force_limited_n=o[K.O_FORCE_LIM:K.O_FORCE_LIM + 3].copy(),
-            thrust_n=float(o[K.O_THRUST]), quat_d=o[K.O_QUAT_D:K.O_QUAT_D + 4].copy(),
-            euler_d_rad=o[K.O_EUL_D:K.O_EUL_D + 3].copy(),
-            euler_d_filtered_rad=o[K.O_EUL_DF:K.O_EUL_DF + 3].copy(),
-            tau_phi=o[K.O_TAU_PHI:K.O_TAU_PHI + 3].copy(),
-            torque_b_nm=o[K.O_TAU_B:K.O_TAU_B + 3].copy(),
-            s_pos=o[K.O_S_POS:K.O_S_POS + 3].copy(), s_att=o[K.O_S_ATT:K.O_S_ATT + 3].copy(),
-            f_hat_pos=o[K.O_FH_POS:K.O_FH_POS + 3].copy(),
-            f_hat_att=o[K.O_FH_ATT:K.O_FH_ATT + 3].copy(),
-            e_pos_m=o[K.O_E_POS:K.O_E_POS + 3].copy(), e_att_rad=o[K.O_E_ATT:K.O_E_ATT + 3].copy(),
-            limited=bool(o[K.O_LIMITED] > 0.5) if valid else False,
-        )
+            valid=valid, reason=reason, thrust_n=float(o[K.OUT.thrust_n]),
+            limited=bool(o[K.OUT.limited] > 0.5) if valid else False,
+            **{n: o[sl].copy() for n, sl in _VSLICES})
 
 
 def desired_attitude_from_force(force_n, yaw_rad: float, *, max_tilt_deg: float = 89.0,

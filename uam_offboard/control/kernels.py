@@ -12,37 +12,37 @@ import math
 import numpy as np
 from numba import njit
 
-from uam_offboard.model._generated import mcg_into
+from uam_offboard import _numba_cache
+
+# the flat vectors' layouts are generated from the dataclasses (control/layout.py)
+from uam_offboard.control.layout import (
+    GAIN,
+    GLOBAL,
+    KIND,
+    N_OUT,
+    N_REF,
+    N_STATE,
+    OUT,
+    REF,
+    STATE,
+    VARIANT,
+)
+from uam_offboard.model._generated import PRM, mcg_into
 from uam_offboard.model.dynamics import com_kernel
 from uam_offboard.rotations import euler_from_R_into as euler_from_R  # Eq. (22)
 from uam_offboard.rotations import quat_from_R_into as quat_from_R
 
-# ---------------------------------------------------------------- gain-vector layout
-LOOP = 48                      # floats per loop (position = 0, attitude = 1)
-G_ALPHA, G_INV_BETA, G_LAM, G_ETA, G_K, G_MUNU, G_BL = 0, 3, 6, 9, 12, 13, 14
-G_SM_C, G_SM_K, G_SM_EPS, G_SM_BL = 15, 18, 21, 24
-G_PID_KP, G_PID_KI, G_PID_K, G_PID_EPS, G_PID_IMAX, G_PID_BL = 25, 28, 31, 34, 37, 38
-G_RBF_B, G_RBF_INV_DELTA, G_RBF_WMAX, G_RBF_SIGMA = 39, 40, 41, 42
-GLOBAL = 2 * LOOP
-G_MAX_TILT, G_TMIN, G_TMAX, G_WN, G_ZETA, G_USE_COM, G_KIND, G_VARIANT, G_EMAX = range(GLOBAL, GLOBAL + 9)
-N_GAINS = GLOBAL + 9
+_numba_cache.install()  # caches keyed by every kernel source: editing a helper needs no wipe
 
-KIND_CNGFTSM, KIND_NGFTSM, KIND_SM, KIND_SMPID = 0, 1, 2, 3
-VARIANT_FULL, VARIANT_UNDER = 0, 1
+__all__ = ["GAIN", "GLOBAL", "KIND", "N_OUT", "N_REF", "N_STATE", "OUT", "REF", "STATE",
+           "VARIANT", "controller_step", "attitude_step", "desired_attitude_kernel",
+           "channel_law", "ngftsm_surface", "rbf_features", "rbf_update", "sat_or_sign"]
 
-# reference vector layout (z-up): pos 3, vel 3, acc 3, yaw, yaw rate, arm 2, arm rate 2, arm acc 2
-R_POS, R_VEL, R_ACC, R_YAW, R_YAWRATE, R_ARM, R_ARMRATE, R_ARMACC = 0, 3, 6, 9, 10, 11, 13, 15
-N_REF = 17
-
-# output vector layout
-O_TAU_P, O_TAU_PHI, O_EUL_D, O_EUL_DF, O_THRUST, O_TAU_B = 0, 3, 6, 9, 12, 13
-O_S_POS, O_S_ATT, O_FH_POS, O_FH_ATT, O_E_POS, O_E_ATT = 16, 19, 22, 25, 28, 31
-O_VALID, O_QUAT_D, O_ACC_CMD, O_LIMITED, O_EDOT_POS, O_FORCE_LIM = 34, 35, 39, 42, 43, 46
-N_OUT = 49
-
-# persistent-state layout (besides the RBF weights)
-S_INT_POS, S_INT_ATT, S_FILT_X, S_FILT_V, S_FILT_INIT, S_LIMITED = 0, 3, 6, 9, 12, 13
-N_STATE = 14
+# deprecated names of three offsets that tests/unit/test_handover.py still reads; derived
+# from the layouts (not kept by hand); remove once that test reads STATE / OUT
+S_INT_POS = STATE.int_pos_m_s
+S_FILT_V = STATE.filt_rate_zyx_rad_s
+O_ACC_CMD = OUT.acc_cmd_nwu_m_s2
 
 
 @njit(cache=True, nogil=True)
@@ -106,20 +106,20 @@ def channel_law(kind, g, base, i, e, ed, integ_i):
     SMPID: s = edot + kp e + ki int e, u = kp edot + ki e + k s + eps sgn(s)
     With pddot = pddot_d + u, each gives sdot = -(reaching law) - Ftilde (Eq. 31).
     """
-    if kind == KIND_SM:
-        c = g[base + G_SM_C + i]
+    if kind == KIND.SM:
+        c = g[base + GAIN.sm_c + i]
         s = ed + c * e
-        u = c * ed + g[base + G_SM_K + i] * s + g[base + G_SM_EPS + i] * sat_or_sign(s, g[base + G_SM_BL])
+        u = c * ed + g[base + GAIN.sm_k + i] * s + g[base + GAIN.sm_eps + i] * sat_or_sign(s, g[base + GAIN.sm_bl])
         return s, u
-    if kind == KIND_SMPID:
-        kp = g[base + G_PID_KP + i]
-        ki = g[base + G_PID_KI + i]
+    if kind == KIND.SMPID:
+        kp = g[base + GAIN.pid_kp + i]
+        ki = g[base + GAIN.pid_ki + i]
         s = ed + kp * e + ki * integ_i
-        u = kp * ed + ki * e + g[base + G_PID_K + i] * s + g[base + G_PID_EPS + i] * sat_or_sign(s, g[base + G_PID_BL])
+        u = kp * ed + ki * e + g[base + GAIN.pid_k + i] * s + g[base + GAIN.pid_eps + i] * sat_or_sign(s, g[base + GAIN.pid_bl])
         return s, u
-    s, dterm = ngftsm_surface(e, ed, g[base + G_ALPHA + i], g[base + G_INV_BETA + i],
-                              g[base + G_K], g[base + G_MUNU])
-    u = dterm + g[base + G_LAM + i] * s + g[base + G_ETA + i] * sat_or_sign(s, g[base + G_BL])
+    s, dterm = ngftsm_surface(e, ed, g[base + GAIN.sf_alpha + i], g[base + GAIN.sf_inv_beta + i],
+                              g[base + GAIN.sf_k], g[base + GAIN.sf_munu])
+    u = dterm + g[base + GAIN.sf_lam + i] * s + g[base + GAIN.sf_eta + i] * sat_or_sign(s, g[base + GAIN.sf_bl])
     return s, u
 
 
@@ -213,7 +213,7 @@ def _euler_R(ph, th, ps, R):
 @njit(cache=True, nogil=True)
 def _arm_offset(prm, a1, a2, a1d, a2d, a1dd, a2dd, r, rd, rdd):
     """Body-frame COM offset r_b(phi) = sum m_i r_i / m_tot and its time derivatives."""
-    m_b, m1, l1, m2, l2 = prm[0], prm[4], prm[8], prm[9], prm[13]
+    m_b, m1, l1, m2, l2 = prm[PRM.m_b], prm[PRM.m1], prm[PRM.l1], prm[PRM.m2], prm[PRM.l2]
     mt = m_b + m1 + m2
     k1 = (0.5 * m1 * l1 + m2 * l1) / mt
     k2 = 0.5 * m2 * l2 / mt
@@ -222,9 +222,9 @@ def _arm_offset(prm, a1, a2, a1d, a2d, a1dd, a2dd, r, rd, rdd):
     s12, c12 = math.sin(a1 + a2), math.cos(a1 + a2)
     w1, w12 = a1d, a1d + a2d
     al1, al12 = a1dd, a1dd + a2dd
-    r[0] = dm * prm[14] - k1 * s1 - k2 * s12
-    r[1] = dm * prm[15]
-    r[2] = dm * prm[16] - k1 * c1 - k2 * c12
+    r[0] = dm * prm[PRM.dx] - k1 * s1 - k2 * s12
+    r[1] = dm * prm[PRM.dy]
+    r[2] = dm * prm[PRM.dz] - k1 * c1 - k2 * c12
     rd[0] = -k1 * c1 * w1 - k2 * c12 * w12
     rd[1] = 0.0
     rd[2] = k1 * s1 * w1 + k2 * s12 * w12
@@ -250,68 +250,68 @@ def model_terms_eq13(q, qd, prm):
 def _attitude_block(kind, dt, q, qd, eul, acc, g, centers, Wa, st, adapt, att_loop, M, C, G, out):
     """Command filter on Phi_d and the attitude law of Eq. (24)-(25) (body torques out)."""
     # ---- command filter: Phi_d -> (Phi_d, Phidot_d, Phiddot_d), 2nd order, wn, zeta
-    wn = g[G_WN]
-    z = g[G_ZETA]
-    if st[S_FILT_INIT] < 0.5:
+    wn = g[GLOBAL.cmd_filter_wn_rad_s]
+    z = g[GLOBAL.cmd_filter_zeta]
+    if st[STATE.filt_init] < 0.5:
         for i in range(3):
-            st[S_FILT_X + i] = eul[i]
-            st[S_FILT_V + i] = 0.0
-        st[S_FILT_INIT] = 1.0
+            st[STATE.filt_euler_zyx_rad + i] = eul[i]
+            st[STATE.filt_rate_zyx_rad_s + i] = 0.0
+        st[STATE.filt_init] = 1.0
     nsub = int(math.ceil(dt * wn / 0.2))
     hsub = dt / nsub
     target = np.empty(3)
     for i in range(3):
         target[i] = eul[i]
-    target[2] = st[S_FILT_X + 2] + wrap_pi(eul[2] - st[S_FILT_X + 2])  # unwrap the yaw
+    target[2] = st[STATE.filt_euler_zyx_rad + 2] + wrap_pi(eul[2] - st[STATE.filt_euler_zyx_rad + 2])  # unwrap the yaw
     phi_dd = np.empty(3)
     for _ in range(nsub):
         for i in range(3):
-            a = wn * wn * (target[i] - st[S_FILT_X + i]) - 2.0 * z * wn * st[S_FILT_V + i]
-            st[S_FILT_V + i] += hsub * a
-            st[S_FILT_X + i] += hsub * st[S_FILT_V + i]
+            a = wn * wn * (target[i] - st[STATE.filt_euler_zyx_rad + i]) - 2.0 * z * wn * st[STATE.filt_rate_zyx_rad_s + i]
+            st[STATE.filt_rate_zyx_rad_s + i] += hsub * a
+            st[STATE.filt_euler_zyx_rad + i] += hsub * st[STATE.filt_rate_zyx_rad_s + i]
             phi_dd[i] = a
     for i in range(3):
-        out[O_EUL_DF + i] = st[S_FILT_X + i]
+        out[OUT.euler_d_filtered_zyx_rad + i] = st[STATE.filt_euler_zyx_rad + i]
 
     if not att_loop:
         for i in range(3):
-            out[O_TAU_PHI + i] = 0.0
-            out[O_TAU_B + i] = 0.0
-            out[O_S_ATT + i] = 0.0
-            out[O_E_ATT + i] = 0.0
-            out[O_FH_ATT + i] = 0.0
+            out[OUT.tau_phi_euler_nm + i] = 0.0
+            out[OUT.torque_b_flu_nm + i] = 0.0
+            out[OUT.s_att_rad_s + i] = 0.0
+            out[OUT.e_att_zyx_rad + i] = 0.0
+            out[OUT.f_hat_att_rad_s2 + i] = 0.0
         return
 
     # ---- attitude law, Eq. (24)-(25), with Eq. (38) read as tau_hat_Phi = M22 F_hat_Phi
-    base = LOOP
-    inv_b2 = 1.0 / (g[base + G_RBF_B] ** 2)
+    base = GLOBAL.att
+    inv_b2 = 1.0 / (g[base + GAIN.rbf_width] ** 2)
     nc = centers.shape[1]
     h = np.empty(nc)
     aacc = np.empty(3)
     fha = np.zeros(3)
     for i in range(3):
-        ea = st[S_FILT_X + i] - q[3 + i]
+        ea = st[STATE.filt_euler_zyx_rad + i] - q[3 + i]
         if i == 2:
             ea = wrap_pi(ea)
-        eda = st[S_FILT_V + i] - qd[3 + i]
-        s, u = channel_law(kind, g, base, i, ea, eda, st[S_INT_ATT + i])
+        eda = st[STATE.filt_rate_zyx_rad_s + i] - qd[3 + i]
+        s, u = channel_law(kind, g, base, i, ea, eda, st[STATE.int_att_rad_s + i])
         aacc[i] = phi_dd[i] + u
-        out[O_S_ATT + i] = s
-        out[O_E_ATT + i] = ea
-        if kind == KIND_CNGFTSM:
+        out[OUT.s_att_rad_s + i] = s
+        out[OUT.e_att_zyx_rad + i] = ea
+        if kind == KIND.CNGFTSM:
             rbf_features(ea, eda, centers, inv_b2, h)
             f = 0.0
             for j in range(nc):
                 f += Wa[i, j] * h[j]
             fha[i] = f
             if adapt:
-                rbf_update(Wa, i, h, s, dt, g[base + G_RBF_INV_DELTA], g[base + G_RBF_SIGMA],
-                           g[base + G_RBF_WMAX])
-        if kind == KIND_SMPID and adapt:
-            v = st[S_INT_ATT + i] + ea * dt
-            im = g[base + G_PID_IMAX]
-            st[S_INT_ATT + i] = im if v > im else (-im if v < -im else v)
-        out[O_FH_ATT + i] = fha[i]
+                rbf_update(Wa, i, h, s, dt, g[base + GAIN.rbf_inv_delta], g[base + GAIN.rbf_sigma],
+                           g[base + GAIN.rbf_w_max])
+        if kind == KIND.SMPID and adapt:
+            v = st[STATE.int_att_rad_s + i] + ea * dt
+            im = g[base + GAIN.pid_i_max]
+            st[STATE.int_att_rad_s + i] = im if v > im else (-im if v < -im else v)
+        out[OUT.f_hat_att_rad_s2 + i] = fha[i]
     tphi = np.empty(3)
     for i in range(3):
         v = G[3 + i]
@@ -319,15 +319,15 @@ def _attitude_block(kind, dt, q, qd, eul, acc, g, centers, Wa, st, adapt, att_lo
             v += (M[3 + i, j] * acc[j] + M[3 + i, 3 + j] * (aacc[j] - fha[j])
                   + C[3 + i, j] * qd[j] + C[3 + i, 3 + j] * qd[3 + j])
         tphi[i] = v
-        out[O_TAU_PHI + i] = v
+        out[OUT.tau_phi_euler_nm + i] = v
     # body torques from tau_Phi = Q^T tau_b (Eq. 2): solve the 3 x 3 system in closed form
     cph, sph = math.cos(q[3]), math.sin(q[3])
     cth, sth = math.cos(q[4]), math.sin(q[4])
     tbx = tphi[0]
     rr = (tphi[2] + sth * tbx) / cth
-    out[O_TAU_B] = tbx
-    out[O_TAU_B + 1] = cph * tphi[1] + sph * rr
-    out[O_TAU_B + 2] = -sph * tphi[1] + cph * rr
+    out[OUT.torque_b_flu_nm] = tbx
+    out[OUT.torque_b_flu_nm + 1] = cph * tphi[1] + sph * rr
+    out[OUT.torque_b_flu_nm + 2] = -sph * tphi[1] + cph * rr
 
 
 @njit(cache=True, nogil=True)
@@ -336,7 +336,7 @@ def controller_step(t, dt, q, qd, ref, prm, g, centers, Wp, Wa, st, adapt, att_l
     filter, attitude law, RBF updates. Returns True when the output is valid.
 
     Invalid input (non-finite state, reference or dt <= 0) leaves every persistent state
-    untouched and sets out[O_VALID] = 0 (validity is data; no exception).
+    untouched and sets out[OUT.valid] = 0 (validity is data; no exception).
     """
     ok = dt > 0.0 and math.isfinite(dt) and math.isfinite(t)
     for i in range(8):
@@ -346,14 +346,14 @@ def controller_step(t, dt, q, qd, ref, prm, g, centers, Wp, Wa, st, adapt, att_l
     if not ok:
         for i in range(N_OUT):
             out[i] = np.nan
-        out[O_VALID] = 0.0
+        out[OUT.valid] = 0.0
         return False
 
-    kind = int(g[G_KIND])
-    variant = int(g[G_VARIANT])
-    use_com = variant == VARIANT_UNDER and g[G_USE_COM] > 0.5
-    grav = prm[17]
-    mt = prm[0] + prm[4] + prm[9]
+    kind = int(g[GLOBAL.kind])
+    variant = int(g[GLOBAL.variant])
+    use_com = variant == VARIANT.UNDERACTUATED and g[GLOBAL.use_com] > 0.5
+    grav = prm[PRM.g]
+    mt = prm[PRM.m_b] + prm[PRM.m1] + prm[PRM.m2]
 
     # ---- model terms at the Eq. (13) simplification (arm rates set to zero in C)
     M, C, G = model_terms_eq13(q, qd, prm)
@@ -371,67 +371,67 @@ def controller_step(t, dt, q, qd, ref, prm, g, centers, Wp, Wa, st, adapt, att_l
         r = np.empty(3)
         rd = np.empty(3)
         rdd = np.empty(3)
-        _arm_offset(prm, ref[R_ARM], ref[R_ARM + 1], ref[R_ARMRATE], ref[R_ARMRATE + 1],
-                    ref[R_ARMACC], ref[R_ARMACC + 1], r, rd, rdd)
+        _arm_offset(prm, ref[REF.arm_rad], ref[REF.arm_rad + 1], ref[REF.arm_rate_rad_s], ref[REF.arm_rate_rad_s + 1],
+                    ref[REF.arm_acc_rad_s2], ref[REF.arm_acc_rad_s2 + 1], r, rd, rdd)
         Rr = np.empty((3, 3))
-        if st[S_FILT_INIT] > 0.5:
-            _euler_R(st[S_FILT_X], st[S_FILT_X + 1], st[S_FILT_X + 2], Rr)
+        if st[STATE.filt_init] > 0.5:
+            _euler_R(st[STATE.filt_euler_zyx_rad], st[STATE.filt_euler_zyx_rad + 1], st[STATE.filt_euler_zyx_rad + 2], Rr)
         else:
             _euler_R(q[3], q[4], q[5], Rr)
         for i in range(3):
             o = Rr[i, 0] * r[0] + Rr[i, 1] * r[1] + Rr[i, 2] * r[2]
             od = Rr[i, 0] * rd[0] + Rr[i, 1] * rd[1] + Rr[i, 2] * rd[2]
             odd = Rr[i, 0] * rdd[0] + Rr[i, 1] * rdd[1] + Rr[i, 2] * rdd[2]
-            e[i] = ref[R_POS + i] + o - cc[i]
-            ed[i] = ref[R_VEL + i] + od - cc[3 + i]
-            ff[i] = ref[R_ACC + i] + odd
+            e[i] = ref[REF.pos_m + i] + o - cc[i]
+            ed[i] = ref[REF.vel_m_s + i] + od - cc[3 + i]
+            ff[i] = ref[REF.acc_m_s2 + i] + odd
     else:
         for i in range(3):
-            e[i] = ref[R_POS + i] - q[i]
-            ed[i] = ref[R_VEL + i] - qd[i]
-            ff[i] = ref[R_ACC + i]
+            e[i] = ref[REF.pos_m + i] - q[i]
+            ed[i] = ref[REF.vel_m_s + i] - qd[i]
+            ff[i] = ref[REF.acc_m_s2 + i]
 
     # saturated error (underactuated option): a large step is approached at a bounded speed
     # instead of demanding an acceleration no tilt-limited thrust can give
     # adaptation and integration stop while the thrust/tilt limits or this clamp are active
     # (anti-windup): the RBF learns the disturbance, not the saturation
-    emax = g[G_EMAX]
+    emax = g[GLOBAL.position_error_limit_m]
     clamped = np.zeros(3)
     if emax > 0.0:
         for i in range(3):
             if abs(e[i]) > emax:
                 e[i] = emax if e[i] > 0.0 else -emax
                 clamped[i] = 1.0
-    adapt_p = adapt and st[S_LIMITED] < 0.5
+    adapt_p = adapt and st[STATE.limited] < 0.5
 
     # ---- position law, Eq. (17)-(18), and the RBF estimate F_hat_p, Eq. (26)-(28)
     nc = centers.shape[1]
     h = np.empty(nc)
     acc = np.empty(3)
     fhat = np.zeros(3)
-    base = 0
-    inv_b2 = 1.0 / (g[base + G_RBF_B] ** 2)
+    base = GLOBAL.pos
+    inv_b2 = 1.0 / (g[base + GAIN.rbf_width] ** 2)
     for i in range(3):
-        s, u = channel_law(kind, g, base, i, e[i], ed[i], st[S_INT_POS + i])
+        s, u = channel_law(kind, g, base, i, e[i], ed[i], st[STATE.int_pos_m_s + i])
         acc[i] = ff[i] + u
-        out[O_S_POS + i] = s
-        if kind == KIND_CNGFTSM:
+        out[OUT.s_pos_nwu_m_s + i] = s
+        if kind == KIND.CNGFTSM:
             rbf_features(e[i], ed[i], centers, inv_b2, h)
             f = 0.0
             for j in range(nc):
                 f += Wp[i, j] * h[j]
             fhat[i] = f
             if adapt_p and clamped[i] < 0.5:
-                rbf_update(Wp, i, h, s, dt, g[base + G_RBF_INV_DELTA], g[base + G_RBF_SIGMA],
-                           g[base + G_RBF_WMAX])
-        if kind == KIND_SMPID and adapt_p and clamped[i] < 0.5:
-            v = st[S_INT_POS + i] + e[i] * dt
-            im = g[base + G_PID_IMAX]
-            st[S_INT_POS + i] = im if v > im else (-im if v < -im else v)
-        out[O_E_POS + i] = e[i]
-        out[O_EDOT_POS + i] = ed[i]
-        out[O_ACC_CMD + i] = acc[i]
-        out[O_FH_POS + i] = fhat[i]
+                rbf_update(Wp, i, h, s, dt, g[base + GAIN.rbf_inv_delta], g[base + GAIN.rbf_sigma],
+                           g[base + GAIN.rbf_w_max])
+        if kind == KIND.SMPID and adapt_p and clamped[i] < 0.5:
+            v = st[STATE.int_pos_m_s + i] + e[i] * dt
+            im = g[base + GAIN.pid_i_max]
+            st[STATE.int_pos_m_s + i] = im if v > im else (-im if v < -im else v)
+        out[OUT.e_pos_nwu_m + i] = e[i]
+        out[OUT.edot_pos_nwu_m_s + i] = ed[i]
+        out[OUT.acc_cmd_nwu_m_s2 + i] = acc[i]
+        out[OUT.f_hat_pos_nwu_m_s2 + i] = fhat[i]
 
     # ---- tau_p, Eq. (19) with Eq. (37): tau_hat = M11 F_hat
     F = np.empty(3)
@@ -446,27 +446,27 @@ def controller_step(t, dt, q, qd, ref, prm, g, centers, Wp, Wa, st, adapt, att_l
                 v += M[i, j] * (acc[j] - fhat[j]) + C[i, j] * qd[j] + C[i, 3 + j] * qd[3 + j]
             F[i] = v
     for i in range(3):
-        out[O_TAU_P + i] = F[i]
+        out[OUT.tau_p_nwu_n + i] = F[i]
 
     # ---- desired attitude, Eq. (20)-(23)
     Rd = np.empty((3, 3))
     Fl = np.empty(3)
-    T, lim = desired_attitude_kernel(F, ref[R_YAW], g[G_MAX_TILT], g[G_TMIN], g[G_TMAX], Rd, Fl)
+    T, lim = desired_attitude_kernel(F, ref[REF.yaw_rad], g[GLOBAL.max_tilt_rad], g[GLOBAL.thrust_min_n], g[GLOBAL.thrust_max_n], Rd, Fl)
     eul = np.empty(3)
     euler_from_R(Rd, eul)
-    out[O_THRUST] = T
-    out[O_LIMITED] = lim
-    st[S_LIMITED] = lim if variant == VARIANT_UNDER else 0.0  # anti-windup flag
+    out[OUT.thrust_n] = T
+    out[OUT.limited] = lim
+    st[STATE.limited] = lim if variant == VARIANT.UNDERACTUATED else 0.0  # anti-windup flag
     for i in range(3):
-        out[O_EUL_D + i] = eul[i]
-        out[O_FORCE_LIM + i] = Fl[i]
+        out[OUT.euler_d_zyx_rad + i] = eul[i]
+        out[OUT.force_limited_nwu_n + i] = Fl[i]
     qq = np.empty(4)
     quat_from_R(Rd, qq)
     for i in range(4):
-        out[O_QUAT_D + i] = qq[i]
+        out[OUT.quat_d_nwu_flu + i] = qq[i]
 
     _attitude_block(kind, dt, q, qd, eul, acc, g, centers, Wa, st, adapt, att_loop, M, C, G, out)
-    out[O_VALID] = 1.0
+    out[OUT.valid] = 1.0
     return True
 
 
@@ -481,10 +481,10 @@ def attitude_step(t, dt, q, qd, eul_target, prm, g, centers, Wa, st, adapt, out)
     for i in range(3):
         ok = ok and math.isfinite(eul_target[i])
     if not ok:
-        out[O_VALID] = 0.0
+        out[OUT.valid] = 0.0
         return False
     M, C, G = model_terms_eq13(q, qd, prm)
-    _attitude_block(int(g[G_KIND]), dt, q, qd, eul_target, np.zeros(3), g, centers, Wa, st,
+    _attitude_block(int(g[GLOBAL.kind]), dt, q, qd, eul_target, np.zeros(3), g, centers, Wa, st,
                     adapt, True, M, C, G, out)
-    out[O_VALID] = 1.0
+    out[OUT.valid] = 1.0
     return True

@@ -6,10 +6,17 @@ M(q), C(q, qdot) (Christoffel symbols, Mdot - 2C skew) and G(q) of Eq. (11) for 
 """
 # ruff: noqa
 import math
+from collections import namedtuple
 
 from numba import njit
 
+from uam_offboard import _numba_cache
+
+_numba_cache.install()  # caches keyed by every kernel source (no manual wipe)
+
 PRM_NAMES = ['m_b', 'Ixx', 'Iyy', 'Izz', 'm1', 'Ix1', 'Iy1', 'Iz1', 'l1', 'm2', 'Ix2', 'Iy2', 'Iz2', 'l2', 'dx', 'dy', 'dz', 'g']
+# named indices of the parameter vector: prm[PRM.g], numba-constant
+PRM = namedtuple("Prm", PRM_NAMES)(*range(len(PRM_NAMES)))
 
 
 @njit(cache=True, fastmath=False, nogil=True)

@@ -20,6 +20,10 @@ import math
 import numpy as np
 from numba import njit
 
+from uam_offboard import _numba_cache
+
+_numba_cache.install()  # caches keyed by every kernel source (no manual wipe)
+
 __all__ = ["paper_disturbance", "paper_disturbance_into"]
 
 

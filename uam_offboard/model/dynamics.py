@@ -16,8 +16,11 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from uam_offboard.model._generated import mcg_into, mg_into
+from uam_offboard import _numba_cache
+from uam_offboard.model._generated import PRM, mcg_into, mg_into
 from uam_offboard.model.params import UamParams
+
+_numba_cache.install()  # caches keyed by every kernel source (no manual wipe)
 
 __all__ = ["UamModel", "NQ", "mcg_kernel", "com_kernel"]
 
@@ -43,8 +46,8 @@ def _mcg_batch(Q, QD, prm, M, C, G):
 def com_kernel(q, qd, prm, out):
     """System COM position c (out[0:3]) and velocity cdot (out[3:6]), z-up world, and the
     body-frame first-moment offset r_b = (sum m_i r_i^b) / m_tot (out[6:9])."""
-    m_b, m1, l1, m2, l2 = prm[0], prm[4], prm[8], prm[9], prm[13]
-    dx, dy, dz = prm[14], prm[15], prm[16]
+    m_b, m1, l1, m2, l2 = prm[PRM.m_b], prm[PRM.m1], prm[PRM.l1], prm[PRM.m2], prm[PRM.l2]
+    dx, dy, dz = prm[PRM.dx], prm[PRM.dy], prm[PRM.dz]
     mt = m_b + m1 + m2
     ph, th, ps, a1, a2 = q[3], q[4], q[5], q[6], q[7]
     s1, c1 = math.sin(a1), math.cos(a1)

@@ -35,8 +35,11 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from uam_offboard import _numba_cache
 from uam_offboard.model._generated import mcg_into, mg_into
 from uam_offboard.model.params import UamParams
+
+_numba_cache.install()  # caches keyed by every kernel source (no manual wipe)
 
 __all__ = ["Plant", "SwingProfile", "PAPER_SWING", "ACTUATION", "ARM_MODES"]
 

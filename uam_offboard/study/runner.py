@@ -21,12 +21,15 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from uam_offboard import _numba_cache
 from uam_offboard.control import kernels as K
 from uam_offboard.control.config import ControllerConfig, default_config
 from uam_offboard.control.controller import pack_gains
 from uam_offboard.model.disturbances import paper_disturbance_into
 from uam_offboard.model.params import UamParams
 from uam_offboard.model.plant import ACTUATION, ARM_MODES, PAPER_SWING, _step, _swing_eval
+
+_numba_cache.install()  # caches keyed by every kernel source (no manual wipe)
 
 __all__ = ["SCENARIOS", "SQUARE_POINTS", "StudyOptions", "Run", "RunResult", "run_one", "reference_at",
            "setpoint_changes"]
@@ -49,23 +52,23 @@ def _reference(scen, t, ref, swing, ff=True, arm_mode=1):
     if scen == 1:  # square, Eq. (41): (0,0,0) for t <= 5, then one corner per 5 s
         k = 0 if t <= 5.0 else min(int(math.ceil(t / 5.0)) - 1, 5)
         for i in range(3):
-            ref[K.R_POS + i] = SQUARE_POINTS[k, i]
+            ref[K.REF.pos_m + i] = SQUARE_POINTS[k, i]
     elif scen == 2:  # spiral
         s, c = math.sin(t), math.cos(t)
-        ref[K.R_POS], ref[K.R_POS + 1], ref[K.R_POS + 2] = 0.5 * s, 0.5 * c, 0.5 * t
-        ref[K.R_VEL], ref[K.R_VEL + 1], ref[K.R_VEL + 2] = 0.5 * c, -0.5 * s, 0.5
-        ref[K.R_ACC], ref[K.R_ACC + 1] = -0.5 * s, -0.5 * c
+        ref[K.REF.pos_m], ref[K.REF.pos_m + 1], ref[K.REF.pos_m + 2] = 0.5 * s, 0.5 * c, 0.5 * t
+        ref[K.REF.vel_m_s], ref[K.REF.vel_m_s + 1], ref[K.REF.vel_m_s + 2] = 0.5 * c, -0.5 * s, 0.5
+        ref[K.REF.acc_m_s2], ref[K.REF.acc_m_s2 + 1] = -0.5 * s, -0.5 * c
         if not ff:
             for i in range(6):
-                ref[K.R_VEL + i] = 0.0
+                ref[K.REF.vel_m_s + i] = 0.0
     if arm_mode != 1:
         return
     tmp = np.empty(3)
     for j in range(2):
         _swing_eval(t, swing, j, tmp)
-        ref[K.R_ARM + j] = tmp[0]
-        ref[K.R_ARMRATE + j] = tmp[1]
-        ref[K.R_ARMACC + j] = tmp[2]
+        ref[K.REF.arm_rad + j] = tmp[0]
+        ref[K.REF.arm_rate_rad_s + j] = tmp[1]
+        ref[K.REF.arm_acc_rad_s2 + j] = tmp[2]
 
 
 @njit(cache=True, nogil=True)
@@ -104,11 +107,11 @@ def _simulate(scen, act, n, dt, with_dist, prm, g, centers, arm_prm, err, full,
             bad += 1
         if act == 1:
             for i in range(6):
-                u[i] = out[K.O_TAU_P + i]  # tau_p then tau_Phi: generalised forces
+                u[i] = out[K.OUT.tau_p_nwu_n + i]  # tau_p then tau_Phi: generalised forces
         else:
-            u[0] = out[K.O_THRUST]
+            u[0] = out[K.OUT.thrust_n]
             for i in range(3):
-                u[1 + i] = out[K.O_TAU_B + i]
+                u[1 + i] = out[K.OUT.torque_b_flu_nm + i]
         if with_dist:
             paper_disturbance_into(t, dist)
             if dist_body:  # generalised torque of a body torque tau_b: Q(Phi)^T tau_b
@@ -124,25 +127,25 @@ def _simulate(scen, act, n, dt, with_dist, prm, g, centers, arm_prm, err, full,
         # errors after the step against r(t + dt), which the next step's control reuses
         _reference(scen, (k + 1) * dt, ref, arm_prm, ff, arm_mode)
         for i in range(3):
-            err[k, i] = ref[K.R_POS + i] - x[i]
-            e = out[K.O_EUL_DF + i] - x[3 + i]
+            err[k, i] = ref[K.REF.pos_m + i] - x[i]
+            e = out[K.OUT.euler_d_filtered_zyx_rad + i] - x[3 + i]
             err[k, 3 + i] = (e + math.pi) % (2.0 * math.pi) - math.pi
         if k % LOG_EVERY == 0:
             r = k // LOG_EVERY
             full[r, 0] = t + dt
             for i in range(3):
                 full[r, 1 + i] = x[i]
-                full[r, 4 + i] = ref[K.R_POS + i]
+                full[r, 4 + i] = ref[K.REF.pos_m + i]
                 full[r, 7 + i] = x[3 + i]
-                full[r, 10 + i] = out[K.O_EUL_DF + i]
-                full[r, 13 + i] = out[K.O_TAU_P + i]
-                full[r, 16 + i] = out[K.O_S_POS + i]
-            full[r, 19] = out[K.O_THRUST]
-            full[r, 20] = out[K.O_FH_POS]
+                full[r, 10 + i] = out[K.OUT.euler_d_filtered_zyx_rad + i]
+                full[r, 13 + i] = out[K.OUT.tau_p_nwu_n + i]
+                full[r, 16 + i] = out[K.OUT.s_pos_nwu_m_s + i]
+            full[r, 19] = out[K.OUT.thrust_n]
+            full[r, 20] = out[K.OUT.f_hat_pos_nwu_m_s2]
             full[r, 21] = 1.0 if ok else 0.0
             for i in range(3):
-                full[r, 22 + i] = out[K.O_E_POS + i]
-                full[r, 25 + i] = out[K.O_EDOT_POS + i]
+                full[r, 22 + i] = out[K.OUT.e_pos_nwu_m + i]
+                full[r, 25 + i] = out[K.OUT.edot_pos_nwu_m_s + i]
         if not (abs(x[0]) < 1e3 and abs(x[1]) < 1e3 and abs(x[2]) < 1e3):
             return -1  # diverged
     return bad
