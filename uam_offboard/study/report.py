@@ -144,10 +144,22 @@ def write_report(data: dict, figures: list[Path], out: Path) -> Path:
               "baselines get the same linear gains. Its errors are larger than the idealised study's, "
               "as they must be, and its ranking is what we check.",
               "- **Disturbance reading.** Eq. (39)-(40) are garbled in print; our reading is in "
-              "`uam_offboard/model/disturbances.py`. A different reading changes the 10-30 s errors.",
-              "- **Convergence metric.** The paper defines convergence time only as 'the time taken to "
-              "complete trajectory tracking'; our precise definition (metrics.py) is one reasonable "
-              "reading, so Table 3 compares shapes more than digits.", ""]
+              "`uam_offboard/model/disturbances.py`. Reading Eq. (40) as body torques instead of "
+              "Euler-coordinate torques (`--disturbance-frame body`, ablation `dist_body`) changes "
+              "no number by more than 1 %.",
+              "- **Convergence metric and the attitude coupling.** The paper defines convergence "
+              "only as 'the time to reach the steady-state error'. The ablations (`--ablations`) "
+              "show that either the 'reach' reading (`--metric reach`) or removing the arm's M12 "
+              "coupling (1 deg tilt limit, or no arm) brings CNGFTSM and NGFTSM into the paper's "
+              "range; SMPID's slow settle is its integral root at -0.54 rad/s.",
+              "- **The spiral.** The paper's spiral errors (SM 0.12 m, NGFTSM 0.037 m, CNGFTSM "
+              "0.010 m peaks) are what the regulation form of Eq. 16-18 gives "
+              "(`--no-feedforward`): the paper's controllers evidently did not feed the "
+              "reference's velocity and acceleration forward.",
+              "- **NGFTSM vs SM.** With Table 2's Lambda = 1/400 the fast-terminal term carries "
+              "~1e-5 of the effort (`fast_terminal_share`): in the underactuated variant, where "
+              "alpha = lambda = c = k, NGFTSM and SM are the same law. `--ngftsm-beta 0.05` makes "
+              "the term work.", ""]
     lines += ["## Figures", ""]
     for f in figures:
         lines.append(f"![{f.stem}]({f.name})")
