@@ -43,7 +43,9 @@ ROOT = Path(__file__).resolve().parents[1]
 MODULES = ["uam_offboard/control", "uam_offboard/model"]
 EXCLUDED = ["uam_offboard/model/_generated.py", "uam_offboard/model/cli.py"]
 TESTS = [
+    "tests/unit/test_control_docs_tables.py",
     "tests/unit/test_control_equations.py",
+    "tests/unit/test_control_kernels_layout.py",
     "tests/unit/test_control.py",
     "tests/unit/test_control_attitude.py",
     "tests/unit/test_model.py",
@@ -55,6 +57,12 @@ TESTS_FOR = {
         "tests/unit/test_study.py::test_disturbance_reading_of_eq_39_40",
         "tests/unit/test_study.py::test_disturbances_live_with_the_model_and_the_old_path_reexports_them"],
     "uam_offboard/model/reference.py": ["tests/unit/test_model.py"],
+    "uam_offboard/model/params.py": ["tests/unit/test_control_docs_tables.py",
+                                     "tests/unit/test_control_equations.py",
+                                     "tests/unit/test_model.py"],
+    "uam_offboard/control/config.py": ["tests/unit/test_control_docs_tables.py",
+                                       "tests/unit/test_control_equations.py",
+                                       "tests/unit/test_control.py"],
     "uam_offboard/control/thrust.py": ["tests/unit/test_control.py::test_thrust_model_matches_px4_formula_and_hovers"],
     "uam_offboard/control/attitude.py": ["tests/unit/test_control_attitude.py"],
     "uam_offboard/model/plant.py": ["tests/unit/test_model.py", "tests/unit/test_control.py",
@@ -92,7 +100,7 @@ def _kept(op: str) -> bool:
 
 def _copy_tree(dst: Path) -> None:
     ign = shutil.ignore_patterns("__pycache__", "*.nbi", "*.nbc", "*.pyc", ".pytest_cache")
-    for name in ("uam_offboard", "tests", "vehicles", "missions"):
+    for name in ("uam_offboard", "tests", "vehicles", "missions", "docs"):
         if (ROOT / name).exists():
             shutil.copytree(ROOT / name, dst / name, ignore=ign)
     shutil.copy2(ROOT / "pyproject.toml", dst / "pyproject.toml")

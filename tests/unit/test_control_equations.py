@@ -243,6 +243,46 @@ def test_attitude_law_at_rest_is_eq_24_25_closed_form():
     assert abs(pdd[2]) > 1.0 and np.linalg.norm(M[3:6, 0:3] @ pdd) > 0.01
 
 
+def _ngftsm_u(e, ed, g):
+    munu = g.mu / g.nu
+    a, ib, lam, eta = (np.array(v) for v in (g.alpha, [1 / b for b in g.beta], g.lam, g.eta))
+    s = ed + a * e + ib * np.abs(e) ** munu * np.sign(e)
+    return a * ed + ib * munu * np.abs(e) ** (munu - 1) * ed + lam * s + eta * np.sign(s)
+
+
+def test_eq19_and_eq25_at_a_moving_state_use_C_chi_with_the_arm_rates_zeroed():
+    """tau_p = M11 pddot + C11 pdot + C12 Phidot + G1 (Eq. 19, M12 = 0 by Eq. 15) and
+    tau_Phi = M21 pddot + M22 Phiddot + C21 pdot + C22 Phidot + G2 (Eq. 25), with C^chi of
+    Eq. (13) (C at arm rates 0), at a state where every velocity is nonzero."""
+    cfg = default_config("ngftsm", "full")
+    ctl = UamController(cfg)
+    st = _state(**dict(STATE38, arm_rate=(0.7, -0.5)))
+    ref = _ref(pos=(0.15, -0.1, 0.2), vel=(0.1, 0.2, -0.3), acc=(0.3, -0.2, 0.1), yaw=0.3)
+    out = ctl.step(0.0, st, ref, 1e-3)
+    Q = euler_rates_matrix_Q(st.euler_rad[0], st.euler_rad[1])
+    phid = np.linalg.solve(Q, st.omega_b_rad_s)
+    q = np.r_[st.pos_m, st.euler_rad, st.arm_rad]
+    qd_chi = np.r_[st.vel_m_s, phid, 0.0, 0.0]
+    M, C, Gv = UamModel(P).mcg(q, qd_chi)
+    _, C_arm, _ = UamModel(P).mcg(q, np.r_[st.vel_m_s, phid, st.arm_rate_rad_s])
+    assert np.abs(C - C_arm).max() > 1e-3          # the arm rates would change C
+    acc = ref.acc_m_s2 + _ngftsm_u(ref.pos_m - st.pos_m, ref.vel_m_s - st.vel_m_s, cfg.position)
+    np.testing.assert_allclose(out.acc_cmd_nwu_m_s2, acc, rtol=1e-10)
+    want_p = M[0:3, 0:3] @ acc + C[0:3, 0:3] @ st.vel_m_s + C[0:3, 3:6] @ phid + Gv[0:3]
+    np.testing.assert_allclose(out.tau_p_n, want_p, rtol=1e-9, atol=1e-9)
+    ea = np.asarray(out.euler_d_rad) - st.euler_rad    # first step: filter at Phi_d, rate 0
+    aacc = _ngftsm_u(ea, -phid, cfg.attitude)
+    want_phi = (M[3:6, 0:3] @ acc + M[3:6, 3:6] @ aacc + C[3:6, 0:3] @ st.vel_m_s
+                + C[3:6, 3:6] @ phid + Gv[3:6])
+    np.testing.assert_allclose(out.tau_phi, want_phi, rtol=1e-9, atol=1e-9)
+
+
+def test_a_new_plant_has_counted_no_swing_events():
+    from uam_offboard.model.plant import Plant
+
+    assert Plant(P, actuation="full", arm="swing").events == 0
+
+
 # ------------------------------------------------------------------ anti-windup (underactuated)
 def test_clamped_axis_neither_adapts_nor_integrates_but_the_others_do():
     cfg = default_config("cngftsm", "underactuated")
