@@ -41,16 +41,19 @@ def kernel_sources(root: Path = PKG) -> list[Path]:
     """The package's kernel sources, in a stable order: every module that uses ``njit``
     and every module of control/ and model/."""
     out = []
-    for p in sorted(root.rglob("*.py")):
-        rel = p.relative_to(root)
-        if "__pycache__" in rel.parts:
-            continue
-        try:
-            if rel.parts[0] in _ALWAYS or "njit" in p.read_text(encoding="utf-8", errors="replace"):
-                out.append(p)
-        except OSError:
-            continue
-    return out
+    for dirpath, dirnames, filenames in os.walk(root):
+        dirnames[:] = sorted(d for d in dirnames if d != "__pycache__" and not d.startswith("."))
+        for fn in sorted(filenames):
+            if not fn.endswith(".py"):
+                continue
+            p = Path(dirpath) / fn
+            rel = p.relative_to(root)
+            try:
+                if rel.parts[0] in _ALWAYS or b"njit" in p.read_bytes():
+                    out.append(p)
+            except OSError:
+                continue
+    return sorted(out)
 
 
 def sources_hash(root: Path = PKG) -> str:
