@@ -145,6 +145,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="stop starting new mutants after this many seconds (the ones run so far "
                          "are a uniform sample: they run in random order)")
     ap.add_argument("--keep", action="store_true", help="keep the temporary copy")
+    ap.add_argument("--rerun", type=Path, metavar="JSON",
+                    help="run only the survivors listed in a previous --json (file, operator, "
+                         "occurrence) against the current tests")
     ap.add_argument("--run-tests", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.run_tests:
@@ -192,7 +195,15 @@ def main(argv: list[str] | None = None) -> int:
             items = list(db.pending_work_items)
             kept = [w for w in items if all(_kept(m.operator_name) for m in w.mutations)]
             rng = random.Random(args.seed)
-            chosen = kept if args.sample <= 0 or args.sample >= len(kept) else rng.sample(kept, args.sample)
+            if args.rerun:
+                want = {(v["file"], "core/" + v["operator"], v["occurrence"])
+                        for v in json.loads(args.rerun.read_text())["survived"]}
+                chosen = [w for w in items if any((str(m.module_path), m.operator_name, m.occurrence)
+                                                  in want for m in w.mutations)]
+            elif args.sample <= 0 or args.sample >= len(kept):
+                chosen = kept
+            else:
+                chosen = rng.sample(kept, args.sample)
             chosen_ids = {w.job_id for w in chosen}
             skip = [w.job_id for w in items if w.job_id not in chosen_ids]
             db.set_multiple_results(skip, WorkResult(output="not in the sample or operator dropped",

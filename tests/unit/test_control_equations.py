@@ -458,3 +458,32 @@ def test_full_defaults_are_table_2():
     assert c.rbf_position.centers_e == (-1.0, -0.5, 0.0, 0.5, 1.0) == c.rbf_position.centers_edot
     assert (c.max_tilt_deg, c.thrust_min_n, c.thrust_max_n) == (35.0, 1.0, 80.0)
     assert (c.cmd_filter_wn_rad_s, c.cmd_filter_zeta, c.position_error_limit_m) == (60.0, 1.0, 0.0)
+
+
+# ------------------------------------------------------------------ preload, thrust model
+def test_preload_weights_reproduce_the_estimate_at_zero_error_within_the_bound():
+    ctl = UamController(default_config("cngftsm", "underactuated"))
+    assert ctl.preload_disturbance([0.5, -1.0, 2.0])
+    h0 = _h(0.0, 0.0, ctl.config)
+    np.testing.assert_allclose(ctl.W_pos @ h0, [0.5, -1.0, 2.0], rtol=1e-12)
+    w_max = ctl.config.rbf_position.w_max
+    big = 10.0 * w_max                                   # beyond the weight bound
+    assert ctl.preload_disturbance([big, 0.0, -big])
+    for i in (0, 2):
+        assert np.linalg.norm(ctl.W_pos[i]) == pytest.approx(w_max, rel=1e-12)
+        np.testing.assert_allclose(ctl.W_pos[i] / np.linalg.norm(ctl.W_pos[i]),
+                                   np.sign(ctl.W_pos[i] @ h0) * h0 / np.linalg.norm(h0), rtol=1e-12)
+    assert np.sign(ctl.W_pos[0] @ h0) == 1.0 and np.sign(ctl.W_pos[2] @ h0) == -1.0
+    np.testing.assert_array_equal(ctl.W_pos[1], 0.0)
+
+
+def test_thrust_model_factor_range_is_inclusive_0_to_1():
+    from uam_offboard.control.thrust import ThrustModel
+
+    for ok in (0.0, 1.0):
+        assert ThrustModel(thr_mdl_fac=ok).thr_mdl_fac == ok
+    for bad in (-0.01, 1.01):
+        with pytest.raises(ValueError, match="thr_mdl_fac"):
+            ThrustModel(thr_mdl_fac=bad)
+    with pytest.raises(ValueError, match="mass_kg"):
+        ThrustModel(mass_kg=0.0)
