@@ -268,3 +268,20 @@ def test_arm_mount_offset_range_is_inclusive_plus_minus_2_m(tmp_path):
         p = write(tmp_path, f"model:\n  arm_mount_offset_m: {bad}\n")
         with pytest.raises(ConfigError, match="arm_mount_offset_m"):
             UamParams.from_yaml(p)
+
+
+def test_arm_coupling_is_the_reaction_eq_13_leaves_out():
+    """Plant.arm_coupling = -(M_za qdd_a + (C qd)_z - C^chi_zz qd_z) on (p, Phi), with C^chi
+    the Coriolis matrix at arm rates 0 (Eq. 13); zero when the arm is still."""
+    plant = Plant(P, actuation="full", arm="torque")
+    model = UamModel(P)
+    x = np.r_[0.1, -0.2, 0.3, 0.2, -0.1, 0.4, 0.5, -0.3, 0.3, 0.1, -0.2, 0.4, -0.3, 0.2, 0.8, -0.6]
+    qdd_a = np.array([1.5, -2.0])
+    M, C, _ = model.mcg(x[0:8], x[8:16])
+    qd0 = x[8:16].copy()
+    qd0[6:8] = 0.0
+    _, C0, _ = model.mcg(x[0:8], qd0)
+    want = -(M[0:6, 6:8] @ qdd_a + C[0:6, :] @ x[8:16] - C0[0:6, 0:6] @ x[8:14])
+    np.testing.assert_allclose(plant.arm_coupling(x, qdd_a), want, rtol=1e-10, atol=1e-12)
+    x[14:16] = 0.0
+    np.testing.assert_allclose(plant.arm_coupling(x, np.zeros(2)), 0.0, atol=1e-12)
