@@ -487,3 +487,18 @@ def test_thrust_model_factor_range_is_inclusive_0_to_1():
             ThrustModel(thr_mdl_fac=bad)
     with pytest.raises(ValueError, match="mass_kg"):
         ThrustModel(mass_kg=0.0)
+
+
+def test_thrust_model_accepts_a_light_vehicle():
+    from uam_offboard.control.thrust import ThrustModel
+
+    tm = ThrustModel(mass_kg=0.5, hover_thrust_norm=0.5)
+    assert tm.max_thrust_n == pytest.approx(0.5 * 9.81 / 0.5)
+
+
+def test_step_takes_its_arguments_by_keyword_as_the_app_may_call_it():
+    ctl = UamController(default_config("cngftsm", "underactuated"))
+    out = ctl.step(t_s=0.0, state=_state(), ref=_ref(pos=(0.0, 0.0, 0.1)), dt_s=1e-3,
+                   adapt=False, state_age_s=0.0, max_state_age_s=0.1)
+    assert out.valid and np.all(ctl.W_pos == 0.0)
+    assert not ctl.step(0.0, _state(), _ref(), 1e-3, state_age_s=0.2, max_state_age_s=0.1).valid
