@@ -13,8 +13,9 @@ What it does:
 3. keeps the operators that change arithmetic, comparisons, constants, logic and control
    flow (``KEPT_OPERATORS``); drops the ones that cannot say anything here: bitwise
    operators on floats (TypeError at once: counting them would inflate the ratio), identity
-   comparisons (``is``) of numbers, and the removal of decorators (``@njit`` is a no-op under
-   ``NUMBA_DISABLE_JIT``: an equivalent mutant);
+   comparisons (``is``) of numbers, and the removal of decorators or any change of their
+   arguments (``@njit(cache=True, nogil=True)`` is a no-op under ``NUMBA_DISABLE_JIT``, and
+   cache/nogil change no result with the JIT either: equivalent mutants);
 4. draws a uniform random sample of ``--sample`` of those mutants (fixed seed; 0 = all) and
    runs the fast test subset (``TESTS``) against each with ``NUMBA_DISABLE_JIT=1`` (a jitted
    mutant would otherwise recompile for every run), the first failure ending the run;
@@ -87,6 +88,17 @@ KEPT_OPERATORS = (
     "core/ZeroIterationForLoop", "core/ReplaceBreakWithContinue",
     "core/ReplaceContinueWithBreak", "core/ExceptionReplacer",
 )
+
+
+def _on_decorator_line(m) -> bool:
+    """A mutant of a decorator's arguments (``@njit(cache=True, nogil=True)``): under
+    NUMBA_DISABLE_JIT the decorator is a no-op, and with the JIT cache/nogil change neither
+    a result nor an exception: equivalent by construction, like RemoveDecorator."""
+    try:
+        line = (ROOT / m.module_path).read_text().splitlines()[m.start_pos[0] - 1]
+    except (OSError, IndexError):
+        return False
+    return line.lstrip().startswith("@")
 
 
 def _kept(op: str) -> bool:
@@ -193,7 +205,8 @@ def main(argv: list[str] | None = None) -> int:
                        check=True, capture_output=True)
         with use_db(str(session), WorkDB.Mode.open) as db:
             items = list(db.pending_work_items)
-            kept = [w for w in items if all(_kept(m.operator_name) for m in w.mutations)]
+            kept = [w for w in items if all(_kept(m.operator_name) and not _on_decorator_line(m)
+                                            for m in w.mutations)]
             rng = random.Random(args.seed)
             if args.rerun:
                 want = {(v["file"], "core/" + v["operator"], v["occurrence"])
