@@ -72,6 +72,8 @@ def test_full_variant_keeps_the_papers_ranking_on_every_scenario(study):
         assert sse["cngftsm"] < sse["ngftsm"] < min(sse["sm"], sse["smpid"]), (scen, sse)
         assert 3e-4 < sse["ngftsm"] < 5e-3, (scen, sse)          # the paper's order, ~1e-3 m
         assert sse["cngftsm"] < sse["ngftsm"] / 10, (scen, sse)  # an order of magnitude below
+        conv = {c: m[("full", scen, c)]["convergence_time_s"] for c in ("cngftsm", "ngftsm", "sm", "smpid")}
+        assert max(conv["cngftsm"], conv["ngftsm"]) < min(conv["sm"], conv["smpid"]), (scen, conv)
 
 
 def test_underactuated_variant_is_stable_and_cngftsm_is_best(study):
@@ -137,7 +139,7 @@ def test_every_ablation_row_changes_exactly_one_option():
     for a in ABLATIONS[1:]:
         diff = {k for k, v in dataclasses.asdict(a.options).items() if v != base[k]}
         if a.name == "paper_readings":
-            assert diff == {"metric", "feedforward", "smpid_kp_ki"}
+            assert diff == {"feedforward", "smpid_kp_ki"}
         else:
             assert len(diff) == 1, (a.name, diff)
             causes.add(a.cause.split(" (")[0])
@@ -179,21 +181,22 @@ def test_tilt_limit_and_massless_arm_both_remove_the_slow_convergence():
     for name, o in (("base", StudyOptions()), ("tilt", StudyOptions(max_tilt_deg=1.0)),
                     ("massless", StudyOptions(arm="massless"))):
         r = run_one(Run("ngftsm", "hover", "full", True, duration_s=10.0, options=o))
-        conv[name] = run_metrics(r.err[:, 0:3], 1e-3, setpoint_changes("hover", 10.0))["convergence_time_s"]
+        conv[name] = run_metrics(r.err[:, 0:3], 1e-3, setpoint_changes("hover", 10.0),
+                                 "settle")["convergence_time_s"]
     assert conv["base"] > 0.6 and conv["tilt"] < 0.3 and conv["massless"] < 0.3, conv
 
 
 def test_reproduce_cli_ablations_key_and_options(tmp_path):
     path = tmp_path / "r.json"
     assert main(["reproduce", "--quick", "--only", "hover", "--variant", "full", "--ablations",
-                 "--metric", "reach", "--json", str(path), "--jobs", "1"]) == 0
+                 "--metric", "settle", "--json", str(path), "--jobs", "1"]) == 0
     data = json.loads(path.read_text())
     from uam_offboard.study.ablation import ABLATIONS
 
     assert list(data["ablations"]) == [a.name for a in ABLATIONS]
     row = data["ablations"]["tilt_1deg"]
     assert set(row["convergence_time_s"]["hover"]) == {"cngftsm", "ngftsm", "sm", "smpid"}
-    assert data["settings"]["options"]["metric"] == "reach"
+    assert data["settings"]["options"]["metric"] == "settle"
     assert set(data["variants"]["full"]["hover"]["sm"]) >= {"convergence_time_s", "steady_state_error_m"}
     assert main(["reproduce", "--quick", "--dt", "0.5"]) == 2
 

@@ -30,8 +30,9 @@ ABLATIONS = (
              "(Eq. 15) is not excited"),
     Ablation("cmd_filter_300", "command filter", StudyOptions(cmd_filter_wn_rad_s=300.0),
              "attitude command filter at 300 rad/s instead of 60"),
-    Ablation("metric_reach", "metric window", StudyOptions(metric="reach"),
-             "convergence = first entry into the band after the peak (metrics.py, 'reach')"),
+    Ablation("metric_settle", "metric window", StudyOptions(metric="settle"),
+             "convergence = last exit from the band (metrics.py, 'settle') instead of the first "
+             "entry after the peak"),
     Ablation("arm_held", "arm geometry", StudyOptions(arm="held"),
              "the arm at rest, hanging, instead of the Section 5 swing"),
     Ablation("arm_massless", "arm geometry", StudyOptions(arm="massless"),
@@ -50,8 +51,8 @@ ABLATIONS = (
     Ablation("dt_0.5ms", "integration step", StudyOptions(dt_s=5e-4),
              "RK4 and control at 2 kHz instead of 1 kHz"),
     Ablation("paper_readings", "combined: the readings the paper's figures support",
-             StudyOptions(metric="reach", feedforward=False, smpid_kp_ki=(10.0, 25.0)),
-             "not one cause: 'reach' + the regulation form + SMPID (10, 25) together"),
+             StudyOptions(feedforward=False, smpid_kp_ki=(10.0, 25.0)),
+             "not one cause: the regulation form + SMPID (10, 25) together (with 'reach')"),
 )
 
 METRICS = ("convergence_time_s", "steady_state_error_m", "robustness_error_m")

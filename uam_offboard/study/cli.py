@@ -27,8 +27,9 @@ def register(sub) -> None:
                    help="also run the ablation table (full variant, one cause switched per row; "
                         "~10x the study's runs) into the report and the JSON key 'ablations'")
     o = p.add_argument_group("study options (readings of the paper; docs/reproduce.md)")
-    o.add_argument("--metric", choices=("settle", "reach"), default="settle",
-                   help="convergence time: last exit from the band (settle) or first entry after the peak (reach)")
+    o.add_argument("--metric", choices=("reach", "settle"), default="reach",
+                   help="convergence time: first entry into the band after the peak (reach, how the "
+                        "paper's figures read) or last exit from the band (settle)")
     o.add_argument("--no-feedforward", action="store_true",
                    help="regulation form of Eq. 16-18: no reference velocity / acceleration")
     o.add_argument("--disturbance-frame", choices=("generalised", "body"), default="generalised",

@@ -5,19 +5,18 @@ spiral one), on the 1 kHz position error e_i(t) = p_d,i(t) - p_i(t):
 
 - **settling window** W = [t0, min(t1, next switch of the Eq. 39-40 disturbance after t0));
   the square's segments are their own windows, hover and spiral use [0, 10) s.
-- **convergence time** ("the time to reach the steady-state error", Section 5): a 5 %
-  settling time of e_i within W around its steady state: e_ss = median of e_i over the last
-  20 % of W; the band is max(5 % of the peak |e_i - e_ss| in W, 0.1 mm, the p95 - p5 spread
-  of that tail, so that a steady state that oscillates with the disturbance or the arm swing
-  counts as settled); T_i = (last instant in W with |e_i - e_ss| > band) - t0. Averaged over
-  axes and segments: ``convergence_time_s``.
-  The ``reach`` reading (a study option, docs/reproduce.md): T_i = first instant after the
-  peak |e_i - e_ss| at which the error is within the band - how a reader takes "the time to
-  reach the steady-state error" off the paper's Figures 3, 5 and 8, where a curve that has
+- **convergence time** ("the time to reach the steady-state error", Section 5). Around the
+  steady state e_ss = median of e_i over the last 20 % of W, the band is max(5 % of the peak
+  |e_i - e_ss| in W, 0.1 mm, the p95 - p5 spread of that tail, so that a steady state that
+  oscillates with the disturbance or the arm swing counts as settled). Default ``reach``:
+  T_i = first instant after the peak |e_i - e_ss| at which the error is within the band -
+  how a reader takes the time off the paper's Figures 3, 5 and 8, where a curve that has
   come down to its steady level has converged even if it later wanders within a few band
-  widths (the disturbance's sinusoids, the arm's swing).
-- **steady-state error**: mean |e_i(t)| over t in [t0 + max(T_i, 1 s), t1) of every segment
-  (the transient excluded, at least 1 s). Averaged over axes: ``steady_state_error_m``.
+  widths. ``settle`` (option): T_i = last instant in W with |e_i - e_ss| > band. Relative to
+  t0, averaged over axes and segments: ``convergence_time_s``.
+- **steady-state error**: mean |e_i(t)| over t in [t0 + max(T_settle, 1 s), t1) of every
+  segment (the transient excluded for good - the ``settle`` time whatever the convergence
+  reading - and at least 1 s). Averaged over axes: ``steady_state_error_m``.
 - **robustness error**: mean |p_i,disturbed(t) - p_i,undisturbed(t)| over the whole run,
   the same controller in both. Averaged over axes: ``robustness_error_m``.
 """
@@ -41,7 +40,7 @@ def settling_window(t0: float, t1: float) -> tuple[float, float]:
     return t0, min(t1, nxt)
 
 
-def segment_metrics(e: np.ndarray, dt: float, t0: float, t1: float, metric: str = "settle"):
+def segment_metrics(e: np.ndarray, dt: float, t0: float, t1: float, metric: str = "reach"):
     """(convergence time, steady-state samples |e|, band) of one axis over one segment;
     ``metric`` ``settle`` (last exit from the band) or ``reach`` (first entry after the peak)."""
     w0, w1 = settling_window(t0, t1)
@@ -53,20 +52,23 @@ def segment_metrics(e: np.ndarray, dt: float, t0: float, t1: float, metric: str 
     spread = float(np.percentile(tail, 95) - np.percentile(tail, 5))  # oscillating steady state
     dev = np.abs(win - e_ss)
     band = max(SETTLE_FRACTION * float(dev.max()), BAND_FLOOR_M, spread)
+    out = np.nonzero(dev > band)[0]
+    settle = 0.0 if out.size == 0 else (out[-1] + 1) * dt
     if metric == "reach":
         k = int(np.argmax(dev))
         inside = np.nonzero(dev[k:] <= band)[0]
         conv = 0.0 if dev[k] <= band else ((k + inside[0]) * dt if inside.size else n * dt)
     elif metric == "settle":
-        out = np.nonzero(dev > band)[0]
-        conv = 0.0 if out.size == 0 else (out[-1] + 1) * dt
+        conv = settle
     else:
         raise ValueError(f"metric: expected settle|reach, got {metric!r}")
-    start = int(round((t0 + max(conv, MIN_TRANSIENT_S)) / dt))
+    # the steady state starts when the transient is over for good (the settle time), whatever
+    # the convergence reading, so that Table 4 does not depend on it
+    start = int(round((t0 + max(settle, MIN_TRANSIENT_S)) / dt))
     return conv, np.abs(e[start:int(round(t1 / dt))]), band
 
 
-def run_metrics(err_pos: np.ndarray, dt: float, segments, metric: str = "settle") -> dict:
+def run_metrics(err_pos: np.ndarray, dt: float, segments, metric: str = "reach") -> dict:
     """Per-axis and averaged convergence time and steady-state error of one run."""
     per_axis = {}
     for a, name in enumerate(AXES):

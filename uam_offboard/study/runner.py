@@ -177,8 +177,8 @@ class StudyOptions:
     - ``arm``: ``swing`` (Section 5), ``held`` (at rest, hanging) or ``massless``;
     - ``max_tilt_deg`` / ``cmd_filter_wn_rad_s``: override the controller's (None = keep);
     - ``dt_s``: the integration and control step;
-    - ``metric``: ``settle`` (last exit from the band) or ``reach`` (first entry after the
-      peak), metrics.py;
+    - ``metric``: ``reach`` (first entry into the band after the peak: how Section 5 reads
+      convergence off its figures) or ``settle`` (last exit from the band), metrics.py;
     - ``smpid_kp_ki``: SMPID position (kp, ki) override; (10, 25) puts both roots of
       s^2 + kp s + ki at -5 rad/s (the default (8, 4) has a slow root at -0.54 rad/s);
     - ``ngftsm_beta``: NGFTSM/CNGFTSM position beta override (Lambda = 1/beta): with
@@ -192,7 +192,7 @@ class StudyOptions:
     max_tilt_deg: float | None = None
     cmd_filter_wn_rad_s: float | None = None
     dt_s: float = DT_S
-    metric: str = "settle"
+    metric: str = "reach"
     smpid_kp_ki: tuple[float, float] | None = None
     ngftsm_beta: float | None = None
 
