@@ -148,10 +148,12 @@ def write_report(data: dict, figures: list[Path], out: Path) -> Path:
               "Euler-coordinate torques (`--disturbance-frame body`, ablation `dist_body`) changes "
               "no number by more than 1 %.",
               "- **Convergence metric and the attitude coupling.** The paper defines convergence "
-              "only as 'the time to reach the steady-state error'. The ablations (`--ablations`) "
-              "show that either the 'reach' reading (`--metric reach`) or removing the arm's M12 "
-              "coupling (1 deg tilt limit, or no arm) brings CNGFTSM and NGFTSM into the paper's "
-              "range; SMPID's slow settle is its integral root at -0.54 rad/s.",
+              "only as 'the time to reach the steady-state error'; we read it as the figures do "
+              "(`reach`, the default: first entry into the band after the peak). With the last "
+              "exit from the band (`--metric settle`) CNGFTSM and NGFTSM take 0.35-1.8 s; removing "
+              "the arm's M12 coupling (1 deg tilt limit, or no arm: ablations) brings them back "
+              "to 0.17-0.33 s in hover. SMPID's slow convergence is its integral root at "
+              "-0.54 rad/s (ablation `smpid_ki25`).",
               "- **The spiral.** The paper's spiral errors (SM 0.12 m, NGFTSM 0.037 m, CNGFTSM "
               "0.010 m peaks) are what the regulation form of Eq. 16-18 gives "
               "(`--no-feedforward`): the paper's controllers evidently did not feed the "
