@@ -160,6 +160,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rerun", type=Path, metavar="JSON",
                     help="run only the survivors listed in a previous --json (file, operator, "
                          "occurrence) against the current tests")
+    ap.add_argument("--skip-baseline", action="store_true",
+                    help="do not run the unmutated subset first (only when it is known to pass)")
     ap.add_argument("--run-tests", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.run_tests:
@@ -186,7 +188,7 @@ def main(argv: list[str] | None = None) -> int:
             f"test-command = {json.dumps(cmd)}\n\n"
             "[cosmic-ray.distributor]\nname = \"local\"\n")
         t0 = time.perf_counter()
-        base = subprocess.run(_pytest_args(TESTS + [t for v in TESTS_FOR.values() for t in v
+        base = subprocess.CompletedProcess([], 0, "", "") if args.skip_baseline else subprocess.run(_pytest_args(TESTS + [t for v in TESTS_FOR.values() for t in v
                                                     if t.startswith("tests/unit/test_study")]),
                               cwd=tmp, env=env, capture_output=True, text=True)
         t_base = time.perf_counter() - t0
@@ -199,7 +201,8 @@ def main(argv: list[str] | None = None) -> int:
             print(base.stdout[-3000:], file=sys.stderr)
             print("baseline test run failed on the unmutated copy", file=sys.stderr)
             return 2
-        print(f"baseline: the subset passes in {t_base:.1f} s ({cmd})")
+        print("baseline: skipped" if args.skip_baseline
+              else f"baseline: the subset passes in {t_base:.1f} s ({cmd})")
         session = tmp / "session.sqlite"
         subprocess.run(["cosmic-ray", "init", str(cfg), str(session)], cwd=tmp, env=env,
                        check=True, capture_output=True)
