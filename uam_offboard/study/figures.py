@@ -94,9 +94,9 @@ def _term_shares(plt, results, out: Path) -> list[Path]:
             axs[1].plot(t, sh["global"], lw=0.9, label=r.task.scenario)
         beta = r.task.options.config_for(default_config("ngftsm", variant)).position.beta[0]
         axs[0].set_ylabel("fast-terminal share")
-        axs[0].set_title(f"NGFTSM position law, {variant}: share of |Lambda (dH + lambda H)| "
-                         f"(beta = {beta:g}) and |Gamma (dTheta + lambda Theta)| in the effort",
-                         fontsize=9)
+        axs[0].set_title(f"NGFTSM position law, {variant} (beta = {beta:g}): share in the effort of\n"
+                         "the fast-terminal part |Lambda (dH + lambda H)| (top) and the global "
+                         "part |Gamma (dTheta + lambda Theta)| (bottom)", fontsize=9)
         axs[1].set_ylabel("global (Gamma) share")
         axs[1].set_xlabel("t (s)")
         for ax in axs:
