@@ -502,3 +502,37 @@ def test_step_takes_its_arguments_by_keyword_as_the_app_may_call_it():
                    adapt=False, state_age_s=0.0, max_state_age_s=0.1)
     assert out.valid and np.all(ctl.W_pos == 0.0)
     assert not ctl.step(0.0, _state(), _ref(), 1e-3, state_age_s=0.2, max_state_age_s=0.1).valid
+
+
+def test_default_reference_is_hover_at_the_origin():
+    r = _ref()
+    default = Reference()
+    for f in ("pos_m", "vel_m_s", "acc_m_s2", "arm_rad", "arm_rate_rad_s", "arm_acc_rad_s2"):
+        np.testing.assert_array_equal(getattr(default, f), getattr(r, f))
+    assert default.yaw_rad == 0.0 and default.yaw_rate_rad_s == 0.0
+
+
+def test_smpid_preload_without_integral_touches_only_the_integrators():
+    cfg = dataclasses.replace(default_config("smpid", "underactuated"),
+                              smpid_position=SmpidGains(ki=(0.0, 0.0, 0.0)))
+    ctl = UamController(cfg)
+    ctl.step(0.0, _state(), _ref(pos=(0.0, 0.0, 0.1)), 1e-3)
+    before = ctl.state.copy()
+    assert not ctl.preload_disturbance([0.5, -0.5, 1.0])
+    np.testing.assert_array_equal(ctl.state[K.STATE.int_pos_m_s:K.STATE.int_pos_m_s + 3], 0.0)
+    rest = np.ones(ctl.state.shape, bool)
+    rest[K.STATE.int_pos_m_s:K.STATE.int_pos_m_s + 3] = False
+    np.testing.assert_array_equal(ctl.state[rest], before[rest])
+    assert ctl.state[K.STATE.filt_init] == 1.0
+
+
+def test_attitude_plugin_adapts_only_above_5_percent_thrust():
+    from uam_offboard.control.attitude import NgftsmAttitude
+
+    x = np.zeros(16)
+    x[3] = 0.2                                            # rolled: an attitude error
+    q_sp = np.array([1.0, 0.0, 0.0, 0.0])
+    for thrust, adapts in ((0.05, False), (0.0501, True)):
+        att = NgftsmAttitude(P, default_config("cngftsm", "underactuated"))
+        att(0.0, x, q_sp, thrust)
+        assert bool(np.any(att.W != 0.0)) == adapts, thrust

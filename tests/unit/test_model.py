@@ -285,3 +285,21 @@ def test_arm_coupling_is_the_reaction_eq_13_leaves_out():
     np.testing.assert_allclose(plant.arm_coupling(x, qdd_a), want, rtol=1e-10, atol=1e-12)
     x[14:16] = 0.0
     np.testing.assert_allclose(plant.arm_coupling(x, np.zeros(2)), 0.0, atol=1e-12)
+
+
+def test_paper_swing_profile_and_default_initial_state_closed_form():
+    plant = Plant(P, actuation="full", arm="swing")
+    for t in (0.0, 1.0, 2.5, 7.0):
+        a, ad, add = plant.arm_profile(t)
+        c = math.cos(0.5 * t)
+        clipped = abs(c) > math.pi / 6
+        np.testing.assert_allclose(a, [math.sin(0.5 * t),
+                                       math.copysign(math.pi / 6, c) if clipped else c], atol=1e-12)
+        np.testing.assert_allclose(ad, [0.5 * math.cos(0.5 * t),
+                                        0.0 if clipped else -0.5 * math.sin(0.5 * t)], atol=1e-12)
+        np.testing.assert_allclose(add[0], -0.25 * math.sin(0.5 * t), atol=1e-12)
+    x0 = plant.initial_state()
+    np.testing.assert_array_equal(x0[0:6], 0.0)
+    np.testing.assert_array_equal(x0[8:14], 0.0)
+    a, ad, _ = plant.arm_profile(0.0)
+    np.testing.assert_allclose(x0[6:8], a)

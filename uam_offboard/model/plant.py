@@ -364,7 +364,6 @@ class Plant:
         self.arm_cmd_rad = np.asarray(arm_fixed_rad, dtype=np.float64).copy()
         self.events = 0
         self._zero8 = np.zeros(8)
-        self._out = np.empty(16)
 
     @property
     def n_inputs(self) -> int:
