@@ -536,3 +536,51 @@ def test_attitude_plugin_adapts_only_above_5_percent_thrust():
         att = NgftsmAttitude(P, default_config("cngftsm", "underactuated"))
         att(0.0, x, q_sp, thrust)
         assert bool(np.any(att.W != 0.0)) == adapts, thrust
+
+
+def test_desired_attitude_from_force_rejects_bad_shapes():
+    from uam_offboard.control import desired_attitude_from_force
+
+    for bad in ([1.0, 2.0], [1.0, 2.0, 3.0, 4.0], [[1.0, 2.0, 3.0]]):
+        with pytest.raises(ValueError, match="force_n"):
+            desired_attitude_from_force(bad, 0.0)
+    with pytest.raises(ValueError):
+        desired_attitude_from_force([0.0, 0.0, 1.0], math.nan)
+
+
+def test_smpid_preload_solves_k_s_plus_eps_sgn_s_for_the_integrator():
+    pid = SmpidGains(kp=(10.0,) * 3, ki=(4.0,) * 3, k=(0.5,) * 3, eps=(0.2,) * 3, i_max=100.0,
+                     boundary_layer=0.0)
+    ctl = UamController(dataclasses.replace(default_config("smpid", "full"), smpid_position=pid))
+    f = np.array([1.0, -2.0, 0.1])                 # |f| > eps, and one inside eps
+    assert ctl.preload_disturbance(f)
+    integ = ctl.state[K.STATE.int_pos_m_s:K.STATE.int_pos_m_s + 3]
+    s = -(f[:2] + np.copysign(0.2, -f[:2])) / 0.5
+    np.testing.assert_allclose(integ[:2], s / 4.0, rtol=1e-12)
+    assert integ[2] == 0.0                          # sgn(s) alone holds it: s -> 0
+
+
+def test_position_only_mode_keeps_thrust_and_zeroes_the_attitude_outputs():
+    ctl = UamController(default_config("cngftsm", "underactuated"), attitude_loop=False)
+    out = ctl.step(0.0, _state(**STATE38), _ref(pos=(0.2, 0.1, 0.3)), 1e-3)
+    assert out.valid and out.thrust_n == pytest.approx(np.linalg.norm(out.force_limited_nwu_n))
+    for name in ("torque_b_flu_nm", "tau_phi_euler_nm", "s_att_rad_s", "e_att_zyx_rad", "f_hat_att_rad_s2"):
+        np.testing.assert_array_equal(getattr(out, name), 0.0)
+    np.testing.assert_allclose(out.euler_d_filtered_zyx_rad, out.euler_d_zyx_rad, atol=1e-12)
+    full = UamController(default_config("cngftsm", "underactuated"))
+    o2 = full.step(0.0, _state(**STATE38), _ref(pos=(0.2, 0.1, 0.3)), 1e-3)
+    np.testing.assert_allclose(out.tau_p_nwu_n, o2.tau_p_nwu_n, rtol=1e-12)
+
+
+def test_led_attitude_is_phi_d_plus_lead_times_the_filter_rate():
+    ctl = UamController(default_config("cngftsm", "underactuated"))
+    st = _state()
+    ctl.step(0.0, st, _ref(), 4e-3)
+    out = ctl.step(0.0, st, _ref(pos=(0.3, -0.2, 0.0)), 4e-3)    # a step: the filter moves
+    rate = ctl.state[K.STATE.filt_rate_zyx_rad_s:K.STATE.filt_rate_zyx_rad_s + 3].copy()
+    assert np.linalg.norm(rate) > 0.1
+    np.testing.assert_allclose(ctl.led_attitude(0.05, 80.0), np.asarray(out.euler_d_rad) + 0.05 * rate,
+                               rtol=1e-12)
+    np.testing.assert_allclose(ctl.led_attitude(0.0, 80.0), out.euler_d_rad)
+    led = ctl.led_attitude(0.05, 1.0)                 # tilt bound: roll and pitch scaled
+    assert math.cos(led[0]) * math.cos(led[1]) == pytest.approx(math.cos(math.radians(1.0)), abs=1e-9)

@@ -303,3 +303,15 @@ def test_paper_swing_profile_and_default_initial_state_closed_form():
     np.testing.assert_array_equal(x0[8:14], 0.0)
     a, ad, _ = plant.arm_profile(0.0)
     np.testing.assert_allclose(x0[6:8], a)
+
+
+def test_com_velocity_is_the_time_derivative_of_the_com():
+    """com_kernel's cdot against central differences of c along q(t) = q + qd t, every rate
+    nonzero (roll, pitch and yaw rates couple through omega_b = Q(Phi) Phidot, Eq. 2)."""
+    model = UamModel(P.replace(arm_mount_offset_m=(0.03, 0.04, -0.02)))
+    q = np.array([0.1, -0.2, 0.3, 0.4, -0.3, 0.7, 0.5, -0.4])
+    qd = np.array([0.2, -0.1, 0.3, 0.6, -0.5, 0.8, 0.9, -0.7])
+    h = 1e-6
+    c_p = model.com(q + h * qd, qd)[0]
+    c_m = model.com(q - h * qd, qd)[0]
+    np.testing.assert_allclose(model.com(q, qd)[1], (c_p - c_m) / (2 * h), rtol=1e-7, atol=1e-9)
