@@ -212,10 +212,17 @@ def main(argv: list[str] | None = None) -> int:
                                             for m in w.mutations)]
             rng = random.Random(args.seed)
             if args.rerun:
-                want = {(v["file"], "core/" + v["operator"], v["occurrence"])
+                # matched by file, operator, the mutated line's text and column, so that edits
+                # elsewhere in the file (which shift cosmic-ray's occurrence numbers) do not matter
+                want = {(v["file"], "core/" + v["operator"], v["source"], v.get("col"))
                         for v in json.loads(args.rerun.read_text())["survived"]}
-                chosen = [w for w in items if any((str(m.module_path), m.operator_name, m.occurrence)
-                                                  in want for m in w.mutations)]
+
+                def key(m, with_col=True):
+                    src = (tmp / m.module_path).read_text().splitlines()[m.start_pos[0] - 1].strip()
+                    return (str(m.module_path), m.operator_name, src, m.start_pos[1] if with_col else None)
+
+                chosen = [w for w in kept if any(key(m) in want or key(m, False) in want
+                                                 for m in w.mutations)]
             elif args.sample <= 0 or args.sample >= len(kept):
                 chosen = kept
             else:
@@ -251,6 +258,7 @@ def main(argv: list[str] | None = None) -> int:
                     m = item.mutations[0]
                     src = (ROOT / m.module_path).read_text().splitlines()[m.start_pos[0] - 1]
                     survived.append({"file": str(m.module_path), "line": m.start_pos[0],
+                                     "col": m.start_pos[1],
                                      "operator": m.operator_name.split("/")[-1],
                                      "occurrence": m.occurrence, "source": src.strip(),
                                      "diff": res.diff})
