@@ -64,8 +64,10 @@ TESTS_FOR = {
     "uam_offboard/control/config.py": ["tests/unit/test_control_docs_tables.py",
                                        "tests/unit/test_control_equations.py",
                                        "tests/unit/test_control.py"],
-    "uam_offboard/control/thrust.py": ["tests/unit/test_control.py::test_thrust_model_matches_px4_formula_and_hovers"],
-    "uam_offboard/control/attitude.py": ["tests/unit/test_control_attitude.py"],
+    "uam_offboard/control/thrust.py": ["tests/unit/test_control_equations.py",
+                                       "tests/unit/test_control.py"],
+    "uam_offboard/control/attitude.py": ["tests/unit/test_control_equations.py",
+                                         "tests/unit/test_control_attitude.py"],
     "uam_offboard/model/plant.py": ["tests/unit/test_model.py", "tests/unit/test_control.py",
                                     "tests/unit/test_control_attitude.py"],
 }
