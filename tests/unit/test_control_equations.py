@@ -584,3 +584,11 @@ def test_led_attitude_is_phi_d_plus_lead_times_the_filter_rate():
     np.testing.assert_allclose(ctl.led_attitude(0.0, 80.0), out.euler_d_rad)
     led = ctl.led_attitude(0.05, 1.0)                 # tilt bound: roll and pitch scaled
     assert math.cos(led[0]) * math.cos(led[1]) == pytest.approx(math.cos(math.radians(1.0)), abs=1e-9)
+
+
+def test_smpid_preload_without_reaching_gain_cannot_hold_a_force_beyond_eps():
+    pid = SmpidGains(k=(0.0,) * 3, eps=(0.2,) * 3, boundary_layer=0.0)
+    ctl = UamController(dataclasses.replace(default_config("smpid", "full"), smpid_position=pid))
+    assert not ctl.preload_disturbance([1.0, 0.1, -1.0])          # x, z: no integrator value
+    np.testing.assert_array_equal(ctl.state[K.STATE.int_pos_m_s:K.STATE.int_pos_m_s + 3], 0.0)
+    assert np.all(np.isfinite(ctl.state))
