@@ -19,6 +19,7 @@ import pytest
 from uam_offboard.control import Reference, UamController, VehicleState, default_config
 from uam_offboard.control import kernels as K
 from uam_offboard.control.config import RbfGains, SmGains, SmpidGains, SurfaceGains
+from uam_offboard.control.layout import pack_gains as K_pack
 from uam_offboard.model import UamModel, UamParams
 from uam_offboard.rotations import euler_rates_matrix_Q
 
@@ -562,13 +563,14 @@ def test_smpid_preload_solves_k_s_plus_eps_sgn_s_for_the_integrator():
 
 def test_position_only_mode_keeps_thrust_and_zeroes_the_attitude_outputs():
     ctl = UamController(default_config("cngftsm", "underactuated"), attitude_loop=False)
-    out = ctl.step(0.0, _state(**STATE38), _ref(pos=(0.2, 0.1, 0.3)), 1e-3)
+    ctl.out[:] = -7.0                                  # whatever the buffer held before
+    out = ctl.step(0.0, _state(**STATE38), _ref(pos=(0.2, 0.1, 0.3), yaw=0.3), 1e-3)
     assert out.valid and out.thrust_n == pytest.approx(np.linalg.norm(out.force_limited_nwu_n))
     for name in ("torque_b_flu_nm", "tau_phi_euler_nm", "s_att_rad_s", "e_att_zyx_rad", "f_hat_att_rad_s2"):
         np.testing.assert_array_equal(getattr(out, name), 0.0)
     np.testing.assert_allclose(out.euler_d_filtered_zyx_rad, out.euler_d_zyx_rad, atol=1e-12)
     full = UamController(default_config("cngftsm", "underactuated"))
-    o2 = full.step(0.0, _state(**STATE38), _ref(pos=(0.2, 0.1, 0.3)), 1e-3)
+    o2 = full.step(0.0, _state(**STATE38), _ref(pos=(0.2, 0.1, 0.3), yaw=0.3), 1e-3)
     np.testing.assert_allclose(out.tau_p_nwu_n, o2.tau_p_nwu_n, rtol=1e-12)
 
 
@@ -589,6 +591,29 @@ def test_led_attitude_is_phi_d_plus_lead_times_the_filter_rate():
 def test_smpid_preload_without_reaching_gain_cannot_hold_a_force_beyond_eps():
     pid = SmpidGains(k=(0.0,) * 3, eps=(0.2,) * 3, boundary_layer=0.0)
     ctl = UamController(dataclasses.replace(default_config("smpid", "full"), smpid_position=pid))
+    ctl.step(0.0, _state(), _ref(pos=(0.0, 0.0, 0.1)), 1e-3)     # filter started: state != 0
+    before = ctl.state.copy()
     assert not ctl.preload_disturbance([1.0, 0.1, -1.0])          # x, z: no integrator value
-    np.testing.assert_array_equal(ctl.state[K.STATE.int_pos_m_s:K.STATE.int_pos_m_s + 3], 0.0)
-    assert np.all(np.isfinite(ctl.state))
+    sl = slice(K.STATE.int_pos_m_s, K.STATE.int_pos_m_s + 3)
+    np.testing.assert_array_equal(ctl.state[sl], 0.0)
+    rest = np.ones(ctl.state.shape, bool)
+    rest[sl] = False
+    np.testing.assert_array_equal(ctl.state[rest], before[rest])
+    assert ctl.state[K.STATE.filt_init] == 1.0
+
+
+def test_attitude_step_rejects_a_non_finite_target_on_any_axis():
+    cfg = default_config("cngftsm", "underactuated")
+    g = K_pack(cfg)
+    centers = np.array([cfg.rbf_attitude.centers_e, cfg.rbf_attitude.centers_edot])
+    for axis in range(3):
+        W = np.zeros((3, centers.shape[1]))
+        st = np.zeros(K.N_STATE)
+        out = np.zeros(K.N_OUT)
+        eul = np.array([0.1, -0.1, 0.2])
+        eul[axis] = math.nan
+        x = np.zeros(16)
+        x[3] = 0.3
+        assert not K.attitude_step(0.0, 1e-3, x[0:8], x[8:16], eul, P.as_vector(), g, centers,
+                                   W, st, True, out)
+        assert out[K.OUT.valid] == 0.0 and np.all(W == 0.0) and np.all(st == 0.0)
