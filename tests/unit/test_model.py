@@ -315,3 +315,27 @@ def test_com_velocity_is_the_time_derivative_of_the_com():
     c_p = model.com(q + h * qd, qd)[0]
     c_m = model.com(q - h * qd, qd)[0]
     np.testing.assert_allclose(model.com(q, qd)[1], (c_p - c_m) / (2 * h), rtol=1e-7, atol=1e-9)
+
+
+def test_swing_impulse_conserves_the_free_coordinates_generalised_momentum():
+    """At a clip instant the joint rates jump; the impulse keeps M_b: qdot (the momentum of
+    the six free coordinates) unchanged, here with the body rolled, pitched and yawed so
+    that every coupling M[0:6, 6:8] is nonzero."""
+    from uam_offboard.model.plant import PAPER_SWING, _swing_impulse
+
+    sw = np.concatenate([PAPER_SWING.vector(), [12.0, 1.0]])
+    t_ev = 2.0 * math.acos(math.pi / 6)                 # phi2 leaves its clip
+    x = np.zeros(16)
+    x[0:6] = [0.1, -0.2, 0.3, 0.3, -0.25, 0.6]
+    x[8:14] = [0.2, -0.1, 0.05, 0.3, -0.2, 0.1]
+    x[6], x[7] = math.sin(0.5 * t_ev), math.pi / 6     # on the profile, phi2 still clipped
+    x[14], x[15] = 0.5 * math.cos(0.5 * t_ev), 0.0
+    model = UamModel(P)
+    M, _ = model.mass_gravity(x[0:8])
+    assert np.count_nonzero(np.abs(M[0:6, 7]) > 1e-4) >= 5
+    before = M[0:6] @ x[8:16]
+    y = x.copy()
+    _swing_impulse(t_ev, y, P.as_vector(), sw)
+    assert y[15] == pytest.approx(-0.5 * math.sin(0.5 * t_ev), abs=1e-6)   # the jump
+    np.testing.assert_allclose(M[0:6] @ y[8:16], before, rtol=1e-10, atol=1e-12)
+    assert np.abs(y[8:14] - x[8:14]).min() > 1e-6      # every free rate takes its share
