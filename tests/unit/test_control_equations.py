@@ -617,3 +617,12 @@ def test_attitude_step_rejects_a_non_finite_target_on_any_axis():
         assert not K.attitude_step(0.0, 1e-3, x[0:8], x[8:16], eul, P.as_vector(), g, centers,
                                    W, st, True, out)
         assert out[K.OUT.valid] == 0.0 and np.all(W == 0.0) and np.all(st == 0.0)
+
+
+def test_use_com_false_controls_the_body_point():
+    cfg = dataclasses.replace(default_config("ngftsm", "underactuated"), use_com=False)
+    out = UamController(cfg).step(0.0, _state(arm=(0.5, -0.3)), _ref(pos=(0.1, -0.05, 0.2)), 1e-3)
+    np.testing.assert_allclose(out.e_pos_m, [0.1, -0.05, 0.2], rtol=1e-12)
+    com = UamController(default_config("ngftsm", "underactuated")).step(
+        0.0, _state(arm=(0.5, -0.3)), _ref(pos=(0.1, -0.05, 0.2)), 1e-3)
+    assert np.abs(com.e_pos_m - out.e_pos_m).max() > 1e-3   # the COM reference differs
