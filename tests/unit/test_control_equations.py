@@ -626,3 +626,62 @@ def test_use_com_false_controls_the_body_point():
     com = UamController(default_config("ngftsm", "underactuated")).step(
         0.0, _state(arm=(0.5, -0.3)), _ref(pos=(0.1, -0.05, 0.2)), 1e-3)
     assert np.abs(com.e_pos_m - out.e_pos_m).max() > 1e-3   # the COM reference differs
+
+
+def test_disturbance_is_zero_outside_0_30_s_and_fills_every_entry():
+    from uam_offboard.model.disturbances import paper_disturbance, paper_disturbance_into
+
+    out = np.full(8, 7.0)
+    paper_disturbance_into(31.0, out)
+    np.testing.assert_array_equal(out, 0.0)
+    out[:] = 7.0
+    paper_disturbance_into(3.0, out)
+    np.testing.assert_array_equal(out[6:8], 0.0)
+    np.testing.assert_array_equal(paper_disturbance(-0.01), 0.0)
+    assert np.all(paper_disturbance(0.0)[0:3] == 5.0)
+    assert np.any(paper_disturbance(30.0) != 0.0)
+
+
+def test_plant_inputs_and_the_underactuated_generalised_force():
+    from uam_offboard.model.plant import Plant, _gen_force
+
+    assert Plant(P, actuation="underactuated").n_inputs == 6
+    assert Plant(P, actuation="full").n_inputs == 8
+    x = np.zeros(16)
+    x[3], x[4], x[5] = 0.3, -0.2, 0.5
+    u = np.array([20.0, 0.1, -0.2, 0.3, 0.0, 0.0, 0.0, 0.0])
+    tau = np.empty(8)
+    _gen_force(x, u, np.zeros(8), 0, tau)
+    from uam_offboard.rotations import euler_zyx_to_R
+    R = euler_zyx_to_R(0.3, -0.2, 0.5)
+    np.testing.assert_allclose(tau[0:3], 20.0 * R[:, 2], rtol=1e-12)
+    Q = euler_rates_matrix_Q(0.3, -0.2)
+    np.testing.assert_allclose(tau[3:6], Q.T @ u[1:4], rtol=1e-12)
+
+
+def test_smpid_preload_inside_the_boundary_layer_is_linear():
+    pid = SmpidGains(kp=(10.0,) * 3, ki=(4.0,) * 3, k=(2.0,) * 3, eps=(0.5,) * 3, i_max=100.0,
+                     boundary_layer=0.1)
+    ctl = UamController(dataclasses.replace(default_config("smpid", "full"), smpid_position=pid))
+    f = np.array([0.35, -3.0, 7.5])               # (k + eps/bl) bl = 0.7: x inside, y, z beyond
+    assert ctl.preload_disturbance(f)
+    integ = ctl.state[K.STATE.int_pos_m_s:K.STATE.int_pos_m_s + 3]
+    assert integ[0] == pytest.approx(-0.35 / (2.0 + 0.5 / 0.1) / 4.0, rel=1e-12)
+    assert integ[1] == pytest.approx(-(-3.0 + 0.5) / 2.0 / 4.0, rel=1e-12)
+    assert integ[2] == pytest.approx(-(7.5 - 0.5) / 2.0 / 4.0, rel=1e-12)
+
+
+def test_only_smpid_integrates_the_attitude_error():
+    for name in ("cngftsm", "ngftsm", "sm", "smpid"):
+        ctl = UamController(default_config(name, "full"))
+        for _ in range(2):
+            ctl.step(0.0, _state(**STATE38), _ref(pos=(0.1, 0.0, 0.0)), 1e-3)
+        integ = ctl.state[K.STATE.int_att_rad_s:K.STATE.int_att_rad_s + 3]
+        assert np.any(integ != 0.0) == (name == "smpid"), name
+
+
+def test_extraction_fallback_at_a_90_deg_roll_is_the_printed_eq_21():
+    T, lim, Fl, R = _lim([0.0, 1e6, 0.0], tilt_deg=90.0, tmin=0.0, tmax=1e7)
+    # z_b ~ +y: y_b = z* x x* / ||.|| = -z, x_b = y_b x z_b = +x (Eq. 21 with x* = [1, 0, 0])
+    np.testing.assert_allclose(R, [[1, 0, 0], [0, 0, 1], [0, -1, 0]], atol=1e-9)
+    assert np.linalg.det(R) == pytest.approx(1.0)
