@@ -157,8 +157,6 @@ def test_mission_does_not_import_rich():
     assert not bad, bad
 
 
-@pytest.mark.xfail(strict=True, reason="sim/vehicle.py imports study.disturbances until the "
-                   "study branch's move to model/ is merged: drop this mark then")
 def test_sim_does_not_import_study():
     bad = [f"{mod}:{line}" for mod, target, _, line in _edges("sim")
            if _layer(target) == "study"]

@@ -91,7 +91,7 @@ from uam_offboard.sim.wind import (
     drag_force_nb,
     wind_update_nb,
 )
-from uam_offboard.study.disturbances import paper_disturbance_into
+from uam_offboard.model.disturbances import paper_disturbance_into
 
 __all__ = ["SimVehicle", "SimTruth", "PropulsionParams", "ArmServoParams", "WindParams",
            "WindSchedule", "GroundParams", "AttitudeControlParams", "PositionControlParams",

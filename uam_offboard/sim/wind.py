@@ -1,7 +1,7 @@
 """Wind of the simulator: fan wind with gusts in three gears (like the paper's flight test),
 optional Dryden turbulence (MIL-F-8785C, low-altitude form) and the aerodynamic drag that
 turns wind into a force on the vehicle. (The paper's Eq. (39)-(40) profile lives in
-uam_offboard/study/disturbances.py and is shared with the paper-reproduction study.)
+uam_offboard/model/disturbances.py and is shared with the paper-reproduction study.)
 
 All randomness comes from one seeded numpy Generator (:class:`NoiseStream`), drawn in fixed
 blocks, so the same seed gives bit-identical wind whatever the ``step(n)`` chunking.
