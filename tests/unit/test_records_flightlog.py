@@ -30,7 +30,7 @@ from uam_offboard.records.reader import read_flight_log
 DOCS = Path(__file__).resolve().parents[2] / "docs" / "records.md"
 UNITS = ("_s", "_us", "_m", "_m_s", "_m_s2", "_rad", "_rad_s", "_rad_s2", "_n", "_nm", "_ms")
 UNITLESS = re.compile(r"^(q_ned_[wxyz]|q_d_ned_[wxyz]|thrust_norm|ctrl_valid|overruns|phase|"
-                      r"flags)$")
+                      r"flags|nav_state|arming_state)$")
 T0_US = 1_000_000
 
 
@@ -42,6 +42,8 @@ def _fill(rng: np.random.Generator, k: int, rec: FlightRecord) -> None:
     rec.phase = Phase.TRACKING if k > 5 else Phase.TAKEOFF
     rec.flags = Flag.ARMED | Flag.OFFBOARD
     rec.ctrl_valid = k % 2
+    rec.nav_state = 14 if k > 5 else 17
+    rec.arming_state = 2
 
 
 def _poll(predicate, timeout_s=5.0):
@@ -64,7 +66,8 @@ def test_every_column_is_carried_by_a_ulog_topic():
     for topic in ULOG_TOPICS:
         schema = FLIGHT_SCHEMA if topic.schema == "flight" else TRUTH_SCHEMA
         _, sources = topic.expand(schema)
-        carried[topic.schema] |= {s.lstrip("-") for s in sources if s != "0"}
+        carried[topic.schema] |= {s.lstrip("-") for s in sources if s.lstrip("-") in
+                                  schema.index}
     # timestamp_us is every topic's ULog timestamp field
     assert carried["flight"] | {"timestamp_us"} == set(FLIGHT_SCHEMA.columns)
     assert carried["truth"] | {"timestamp_us"} == set(TRUTH_SCHEMA.columns)

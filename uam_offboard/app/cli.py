@@ -4,8 +4,9 @@ The mission (and every flag) is validated before anything connects: a bad file e
 one line, without arming. ``--sim`` starts ``uam-offboard sim`` as a child process on free
 ports with the mission's sim settings, flies against it and stops it at the end.
 Exit codes: 0 mission completed and landed; 1 not completed (failsafe, link, error: the
-vehicle was left holding or landing); 2 bad mission or flags; 130 interrupted (Ctrl-C),
-after hold + land.
+vehicle was left holding or landing); 2 bad mission or flags; 3 refused before flight, the
+vehicle untouched (app/preflight.py); 6 completed and landed but the flight log is
+incomplete; 130 interrupted (Ctrl-C), after hold + land.
 """
 
 from __future__ import annotations
@@ -47,6 +48,13 @@ def register(subparsers) -> None:
                    "the paper's vehicle")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a mission key (dotted, VALUE is YAML); repeatable")
+    p.add_argument("--hover-thrust", type=float, metavar="U",
+                   help="hover thrust 0.1..0.8 (normalised) to use instead of the vehicle's "
+                   "MPC_THR_HOVER; required when the vehicle's cannot be read")
+    p.add_argument("--allow-unsafe-failsafe", action="store_true",
+                   help="fly even when the vehicle's offboard-loss failsafe is disabled, "
+                   "unknown, Terminate/Disarm, or slower than 2 s (COM_OBL_RC_ACT, "
+                   "COM_OF_LOSS_T; docs/flying.md)")
     p.set_defaults(func=run)
 
 
@@ -86,12 +94,20 @@ def run(args: argparse.Namespace) -> int:
         from uam_offboard.model.params import UamParams
 
         params = UamParams.paper()
-    log_dir = Path(args.log_dir)
+    from uam_offboard.app.preflight import PreflightPolicy, PreflightRefused, check_log_dir
+
     try:
-        log_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise ConfigError("<command line>", "--log-dir", f"cannot create the directory "
-                          f"({exc.strerror})", str(log_dir)) from None
+        policy = PreflightPolicy(hover_thrust_norm=args.hover_thrust,
+                                 allow_unsafe_failsafe=args.allow_unsafe_failsafe)
+    except ValueError as exc:
+        raise ConfigError("<command line>", "--hover-thrust", str(exc), has_got=False) from None
+    args.preflight_policy = policy
+    args.overrides_applied = overrides
+    try:   # before connecting: an unwritable log folder is a refusal (exit 3), in one line
+        log_dir = check_log_dir(args.log_dir)
+    except PreflightRefused as exc:
+        print(f"uam-offboard fly: refused: {exc}", file=sys.stderr)
+        return exc.exit_code
     if args.summary:
         parent = Path(args.summary).resolve().parent
         if not parent.is_dir():
@@ -133,16 +149,24 @@ def _fly(args, mission, params, log_dir: Path, url: str, wind_gear) -> int:
     from uam_offboard.app.runner import FlightRunner, FlyOptions
     from uam_offboard.app.summary import format_summary, write_summary
 
+    from uam_offboard.app.preflight import EXIT_REFUSED
+
     opts = FlyOptions(connect=url, log_dir=str(log_dir), summary_path=args.summary,
-                      quiet=args.quiet, sim_wind_gear=wind_gear)
+                      quiet=args.quiet, sim_wind_gear=wind_gear,
+                      preflight=args.preflight_policy)
     dash = Dashboard(enabled=not args.quiet)
-    meta = {"vehicle": args.vehicle or "paper", "sim": bool(args.sim)}
+    meta = {"vehicle": args.vehicle or "paper", "sim": bool(args.sim),
+            "overrides": dict(args.overrides_applied)}
     if wind_gear is not None:
         meta["sim_wind_gear"] = wind_gear
     runner = FlightRunner(mission, opts, params=params, dashboard=dash, meta=meta)
     summary = asyncio.run(runner.run())
     if args.summary:
         write_summary(args.summary, summary)
+    if summary["exit_code"] == EXIT_REFUSED:   # one line (the dashboard already said it)
+        if args.quiet:
+            print(f"uam-offboard fly: {summary['end']}", file=sys.stderr)
+        return EXIT_REFUSED
     if not args.quiet:
         print(format_summary(summary), flush=True)
     elif summary["exit_code"] != 0:

@@ -32,6 +32,12 @@ import numpy as np
 
 from uam_offboard.app.control_step import HandoverEstimate, OffboardControl, state_from_telemetry
 from uam_offboard.app.dashboard import Dashboard
+from uam_offboard.app.preflight import (
+    EXIT_LOG_INCOMPLETE,
+    PreflightPolicy,
+    PreflightRefused,
+    run_preflight,
+)
 from uam_offboard.app.safety import SafetyMonitor, SafetyTrip
 from uam_offboard.app.summary import ErrorSeries, build_summary
 from uam_offboard.app.ticker import Ticker
@@ -42,6 +48,7 @@ from uam_offboard.errors import LinkError, UamError
 from uam_offboard.frames import frd_to_flu, ned_to_zup, zup_to_ned
 from uam_offboard.link import DEFAULT_URL, VehicleLink
 from uam_offboard.records import Flag, FlightLog, FlightRecord, Phase, TruthRecord
+from uam_offboard.records.flightlog import flight_setup_meta, nav_state_of
 from uam_offboard.rotations import euler_rates_matrix_Q, quat_to_euler_zyx
 
 __all__ = ["FlyOptions", "FlightRunner", "TickHook"]
@@ -82,6 +89,7 @@ class FlyOptions:
     spin_s: float | None = None         # Ticker(spin_s=...); None: SPIN_S at >= 200 Hz, else 0
     handle_sigint: bool = True          # Ctrl-C -> hold, land, disarm
     sim_wind_gear: int | None = None    # only for the log/summary (the sim is started outside)
+    preflight: PreflightPolicy = PreflightPolicy()  # --hover-thrust, --allow-unsafe-failsafe
 
 
 class _Aborted(Exception):
@@ -131,6 +139,9 @@ class FlightRunner:
         self.end_reason = ""
         self.watchdog: LoopWatchdog | None = None
         self.ticker: Ticker | None = None
+        self.preflight = None               # app.preflight.PreflightReport once it passed
+        self._commanded = False             # a state-changing command was sent (arm first)
+        self._log_fault: str | None = None  # FlightLog.fault, once seen by the loop
         # shared with the loop
         self._t0 = math.nan
         self._home_ned = np.zeros(3)
@@ -173,6 +184,10 @@ class FlightRunner:
                 await self._sequence()
                 self.exit_code = 0
                 self.end_reason = "mission completed, landed"
+            except PreflightRefused as exc:   # nothing was commanded: no abnormal end
+                self.exit_code, self.end_reason = exc.exit_code, f"refused: {exc}"
+                self.dash.note(self.end_reason, "error")
+                log.warning("%s", self.end_reason)
             except _Aborted:
                 await self._abnormal_end()
             except LinkError as exc:
@@ -189,6 +204,7 @@ class FlightRunner:
             v = self.dash.view
             v.mode, v.armed, v.landed_state = snap.flight_mode, snap.armed, snap.landed_state
             await self._shutdown()
+            self._end_log_fault()
             self.dash.stop()
         return self.summary()
 
@@ -226,6 +242,8 @@ class FlightRunner:
                      "arm_commands": self.link.actuator_sent,
                      "arm_commands_failed": self.link.actuator_failed},
             "flight_log": str(self.flight_log.stem) if self.flight_log else None,
+            "flight_log_fault": self.flight_log.fault if self.flight_log else None,
+            "preflight": self.preflight.record() if self.preflight else None,
         }
         if self.options.sim_wind_gear is not None:
             extra["sim_wind_gear"] = self.options.sim_wind_gear
@@ -242,24 +260,25 @@ class FlightRunner:
         self._set_phase(Phase.PREFLIGHT, f"connecting to {self.options.connect}")
         self._warm_up()
         await self._guard(link.connect(self.options.connect_timeout_s))
+        self.dash.note(f"connected (system {link.system_id}); pre-flight checks")
+        policy = replace(self.options.preflight, health_timeout_s=self.options.health_timeout_s)
+        self.preflight = await self._guard(run_preflight(link, policy, self.dash.note))
+        self.hover_thrust_norm = self.preflight.hover_thrust_norm
+        self.thr_mdl_fac = self.preflight.thr_mdl_fac
+        self.dash.note(self.preflight.start_line())
+        for text in self.preflight.assessment.warnings:
+            self.dash.note(text, "warning")
+        self._build_control()
         self._open_log()
         self._start_loop()
-        self.dash.note(f"connected (system {link.system_id}); waiting for health")
-        await self._guard(link.wait_healthy(self.options.health_timeout_s))
-        self.hover_thrust_norm = await self._guard(
-            link.read_param_float("MPC_THR_HOVER", default=0.5))
-        self.thr_mdl_fac = await self._guard(link.read_param_float("THR_MDL_FAC", default=0.0))
-        self._build_control()
         await self._guard(link.set_rates(self.rate_hz))
         snap = self.cache.snapshot()
-        if snap.armed or snap.in_air:
-            raise LinkError("the vehicle is already armed or in the air; land and disarm it "
-                            "first (uam-offboard flies from the ground)")
         self._home_ned = snap.pos_ned_m.copy()
         self.flight_log.event(f"home (local NED) {self._home_ned.round(3).tolist()} m")
 
         # ---- arm + takeoff
         self._set_phase(Phase.TAKEOFF, "arming")
+        self._commanded = True
         await self._guard(link.arm())
         await self._guard(link.wait_for(lambda: self.cache.armed, 5.0, "the armed state"))
         t_takeoff = self.mission_time()
@@ -409,8 +428,8 @@ class FlightRunner:
         if self.watchdog is not None:
             self.watchdog.disarm()
         self._sending = False
-        if not link.is_open:       # never connected
-            return
+        if not link.is_open or not self._commanded:   # never connected / nothing commanded:
+            return                                    # the vehicle is not ours to touch
         try:
             watchdog_done = self.watchdog is not None and self.watchdog.tripped
             if watchdog_done:
@@ -486,7 +505,7 @@ class FlightRunner:
         await self.link.close()
         if self.flight_log is not None:
             self.flight_log.event(f"end: {self.end_reason}", "notice")
-            self.flight_log.close()
+            self.flight_log.close(raise_error=False)   # a fault is reported, not raised
 
     # ================================================================== set-up
     def _open_log(self) -> None:
@@ -498,9 +517,16 @@ class FlightRunner:
                 "handover": self.mission.controller.handover,
                 "attitude_lead_s": self.mission.controller.attitude_lead_s,
                 "connect": self.options.connect,
-                "loop_rate_hz": self.rate_hz, **self.meta}
-        self.flight_log = FlightLog.open(d, meta=meta, params={"UAM_RATE_HZ": self.rate_hz},
+                "loop_rate_hz": self.rate_hz, **self.meta,
+                **flight_setup_meta(self.control.controller.config, self.params,
+                                    self.mission.safety, self.preflight)}
+        params = {"UAM_RATE_HZ": self.rate_hz, **self.preflight.log_params()}
+        self.flight_log = FlightLog.open(d, meta=meta, params=params,
                                          start_time_us=int(self._t0 * 1e6))
+        self.flight_log.event(self.preflight.start_line(), "notice")
+        for text in self.preflight.assessment.warnings:
+            self.flight_log.event(f"pre-flight: {text}", "warning")
+        self.flight_log.event(self._thrust_text)
         self._rec = FlightRecord()
         self._truth_rec = TruthRecord()
 
@@ -518,7 +544,7 @@ class FlightRunner:
                                        thrust_max_norm=s.thrust_max_norm,
                                        max_tilt_deg=s.max_tilt_deg,
                                        attitude_lead_s=m.controller.attitude_lead_s)
-        self.flight_log.event(
+        self._thrust_text = (   # logged by _open_log (the log opens after the pre-flight)
             f"thrust model: hover {tm.hover_thrust_norm:.3f}, THR_MDL_FAC {tm.thr_mdl_fac:.2f}, "
             f"mass {mass:.2f} kg -> full thrust {tm.max_thrust_n:.1f} N")
 
@@ -739,6 +765,10 @@ class FlightRunner:
             flags |= Flag.WATCHDOG
         rec.phase = int(self.phase)
         rec.flags = int(flags)
+        rec.nav_state = nav_state_of(snap.flight_mode)
+        rec.arming_state = 2 if snap.armed else 1
+        if self._log_fault is None and self.flight_log.fault is not None:
+            self._on_log_fault(self.flight_log.fault)
         rec.compute_ms = (self.ticker.clock() - now) * 1e3
         self.flight_log.record(rec)
         if cache.truth_seq != self._last_truth_seq:
@@ -750,6 +780,25 @@ class FlightRunner:
             self._dash_next = now + DASH_EVERY_S
             self._update_view(snap, sp, eul_ned, t)
             self.dash.maybe_render(now)
+
+    def _on_log_fault(self, fault: str) -> None:
+        """A write error of the flight log (FlightLog.fault, polled each tick): said at once
+        on the dashboard and in the events; the flight goes on to its normal end."""
+        self._log_fault = fault
+        self.dash.note(f"FLIGHT LOG FAULT: {fault}; the flight continues", "error")
+        log.error("flight log fault: %s", fault)
+        self.flight_log.event(f"flight log fault: {fault}", "error")
+
+    def _end_log_fault(self) -> None:
+        """After the log is closed: an incomplete log turns exit 0 into 6."""
+        fault = self.flight_log.fault if self.flight_log is not None else None
+        if fault is None:
+            return
+        if self._log_fault is None:
+            self.dash.note(f"FLIGHT LOG FAULT: {fault}", "error")
+        if self.exit_code == 0:
+            self.exit_code = EXIT_LOG_INCOMPLETE
+            self.end_reason += f"; the flight log is incomplete ({fault})"
 
     def _error_sample(self, snap, ref_fn, t0: float) -> None:
         """One new position sample against r at its receive time (summary.py)."""

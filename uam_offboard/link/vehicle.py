@@ -242,6 +242,54 @@ class VehicleLink:
             return default
         return float(v)
 
+    async def read_param(self, name: str, kind: str = "f", *, timeout_s: float = 5.0
+                         ) -> tuple[float | int | None, str]:
+        """One parameter as ``(value, "")``, or ``(None, why)`` when the vehicle does not
+        have it or does not answer (PARAM_REQUEST_READ only: nothing changes on the vehicle).
+
+        ``kind`` is the type PX4 gives it ("i" INT32, "f" FLOAT); a WRONG_TYPE answer is
+        retried once with the other type (a vehicle that declares it otherwise)."""
+        from mavsdk import MavsdkError
+
+        if self._param is None:
+            return None, "no link"
+        order = ("i", "f") if kind == "i" else ("f", "i")
+        why = ""
+        for k in order:
+            fn = self._param.get_param_int if k == "i" else self._param.get_param_float
+            try:
+                v = await self._blocking(fn, name, timeout_s=timeout_s,
+                                         what=f"reading parameter {name}")
+            except MavsdkError as exc:
+                why = _enum_name(getattr(exc, "result", exc))
+                if why == "WRONG_TYPE":
+                    continue
+                break
+            except LinkError as exc:
+                why = str(exc)
+                break
+            return (int(v) if k == "i" else float(v)), ""
+        log.warning("parameter %s not read: %s", name, why)
+        return None, why
+
+    async def read_all_params(self, *, timeout_s: float = 30.0
+                              ) -> dict[str, int | float] | None:
+        """Every parameter of the vehicle (PARAM_REQUEST_LIST: read only), ints as int;
+        None when the list cannot be had in ``timeout_s`` (then read them one by one)."""
+        from mavsdk import MavsdkError
+
+        if self._param is None:
+            return None
+        try:
+            allp = await self._blocking(self._param.get_all_params, timeout_s=timeout_s,
+                                        what="reading the parameter list")
+        except (MavsdkError, LinkError) as exc:
+            log.warning("parameter list not read: %s", exc)
+            return None
+        out: dict[str, int | float] = {p.name: int(p.value) for p in allp.int_params}
+        out.update({p.name: float(p.value) for p in allp.float_params})
+        return out or None
+
     async def set_rates(self, rate_hz: float) -> None:
         """Ask for position/velocity and attitude at ``rate_hz`` (SET_MESSAGE_INTERVAL).
         A refusal is logged, not fatal: the loop copes with slower telemetry."""

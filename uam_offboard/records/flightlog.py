@@ -19,6 +19,7 @@ waits on the disk and a ``kill -9`` (or a power loss) loses at most about one in
 from __future__ import annotations
 
 import csv
+import dataclasses
 import enum
 import io
 import json
@@ -28,7 +29,7 @@ import os
 import queue
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar
@@ -42,10 +43,29 @@ from uam_offboard.records.ulog import LOG_LEVELS, UlogWriter
 __all__ = [
     "Phase", "Flag", "Group", "Schema", "FLIGHT_SCHEMA", "TRUTH_SCHEMA", "UlogTopic",
     "ULOG_TOPICS", "FlightRecord", "TruthRecord", "FlightLog", "LOG_VERSION",
-    "flight_log_paths",
+    "flight_log_paths", "NAV_STATE", "nav_state_of", "flight_setup_meta",
+    "IO_QUEUE_MAX_BYTES",
 ]
 
-LOG_VERSION = 2  # 2: pos_age_ms
+LOG_VERSION = 3  # 2: pos_age_ms; 3: nav_state, arming_state, PX4 vehicle_status / local pos.
+
+# PX4 vehicle_status.nav_state (msg/VehicleStatus.msg NAVIGATION_STATE_*) of MAVSDK's
+# Telemetry.FlightMode names; 255: not a PX4 navigation state (UNKNOWN, READY, RATTITUDE).
+NAV_STATE: dict[str, int] = {
+    "MANUAL": 0, "ALTCTL": 1, "POSCTL": 2, "MISSION": 3, "HOLD": 4, "RETURN_TO_LAUNCH": 5,
+    "ACRO": 10, "OFFBOARD": 14, "STABILIZED": 15, "TAKEOFF": 17, "LAND": 18,
+    "FOLLOW_ME": 19,
+}
+NAV_STATE_UNKNOWN = 255
+# PX4 vehicle_status.arming_state (ARMING_STATE_DISARMED = 1, ARMING_STATE_ARMED = 2)
+ARMING_STATE_DISARMED, ARMING_STATE_ARMED = 1, 2
+
+IO_QUEUE_MAX_BYTES = 32 << 20   # bound of the bytes waiting for the disk thread (see FlightLog)
+
+
+def nav_state_of(flight_mode: str) -> int:
+    """PX4's ``vehicle_status.nav_state`` for a MAVSDK flight mode name (255 if none)."""
+    return NAV_STATE.get(flight_mode, NAV_STATE_UNKNOWN)
 
 
 class Phase(enum.IntEnum):
@@ -87,6 +107,7 @@ class Group:
     columns: tuple[str, ...]
     doc: str
     integer: bool = False
+    since: int = 1          # the uam_log_version that added it (older logs read it as default)
 
     @property
     def size(self) -> int:
@@ -104,8 +125,8 @@ def _vec(base: str, unit: str, comps: str | Sequence[str], doc: str) -> Group:
     return Group(key, cols, doc)
 
 
-def _one(key: str, doc: str, integer: bool = False) -> Group:
-    return Group(key, (key,), doc, integer)
+def _one(key: str, doc: str, integer: bool = False, since: int = 1) -> Group:
+    return Group(key, (key,), doc, integer, since)
 
 
 class Schema:
@@ -184,6 +205,11 @@ FLIGHT_SCHEMA = Schema("flight", [
     # mission
     _one("phase", "mission phase code (Phase)", integer=True),
     _one("flags", "status bits (Flag)", integer=True),
+    # the vehicle's own state, PX4's codes (vehicle_status)
+    _one("nav_state", "PX4 vehicle_status.nav_state of the mode the vehicle reported (14 "
+         "OFFBOARD, 4 AUTO_LOITER, 18 AUTO_LAND, ...; 255 unknown)", integer=True, since=3),
+    _one("arming_state", "PX4 vehicle_status.arming_state (1 disarmed, 2 armed; 0 not set)",
+         integer=True, since=3),
 ])
 
 TRUTH_SCHEMA = Schema("truth", [
@@ -204,7 +230,12 @@ class UlogTopic:
     * ``("float", ("x", "y", "z"), "pos_ned_m")`` - one scalar field per column of a group;
     * ``("float[4]", "q", "q_ned")`` - an array field holding a whole group;
     * ``("float", "yaw", "ref_yaw_ned_rad")`` - one column;
-    * a source tuple per element: a column, ``"-column"`` (negated) or ``"0"`` (zero).
+    * a source tuple per element: a column, ``"-column"`` (negated), an integer or float
+      literal (``"0"``, ``"1"``, ``"nan"``: a constant), ``"?column"`` (1 when the column is
+      finite, else 0: PX4's ``*_valid`` flags) or ``"@sample_us"`` (``timestamp_us`` minus
+      ``pos_age_ms``: when the position sample was taken).
+
+    Only column and negated-column sources are read back (:mod:`.reader`).
     """
 
     name: str
@@ -233,20 +264,91 @@ class UlogTopic:
             if len(elems) != n:
                 raise ValueError(f"{self.name}.{fname}: {n} values but {len(elems)} sources")
             for e in elems:
-                if e != "0" and e.lstrip("-") not in schema.index:
+                if _constant(e) is None and e not in _DERIVED and \
+                        e.lstrip("-?") not in schema.index:
                     raise ValueError(f"{self.name}.{fname}: unknown column {e!r}")
             ulog_fields.append((type_str, fname))
             sources += elems
         return ulog_fields, sources
 
 
+def _constant(src: str) -> int | float | None:
+    """The value of a literal source (``"0"``, ``"1"``, ``"nan"``), else None."""
+    try:
+        return int(src)
+    except ValueError:
+        pass
+    try:
+        return float(src) if src.lower() in ("nan", "inf", "-inf") or \
+            src.replace(".", "", 1).lstrip("-").isdigit() else None
+    except ValueError:
+        return None
+
+
+_DERIVED = ("@sample_us",)
+
 # Written in this order every tick; uam_loop last, so that a sample of uam_loop implies the
-# whole tick reached the file.
+# whole tick reached the file. The PX4-named topics carry every field of PX4's message
+# (msg/VehicleLocalPosition.msg of PX4 v1.15/v1.16) under PX4's names, types and order, with
+# what the app does not know as PX4 writes it when unknown (NaN, 0, false).
 ULOG_TOPICS: tuple[UlogTopic, ...] = (
     UlogTopic("vehicle_local_position", "flight", (
+        ("uint64_t", "timestamp_sample", "@sample_us"),
+        ("bool", "xy_valid", "?pos_ned_x_m"),
+        ("bool", "z_valid", "?pos_ned_z_m"),
+        ("bool", "v_xy_valid", "?vel_ned_x_m_s"),
+        ("bool", "v_z_valid", "?vel_ned_z_m_s"),
         ("float", _XYZ, "pos_ned_m"),
+        ("float[2]", "delta_xy", ("0", "0")),
+        ("uint8_t", "xy_reset_counter", "0"),
+        ("float", "delta_z", "0"),
+        ("uint8_t", "z_reset_counter", "0"),
         ("float", ("vx", "vy", "vz"), "vel_ned_m_s"),
+        ("float", "z_deriv", "vel_ned_z_m_s"),
+        ("float[2]", "delta_vxy", ("0", "0")),
+        ("uint8_t", "vxy_reset_counter", "0"),
+        ("float", "delta_vz", "0"),
+        ("uint8_t", "vz_reset_counter", "0"),
         ("float", ("ax", "ay", "az"), "acc_ned_m_s2"),
+        ("float", "heading", "euler_ned_yaw_rad"),
+        ("float", "heading_var", "nan"),
+        ("float", "unaided_heading", "nan"),
+        ("float", "delta_heading", "0"),
+        ("uint8_t", "heading_reset_counter", "0"),
+        ("bool", "heading_good_for_control", "?euler_ned_yaw_rad"),
+        ("float", "tilt_var", "nan"),
+        ("bool", "xy_global", "0"),
+        ("bool", "z_global", "0"),
+        ("uint64_t", "ref_timestamp", "0"),
+        ("double", "ref_lat", "nan"),
+        ("double", "ref_lon", "nan"),
+        ("float", "ref_alt", "nan"),
+        ("float", "dist_bottom", "nan"),
+        ("float", "dist_bottom_var", "nan"),
+        ("bool", "dist_bottom_valid", "0"),
+        ("uint8_t", "dist_bottom_sensor_bitfield", "0"),
+        ("float", "eph", "nan"),
+        ("float", "epv", "nan"),
+        ("float", "evh", "nan"),
+        ("float", "evv", "nan"),
+        ("bool", "dead_reckoning", "0"),
+        ("float", "vxy_max", "0"),
+        ("float", "vz_max", "0"),
+        ("float", "hagl_min", "0"),
+        ("float", "hagl_max", "0"),
+    )),
+    # PX4 msg/VehicleStatus.msg: the fields a log viewer reads (Flight Review: nav_state for
+    # the mode colours, is_vtol, vehicle_type), PX4's names, types, order and codes.
+    UlogTopic("vehicle_status", "flight", (
+        ("uint8_t", "arming_state", "arming_state"),
+        ("uint8_t", "nav_state_user_intention", "nav_state"),
+        ("uint8_t", "nav_state", "nav_state"),
+        ("uint8_t", "vehicle_type", "1"),        # VEHICLE_TYPE_ROTARY_WING
+        ("bool", "is_vtol", "0"),
+        ("bool", "is_vtol_tailsitter", "0"),
+        ("bool", "in_transition_mode", "0"),
+        ("bool", "in_transition_to_fw", "0"),
+        ("uint8_t", "system_type", "2"),         # MAV_TYPE_QUADROTOR
     )),
     UlogTopic("vehicle_attitude", "flight", (("float[4]", "q", "q_ned"),)),
     UlogTopic("vehicle_angular_velocity", "flight", (("float[3]", "xyz", "omega_frd_rad_s"),)),
@@ -373,18 +475,65 @@ TruthRecord = _record_class(
 
 # ---------------------------------------------------------------------------- I/O thread
 class _DiskThread(threading.Thread):
-    """Writes the chunks it is handed and fsyncs the files, off the control loop."""
+    """Writes the chunks it is handed and fsyncs the files, off the control loop.
 
-    def __init__(self, fsync: bool):
+    Bounded: at most ``max_bytes`` wait at any time; a chunk that would pass the bound is
+    dropped and counted (the control loop never blocks on the disk). Chunks hold whole CSV
+    lines / whole ULog messages, so a dropped chunk leaves a readable file with a gap.
+    The first write error on a file stops writing to that file (a later chunk appended
+    after a partial one would corrupt it) and is kept. Both set :attr:`fault`: one line, at
+    once, which the flying app polls every tick."""
+
+    def __init__(self, fsync: bool, *, max_bytes: int = IO_QUEUE_MAX_BYTES,
+                 write: Callable[[int, memoryview], int] = os.write):
         super().__init__(name="uam-flightlog-io", daemon=True)
         self._q: queue.SimpleQueue = queue.SimpleQueue()
         self._fsync = fsync
+        self._write = write
+        self.max_bytes = int(max_bytes)
         self.error: OSError | None = None
+        self.fault: str | None = None
         self.chunks_written = 0
         self.fsyncs = 0
+        self.pending_bytes = 0          # submitted, not yet written (the bounded quantity)
+        self.dropped_chunks = 0         # refused because the queue was full
+        self.dropped_bytes = 0
+        self.lost_chunks = 0            # not written: their file had failed
+        self._names: dict[int, str] = {}
+        self._dead: set[int] = set()
+        self._lock = threading.Lock()
 
-    def submit(self, fd: int, chunk) -> None:
+    def name_fd(self, fd: int, name: str) -> None:
+        self._names[fd] = name
+
+    def _set_fault(self, text: str) -> None:
+        if self.fault is None:
+            self.fault = " ".join(text.split())
+
+    def submit(self, fd: int, chunk) -> bool:
+        """Queue ``chunk`` for ``fd``; False (counted, :attr:`fault` set) when the queue
+        holds ``max_bytes`` already or the file has failed. Never blocks."""
+        n = len(chunk)
+        with self._lock:
+            if fd in self._dead:
+                self.lost_chunks += 1
+                return False
+            if self.pending_bytes + n > self.max_bytes:
+                self.dropped_chunks += 1
+                self.dropped_bytes += n
+                self._set_fault(f"log I/O queue full ({self.pending_bytes / 2**20:.1f} MiB "
+                                f"waiting for the disk, bound {self.max_bytes / 2**20:.0f} "
+                                f"MiB): data of {self._names.get(fd, fd)} dropped")
+                return False
+            self.pending_bytes += n
         self._q.put((fd, chunk))
+        return True
+
+    def stats(self) -> dict:
+        return {"chunks_written": self.chunks_written, "fsyncs": self.fsyncs,
+                "pending_bytes": self.pending_bytes, "dropped_chunks": self.dropped_chunks,
+                "dropped_bytes": self.dropped_bytes, "lost_chunks": self.lost_chunks,
+                "max_bytes": self.max_bytes, "fault": self.fault}
 
     def stop(self) -> None:
         self._q.put(None)
@@ -395,6 +544,14 @@ class _DiskThread(threading.Thread):
         done = threading.Event()
         self._q.put(done)
         return done.wait(timeout_s)
+
+    def _failed(self, fd: int, exc: OSError) -> None:
+        self.error = self.error or exc
+        with self._lock:
+            self._dead.add(fd)
+        self._set_fault(f"write error on {self._names.get(fd, fd)}: "
+                        f"{exc.strerror or exc} (errno {exc.errno}); that file is "
+                        "incomplete from here")
 
     def run(self) -> None:
         running = True
@@ -416,13 +573,19 @@ class _DiskThread(threading.Thread):
                     continue
                 fd, chunk = item
                 try:
+                    if fd in self._dead:
+                        self.lost_chunks += 1
+                        continue
                     view = memoryview(chunk)
                     while view:
-                        view = view[os.write(fd, view):]
+                        view = view[self._write(fd, view):]
                     self.chunks_written += 1
-                except OSError as exc:  # kept and raised by FlightLog.close()
-                    self.error = self.error or exc
-                if fd not in fds:
+                except OSError as exc:  # kept; FlightLog.fault says it at once
+                    self._failed(fd, exc)
+                finally:
+                    with self._lock:
+                        self.pending_bytes -= len(chunk)
+                if fd not in fds and fd not in self._dead:
                     fds.append(fd)
             if self._fsync:
                 for fd in fds:
@@ -430,7 +593,7 @@ class _DiskThread(threading.Thread):
                         os.fsync(fd)
                         self.fsyncs += 1
                     except OSError as exc:
-                        self.error = self.error or exc
+                        self._failed(fd, exc)
             for done in barriers:
                 done.set()
 
@@ -442,6 +605,7 @@ class _ThreadedFile:
         self.path = path
         self.fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
         self._disk = disk
+        disk.name_fd(self.fd, path.name)
 
     def write(self, chunk) -> int:
         self._disk.submit(self.fd, chunk)
@@ -462,6 +626,38 @@ def flight_log_paths(stem: str | os.PathLike) -> dict[str, Path]:
         "truth": stem.with_name(stem.name + ".truth.csv"),
         "ulog": stem.with_name(stem.name + ".ulg"),
     }
+
+
+def _release_word(version: str) -> int:
+    """PX4's ``ver_sw_release`` word 0xAABBCCTT (major, minor, patch, type 0xFF = release)
+    of a ``major.minor.patch[...]`` version string (0 when it is not one)."""
+    parts = []
+    for p in version.split(".")[:3]:
+        digits = "".join(ch for ch in p if ch.isdigit())
+        parts.append(int(digits) if digits else 0)
+    parts += [0] * (3 - len(parts))
+    if not all(0 <= x <= 255 for x in parts):
+        return 0
+    return (parts[0] << 24) | (parts[1] << 16) | (parts[2] << 8) | 0xFF
+
+
+def flight_setup_meta(controller_config, vehicle_params, safety, preflight=None) -> dict:
+    """The log meta that makes a flight replayable without its mission file: the full
+    ControllerConfig flown, the vehicle model, the mission's safety limits, and the
+    pre-flight's record (the vehicle parameters read, the hover thrust used and why).
+    Read back by :func:`uam_offboard.records.reader.flight_setup`."""
+    def plain(x):
+        return dataclasses.asdict(x) if dataclasses.is_dataclass(x) else dict(x)
+
+    meta = {"controller_config": plain(controller_config),
+            "vehicle_params": plain(vehicle_params),
+            "mission_safety": plain(safety)}
+    if preflight is not None:
+        rec = preflight.record()
+        meta["preflight"] = rec
+        meta["hover_thrust_norm"] = rec["hover_thrust_norm"]
+        meta["thr_mdl_fac"] = rec["thr_mdl_fac"]
+    return meta
 
 
 def _json_default(o):
@@ -497,41 +693,76 @@ def _level_name(level: int | str) -> str:
 
 
 class _Plan:
-    """Precomputed ULog packing of a schema: (topic handle, getter) per topic, plus the
-    derived values ("0", "-col") appended after the columns."""
+    """Precomputed ULog packing of a schema: (topic handle, getter) per topic. The values
+    that are not columns are appended to the row after its columns, in this order:
+    constants, negated columns, finiteness flags, derived values (see :class:`UlogTopic`)."""
 
     def __init__(self, w: UlogWriter, schema: Schema, topics: Sequence[UlogTopic]):
         n = len(schema)
+        self.consts: list[int | float] = []
         self.negated: list[int] = []
-        self.items: list[tuple] = []
+        self.finite: list[int] = []
+        self.derived: list[str] = []
+        self._ts = schema.index["timestamp_us"]
+        self._age = schema.index.get("pos_age_ms")
+        plan: list[tuple[UlogTopic, list, list[tuple[str, object]]]] = []
         for topic in topics:
             fields, sources = topic.expand(schema)
-            handle = w.add_topic(topic.name, fields)
-            idx = []
-            for s in sources:
-                if s == "0":
-                    idx.append(n)
-                elif s.startswith("-"):
-                    col = schema.index[s[1:]]
+            refs = []
+            for src in sources:
+                c = _constant(src)
+                if c is not None:
+                    refs.append(("c", self._const_index(c)))
+                elif src in _DERIVED:
+                    if src not in self.derived:
+                        self.derived.append(src)
+                    refs.append(("d", self.derived.index(src)))
+                elif src.startswith("-"):
+                    col = schema.index[src[1:]]
                     if col not in self.negated:
                         self.negated.append(col)
-                    idx.append(n + 1 + self.negated.index(col))
+                    refs.append(("n", self.negated.index(col)))
+                elif src.startswith("?"):
+                    col = schema.index[src[1:]]
+                    if col not in self.finite:
+                        self.finite.append(col)
+                    refs.append(("f", self.finite.index(col)))
                 else:
-                    idx.append(schema.index[s])
+                    refs.append(("v", schema.index[src]))
+            plan.append((topic, fields, refs))
+        base = {"v": 0, "c": n, "n": n + len(self.consts),
+                "f": n + len(self.consts) + len(self.negated),
+                "d": n + len(self.consts) + len(self.negated) + len(self.finite)}
+        self.items: list[tuple] = []
+        for topic, fields, refs in plan:
+            handle = w.add_topic(topic.name, fields)
+            idx = [base[kind] + i for kind, i in refs]
             if len(idx) == 1:
-                i0 = idx[0]
-
-                def getter(v, _i=i0):
+                def getter(v, _i=idx[0]):
                     return (v[_i],)
             else:
                 getter = operator.itemgetter(*idx)
             self.items.append((handle, getter))
 
+    def _const_index(self, c) -> int:
+        for i, k in enumerate(self.consts):
+            if type(k) is type(c) and (k == c or (k != k and c != c)):
+                return i
+        self.consts.append(c)
+        return len(self.consts) - 1
+
     def write(self, w: UlogWriter, timestamp_us: int, vals: list) -> None:
         """Write every topic of one row (``vals``: the row as a list, extended in place)."""
-        vals.append(0.0)
+        vals += self.consts
         for i in self.negated:
             vals.append(-vals[i])
+        isfinite = math.isfinite
+        for i in self.finite:
+            vals.append(1 if isfinite(vals[i]) else 0)
+        for d in self.derived:   # "@sample_us": the only derived value
+            age = vals[self._age] if self._age is not None else math.nan
+            vals.append(int(timestamp_us - age * 1e3) if isfinite(age) and age >= 0.0
+                        else int(timestamp_us))
         write = w.write
         for handle, getter in self.items:
             write(handle, timestamp_us, getter(vals))
@@ -548,7 +779,9 @@ class FlightLog:
     """
 
     def __init__(self, stem: Path, *, formats: Sequence[str], meta: Mapping, params: Mapping,
-                 start_time_us: int, flush_interval_s: float, fsync: bool):
+                 start_time_us: int, flush_interval_s: float, fsync: bool,
+                 info: Mapping | None = None, io_queue_max_bytes: int = IO_QUEUE_MAX_BYTES,
+                 io_write: Callable[[int, memoryview], int] = os.write):
         self.stem = stem
         every = flight_log_paths(stem)
         self.paths: dict[str, Path] = {}
@@ -558,6 +791,7 @@ class FlightLog:
             self.paths["ulog"] = every["ulog"]
         self.meta = dict(meta)
         self.params = dict(params)
+        self.info = dict(info or {})
         self.records = 0
         self.truths = 0
         self.io_error: OSError | None = None
@@ -573,7 +807,8 @@ class FlightLog:
         self._events: _EventsCsv | None = None
         self._truth_csv: CsvWriter | None = None
         self._ulog: UlogWriter | None = None
-        self._disk = _DiskThread(fsync)
+        self._disk = _DiskThread(fsync, max_bytes=io_queue_max_bytes, write=io_write)
+        self._close_fault: str | None = None
         self._lock = threading.RLock()
         self._int_idx = FLIGHT_SCHEMA.int_index
         self._truth_int_idx = TRUTH_SCHEMA.int_index
@@ -606,7 +841,9 @@ class FlightLog:
     def open(cls, path: str | os.PathLike, *, formats: Sequence[str] = ("csv", "ulog"),
              meta: Mapping | None = None, params: Mapping[str, int | float] | None = None,
              start_time_us: int = 0, flush_interval_s: float = 0.5,
-             fsync: bool = True) -> FlightLog:
+             fsync: bool = True, info: Mapping[str, str | int | float | bool] | None = None,
+             io_queue_max_bytes: int = IO_QUEUE_MAX_BYTES,
+             io_write: Callable[[int, memoryview], int] = os.write) -> FlightLog:
         """Create a flight log.
 
         Parameters
@@ -624,6 +861,12 @@ class FlightLog:
             time (0 < x <= 1 s): the most a crash can lose.
         fsync : also ``os.fsync`` after each hand-off (survives power loss, not only a
             killed process).
+        info : extra ULog info keys (PX4's ``ver_hw``, ``sys_uuid``, ...), over the
+            defaults ``sys_name``, ``ver_sw``, ``ver_sw_release``, ``ver_hw``,
+            ``time_ref_utc`` (see :meth:`_write_ulog_definitions`).
+        io_queue_max_bytes : bound of the bytes waiting for the disk thread; past it data is
+            dropped and counted, never waited for (:attr:`fault` says so).
+        io_write : ``os.write``-like function of the disk thread (tests inject faults).
         """
         formats = tuple(formats)
         if not formats or any(f not in ("csv", "ulog") for f in formats):
@@ -647,9 +890,12 @@ class FlightLog:
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise TypeError(f"flight log param {name!r}: expected int or float, "
                                 f"got {value!r}")
+        if int(io_queue_max_bytes) < 1 << 16:
+            raise ValueError(f"io_queue_max_bytes {io_queue_max_bytes!r}: expected >= 64 KiB")
         return cls(stem, formats=formats, meta=meta or {}, params=params or {},
                    start_time_us=start_time_us, flush_interval_s=float(flush_interval_s),
-                   fsync=fsync)
+                   fsync=fsync, info=info, io_queue_max_bytes=int(io_queue_max_bytes),
+                   io_write=io_write)
 
     def _open(self, path: Path, created: list[Path]) -> _ThreadedFile:
         f = _ThreadedFile(path, self._disk)
@@ -674,8 +920,18 @@ class FlightLog:
 
     def _write_ulog_definitions(self) -> None:
         w = self._ulog
-        w.info("sys_name", "uam-offboard")
-        w.info("ver_sw", __version__)
+        # PX4's info keys (ULog spec "Information message"; Flight Review and pyulog's
+        # ulog_info show them): the log is the companion app's, so sys_name names it and
+        # ver_hw says where it ran; time_ref_utc is the local UTC offset [s], as PX4 logs it.
+        info = {"sys_name": "uam-offboard", "ver_sw": __version__,
+                "ver_sw_release": _release_word(__version__),
+                "ver_hw": "UAM_OFFBOARD_COMPANION",
+                "time_ref_utc": int(-time.altzone if time.daylight and
+                                    time.localtime().tm_isdst > 0 else -time.timezone),
+                "sys_os_name": os.uname().sysname if hasattr(os, "uname") else os.name}
+        info.update(self.info)
+        for key, value in info.items():
+            w.info(key, value)
         w.info("uam_log_version", LOG_VERSION)
         w.info("uam_meta_json", json.dumps(self.meta, default=_json_default))
         for key, value in self.meta.items():
@@ -770,7 +1026,7 @@ class FlightLog:
         if self._disk.error is not None and self.io_error is None:
             self.io_error = self._disk.error
 
-    def _close(self) -> None:
+    def _close(self, raise_error: bool) -> None:
         if self._closed:
             return
         self._closed = True
@@ -783,12 +1039,33 @@ class FlightLog:
         finally:
             self._disk.stop()
             for f in self._files:
-                os.close(f.fd)
+                try:
+                    os.close(f.fd)
+                except OSError as exc:   # NFS & co report a lost write at close
+                    self._disk._failed(f.fd, exc)
         if "meta" in self.paths:
-            _write_json(self.paths["meta"], self._meta_document(closed=True), exclusive=False)
+            try:
+                _write_json(self.paths["meta"], self._meta_document(closed=True),
+                            exclusive=False)
+            except OSError as exc:
+                self.io_error = self.io_error or exc
+                self._close_fault = (f"write error on {self.paths['meta'].name}: "
+                                     f"{exc.strerror or exc} (errno {exc.errno})")
         err = self.io_error or self._disk.error
-        if err is not None:
+        if err is not None and raise_error:
             raise err
+
+    @property
+    def fault(self) -> str | None:
+        """None while every byte handed over was written; else one line saying what failed
+        first (a write error, a full I/O queue). Set by the disk thread the moment it
+        happens - poll it (the flying app does, every tick)."""
+        return self._disk.fault or self._close_fault
+
+    @property
+    def io_stats(self) -> dict:
+        """The disk thread's counters (written, dropped, lost, pending bytes, the bound)."""
+        return self._disk.stats()
 
     # ------------------------------------------------------------------ public, thread-safe
     # One lock: the loop thread records while e.g. a watchdog thread may log an event.
@@ -817,11 +1094,12 @@ class FlightLog:
         with self._lock:
             self._flush()
 
-    def close(self) -> None:
+    def close(self, *, raise_error: bool = True) -> None:
         """Flush, write the closing marks, wait for the disk thread, close the files.
-        Raises the first I/O error met while the log was open."""
+        Raises the first I/O error met while the log was open, unless ``raise_error`` is
+        False (then :attr:`fault` says it; the flying app must not lose its summary)."""
         with self._lock:
-            self._close()
+            self._close(raise_error)
 
     def __enter__(self) -> FlightLog:
         return self

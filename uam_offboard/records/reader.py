@@ -14,7 +14,9 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -30,7 +32,7 @@ from uam_offboard.records.flightlog import (
     flight_log_paths,
 )
 
-__all__ = ["read_flight_log", "FlightData", "Table", "Event"]
+__all__ = ["read_flight_log", "FlightData", "Table", "Event", "FlightSetup", "flight_setup"]
 
 
 @dataclass(frozen=True)
@@ -133,9 +135,14 @@ def read_flight_log(path: str | os.PathLike) -> FlightData:
 
 
 # ---------------------------------------------------------------------------- CSV
+def _added_later(schema: Schema, column: str) -> bool:
+    """A column that a newer uam_log_version added (an older log lacks it)."""
+    return any(column in g.columns and g.since > 2 for g in schema.groups)
+
+
 def _table_from_csv(path: Path, schema: Schema) -> tuple[Table, bool]:
     tab = read_csv_log(path)
-    missing = [c for c in schema.columns if c not in tab.columns]
+    missing = [c for c in schema.columns if c not in tab.columns and not _added_later(schema, c)]
     if missing:
         raise ValueError(f"{path}: not a uam-offboard {schema.name} log: missing columns "
                          f"{missing[:5]}{' ...' if len(missing) > 5 else ''}")
@@ -146,7 +153,13 @@ def _table_from_csv(path: Path, schema: Schema) -> tuple[Table, bool]:
         if name in ints and np.all(np.isfinite(col)):
             col = col.astype(np.int64)
         cols[name] = col
-    return Table(schema, cols, tab.data.shape[0]), (not tab.truncated and tab.bad_lines == 0)
+    n = tab.data.shape[0]
+    for c in schema.columns:   # columns of a newer log version: their defaults
+        if c not in cols:
+            i = schema.index[c]
+            cols[c] = (np.zeros(n, dtype=np.int64) if i in schema.int_index
+                       else np.full(n, np.nan))
+    return Table(schema, cols, n), (not tab.truncated and tab.bad_lines == 0)
 
 
 def _read_events_csv(path: Path) -> list[Event]:
@@ -234,9 +247,9 @@ def _table_from_ulog(ulog, schema: Schema, master_topic: str) -> Table:
         fields, sources = topic.expand(schema)
         d = datasets.get(topic.name)
         for fname, src in zip(_ulog_field_names(fields), sources, strict=True):
-            if src == "0":
+            if src.lstrip("-") not in schema.index:   # a constant, flag or derived value
                 continue
-            if d is None:
+            if d is None or fname not in d.data:
                 vals = np.full(n, np.nan)
             else:
                 vals = _align(ts_master, d.data["timestamp"].astype(np.int64), d.data[fname])
@@ -301,3 +314,95 @@ def _read_ulog(path: Path) -> FlightData:
                       params=dict(ulog.initial_parameters), events=events,
                       complete=bool(ulog.msg_info_dict.get("uam_log_closed"))
                       and not ulog.file_corruption, info=info)
+
+
+# ---------------------------------------------------------------------------- the flight's setup
+@dataclass
+class FlightSetup:
+    """How a flight was flown, from its log alone (no mission or vehicle file needed).
+
+    Written by the flying app through ``flightlog.flight_setup_meta`` (log version >= 3);
+    a field the log lacks is None and named in ``missing``. ``replay`` is exact with:
+    ``controller_config`` (the full ControllerConfig flown, gains *and* envelope),
+    ``vehicle_params`` (the model), the thrust model ``hover_thrust_norm`` /
+    ``thr_mdl_fac`` (what the app used, which may be ``--hover-thrust`` rather than the
+    vehicle's MPC_THR_HOVER), ``thrust_norm_limits`` (the clip of the sent thrust),
+    ``attitude_lead_s`` and ``loop_rate_hz`` (the dt clamp).
+    """
+
+    controller_config: object | None = None      # control.ControllerConfig
+    vehicle_params: object | None = None         # model.UamParams
+    hover_thrust_norm: float | None = None
+    hover_thrust_source: str | None = None       # "MPC_THR_HOVER" or "--hover-thrust"
+    thr_mdl_fac: float | None = None
+    thrust_norm_limits: tuple[float, float] | None = None
+    max_tilt_deg: float | None = None
+    attitude_lead_s: float | None = None
+    loop_rate_hz: float | None = None
+    handover: str | None = None
+    overrides: dict = field(default_factory=dict)         # fly --set/--wind/--controller/--rate
+    vehicle_parameters: dict = field(default_factory=dict)  # every vehicle parameter read
+    mission: str | None = None
+    missing: list[str] = field(default_factory=list)
+
+
+def _num(x) -> float | None:
+    return float(x) if isinstance(x, (int, float)) and not isinstance(x, bool) \
+        and math.isfinite(x) else None
+
+
+def flight_setup(data: FlightData) -> FlightSetup:
+    """The :class:`FlightSetup` recorded in ``data`` (see there). Raises ConfigError naming
+    the log when a recorded mapping does not make a valid config."""
+    from uam_offboard.config import from_mapping
+    from uam_offboard.control.config import gains_from_mapping
+    from uam_offboard.model.params import UamParams
+
+    meta, where = data.meta, f"{data.path} meta"
+    out = FlightSetup(mission=meta.get("mission") if isinstance(meta.get("mission"), str)
+                      else None)
+    cc = meta.get("controller_config")
+    if isinstance(cc, Mapping) and isinstance(cc.get("name"), str):
+        body = {k: v for k, v in cc.items() if k not in ("name", "variant")}
+        out.controller_config = gains_from_mapping(
+            cc["name"], body, file=where, prefix="controller_config",
+            variant=cc.get("variant", "underactuated"))
+    else:
+        out.missing.append("controller_config")
+    vp = meta.get("vehicle_params")
+    if isinstance(vp, Mapping):
+        out.vehicle_params = from_mapping(UamParams, dict(vp), file=where,
+                                          prefix="vehicle_params")
+    else:
+        out.missing.append("vehicle_params")
+    pre = meta.get("preflight") if isinstance(meta.get("preflight"), Mapping) else {}
+    out.hover_thrust_norm = _num(meta.get("hover_thrust_norm"))
+    if out.hover_thrust_norm is None:
+        out.hover_thrust_norm = _num(data.params.get("MPC_THR_HOVER"))
+        out.hover_thrust_source = "MPC_THR_HOVER" if out.hover_thrust_norm is not None else None
+    else:
+        out.hover_thrust_source = pre.get("hover_thrust_source") or "meta hover_thrust_norm"
+    if out.hover_thrust_norm is None:
+        out.missing.append("hover_thrust_norm")
+    out.thr_mdl_fac = _num(meta.get("thr_mdl_fac"))
+    if out.thr_mdl_fac is None:
+        out.thr_mdl_fac = _num(data.params.get("THR_MDL_FAC"))
+    if out.thr_mdl_fac is None:
+        out.missing.append("thr_mdl_fac")
+    ms = meta.get("mission_safety")
+    if isinstance(ms, Mapping):
+        lo, hi = _num(ms.get("thrust_min_norm")), _num(ms.get("thrust_max_norm"))
+        out.thrust_norm_limits = (lo, hi) if lo is not None and hi is not None else None
+        out.max_tilt_deg = _num(ms.get("max_tilt_deg"))
+    if out.thrust_norm_limits is None:
+        out.missing.append("thrust_norm_limits")
+    out.attitude_lead_s = _num(meta.get("attitude_lead_s"))
+    out.loop_rate_hz = _num(meta.get("loop_rate_hz"))
+    for key in ("attitude_lead_s", "loop_rate_hz"):
+        if getattr(out, key) is None:
+            out.missing.append(key)
+    out.handover = meta.get("handover") if isinstance(meta.get("handover"), str) else None
+    if isinstance(meta.get("overrides"), Mapping):
+        out.overrides = dict(meta["overrides"])
+    out.vehicle_parameters = {k: v for k, v in data.params.items() if not k.startswith("UAM_")}
+    return out
