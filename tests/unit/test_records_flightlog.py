@@ -339,3 +339,216 @@ def test_misuse_of_the_hot_path_is_named(tmp_path):
     with pytest.raises(RuntimeError, match=r"record\(\) after close"):
         log.record(FlightRecord())
     assert len(read_flight_log(tmp_path / "u.csv")) == 0  # the refused records left nothing
+
+
+# ---------------------------------------------------------------------------- PX4 tools (issue 12.6)
+PX4_LOCAL_POSITION_FIELDS = (   # PX4 msg/VehicleLocalPosition.msg (v1.15/v1.16), in order
+    "timestamp timestamp_sample xy_valid z_valid v_xy_valid v_z_valid x y z delta_xy[0] "
+    "delta_xy[1] xy_reset_counter delta_z z_reset_counter vx vy vz z_deriv delta_vxy[0] "
+    "delta_vxy[1] vxy_reset_counter delta_vz vz_reset_counter ax ay az heading heading_var "
+    "unaided_heading delta_heading heading_reset_counter heading_good_for_control tilt_var "
+    "xy_global z_global ref_timestamp ref_lat ref_lon ref_alt dist_bottom dist_bottom_var "
+    "dist_bottom_valid dist_bottom_sensor_bitfield eph epv evh evv dead_reckoning vxy_max "
+    "vz_max hagl_min hagl_max").split()
+
+
+def test_px4_vehicle_status_local_position_infos_and_params(tmp_path):
+    rec = FlightRecord(t_s=0.0, timestamp_us=T0_US, pos_ned_m=[1, 2, -3], vel_ned_m_s=[4, 5, 6],
+                       euler_ned_rad=[0.0, 0.0, 1.25], pos_age_ms=7.0, nav_state=14,
+                       arming_state=2)
+    with FlightLog.open(tmp_path / "p", formats=("ulog",), params={"COM_OBL_RC_ACT": 4,
+                                                                   "MPC_THR_HOVER": 0.42},
+                        info={"ver_hw": "PX4_SITL"}) as log:
+        log.record(rec)
+        rec.update({"timestamp_us": T0_US + 4000, "pos_ned_m": [np.nan] * 3, "nav_state": 4,
+                    "arming_state": 1, "pos_age_ms": np.nan})
+        log.record(rec)
+    u = ULog(str(tmp_path / "p.ulg"))
+    for d in u.data_list:   # PlotJuggler and Flight Review key every topic on it
+        assert d.field_data[0].field_name == "timestamp" and \
+            d.field_data[0].type_str == "uint64_t", d.name
+    lp = u.get_dataset("vehicle_local_position")
+    assert [f.field_name for f in lp.field_data] == PX4_LOCAL_POSITION_FIELDS
+    assert lp.data["timestamp_sample"].tolist() == [T0_US - 7000, T0_US + 4000]
+    assert lp.data["xy_valid"].tolist() == [1, 0] and lp.data["v_xy_valid"].tolist() == [1, 1]
+    assert lp.data["z_deriv"].tolist() == [6.0, 6.0]
+    assert float(lp.data["heading"][0]) == 1.25 and np.isnan(lp.data["eph"][0])
+    vs = u.get_dataset("vehicle_status")
+    assert vs.list_value_changes("nav_state") == [(T0_US, 14), (T0_US + 4000, 4)]
+    assert vs.data["arming_state"].tolist() == [2, 1]    # ARMING_STATE_ARMED, _DISARMED
+    assert vs.data["is_vtol"].tolist() == [0, 0] and vs.data["vehicle_type"].tolist() == [1, 1]
+    info = u.msg_info_dict
+    assert info["ver_hw"] == "PX4_SITL" and info["sys_name"] == "uam-offboard"
+    assert isinstance(info["time_ref_utc"], int) and info["ver_sw_release"] & 0xFF == 0xFF
+    assert u.initial_parameters == {"COM_OBL_RC_ACT": 4,
+                                    "MPC_THR_HOVER": pytest.approx(0.42, rel=1e-6)}
+
+
+def test_a_version_2_csv_log_still_reads(tmp_path):
+    with FlightLog.open(tmp_path / "old", formats=("csv",)) as log:
+        log.record(FlightRecord(t_s=0.0, timestamp_us=T0_US, phase=1))
+    path = tmp_path / "old.csv"
+    lines = path.read_text().splitlines()
+    cols = lines[0].split(",")
+    keep = [i for i, c in enumerate(cols) if c not in ("nav_state", "arming_state")]
+    path.write_text("\n".join(",".join(line.split(",")[i] for i in keep)
+                              for line in lines) + "\n")
+    d = read_flight_log(path)
+    assert len(d) == 1 and d["nav_state"].tolist() == [0] and d["phase"].tolist() == [1]
+
+
+def test_flight_setup_round_trips_what_replay_needs(tmp_path):
+    from uam_offboard.app.preflight import PreflightPolicy, PreflightReport, assess_params
+    from uam_offboard.control import default_config
+    from uam_offboard.mission.schema import SafetySpec
+    from uam_offboard.model.params import UamParams
+    from uam_offboard.records.flightlog import flight_setup_meta
+    from uam_offboard.records.reader import flight_setup
+
+    cfg = default_config("smpid", "underactuated")
+    vp = UamParams(body_mass_kg=2.1)
+    values = {"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 4, "MPC_THR_HOVER": 0.3,
+              "THR_MDL_FAC": 0.25}
+    pol = PreflightPolicy(hover_thrust_norm=0.35)
+    rep = PreflightReport(values, {}, assess_params(values, pol), pol, values)
+    meta = {"loop_rate_hz": 200.0, "attitude_lead_s": 0.05, "overrides": {"wind": 2},
+            **flight_setup_meta(cfg, vp, SafetySpec(), rep)}
+    with FlightLog.open(tmp_path / "f", meta=meta, params=rep.log_params()) as log:
+        log.record(FlightRecord(t_s=0.0, timestamp_us=T0_US))
+    for suffix in (".csv", ".ulg"):
+        s = flight_setup(read_flight_log(tmp_path / f"f{suffix}"))
+        assert s.missing == []
+        assert s.controller_config == cfg and s.vehicle_params == vp
+        assert s.hover_thrust_norm == 0.35 and s.hover_thrust_source == "--hover-thrust"
+        assert s.thr_mdl_fac == 0.25
+        assert s.thrust_norm_limits == (SafetySpec().thrust_min_norm,
+                                        SafetySpec().thrust_max_norm)
+        assert s.loop_rate_hz == 200.0 and s.attitude_lead_s == 0.05
+        assert s.overrides == {"wind": 2} and s.vehicle_parameters["COM_OBL_RC_ACT"] == 4
+    bare = tmp_path / "bare"
+    with FlightLog.open(bare) as log:
+        log.record(FlightRecord(t_s=0.0, timestamp_us=T0_US))
+    assert "controller_config" in flight_setup(read_flight_log(bare)).missing
+
+
+# ---------------------------------------------------------------------------- faults (issue 11.6)
+def _writer_failing_on(suffix_fd: dict, exc_errno: int = 5):
+    """os.write, except on the fd registered in ``suffix_fd['fd']`` once armed."""
+    def write(fd, view):
+        if suffix_fd.get("armed") and fd == suffix_fd.get("fd"):
+            raise OSError(exc_errno, os.strerror(exc_errno))
+        return os.write(fd, view)
+    return write
+
+
+def test_a_write_error_sets_fault_at_once_and_the_log_goes_on(tmp_path):
+    target: dict = {}
+    log = FlightLog.open(tmp_path / "f", io_write=_writer_failing_on(target),
+                         flush_interval_s=0.1)
+    target["fd"] = next(f.fd for f in log._files if f.path.suffix == ".ulg")
+    rec = log.new_record()
+    rng = np.random.default_rng(1)
+    for k in range(50):
+        _fill(rng, k, rec)
+        log.record(rec)
+    log.flush()
+    assert log._disk.barrier() and log.fault is None    # 50 ticks on disk, no fault
+    target["armed"] = True
+    k = 50
+    while log.fault is None:            # the disk thread sets it; records never raise
+        _fill(rng, k, rec)
+        rec.timestamp_us = T0_US + 4000 * k
+        log.record(rec)
+        k += 1
+        time.sleep(0.002)
+        assert k < 5000, "no fault after 10 s of records"
+    fault = log.fault
+    assert "\n" not in fault and fault.startswith("write error on f.ulg:")
+    assert "Input/output error (errno 5)" in fault
+    for j in range(k, k + 50):
+        _fill(rng, j, rec)
+        log.record(rec)
+    log.event("still logging", "warning")
+    with pytest.raises(OSError):        # the documented default still raises ...
+        log.close()
+    d_csv = read_flight_log(tmp_path / "f.csv")
+    assert len(d_csv) == k + 50 and d_csv.complete   # the CSV is whole
+    assert d_csv.events[-1].text == "still logging"
+    d_ulg = read_flight_log(tmp_path / "f.ulg")      # the ULog: readable, cut, incomplete
+    assert 50 <= len(d_ulg) < k + 50 and not d_ulg.complete
+    assert log.io_stats["lost_chunks"] >= 1
+
+
+def test_close_without_raising_keeps_the_fault(tmp_path):
+    target: dict = {"armed": True}
+    log = FlightLog.open(tmp_path / "g", io_write=_writer_failing_on(target))
+    target["fd"] = next(f.fd for f in log._files if f.path.suffix == ".csv")
+    log.record(FlightRecord(t_s=0.0, timestamp_us=T0_US))
+    log.close(raise_error=False)
+    assert log.fault.startswith("write error on g.csv")
+
+
+def test_the_io_queue_is_bounded_and_never_blocks_the_caller(tmp_path):
+    gate = threading.Event()
+
+    def stuck_write(fd, view):          # a disk that hangs (NFS, a dying SD card)
+        gate.wait()
+        return os.write(fd, view)
+
+    # the header write at open waits for the disk: open first, then make the disk hang
+    log = FlightLog.open(tmp_path / "q", io_queue_max_bytes=1 << 16, flush_interval_s=0.05,
+                         fsync=False)
+    log._disk._write = stuck_write
+    rec = log.new_record()
+    rng = np.random.default_rng(2)
+    for k in range(2000):               # ~3 MB of CSV + ULog against a 64 KiB bound
+        _fill(rng, k, rec)
+        log.record(rec)
+    st = log.io_stats
+    assert st["pending_bytes"] <= 1 << 16 and st["dropped_chunks"] > 0
+    assert log.fault.startswith("log I/O queue full")
+    gate.set()
+    log.close(raise_error=False)
+    d = read_flight_log(tmp_path / "q.csv")     # whole lines only: readable, with a gap
+    assert 0 < len(d) < 2000
+    assert np.all(np.diff(d["timestamp_us"]) > 0)
+    u = read_flight_log(tmp_path / "q.ulg")
+    assert 0 < len(u) < 2000
+
+
+def _tmpfs(path: Path, size: str) -> bool:
+    import subprocess
+
+    if os.geteuid() != 0:
+        return False
+    path.mkdir(parents=True, exist_ok=True)
+    return subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)],
+                          capture_output=True).returncode == 0
+
+
+def test_a_real_full_filesystem_mid_log(tmp_path):
+    import subprocess
+
+    mnt = tmp_path / "tiny"
+    if not _tmpfs(mnt, "256k"):
+        pytest.skip("cannot mount a tmpfs here (needs root and CAP_SYS_ADMIN)")
+    try:
+        log = FlightLog.open(mnt / "f", flush_interval_s=0.1)
+        rec = log.new_record()
+        rng = np.random.default_rng(3)
+        k = 0
+        while log.fault is None:
+            _fill(rng, k, rec)
+            log.record(rec)
+            k += 1
+            if k % 25 == 0:
+                time.sleep(0.01)
+            assert k < 20000, "the 256 KiB tmpfs never filled"
+        assert "No space left on device (errno 28)" in log.fault
+        log.close(raise_error=False)    # the meta rewrite fails too: kept, not raised
+        assert log.fault is not None
+        reads = [read_flight_log(mnt / f"f{sfx}") for sfx in (".csv", ".ulg")]
+        assert all(len(d) > 0 for d in reads)            # both readable up to the fault
+        assert any(len(d) < k or not d.complete for d in reads)   # the one that failed is cut
+    finally:
+        subprocess.run(["umount", str(mnt)], check=False)
