@@ -80,13 +80,13 @@ GEOFENCE_ACTIONS = {0: "None", 1: "Warning", 2: "Hold mode", 3: "Return mode",
                     4: "Terminate", 5: "Land mode"}
 
 # name -> (PX4's type "i" INT32 / "f" FLOAT, what it is)
-SAFETY_PARAMS: dict[str, tuple[str, str]] = {
+SAFETY_PARAMS: dict[str, tuple[str, str]] = {   # read in this order (the ones judged first)
     "COM_OF_LOSS_T": ("f", "offboard-loss timeout [s]"),
     "COM_OBL_RC_ACT": ("i", "offboard-loss action"),
-    "NAV_DLL_ACT": ("i", "GCS link-loss action"),
-    "GF_ACTION": ("i", "geofence action"),
     "MPC_THR_HOVER": ("f", "hover thrust [norm]"),
     "THR_MDL_FAC": ("f", "thrust curve factor"),
+    "NAV_DLL_ACT": ("i", "GCS link-loss action"),
+    "GF_ACTION": ("i", "geofence action"),
 }
 
 Note = Callable[..., None]
@@ -113,8 +113,7 @@ class PreflightPolicy:
     allow_unsafe_failsafe: bool = False      # --allow-unsafe-failsafe
     health_timeout_s: float = 30.0
     state_timeout_s: float = STATE_TIMEOUT_S
-    param_timeout_s: float = 5.0             # one parameter (MAVSDK gives up after ~3 s)
-    list_timeout_s: float = 30.0             # the whole list (PX4 has ~1000: seconds on serial)
+    param_timeout_s: float = 8.0             # one parameter (MAVSDK gives up after ~3 s)
 
     def __post_init__(self):
         h = self.hover_thrust_norm
@@ -253,7 +252,7 @@ class PreflightReport:
     errors: dict[str, str]
     assessment: Assessment
     policy: PreflightPolicy
-    all_params: dict[str, int | float] = field(default_factory=dict)  # the whole list, if read
+    all_params: dict[str, int | float] = field(default_factory=dict)  # more to log, if any
 
     @property
     def hover_thrust_norm(self) -> float:
@@ -274,8 +273,8 @@ class PreflightReport:
                 + f", THR_MDL_FAC {self.thr_mdl_fac:.2f} ({self.assessment.thr_mdl_fac_source})")
 
     def log_params(self) -> dict[str, int | float]:
-        """The parameters read (the whole list when it was read), for the flight log: ULog
-        parameters and meta ``params``, as PX4's own logs hold them."""
+        """The parameters read (and ``all_params``), for the flight log: ULog parameters
+        and meta ``params``, as PX4's own logs hold them."""
         out: dict[str, int | float] = dict(self.all_params)
         for name, v in self.values.items():
             if v is None:
@@ -356,23 +355,16 @@ async def run_preflight(link, policy: PreflightPolicy = PreflightPolicy(),
     _check_state(cache)
     values: dict[str, float | int | None] = {}
     errors: dict[str, str] = {}
-    every = await link.read_all_params(timeout_s=policy.list_timeout_s)
-    if every is not None:       # the whole list: what is not in it, the vehicle lacks
-        for name in SAFETY_PARAMS:
-            values[name] = every.get(name)
-            if name not in every:
-                errors[name] = "absent (not in the vehicle's parameter list)"
-    else:                       # one by one, at once (an absent one costs MAVSDK's timeout)
-        names = list(SAFETY_PARAMS)
-        got = await asyncio.gather(*(link.read_param(n, SAFETY_PARAMS[n][0],
-                                                     timeout_s=policy.param_timeout_s)
-                                     for n in names))
-        for name, (v, err) in zip(names, got, strict=True):
-            values[name] = v
-            if v is None:
-                errors[name] = err
+    # One by one, in order (MAVSDK serialises parameter reads; an absent one costs its own
+    # timeout, ~3 s with retries). Not PARAM_REQUEST_LIST: MAVSDK 4.1 retries a missing
+    # entry of the list forever, which would also block its destroy().
+    for name, (kind, _) in SAFETY_PARAMS.items():
+        v, err = await link.read_param(name, kind, timeout_s=policy.param_timeout_s)
+        values[name] = v
+        if v is None:
+            errors[name] = err
     a = assess_params(values, policy)
-    report = PreflightReport(values, errors, a, policy, every or {})
+    report = PreflightReport(values, errors, a, policy)
     if a.refusals:
         raise PreflightRefused("params", "unsafe vehicle parameters: " + "; ".join(a.refusals))
     return report

@@ -272,24 +272,6 @@ class VehicleLink:
         log.warning("parameter %s not read: %s", name, why)
         return None, why
 
-    async def read_all_params(self, *, timeout_s: float = 30.0
-                              ) -> dict[str, int | float] | None:
-        """Every parameter of the vehicle (PARAM_REQUEST_LIST: read only), ints as int;
-        None when the list cannot be had in ``timeout_s`` (then read them one by one)."""
-        from mavsdk import MavsdkError
-
-        if self._param is None:
-            return None
-        try:
-            allp = await self._blocking(self._param.get_all_params, timeout_s=timeout_s,
-                                        what="reading the parameter list")
-        except (MavsdkError, LinkError) as exc:
-            log.warning("parameter list not read: %s", exc)
-            return None
-        out: dict[str, int | float] = {p.name: int(p.value) for p in allp.int_params}
-        out.update({p.name: float(p.value) for p in allp.float_params})
-        return out or None
-
     async def set_rates(self, rate_hz: float) -> None:
         """Ask for position/velocity and attitude at ``rate_hz`` (SET_MESSAGE_INTERVAL).
         A refusal is logged, not fatal: the loop copes with slower telemetry."""

@@ -112,6 +112,9 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
               "5 Hold, 6 Terminate, 7 Disarm (no RC in the sim: 1, 2 act as Position)"),
     ParamSpec("COM_OF_LOSS_T", "f", 1.0, 0.0, 60.0, "s",
               "offboard setpoints missing this long = offboard lost"),
+    ParamSpec("GF_ACTION", "i", 2, 0, 5, "-",
+              "geofence action (PX4: 0 None, 1 Warning, 2 Hold, 3 Return, 4 Terminate, 5 Land); "
+              "reported, not acted on here (no geofence in this sim)"),
     ParamSpec("MAV_SYS_ID", "i", 1, 1, 250, "-", "system id of this vehicle", readonly=True),
     ParamSpec("MIS_TAKEOFF_ALT", "f", 2.5, 0.0, 80.0, "m",
               "takeoff altitude above home (MAV_CMD_NAV_TAKEOFF without altitude)"),
@@ -119,6 +122,9 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("MPC_THR_HOVER", "f", 0.5, 0.05, 0.95, "norm",
               "hover thrust; initialised from the vehicle file's propulsion (reported, "
               "like PX4's estimate: writing it does not change the physics)"),
+    ParamSpec("NAV_DLL_ACT", "i", 0, 0, 6, "-",
+              "GCS link-loss action (PX4: 0 Disabled, 1 Hold, 2 Return, 3 Land, 5 Terminate, "
+              "6 Disarm); reported, not acted on (the sim has no GCS-loss failsafe)"),
     ParamSpec("THR_MDL_FAC", "f", 0.0, 0.0, 1.0, "-",
               "thrust model factor rel_thrust = f u^2 + (1-f) u; from the vehicle file"),
     ParamSpec("UAM_OF_ENTRY_T", "f", 1.0, 0.0, 10.0, "s",
