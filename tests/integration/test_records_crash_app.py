@@ -155,3 +155,123 @@ def test_kill_9_in_flight_leaves_a_log_report_and_replay_open(tmp_path, capsys):
         assert summary["log_complete"] is False
         assert summary["ticks_compared"] >= off.sum() - 5  # every sent command compared
         assert summary["attitude_angle_deg"]["max"] is not None
+
+
+# ---------------------------------------------------------------------------- log faults (issue 11.6)
+def _hover_mission(tmp_path: Path) -> Path:
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from test_fly_support import write_mission
+
+    return write_mission(
+        tmp_path, "polygon_1m8", name="logfault-hover",
+        takeoff={"altitude_m": 1.0, "settle_s": 0.5},
+        segments=[{"type": "hold", "duration_s": 3.0}],
+        sim={"wind_gear": 0, "disturbance": "none", "seed": 3, "turbulence": False},
+        safety={"geofence": {"shape": "cylinder", "radius_m": 5.0, "max_altitude_m": 4.0},
+                "min_altitude_m": 0.5, "max_speed_m_s": 1.0, "max_tilt_deg": 25.0})
+
+
+@pytest.mark.integration
+def test_an_unwritable_log_folder_is_refused_before_connecting(tmp_path):
+    (tmp_path / "file").write_text("not a folder")
+    t0 = time.monotonic()
+    r = subprocess.run([sys.executable, "-m", "uam_offboard", "fly",
+                        str(REPO / "missions" / "hover.yaml"), "--connect",
+                        "udpin://127.0.0.1:9", "--quiet", "--log-dir",
+                        str(tmp_path / "file" / "logs")],
+                       capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    took = time.monotonic() - t0
+    assert r.returncode == 3, r.stderr
+    assert r.stdout == "" and len(r.stderr.splitlines()) == 1, r.stderr
+    assert r.stderr.startswith("uam-offboard fly: refused: log folder ")
+    assert "is not writable" in r.stderr
+    assert took < 15.0, "it waited for a vehicle (the connect timeout is 15 s)"
+
+
+def _mount_tmpfs(path: Path, size: str) -> bool:
+    if os.geteuid() != 0:
+        return False
+    path.mkdir(parents=True, exist_ok=True)
+    return subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)],
+                          capture_output=True).returncode == 0
+
+
+@pytest.mark.integration
+def test_a_disk_that_fills_mid_flight_is_loud_and_the_flight_ends_normally(tmp_path):
+    """A real full filesystem: the log folder is a 640 KiB tmpfs, full a few seconds into
+    the flight. The flight still completes and lands, the summary (elsewhere) is written,
+    it names the fault, and the exit code is 6."""
+    logs = tmp_path / "logs"
+    if not _mount_tmpfs(logs, "640k"):
+        pytest.skip("cannot mount a tmpfs here (needs root and CAP_SYS_ADMIN)")
+    try:
+        summary = tmp_path / "summary.json"
+        r = subprocess.run([sys.executable, "-m", "uam_offboard", "fly",
+                            str(_hover_mission(tmp_path)), "--sim", "--quiet", "--log-dir",
+                            str(logs), "--summary", str(summary)],
+                           capture_output=True, text=True, timeout=240, cwd=tmp_path,
+                           env={**os.environ, "PYTHONPATH": str(REPO)})
+        assert r.returncode == 6, (r.returncode, r.stderr[-3000:])
+        doc = json.loads(summary.read_text())
+        assert doc["completed"] is True and doc["exit_code"] == 6
+        assert "No space left on device" in doc["flight_log_fault"]
+        assert "the flight log is incomplete" in doc["end"]
+        assert doc["failsafes"] == []
+        assert "flight log is incomplete" in r.stderr
+        ulg = Path(doc["flight_log"]).with_suffix(".ulg")
+        d = read_flight_log(ulg)            # what reached the disk still reads
+        assert len(d) > 0
+    finally:
+        subprocess.run(["umount", str(logs)], check=False)
+
+
+@pytest.mark.integration
+def test_an_injected_write_error_shows_at_once_in_the_dashboard_and_events(tmp_path):
+    """The disk thread's writes to the ULog start failing in tracking: within a tick or two
+    the dashboard and the events say so; the flight goes on, lands, exit 6."""
+    import asyncio
+
+    from uam_offboard.app.dashboard import Dashboard
+    from uam_offboard.app.runner import FlightRunner, FlyOptions
+    from uam_offboard.mission import load_mission
+    from uam_offboard.model.params import UamParams
+    from uam_offboard.sim.launch import free_udp_port, run_sim_process
+
+    state: dict = {}
+
+    def failing_write(fd, view):
+        if fd == state.get("fd"):
+            state.setdefault("first_error_s", time.monotonic())
+            raise OSError(5, "Input/output error")
+        return os.write(fd, view)
+
+    def hook(runner: FlightRunner, t_s: float) -> None:
+        if "fd" not in state and runner.phase == Phase.TRACKING:
+            state["fd"] = next(f.fd for f in runner.flight_log._files if f.path.suffix == ".ulg")
+            runner.flight_log._disk._write = failing_write
+        if "first_error_s" in state and "noted_s" not in state and any(
+                "FLIGHT LOG FAULT" in w for w in runner.dash.view.warnings):
+            state["noted_s"] = time.monotonic()
+
+    mission = load_mission(_hover_mission(tmp_path))
+    port, gcs = free_udp_port(), free_udp_port()
+    with run_sim_process(offboard_port=port, gcs_port=gcs,
+                         args=["--wind", "0", "--disturbance", "none"]):
+        opts = FlyOptions(connect=f"udpin://127.0.0.1:{port}", log_dir=str(tmp_path / "logs"),
+                          quiet=True, handle_sigint=False)
+        runner = FlightRunner(mission, opts, params=UamParams.paper(),
+                              dashboard=Dashboard(enabled=False), tick_hook=hook)
+        summary = asyncio.run(runner.run())
+    assert summary["exit_code"] == 6, summary["end"]
+    assert summary["completed"] and runner.landed
+    assert summary["flight_log_fault"].startswith("write error on ")
+    assert ".ulg: Input/output error (errno 5)" in summary["flight_log_fault"]
+    # the loop polls FlightLog.fault every tick: noted within the disk thread's next hand-off
+    # (0.5 s of record time) plus a tick - not at close
+    assert state["noted_s"] - state["first_error_s"] < 1.0
+    d = read_flight_log(runner.flight_log.paths["csv"])     # the CSV was not hit
+    fault_ev = [e for e in d.events if e.text.startswith("flight log fault: write error on")]
+    assert len(fault_ev) == 1 and fault_ev[0].level == "error"
+    tracking_end = max(e.t_s for e in d.events if e.text == "tracking complete")
+    assert fault_ev[0].t_s < tracking_end      # said during the flight, not after it
+    assert d.complete and any(e.text.startswith("phase LANDED") for e in d.events)
