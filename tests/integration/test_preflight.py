@@ -21,7 +21,7 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from test_fly_support import GcsMonitor, fly_env, write_mission  # noqa: E402
+from test_fly_support import fly_env, write_mission  # noqa: E402
 
 from uam_offboard.sim.launch import ScriptClient, free_udp_port, run_sim_process  # noqa: E402
 
@@ -100,8 +100,8 @@ class WireRecorder(threading.Thread):
 
 @contextlib.contextmanager
 def rig(drop_down=None):
-    """(sim, wire recorder, GCS script client, GCS monitor port, app URL)."""
-    app_port, gcs_port, mon_port = free_udp_port(), free_udp_port(), free_udp_port()
+    """(sim, wire recorder, GCS script client, app URL)."""
+    app_port, gcs_port = free_udp_port(), free_udp_port()
     wire = WireRecorder(app_port, drop_down)
     wire.start()
     try:
@@ -112,7 +112,6 @@ def rig(drop_down=None):
                 yield sim, wire, gcs, f"udpin://127.0.0.1:{app_port}"
     finally:
         wire.stop()
-    del mon_port
 
 
 def short_hover(tmp_path: Path) -> Path:

@@ -146,10 +146,9 @@ def _fly_with_sim(args, mission, params, log_dir: Path) -> int:
 
 def _fly(args, mission, params, log_dir: Path, url: str, wind_gear) -> int:
     from uam_offboard.app.dashboard import Dashboard
+    from uam_offboard.app.preflight import EXIT_REFUSED
     from uam_offboard.app.runner import FlightRunner, FlyOptions
     from uam_offboard.app.summary import format_summary, write_summary
-
-    from uam_offboard.app.preflight import EXIT_REFUSED
 
     opts = FlyOptions(connect=url, log_dir=str(log_dir), summary_path=args.summary,
                       quiet=args.quiet, sim_wind_gear=wind_gear,

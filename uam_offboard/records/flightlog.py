@@ -759,7 +759,7 @@ class _Plan:
         isfinite = math.isfinite
         for i in self.finite:
             vals.append(1 if isfinite(vals[i]) else 0)
-        for d in self.derived:   # "@sample_us": the only derived value
+        for _d in self.derived:   # "@sample_us": the only derived value
             age = vals[self._age] if self._age is not None else math.nan
             vals.append(int(timestamp_us - age * 1e3) if isfinite(age) and age >= 0.0
                         else int(timestamp_us))
