@@ -207,7 +207,9 @@ def test_an_unreadable_hover_thrust_is_refused(tmp_path):
         assert wire.dropped > 0
         assert_refused_untouched(r, doc, wire, words="MPC_THR_HOVER (hover thrust) could not "
                                  "be read; give it with --hover-thrust U")
-        assert doc["preflight"] is None and doc["flight_log"] is None
+        assert doc["flight_log"] is None                 # no log of a flight never begun
+        pre = doc["preflight"]                            # ... but the summary says what was read
+        assert pre["shown"]["MPC_THR_HOVER"] == "unread" and pre["params"]["COM_OF_LOSS_T"] == 1.0
 
 
 def test_the_flags_fly_what_they_allow_and_the_log_says_so(tmp_path):
@@ -231,3 +233,32 @@ def test_the_flags_fly_what_they_allow_and_the_log_says_so(tmp_path):
     s = flight_setup(d)
     assert s.hover_thrust_norm == 0.5 and s.hover_thrust_source == "--hover-thrust"
     assert s.missing == []
+    # replay from the log alone: the mission file is gone
+    Path(d.meta["mission_file"]).unlink()
+    rp = subprocess.run([sys.executable, "-m", "uam_offboard", "replay", str(d.path),
+                         "--controller", "cngftsm", "--check"], capture_output=True, text=True,
+                        timeout=120, env=fly_env())
+    assert rp.returncode == 0, rp.stdout + rp.stderr
+
+
+def test_an_unhealthy_vehicle_is_refused_untouched(tmp_path):
+    """No HOME_POSITION reaches the app (dropped on the wire): MAVSDK's health never says
+    home OK, so the health wait ends in a refusal (exit 3), not in the abnormal end."""
+    import asyncio
+
+    from uam_offboard.app.runner import FlightRunner, FlyOptions
+    from uam_offboard.mission import load_mission
+    from uam_offboard.model.params import UamParams
+
+    with rig(drop_down=lambda m: m.get_type() == "HOME_POSITION") as (sim, wire, gcs, url):
+        opts = FlyOptions(connect=url, log_dir=str(tmp_path / "logs"), quiet=True,
+                          handle_sigint=False, health_timeout_s=3.0)
+        runner = FlightRunner(load_mission(short_hover(tmp_path)), opts,
+                              params=UamParams.paper())
+        summary = asyncio.run(runner.run())
+        after = heartbeats(gcs, 1.0)
+    assert summary["exit_code"] == 3 and summary["end"].startswith("refused: vehicle not "
+                                                                   "ready after 3 s")
+    assert "home position" in summary["end"]
+    assert wire.dropped > 0 and wire.sent and wire.changing() == []
+    assert after and not any(a for _, a in after)

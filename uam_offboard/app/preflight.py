@@ -96,12 +96,14 @@ class PreflightRefused(UamError):
     """The flight is refused before anything was commanded; the vehicle is untouched.
 
     ``kind``: ``log_dir``, ``state``, ``armed``, ``in_air``, ``unhealthy``, ``params``;
-    ``str(exc)`` is the one line to print. ``exit_code`` is :data:`EXIT_REFUSED`."""
+    ``str(exc)`` is the one line to print. ``exit_code`` is :data:`EXIT_REFUSED`.
+    ``report``: the :class:`PreflightReport` of a ``params`` refusal (what was read)."""
 
     exit_code = EXIT_REFUSED
 
-    def __init__(self, kind: str, message: str):
+    def __init__(self, kind: str, message: str, report: PreflightReport | None = None):
         self.kind = kind
+        self.report = report
         super().__init__(" ".join(message.split()))
 
 
@@ -366,5 +368,6 @@ async def run_preflight(link, policy: PreflightPolicy = PreflightPolicy(),
     a = assess_params(values, policy)
     report = PreflightReport(values, errors, a, policy)
     if a.refusals:
-        raise PreflightRefused("params", "unsafe vehicle parameters: " + "; ".join(a.refusals))
+        raise PreflightRefused("params", "unsafe vehicle parameters: " + "; ".join(a.refusals),
+                               report)
     return report

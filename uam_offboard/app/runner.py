@@ -186,6 +186,7 @@ class FlightRunner:
                 self.end_reason = "mission completed, landed"
             except PreflightRefused as exc:   # nothing was commanded: no abnormal end
                 self.exit_code, self.end_reason = exc.exit_code, f"refused: {exc}"
+                self.preflight = exc.report   # what was read (None before the parameters)
                 self.dash.note(self.end_reason, "error")
                 log.warning("%s", self.end_reason)
             except _Aborted:
