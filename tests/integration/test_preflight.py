@@ -262,3 +262,40 @@ def test_an_unhealthy_vehicle_is_refused_untouched(tmp_path):
     assert "home position" in summary["end"]
     assert wire.dropped > 0 and wire.sent and wire.changing() == []
     assert after and not any(a for _, a in after)
+
+
+def test_ctrl_c_before_the_app_commanded_anything_sends_nothing(tmp_path):
+    """The pilot arms the vehicle from the GCS while the pre-flight waits for health, then
+    the app gets a real SIGINT: exit 130 and no hold, land or disarm - the app never
+    commanded this vehicle, so it is not its to touch (before, the abnormal end disarmed
+    any armed vehicle on the ground)."""
+    import asyncio
+    import signal
+
+    from uam_offboard.app.runner import FlightRunner, FlyOptions
+    from uam_offboard.mission import load_mission
+    from uam_offboard.model.params import UamParams
+
+    with rig(drop_down=lambda m: m.get_type() == "HOME_POSITION") as (sim, wire, gcs, url):
+        assert gcs.set_param("COM_DISARM_PRFLT", -1.0) == -1.0
+        opts = FlyOptions(connect=url, log_dir=str(tmp_path / "logs"), quiet=True,
+                          handle_sigint=True, health_timeout_s=30.0)
+        runner = FlightRunner(load_mission(short_hover(tmp_path)), opts,
+                              params=UamParams.paper())
+
+        async def go():
+            task = asyncio.ensure_future(runner.run())
+            while not runner.link.is_open:
+                await asyncio.sleep(0.05)
+            await asyncio.sleep(1.5)             # past the state check, in the health wait
+            assert await asyncio.to_thread(gcs.arm) == mavlink.MAV_RESULT_ACCEPTED
+            while not runner.cache.armed:
+                await asyncio.sleep(0.05)
+            os.kill(os.getpid(), signal.SIGINT)
+            return await task
+
+        summary = asyncio.run(go())
+        after = heartbeats(gcs, 1.5)
+    assert summary["exit_code"] == 130, summary["end"]
+    assert wire.sent and wire.changing() == []
+    assert after and all(a for _, a in after), "the pilot's armed vehicle was disarmed"
