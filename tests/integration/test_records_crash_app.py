@@ -215,6 +215,7 @@ def test_a_disk_that_fills_mid_flight_is_loud_and_the_flight_ends_normally(tmp_p
         doc = json.loads(summary.read_text())
         assert doc["completed"] is True and doc["exit_code"] == 6
         assert "No space left on device" in doc["flight_log_fault"]
+        assert doc["flight_log_io"]["lost_chunks"] > 0      # counted, not waited for
         assert "the flight log is incomplete" in doc["end"]
         assert doc["failsafes"] == []
         assert "flight log is incomplete" in r.stderr

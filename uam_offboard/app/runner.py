@@ -244,6 +244,7 @@ class FlightRunner:
                      "arm_commands_failed": self.link.actuator_failed},
             "flight_log": str(self.flight_log.stem) if self.flight_log else None,
             "flight_log_fault": self.flight_log.fault if self.flight_log else None,
+            "flight_log_io": self.flight_log.io_stats if self.flight_log else None,
             "preflight": self.preflight.record() if self.preflight else None,
         }
         if self.options.sim_wind_gear is not None:
