@@ -163,8 +163,9 @@ def _hover_mission(tmp_path: Path) -> Path:
     from test_fly_support import write_mission
 
     return write_mission(
-        tmp_path, "polygon_1m8", name="logfault-hover",
+        tmp_path, "hover", name="logfault-hover",    # hover.yaml: no wind schedule to undo
         takeoff={"altitude_m": 1.0, "settle_s": 0.5},
+        arm={"profile": "fixed", "angles_rad": [0.0, 0.0]},
         segments=[{"type": "hold", "duration_s": 3.0}],
         sim={"wind_gear": 0, "disturbance": "none", "seed": 3, "turbulence": False},
         safety={"geofence": {"shape": "cylinder", "radius_m": 5.0, "max_altitude_m": 4.0},
