@@ -425,6 +425,17 @@ def test_flight_setup_round_trips_what_replay_needs(tmp_path):
                                         SafetySpec().thrust_max_norm)
         assert s.loop_rate_hz == 200.0 and s.attitude_lead_s == 0.05
         assert s.overrides == {"wind": 2} and s.vehicle_parameters["COM_OBL_RC_ACT"] == 4
+    # the same, added after open (a driver that builds the controller after the log opens)
+    with FlightLog.open(tmp_path / "late", meta={"loop_rate_hz": 200.0,
+                                                 "attitude_lead_s": 0.05}) as log:
+        log.record(FlightRecord(t_s=0.0, timestamp_us=T0_US))
+        log.add_meta(flight_setup_meta(cfg, vp, SafetySpec(), rep))
+        log.record(FlightRecord(t_s=0.004, timestamp_us=T0_US + 4000))
+    for suffix in (".csv", ".ulg"):
+        d = read_flight_log(tmp_path / f"late{suffix}")
+        s = flight_setup(d)
+        assert s.missing == [] and s.controller_config == cfg and s.vehicle_params == vp
+        assert d.meta["loop_rate_hz"] == 200.0 and len(d) == 2
     bare = tmp_path / "bare"
     with FlightLog.open(bare) as log:
         log.record(FlightRecord(t_s=0.0, timestamp_us=T0_US))

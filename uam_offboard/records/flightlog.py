@@ -1089,6 +1089,32 @@ class FlightLog:
         with self._lock:
             self._event(text, level, t_s=t_s, timestamp_us=timestamp_us)
 
+    def add_meta(self, mapping: Mapping) -> None:
+        """Add to the meta after :meth:`open` (set-up, not the hot path): e.g. the
+        controller config once the thrust model is known. The ULog gets the whole meta again
+        as ``uam_meta_json`` (and the new scalar ``meta.<key>`` infos) in its data section -
+        readers take the last; ``S.meta.json`` is rewritten at once (atomically)."""
+        with self._lock:
+            if self._closed:
+                raise RuntimeError("FlightLog.add_meta() after close()")
+            json.dumps(dict(mapping), default=_json_default)   # fails here, not at close
+            self.meta.update(mapping)
+            if self._ulog is not None:
+                self._ulog.info("uam_meta_json", json.dumps(self.meta, default=_json_default))
+                for key, value in mapping.items():
+                    if isinstance(value, (str, bool, int, float)) and key.isidentifier():
+                        self._ulog.info(f"meta.{key}", value)
+            if "meta" in self.paths:
+                try:
+                    _write_json(self.paths["meta"], self._meta_document(closed=False),
+                                exclusive=False)
+                except OSError as exc:
+                    self.io_error = self.io_error or exc
+                    self._close_fault = self._close_fault or (
+                        f"write error on {self.paths['meta'].name}: {exc.strerror or exc} "
+                        f"(errno {exc.errno})")
+            self._flush()
+
     def flush(self) -> None:
         """Hand everything buffered to the disk thread (returns at once)."""
         with self._lock:
