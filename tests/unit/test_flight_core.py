@@ -91,6 +91,7 @@ def test_the_summary_says_how_it_ended_and_a_log_fault_makes_exit_6(flight):
     doc = flight.summary(loop={}, extra={}, log_fault="disk full")
     assert doc["end_kind"] == "log_incomplete" and doc["exit_code"] == 6
     assert doc["completed"] is True and doc["log_complete"] is False
+    assert doc["end"] == "done; the flight log is incomplete (disk full)"
 
 
 def test_the_dt_clamp_is_the_one_for_floats_and_arrays():

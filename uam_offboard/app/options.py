@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from uam_offboard.app.preflight import PreflightPolicy
 from uam_offboard.link import DEFAULT_URL, SideChannels
 
 __all__ = ["FlyOptions", "SIM_SIDE_CHANNELS"]
@@ -40,3 +41,4 @@ class FlyOptions:
     sim_wind_gear: int | None = None    # only for the log/summary (the sim is started outside)
     pilot_watch_s: float = 10.0         # after a takeover, log at most this long [s]
     side_channels: SideChannels = field(default_factory=lambda: SIM_SIDE_CHANNELS)
+    preflight: PreflightPolicy = PreflightPolicy()  # --hover-thrust, --allow-unsafe-failsafe

@@ -49,7 +49,7 @@ from uam_offboard.frames import (
 )
 from uam_offboard.model.params import UamParams
 from uam_offboard.records.log_facts import controller_ran, log_vehicle, pyplot, save_figure
-from uam_offboard.records.reader import FlightData, read_flight_log
+from uam_offboard.records.reader import FlightData, FlightSetup, flight_setup, read_flight_log
 from uam_offboard.rotations import quat_conj, quat_mul, quat_to_euler_zyx
 
 __all__ = ["ReplaySetup", "ReplayResult", "setup_from_log", "replay", "log_vehicle",
@@ -79,8 +79,11 @@ META_KEYS = {
     "vehicle_params": "meta: UamParams fields as a mapping (else 'vehicle_file' / 'vehicle': "
                       "a vehicle YAML path or 'paper')",
     "mission_file": "meta: the mission YAML (its gains, safety.max_tilt_deg and thrust limits)",
-    "MPC_THR_HOVER": "params (or meta hover_thrust_norm): hover thrust of the thrust model",
-    "THR_MDL_FAC": "params (or meta thr_mdl_fac): PX4's thrust curve factor",
+    "hover_thrust_norm": "meta (records.reader.flight_setup): the hover thrust the flight "
+                         "used (MPC_THR_HOVER or --hover-thrust); else params MPC_THR_HOVER",
+    "thr_mdl_fac": "meta (flight_setup): the THR_MDL_FAC the flight used; else params",
+    "mission_safety": "meta (flight_setup): the thrust clip of the sent thrust (else the "
+                      "mission file's safety)",
     "loop_rate_hz": "meta: nominal loop rate (the dt clamp)",
 }
 # events that change how the controller was run (effective from the next record)
@@ -202,22 +205,30 @@ def _event_thrust_model(data: FlightData) -> tuple[float, float] | None:
 
 
 def thrust_model_from_log(data: FlightData, params: UamParams, *, hover: float | None = None,
-                          thr_mdl_fac: float | None = None) -> tuple[ThrustModel | None, str]:
-    """PX4's thrust model of the flight: the flags, else the log's MPC_THR_HOVER and
-    THR_MDL_FAC (params or meta), else fitted to the log's own (thrust_n, thrust_norm)
-    pairs when they fit exactly, else the app's 'thrust model:' event."""
+                          thr_mdl_fac: float | None = None,
+                          setup: FlightSetup | None = None) -> tuple[ThrustModel | None, str]:
+    """PX4's thrust model of the flight: the flags, else the one the flight itself used
+    (``records.reader.flight_setup``: the meta's hover thrust - which is ``--hover-thrust``
+    when the pilot gave it, not the vehicle's MPC_THR_HOVER, also in the log - else the
+    log's MPC_THR_HOVER parameter; THR_MDL_FAC likewise), else fitted to the log's own
+    (thrust_n, thrust_norm) pairs when they fit exactly, else the app's 'thrust model:'
+    event. ``setup``: ``flight_setup(data)`` if already read."""
     mass_kg, g = params.total_mass_kg, params.gravity_m_s2
 
     def model(h, f):
         return ThrustModel(hover_thrust_norm=float(h), thr_mdl_fac=float(f), mass_kg=mass_kg,
                            gravity_m_s2=g)
 
-    p, meta = data.params, data.meta
-    h = hover if hover is not None else p.get("MPC_THR_HOVER", meta.get("hover_thrust_norm"))
-    f = thr_mdl_fac if thr_mdl_fac is not None else p.get("THR_MDL_FAC",
-                                                           meta.get("thr_mdl_fac"))
+    fs = setup if setup is not None else flight_setup(data)
+    h = hover if hover is not None else fs.hover_thrust_norm
+    f = thr_mdl_fac if thr_mdl_fac is not None else fs.thr_mdl_fac
     if isinstance(h, (int, float)) and math.isfinite(h):
-        src = "flags" if hover is not None else "the log's MPC_THR_HOVER"
+        if hover is not None:
+            src = "flags"
+        elif fs.hover_thrust_source == "MPC_THR_HOVER" and "hover_thrust_norm" not in data.meta:
+            src = "the log's MPC_THR_HOVER"
+        else:
+            src = f"the flight's own hover thrust {h:g} ({fs.hover_thrust_source})"
         fac = float(f) if isinstance(f, (int, float)) and math.isfinite(f) else 0.0
         return model(h, fac), f"{src}, THR_MDL_FAC {fac:g}"
     fit = _fit_thrust_model(data, mass_kg, g, thr_mdl_fac)
@@ -283,29 +294,38 @@ class ReplaySetup:
 
 def setup_from_log(data: FlightData, name: str, *, gains_file=None, variant=None,
                    vehicle_file=None, hover=None, thr_mdl_fac=None) -> ReplaySetup:
-    """Controller, vehicle and thrust model for replaying ``data`` with law ``name``."""
+    """Controller, vehicle and thrust model for replaying ``data`` with law ``name``.
+
+    The flight's own setup (``records.reader.flight_setup``: controller config, vehicle
+    model, thrust model, thrust clip, attitude lead, loop rate, all in the log since log
+    version 3) comes first, so a replay is exact without the mission file; the mission file
+    the log names is only a fallback for older logs. The flags override."""
+    fs = flight_setup(data)
     params, vsrc = log_vehicle(data, vehicle_file)
-    thrust, tsrc = thrust_model_from_log(data, params, hover=hover, thr_mdl_fac=thr_mdl_fac)
-    mission = _log_mission(data)
+    thrust, tsrc = thrust_model_from_log(data, params, hover=hover, thr_mdl_fac=thr_mdl_fac,
+                                         setup=fs)
+    mission = _log_mission(data) if fs.missing else None   # only what the log lacks
     cfg, csrc = controller_from_log(data, name, gains_file=gains_file, variant=variant,
                                     mission=mission, thrust=thrust)
     limits = (0.0, 1.0)
-    if mission is not None:
+    if fs.thrust_norm_limits is not None:
+        limits = fs.thrust_norm_limits
+    elif mission is not None:
         limits = (mission.safety.thrust_min_norm, mission.safety.thrust_max_norm)
-    lead = data.meta.get("attitude_lead_s")
-    if not isinstance(lead, (int, float)) or not math.isfinite(lead) or lead < 0.0:
+    lead = fs.attitude_lead_s
+    if lead is None or lead < 0.0:
         lead = mission.controller.attitude_lead_s if mission is not None else 0.0
-    rate = data.meta.get("loop_rate_hz")
-    period = 1.0 / rate if isinstance(rate, (int, float)) and rate > 0 else math.nan
-    meta, prm = data.meta, data.params
+    rate = fs.loop_rate_hz
+    period = 1.0 / rate if rate is not None and rate > 0 else math.nan
+    meta = data.meta
     lacks = []
     if "controller_config" not in meta:
         lacks.append("controller_config")
     if "vehicle_params" not in meta:
         lacks.append("vehicle_params")
-    if "MPC_THR_HOVER" not in prm and "hover_thrust_norm" not in meta:
+    if fs.hover_thrust_norm is None:
         lacks.append("MPC_THR_HOVER")
-    if "THR_MDL_FAC" not in prm and "thr_mdl_fac" not in meta:
+    if fs.thr_mdl_fac is None:
         lacks.append("THR_MDL_FAC")
     if "loop_rate_hz" not in meta:
         lacks.append("loop_rate_hz")

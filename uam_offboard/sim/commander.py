@@ -208,6 +208,9 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
               "horizontal speed of auto modes (goto/DO_REPOSITION, RTL, missions)"),
     ParamSpec("NAV_ACC_RAD", "f", 2.0, 0.05, 200.0, "m",
               "acceptance radius: a waypoint or home is reached within this"),
+    ParamSpec("NAV_DLL_ACT", "i", 0, 0, 6, "-",
+              "GCS link-loss action (PX4: 0 Disabled, 1 Hold, 2 Return, 3 Land, 5 Terminate, "
+              "6 Disarm); reported, not acted on (the sim has no GCS-loss failsafe)"),
     ParamSpec("NAV_RCL_ACT", "i", 2, 0, 6, "-",
               "manual-control loss action: 0 off, 1 Hold, 2 Return, 3 Land, 5 Terminate, "
               "6 Disarm"),
