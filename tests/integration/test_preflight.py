@@ -234,6 +234,10 @@ def test_the_flags_fly_what_they_allow_and_the_log_says_so(tmp_path):
     s = flight_setup(d)
     assert s.hover_thrust_norm == 0.5 and s.hover_thrust_source == "--hover-thrust"
     assert s.missing == []
+    # the driver fills PX4's vehicle_status codes every tick (TAKEOFF 17, OFFBOARD 14, LAND 18)
+    nav = {int(x) for x in d["nav_state"]}
+    assert {17, 14, 18} <= nav, nav
+    assert {int(x) for x in d["arming_state"]} == {1, 2}
     # replay from the log alone: the mission file is gone
     Path(d.meta["mission_file"]).unlink()
     rp = subprocess.run([sys.executable, "-m", "uam_offboard", "replay", str(d.path),

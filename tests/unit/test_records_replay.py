@@ -160,6 +160,34 @@ def test_a_recorded_config_and_no_thrust_params_fitted_from_the_log(tmp_path):
     assert len(flight["t"]) == 150
 
 
+def test_the_flights_own_thrust_setup_wins_over_the_vehicles_parameter(tmp_path):
+    """A flight flown with --hover-thrust: the log holds the vehicle's MPC_THR_HOVER (read,
+    not used) and, in its meta, the hover thrust the flight used (records.reader
+    .flight_setup). Replay takes the flight's, and the thrust clip, lead and rate from the
+    log, with the mission file gone."""
+    cfg = dataclasses.asdict(default_config("cngftsm", "underactuated"))
+    meta = {"controller_config": cfg, "vehicle_params": dataclasses.asdict(UamParams.paper()),
+            "loop_rate_hz": 100, "attitude_lead_s": 0.0,
+            "mission_file": str(tmp_path / "gone.yaml"),
+            "hover_thrust_norm": HOVER, "thr_mdl_fac": THR_FAC,
+            "preflight": {"hover_thrust_source": "--hover-thrust"},
+            "mission_safety": {"thrust_min_norm": 0.02, "thrust_max_norm": 0.98,
+                               "max_tilt_deg": 35.0}}
+    fly_log(tmp_path / "ht", formats=("csv",), meta=meta,
+            params={"MPC_THR_HOVER": 0.6, "THR_MDL_FAC": 0.0}, seconds=1.5)
+    data = read_flight_log(tmp_path / "ht.csv")
+    setup = setup_from_log(data, "cngftsm")
+    assert setup.thrust.hover_thrust_norm == HOVER and setup.thrust.thr_mdl_fac == THR_FAC
+    assert setup.sources["thrust_model"] == (f"the flight's own hover thrust {HOVER:g} "
+                                             f"(--hover-thrust), THR_MDL_FAC {THR_FAC:g}")
+    assert setup.thrust_norm_limits == (0.02, 0.98) and setup.sources["mission"] is None
+    assert setup.sources["log_lacks"] == []
+    assert replay(data, setup).summary["within_tolerance"]
+    # the vehicle's parameter would not reproduce the sent thrust
+    wrong = setup_from_log(data, "cngftsm", hover=0.6, thr_mdl_fac=0.0)
+    assert not replay(data, wrong).summary["within_tolerance"]
+
+
 def test_outputs_and_cli(flight, same, tmp_path, capsys):
     files = write_replay(same, tmp_path / "out", tmp_path / "s.json")
     assert {p.name for p in files.values()} == {"replay.md", "replay.csv", "replay_attitude.png",
