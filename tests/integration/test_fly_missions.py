@@ -40,7 +40,8 @@ def test_fly_sim_hover_with_arm_swing_completes_and_lands(tmp_path):
     mission = write_mission(
         tmp_path, "hover", takeoff={"altitude_m": 1.2, "settle_s": 1.0},
         segments=[{"type": "hold", "duration_s": 5.0}],
-        sim={"disturbance": "none", "wind_gear": 0, "seed": 1})
+        sim={"disturbance": "none", "wind_gear": 0, "seed": 1},
+        safety={"stale_telemetry_s": 1.0})   # load, not staleness: see the polygon test
     out = tmp_path / "summary.json"
     proc = subprocess.run(
         [sys.executable, "-m", "uam_offboard", "fly", str(mission), "--sim", "--quiet",
@@ -77,6 +78,10 @@ def test_polygon_in_wind_gear_2_tracks_within_the_papers_bound(tmp_path):
     mission = write_mission(
         tmp_path, "polygon_1m8",
         takeoff={"altitude_m": 1.8, "settle_s": 1.0},
+        # this test is about tracking; the 0.3 s staleness rule has its own tests
+        # (test_fly_failsafes). Beside one CPU hog on 2 cores the sim's telemetry reached
+        # the app 0.306-0.309 s late in 2 of 3 runs (issue 11, item 9), tripping it here.
+        safety={"stale_telemetry_s": 1.0},
         segments=[{"type": "hold", "duration_s": 1.0},
                   {"type": "polygon", "vertices_m": sides, "speed_m_s": 0.3,
                    "accel_m_s2": 0.3, "laps": 1}])

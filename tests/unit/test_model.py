@@ -229,3 +229,113 @@ def test_invalid_vehicle_files_are_rejected_with_file_key_and_expectation(tmp_pa
 def test_missing_vehicle_file(tmp_path):
     with pytest.raises(ConfigError, match=r"nope\.yaml: file not found"):
         UamParams.from_yaml(tmp_path / "nope.yaml")
+
+
+def test_swing_clip_first_two_events_conserve_the_com_at_rest():
+    """The first 5 s of the clip test above at 10 ms steps (fast enough for the mutation
+    run under the interpreter): the events at 2 acos(pi/6) and 2 (pi - acos(pi/6)) s, the
+    COM at rest through both, the joints on the exact clipped profile."""
+    p0 = P.replace(gravity_m_s2=0.0)
+    plant = Plant(p0, actuation="full", arm="swing", dt_s=0.01)
+    model = UamModel(p0)
+    x = plant.initial_state()
+    M, _ = model.mass_gravity(x[0:8])
+    x[8:11] = -np.linalg.solve(M[0:3, 0:3], M[0:3, 6:8] @ x[14:16])
+    b = math.acos(math.pi / 6)
+    plant.events = 0
+    worst = 0.0
+    for k in range(500):
+        x = plant.step(k * plant.dt_s, x, np.zeros(8))
+        worst = max(worst, float(np.abs(model.com(x[0:8], x[8:16])[1]).max()))
+        t = (k + 1) * plant.dt_s
+        if k == int(2 * b / 0.01) - 1:      # phi2 = cos(0.5 t) starts held at pi/6
+            assert plant.events == 0
+            assert x[15] == 0.0 and x[7] == pytest.approx(math.pi / 6, abs=1e-12)
+        if k == int(2 * b / 0.01) + 1:      # and leaves the clip at 2 acos(pi/6)
+            assert plant.events == 1
+            assert x[15] == pytest.approx(-0.5 * math.sin(0.5 * t), abs=1e-12)
+    assert plant.events == 2
+    assert worst < 1e-7
+    a, ad, _ = plant.arm_profile(5.0)
+    np.testing.assert_allclose(x[6:8], a, atol=1e-12)
+    np.testing.assert_allclose(x[14:16], ad, atol=1e-12)
+
+
+def test_arm_mount_offset_range_is_inclusive_plus_minus_2_m(tmp_path):
+    ok = write(tmp_path, "model:\n  arm_mount_offset_m: [2.0, -2.0, 0.0]\n")
+    assert UamParams.from_yaml(ok).arm_mount_offset_m == (2.0, -2.0, 0.0)
+    for bad in ("[2.01, 0.0, 0.0]", "[0.0, -2.01, 0.0]"):
+        p = write(tmp_path, f"model:\n  arm_mount_offset_m: {bad}\n")
+        with pytest.raises(ConfigError, match="arm_mount_offset_m"):
+            UamParams.from_yaml(p)
+
+
+def test_arm_coupling_is_the_reaction_eq_13_leaves_out():
+    """Plant.arm_coupling = -(M_za qdd_a + (C qd)_z - C^chi_zz qd_z) on (p, Phi), with C^chi
+    the Coriolis matrix at arm rates 0 (Eq. 13); zero when the arm is still."""
+    plant = Plant(P, actuation="full", arm="torque")
+    model = UamModel(P)
+    x = np.r_[0.1, -0.2, 0.3, 0.2, -0.1, 0.4, 0.5, -0.3, 0.3, 0.1, -0.2, 0.4, -0.3, 0.2, 0.8, -0.6]
+    qdd_a = np.array([1.5, -2.0])
+    M, C, _ = model.mcg(x[0:8], x[8:16])
+    qd0 = x[8:16].copy()
+    qd0[6:8] = 0.0
+    _, C0, _ = model.mcg(x[0:8], qd0)
+    want = -(M[0:6, 6:8] @ qdd_a + C[0:6, :] @ x[8:16] - C0[0:6, 0:6] @ x[8:14])
+    np.testing.assert_allclose(plant.arm_coupling(x, qdd_a), want, rtol=1e-10, atol=1e-12)
+    x[14:16] = 0.0
+    np.testing.assert_allclose(plant.arm_coupling(x, np.zeros(2)), 0.0, atol=1e-12)
+
+
+def test_paper_swing_profile_and_default_initial_state_closed_form():
+    plant = Plant(P, actuation="full", arm="swing")
+    for t in (0.0, 1.0, 2.5, 7.0):
+        a, ad, add = plant.arm_profile(t)
+        c = math.cos(0.5 * t)
+        clipped = abs(c) > math.pi / 6
+        np.testing.assert_allclose(a, [math.sin(0.5 * t),
+                                       math.copysign(math.pi / 6, c) if clipped else c], atol=1e-12)
+        np.testing.assert_allclose(ad, [0.5 * math.cos(0.5 * t),
+                                        0.0 if clipped else -0.5 * math.sin(0.5 * t)], atol=1e-12)
+        np.testing.assert_allclose(add[0], -0.25 * math.sin(0.5 * t), atol=1e-12)
+    x0 = plant.initial_state()
+    np.testing.assert_array_equal(x0[0:6], 0.0)
+    np.testing.assert_array_equal(x0[8:14], 0.0)
+    a, ad, _ = plant.arm_profile(0.0)
+    np.testing.assert_allclose(x0[6:8], a)
+
+
+def test_com_velocity_is_the_time_derivative_of_the_com():
+    """com_kernel's cdot against central differences of c along q(t) = q + qd t, every rate
+    nonzero (roll, pitch and yaw rates couple through omega_b = Q(Phi) Phidot, Eq. 2)."""
+    model = UamModel(P.replace(arm_mount_offset_m=(0.03, 0.04, -0.02)))
+    q = np.array([0.1, -0.2, 0.3, 0.4, -0.3, 0.7, 0.5, -0.4])
+    qd = np.array([0.2, -0.1, 0.3, 0.6, -0.5, 0.8, 0.9, -0.7])
+    h = 1e-6
+    c_p = model.com(q + h * qd, qd)[0]
+    c_m = model.com(q - h * qd, qd)[0]
+    np.testing.assert_allclose(model.com(q, qd)[1], (c_p - c_m) / (2 * h), rtol=1e-7, atol=1e-9)
+
+
+def test_swing_impulse_conserves_the_free_coordinates_generalised_momentum():
+    """At a clip instant the joint rates jump; the impulse keeps M_b: qdot (the momentum of
+    the six free coordinates) unchanged, here with the body rolled, pitched and yawed so
+    that every coupling M[0:6, 6:8] is nonzero."""
+    from uam_offboard.model.plant import PAPER_SWING, _swing_impulse
+
+    sw = np.concatenate([PAPER_SWING.vector(), [12.0, 1.0]])
+    t_ev = 2.0 * math.acos(math.pi / 6)                 # phi2 leaves its clip
+    x = np.zeros(16)
+    x[0:6] = [0.1, -0.2, 0.3, 0.3, -0.25, 0.6]
+    x[8:14] = [0.2, -0.1, 0.05, 0.3, -0.2, 0.1]
+    x[6], x[7] = math.sin(0.5 * t_ev), math.pi / 6     # on the profile, phi2 still clipped
+    x[14], x[15] = 0.5 * math.cos(0.5 * t_ev), 0.0
+    model = UamModel(P)
+    M, _ = model.mass_gravity(x[0:8])
+    assert np.count_nonzero(np.abs(M[0:6, 7]) > 1e-4) >= 5
+    before = M[0:6] @ x[8:16]
+    y = x.copy()
+    _swing_impulse(t_ev, y, P.as_vector(), sw)
+    assert y[15] == pytest.approx(-0.5 * math.sin(0.5 * t_ev), abs=1e-6)   # the jump
+    np.testing.assert_allclose(M[0:6] @ y[8:16], before, rtol=1e-10, atol=1e-12)
+    assert np.abs(y[8:14] - x[8:14]).min() > 1e-6      # every free rate takes its share

@@ -35,8 +35,11 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from uam_offboard import _numba_cache
 from uam_offboard.model._generated import mcg_into, mg_into
 from uam_offboard.model.params import UamParams
+
+_numba_cache.install()  # caches keyed by every kernel source (no manual wipe)
 
 __all__ = ["Plant", "SwingProfile", "PAPER_SWING", "ACTUATION", "ARM_MODES"]
 
@@ -361,7 +364,6 @@ class Plant:
         self.arm_cmd_rad = np.asarray(arm_fixed_rad, dtype=np.float64).copy()
         self.events = 0
         self._zero8 = np.zeros(8)
-        self._out = np.empty(16)
 
     @property
     def n_inputs(self) -> int:
