@@ -47,6 +47,7 @@ from uam_offboard.frames import (
     quat_zup_to_ned,
     zup_to_ned,
 )
+from uam_offboard.model.disturbances import paper_disturbance_into
 from uam_offboard.model.params import UamParams
 from uam_offboard.model.plant import ARM_MODES, PAPER_SWING, Plant, SwingProfile, _step
 from uam_offboard.rotations import euler_rates_matrix_Q, euler_zyx_to_quat, quat_to_euler_zyx
@@ -91,7 +92,6 @@ from uam_offboard.sim.wind import (
     drag_force_nb,
     wind_update_nb,
 )
-from uam_offboard.model.disturbances import paper_disturbance_into
 
 __all__ = ["SimVehicle", "SimTruth", "PropulsionParams", "ArmServoParams", "WindParams",
            "WindSchedule", "GroundParams", "AttitudeControlParams", "PositionControlParams",
