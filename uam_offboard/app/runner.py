@@ -3,8 +3,10 @@
 :class:`FlightRunner` ``.run()`` flies one mission and returns the summary (``--summary``).
 The logic is :class:`uam_offboard.flight.Flight` (pure); this module does the I/O around it:
 
-1. :meth:`FlightRunner._preflight` (ONE function): connect, health, parameters, the log.
-   A refusal here ends the flight with no vehicle action (exit 3).
+1. :meth:`FlightRunner._preflight` (ONE function): connect, the pre-flight checks of
+   :mod:`uam_offboard.app.preflight` (state, health, the safety parameters, the hover
+   thrust), then the log (the parameters read are its ULog parameters). A refusal here ends
+   the flight with no vehicle action (exit 3).
 2. The control loop, one tick per deadline (``Ticker``): snapshot, ``Flight.tick`` ->
    perform its actions (commands run as tasks reporting back to the sequencer), send the
    setpoint and the joints, log, dashboard. It awaits nothing but its next deadline.
@@ -21,9 +23,11 @@ import math
 import re
 import signal
 from collections.abc import Callable
+from dataclasses import replace
 
 from uam_offboard.app.dashboard import Dashboard
 from uam_offboard.app.options import SIM_SIDE_CHANNELS, FlyOptions
+from uam_offboard.app.preflight import PreflightRefused, run_preflight
 from uam_offboard.app.tick_io import TickRecorder, fly_summary, open_flight_log
 from uam_offboard.app.ticker import Ticker
 from uam_offboard.app.watchdog import LoopWatchdog
@@ -32,6 +36,7 @@ from uam_offboard.errors import LinkError, UamError
 from uam_offboard.flight import Act, Flight, Phase, SequencerOptions
 from uam_offboard.link import VehicleLink
 from uam_offboard.records import FlightLog
+from uam_offboard.records.flightlog import flight_setup_meta
 
 __all__ = ["FlyOptions", "FlightRunner", "PreflightRefusal", "TickHook", "EVENT_PRELOAD",
            "SIM_SIDE_CHANNELS"]
@@ -84,6 +89,8 @@ class FlightRunner:
         self._track_end_tick: int | None = None
         self._watchdog_seen = False
         self._internal_error: str | None = None
+        self.preflight = None    # app.preflight.PreflightReport (also of a parameter refusal)
+        self.hover = self.thr_mdl_fac = math.nan
 
     # ---------------------------------------------------------------- read by tests, tools
     @property
@@ -136,19 +143,30 @@ class FlightRunner:
         return self.summary()
 
     async def _preflight(self) -> None:
-        """Connect, health, parameters, the log; PreflightRefusal or LinkError (no vehicle)."""
+        """Connect, the pre-flight checks, the log; PreflightRefusal or LinkError (no vehicle
+        action either way). :func:`~uam_offboard.app.preflight.run_preflight` only listens
+        and reads parameters; its refusal (armed, in the air, unhealthy, unsafe or unreadable
+        parameters) becomes a PreflightRefusal with its one line."""
         link = self.link
         self._warm_up()
         self.dash.note(f"[PREFLIGHT] connecting to {self.options.connect}")
         await link.connect(self.options.connect_timeout_s)
-        self._open_log()
-        self.dash.note(f"connected (system {link.system_id}); waiting for health")
+        self.dash.note(f"connected (system {link.system_id}); pre-flight checks")
+        policy = replace(self.options.preflight, health_timeout_s=self.options.health_timeout_s)
         try:
-            await link.wait_healthy(self.options.health_timeout_s)
-        except LinkError as exc:
-            raise PreflightRefusal(str(exc)) from None
-        self.hover = await link.read_param_float("MPC_THR_HOVER", default=0.5)
-        self.thr_mdl_fac = await link.read_param_float("THR_MDL_FAC", default=0.0)
+            rep = await run_preflight(link, policy, self.dash.note)
+        except PreflightRefused as exc:
+            self.preflight = exc.report          # what was read (None before the parameters)
+            raise PreflightRefusal(f"refused: {exc}") from None
+        self.preflight = rep
+        self.hover, self.thr_mdl_fac = rep.hover_thrust_norm, rep.thr_mdl_fac
+        self.dash.note(rep.start_line())
+        for text in rep.assessment.warnings:
+            self.dash.note(f"pre-flight: {text}", "warning")
+        self._open_log()     # after the parameters: they are the log's (ULog) parameters
+        self.flight_log.event(rep.start_line(), "notice")
+        for text in rep.assessment.warnings:
+            self.flight_log.event(f"pre-flight: {text}", "warning")
         await link.set_rates(self.rate_hz)
 
     async def _after_preflight(self, pre: asyncio.Task) -> None:
@@ -165,6 +183,10 @@ class FlightRunner:
         actions = self.flight.preflight_done(now, snap, hover_thrust_norm=self.hover,
                                              thr_mdl_fac=self.thr_mdl_fac)
         tm = self.flight.control.thrust_model if self.flight.control else None
+        if self.flight.control is not None:   # replay from the log alone (records/reader.py)
+            self.flight_log.add_meta(flight_setup_meta(
+                self.flight.control.controller.config, self.params, self.mission.safety,
+                self.preflight))
         if tm is not None:
             self.flight_log.event(f"home (local NED) {self.flight.home_ned_m.round(3).tolist()} "
                                   "m")
@@ -361,8 +383,9 @@ class FlightRunner:
                  adapt=False)
 
     def _open_log(self) -> None:
+        params = self.preflight.log_params() if self.preflight is not None else {}
         self.flight_log = open_flight_log(self.mission, self.options, self.rate_hz, self._t0,
-                                          self.meta)
+                                          self.meta, params=params)
 
     async def _shutdown(self) -> None:
         if getattr(self, "_loop_task", None) is not None:
@@ -388,13 +411,20 @@ class FlightRunner:
         if self.flight is not None:
             self._drain_events()
         if self.flight_log is not None:
-            self.flight_log.event(f"end: {self.flight.machine.end_reason}", "notice")
-            self.flight_log.close()
+            if not self.flight.machine.done:   # else the sequencer's own "end:" is logged
+                self.flight_log.event(f"end: {self.flight.machine.end_reason}", "notice")
+            self.flight_log.close(raise_error=False)   # a fault is reported (exit 6), not raised
+            fault = self.flight_log.fault
+            rec = getattr(self, "recorder", None)
+            if fault and not (rec is not None and rec.fault_seen):   # it came at the close
+                self.dash.note(f"FLIGHT LOG FAULT: {fault} (the log is incomplete)", "error")
+                self.dash.view.log_fault = str(fault)
+                log.error("flight log fault at close: %s", fault)
 
     def summary(self) -> dict:
         doc = fly_summary(self.flight, self.mission, self.options, self.link, self.ticker,
                           self.watchdog, self.flight_log, self._engage_tick,
-                          self._track_end_tick)
+                          self._track_end_tick, preflight=self.preflight)
         if self._internal_error is not None and doc["exit_code"] == 1:
             doc["exit_code"], doc["end_kind"] = 70, "internal_error"
         return doc

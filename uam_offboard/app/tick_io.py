@@ -15,6 +15,7 @@ from uam_offboard.flight.sequencer import Step
 from uam_offboard.flight.vocabulary import Flag
 from uam_offboard.frames import euler_zup_to_ned, frd_to_flu, ned_to_zup, zup_to_ned
 from uam_offboard.records import FlightLog, FlightRecord, TruthRecord
+from uam_offboard.records.flightlog import ARMING_STATE_ARMED, ARMING_STATE_DISARMED, nav_state_of
 from uam_offboard.rotations import euler_rates_matrix_Q, quat_to_euler_zyx
 
 __all__ = ["TickRecorder", "fly_summary", "open_flight_log", "fill_record", "fill_control_terms", "fill_truth",
@@ -123,7 +124,7 @@ class TickRecorder:
         self.status_seq = cache.status_seq
         self._last_truth_seq = 0
         self._dash_next = 0.0
-        self._fault_seen = False
+        self.fault_seen = False     # FlightLog.fault, once said (polled every tick)
 
     def vehicle_texts(self, cache) -> tuple[str, ...]:
         """The STATUSTEXT lines since the last call: logged, warnings shown; returned."""
@@ -149,16 +150,18 @@ class TickRecorder:
         rec.ctrl_valid = 1 if out.valid else 0
         rec.phase = int(flight.machine.phase)
         rec.flags = int(flags)
+        rec.nav_state = nav_state_of(snap.flight_mode)     # PX4 vehicle_status codes
+        rec.arming_state = ARMING_STATE_ARMED if snap.armed else ARMING_STATE_DISARMED
         rec.compute_ms = (ticker.clock() - now) * 1e3
         self.flight_log.record(rec)
-        fault = getattr(self.flight_log, "fault", None)
-        if fault and not self._fault_seen:
-            self._fault_seen = True
-            self.dash.note(f"flight log: {fault} (the flight goes on; the log is incomplete)",
-                           "error")
+        fault = self.flight_log.fault    # set by the log's disk thread the moment it happens
+        if fault and not self.fault_seen:
+            self.fault_seen = True
+            self.dash.note(f"FLIGHT LOG FAULT: {fault}; the flight continues (the log is "
+                           "incomplete)", "error")
             self.dash.view.log_fault = str(fault)
             log.error("flight log fault: %s", fault)
-            self.flight_log.event(f"flight log fault: {fault}; the flight goes on", "error")
+            self.flight_log.event(f"flight log fault: {fault}; the flight continues", "error")
         cache = self.cache
         if cache.truth_seq != self._last_truth_seq:
             self._last_truth_seq = cache.truth_seq
@@ -178,8 +181,11 @@ class TickRecorder:
 
 
 def fly_summary(flight, mission, options, link, ticker, watchdog, flight_log,
-                engage_tick: int | None, track_end_tick: int | None) -> dict:
-    """The summary of ``fly``: the flight's, with the loop, watchdog and link figures."""
+                engage_tick: int | None, track_end_tick: int | None, *,
+                preflight=None) -> dict:
+    """The summary of ``fly``: the flight's, with the loop, watchdog and link figures, the
+    flight log's fault and I/O counters and the pre-flight's record (``preflight``: an
+    :class:`~uam_offboard.app.preflight.PreflightReport` or None)."""
     loop_stats = {"rate_hz": 0.0}
     if ticker is not None:
         st = ticker.stats
@@ -190,7 +196,7 @@ def fly_summary(flight, mission, options, link, ticker, watchdog, flight_log,
                                 if engage_tick is not None else "whole flight")
         loop_stats["ticks_total"] = st.ticks
         loop_stats["overruns_total"] = st.overruns
-    fault = getattr(flight_log, "fault", None) if flight_log is not None else None
+    fault = flight_log.fault if flight_log is not None else None
     wd = watchdog
     extra = {
         "mission": mission.name, "mission_file": mission.source_file,
@@ -203,14 +209,20 @@ def fly_summary(flight, mission, options, link, ticker, watchdog, flight_log,
                  "arm_commands": link.actuator_sent,
                  "arm_commands_failed": link.actuator_failed},
         "flight_log": str(flight_log.stem) if flight_log is not None else None,
+        "flight_log_fault": fault,
+        "flight_log_io": flight_log.io_stats if flight_log is not None else None,
+        "preflight": preflight.record() if preflight is not None else None,
     }
     if options.sim_wind_gear is not None:
         extra["sim_wind_gear"] = options.sim_wind_gear
     return flight.summary(loop=loop_stats, extra=extra, log_fault=fault)
 
 
-def open_flight_log(mission, options, rate_hz: float, t0_s: float, meta: dict) -> FlightLog:
-    """The flight log in ``options.log_dir`` (created), with what replay needs in its meta."""
+def open_flight_log(mission, options, rate_hz: float, t0_s: float, meta: dict, *,
+                    params: dict | None = None) -> FlightLog:
+    """The flight log in ``options.log_dir`` (created), with what replay needs in its meta
+    (the rest, the controller config flown, comes with ``FlightLog.add_meta`` once the
+    setpoint path is built) and ``params`` (the vehicle parameters read) as its parameters."""
     d = Path(options.log_dir)
     d.mkdir(parents=True, exist_ok=True)
     c = mission.controller
@@ -218,5 +230,5 @@ def open_flight_log(mission, options, rate_hz: float, t0_s: float, meta: dict) -
            "controller": c.name, "gains": dict(c.gains), "handover": c.handover,
            "attitude_lead_s": c.attitude_lead_s, "connect": options.connect,
            "loop_rate_hz": rate_hz, **meta}
-    return FlightLog.open(d, meta=doc, params={"UAM_RATE_HZ": rate_hz},
+    return FlightLog.open(d, meta=doc, params={"UAM_RATE_HZ": rate_hz, **(params or {})},
                           start_time_us=int(t0_s * 1e6))

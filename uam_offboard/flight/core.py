@@ -296,8 +296,11 @@ class Flight:
         take = None
         if m.takeover is not None:
             take = {**m.takeover, "t_s": round(float(m.takeover["t_s"]), 3)}
+        reason = m.end_reason
+        if log_fault:   # any end: the summary's one line says the log lost data
+            reason += f"; the flight log is incomplete ({log_fault})"
         doc_extra = {
-            "end": m.end_reason,
+            "end": reason,
             "end_kind": end.value,
             "exit_code": exit_code(end, m.signum),
             "takeover": take,
