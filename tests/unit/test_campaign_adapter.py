@@ -9,7 +9,7 @@ import pytest
 
 import uam_offboard.app.offline as offline
 from uam_offboard.campaign import adapter
-from uam_offboard.campaign.adapter import _vehicle_arguments, fly_run, vehicle_kwargs
+from uam_offboard.campaign.adapter import fly_run, truth_factory, vehicle_kwargs
 from uam_offboard.campaign.spec import FACTORS, spec_from_mapping
 from uam_offboard.sim.vehicle import SimVehicle
 
@@ -32,10 +32,10 @@ def test_truth_arguments_reach_the_vehicle_and_the_binding_is_restored():
              rate_p_scale=1.5, rate_i_scale=0.0, rate_d_scale=2.0)
     kw = vehicle_kwargs(f)
     nominal, prop = adapter.controller_view()
-    with _vehicle_arguments(kw, nominal):
-        v = offline.SimVehicle(nominal, prop, dt_s=1e-3, seed=1, wind_gear=2)
-        with pytest.raises(RuntimeError, match="other params"):
-            offline.SimVehicle(dataclasses.replace(nominal), prop)
+    make = truth_factory(kw, nominal)
+    v = make(nominal, prop, dt_s=1e-3, seed=1, wind_gear=2)
+    with pytest.raises(RuntimeError, match="other params"):
+        make(dataclasses.replace(nominal), prop)
     assert offline.SimVehicle is SimVehicle
     p = v.params
     assert p.body_mass_kg == pytest.approx(1.2 * nominal.body_mass_kg)
@@ -117,13 +117,13 @@ def test_options_the_loop_sets_itself_are_merged_field_by_field():
     f = {n: fac.default for n, fac in FACTORS.items()}
     f.update(gust_sigma_scale=2.0)
     nominal, prop = adapter.controller_view()
-    with _vehicle_arguments(vehicle_kwargs(f), nominal):
-        v = offline.SimVehicle(nominal, prop, wind=WindParams(wind_to_azimuth_deg=30.0))
-        with pytest.raises(RuntimeError, match="sets 'arm_servo' itself"):
-            offline.SimVehicle(nominal, prop, arm_servo="fast")
+    make = truth_factory(vehicle_kwargs(f), nominal)
+    v = make(nominal, prop, wind=WindParams(wind_to_azimuth_deg=30.0))
+    with pytest.raises(RuntimeError, match="sets 'arm_servo' itself"):
+        make(nominal, prop, arm_servo="fast")
     assert v.wind_params.wind_to_azimuth_deg == 30.0          # the mission's, kept
     assert v.wind_params.gust_sigma_frac[0] == pytest.approx(0.4)   # the factor's
     f.update(wind_direction_deg=200.0)
-    with _vehicle_arguments(vehicle_kwargs(f), nominal):
-        v = offline.SimVehicle(nominal, prop, wind=WindParams(wind_to_azimuth_deg=30.0))
+    v = truth_factory(vehicle_kwargs(f), nominal)(nominal, prop,
+                                                  wind=WindParams(wind_to_azimuth_deg=30.0))
     assert v.wind_params.wind_to_azimuth_deg == 200.0         # a drawn direction wins

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -54,6 +55,10 @@ class OfflineOptions:
     keep_trace: bool = False              # return per-tick arrays (t, e, f_hat, tilt, ...)
     land: bool = True                     # False: stop at the end of tracking (faster)
     max_time_s: float | None = None       # stop the flight after this much sim time [s]
+    # builds the simulated vehicle (the truth) from (params, propulsion, **SimVehicle
+    # keywords); None: SimVehicle itself. Campaigns pass one to fly a vehicle that differs
+    # from the model the controller is given (model error, motor lag, servo, PX4 gains)
+    vehicle_factory: Callable[..., SimVehicle] | None = None
 
 
 class _InProcessVehicle:
@@ -154,11 +159,12 @@ def fly_offline(mission: Mission, params: UamParams | None = None,
     n_tel = int(round(o.telemetry_delay_s / dt_phys))
     if not 0 <= n_tel < n_tick:
         raise ValueError("telemetry_delay_s: expected 0 .. one control period")
-    v = SimVehicle(params, propulsion, dt_s=dt_phys,
-                   seed=s.seed if o.seed is None else o.seed,
-                   wind_gear=s.wind_gear if o.wind_gear is None else o.wind_gear,
-                   disturbance=s.disturbance, turbulence=s.turbulence,
-                   **sim_vehicle_options(s, constant_wind=o.wind_gear is not None))
+    make_vehicle = o.vehicle_factory or SimVehicle
+    v = make_vehicle(params, propulsion, dt_s=dt_phys,
+                     seed=s.seed if o.seed is None else o.seed,
+                     wind_gear=s.wind_gear if o.wind_gear is None else o.wind_gear,
+                     disturbance=s.disturbance, turbulence=s.turbulence,
+                     **sim_vehicle_options(s, constant_wind=o.wind_gear is not None))
     home = np.zeros(3)
     q0 = np.asarray(m.reference(0.0).arm_rad, dtype=float)
     v.reset(home, yaw_rad=-m.yaw_rad, arm_rad=q0)

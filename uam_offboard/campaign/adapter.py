@@ -13,13 +13,10 @@ only their public constructors are used):
   (``gains_from_mapping`` builds and validates the config, as the mission loader does);
 - model error (the truth differs from what the controller and the thrust model assume),
   motor lag, arm servo, wind direction/speed/gusts/Dryden intensity, PX4's attitude gains:
-  :class:`SimVehicle` constructor arguments. ``fly_offline`` builds its vehicle itself
-  from the ``params``/``propulsion`` it is given (the controller's view) and exposes no
-  vehicle argument yet, so :func:`_vehicle_arguments` rebinds the name ``SimVehicle`` in
-  ``uam_offboard.app.offline`` for the duration of one call to a factory that builds the
-  same class with the truth's arguments (one flight at a time per process, under a lock).
-  At merge: give the offline driver a ``vehicle_factory`` (or ``SimVehicle`` keyword
-  arguments) and pass :func:`vehicle_kwargs` through it instead.
+  :class:`SimVehicle` constructor arguments, passed as the loop's
+  ``OfflineOptions.vehicle_factory`` (:func:`truth_factory`): the loop keeps building the
+  vehicle from the controller's ``params``/``propulsion`` and its own options (the mission's
+  wind, sensors, schedule), and the factory swaps in the truth's.
 
 Factors declared in :data:`~uam_offboard.campaign.spec.FACTORS` with ``applied=False`` never
 get here: the spec loader refuses a file that asks for them.
@@ -27,11 +24,9 @@ get here: the spec loader refuses a file that asks for them.
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import math
 import os
-import threading
 import time
 from functools import lru_cache
 
@@ -44,14 +39,16 @@ from uam_offboard.sim.propulsion import PropulsionParams
 from uam_offboard.sim.vehicle import ArmServoParams, SimVehicle
 from uam_offboard.sim.wind import WindParams
 
-__all__ = ["fly_run", "fly_batch", "vehicle_kwargs", "controller_view", "twin_factors",
+__all__ = ["fly_run", "fly_batch", "vehicle_kwargs", "truth_factory", "controller_view",
+           "twin_factors",
            "LOOP_DESCRIPTION"]
 
 #: What the loop models today (labels the campaign tables).
-LOOP_DESCRIPTION = ("app/offline.fly_offline (in process, exact ticks, fixed transport "
-                    "delays, no safety monitor, true state as telemetry) on sim/vehicle.py")
+LOOP_DESCRIPTION = ("app/offline.fly_offline (the flight core in process: the app's "
+                    "sequencer, setpoint path and safety rules; exact ticks, fixed transport "
+                    "delays; the sim's Commander and its estimate as telemetry) on "
+                    "sim/vehicle.py")
 
-_LOCK = threading.Lock()
 _SERVO_ZETA = ArmServoParams().zeta
 
 
@@ -125,10 +122,9 @@ def vehicle_kwargs(f: dict) -> dict:
             "arm_servo": servo}
 
 
-@contextlib.contextmanager
-def _vehicle_arguments(kw: dict, expect_params: UamParams):
-    """Make ``fly_offline`` build its SimVehicle from ``kw`` (see the module doc)."""
-    import uam_offboard.app.offline as offline
+def truth_factory(kw: dict, expect_params: UamParams):
+    """The ``OfflineOptions.vehicle_factory`` that builds the truth from ``kw`` (see the
+    module doc): options the loop sets itself are merged field by field (:func:`_merge_option`)."""
 
     def factory(params, propulsion, **given):
         if params is not expect_params:      # fly_offline changed: fail loudly, never guess
@@ -140,15 +136,7 @@ def _vehicle_arguments(kw: dict, expect_params: UamParams):
             args[k] = _merge_option(k, given[k], mine) if k in given else mine
         return SimVehicle(kw["params"], kw["propulsion"], **args)
 
-    with _LOCK:
-        if offline.SimVehicle is not SimVehicle:
-            raise RuntimeError("campaign adapter: uam_offboard.app.offline.SimVehicle is "
-                               "already rebound (nested or concurrent use)")
-        offline.SimVehicle = factory
-        try:
-            yield
-        finally:
-            offline.SimVehicle = SimVehicle
+    return factory
 
 
 def _merge_option(name: str, given, mine):
@@ -193,17 +181,16 @@ def _fly(mission_path: str, law: str, gains_json: str, f: dict, sim_seed: int,
     gear = f["wind_gear"]
     if f["wind_speed_m_s"] is not None:
         gear = 2
-    opts = OfflineOptions(rate_hz=rate, setpoint_delay_s=float(f["setpoint_delay_s"]),
-                          telemetry_delay_s=float(f["telemetry_delay_s"]), seed=sim_seed,
-                          wind_gear=gear, attitude_lead_s=f["attitude_lead_s"],
-                          keep_trace=keep_trace)
     params, prop = controller_view()
     prop_app = dataclasses.replace(prop, hover_thrust_norm=prop.hover_thrust_norm * (
         1.0 + float(f["hover_thrust_error_frac"])))
-    kw = vehicle_kwargs(f)
+    opts = OfflineOptions(rate_hz=rate, setpoint_delay_s=float(f["setpoint_delay_s"]),
+                          telemetry_delay_s=float(f["telemetry_delay_s"]), seed=sim_seed,
+                          wind_gear=gear, attitude_lead_s=f["attitude_lead_s"],
+                          keep_trace=keep_trace,
+                          vehicle_factory=truth_factory(vehicle_kwargs(f), params))
     # the truth's hover thrust is the nominal one; the app believes prop_app's
-    with _vehicle_arguments(kw, params):
-        return fly_offline(m, params, prop_app, opts)
+    return fly_offline(m, params, prop_app, opts)
 
 
 def _tracking_errors(doc: dict) -> np.ndarray:
