@@ -332,8 +332,9 @@ def test_given_tracking_when_a_safety_trip_then_stop_at_once_hold_wait_land_disa
     f.ack(Act.HOLD)
     t_hold = f.t
     f.show(flight_mode="HOLD")
-    while Act.LAND not in kinds(f.step()):
-        pass
+    for _ in range(int(10 * HOLD_BEFORE_LAND_S / DT)):     # bounded: never hang the suite
+        if Act.LAND in kinds(f.step()):
+            break
     assert f.t - t_hold == pytest.approx(HOLD_BEFORE_LAND_S, abs=DT + 1e-9)
     f.fly_to(Step.DONE)
     assert f.m.end is End.FAILSAFE and exit_code(f.m.end) == 1 and f.m.landed
