@@ -233,20 +233,6 @@ class VehicleLink:
             raise LinkError(f"vehicle not ready after {timeout_s:g} s: missing "
                             f"{', '.join(missing) or 'nothing (raced)'}") from None
 
-    async def read_param_float(self, name: str, default: float | None = None,
-                               timeout_s: float = 5.0) -> float | None:
-        """A float parameter, or ``default`` if the vehicle does not have it."""
-        from mavsdk import MavsdkError
-
-        try:
-            v = await self._blocking(self._param.get_param_float, name, timeout_s=timeout_s,
-                                     what=f"reading parameter {name}")
-        except (MavsdkError, LinkError) as exc:
-            log.warning("parameter %s not read (%s); using %s", name,
-                        _enum_name(getattr(exc, "result", exc)), default)
-            return default
-        return float(v)
-
     async def read_param(self, name: str, kind: str = "f", *, timeout_s: float = 5.0
                          ) -> tuple[float | int | None, str]:
         """One parameter as ``(value, "")``, or ``(None, why)`` when the vehicle does not
