@@ -137,9 +137,9 @@ def test_smpid_preload_commands_minus_f_at_zero_error(f):
     pid = ctl.config.smpid_position
     assert pid.boundary_layer > 0.0
     assert ctl.preload_disturbance(f) is True
-    assert np.all(np.abs(ctl.state[K.S_INT_POS:K.S_INT_POS + 3]) < pid.i_max)  # no clamp
+    assert np.all(np.abs(ctl.state[K.STATE.int_pos_m_s:K.STATE.int_pos_m_s + 3]) < pid.i_max)  # no clamp
     out = step(ctl)
-    np.testing.assert_allclose(ctl.out[K.O_ACC_CMD:K.O_ACC_CMD + 3], -np.array(f), atol=1e-12)
+    np.testing.assert_allclose(ctl.out[K.OUT.acc_cmd_nwu_m_s2:K.OUT.acc_cmd_nwu_m_s2 + 3], -np.array(f), atol=1e-12)
     m_tot = UamParams.paper().total_mass_kg
     base = step(controller("smpid"))
     np.testing.assert_allclose(out.tau_p_n - base.tau_p_n, -m_tot * np.array(f), atol=1e-9)
@@ -152,7 +152,7 @@ def test_smpid_preload_without_boundary_layer_is_within_eps():
     ctl = controller("smpid", gains)
     ctl.preload_disturbance(f)
     step(ctl)
-    acc = ctl.out[K.O_ACC_CMD:K.O_ACC_CMD + 3]
+    acc = ctl.out[K.OUT.acc_cmd_nwu_m_s2:K.OUT.acc_cmd_nwu_m_s2 + 3]
     assert acc[0] == pytest.approx(-1.2, abs=1e-12)
     assert abs(acc[1] - 0.03) <= 0.05 and abs(acc[2]) <= 0.05
 
@@ -163,7 +163,7 @@ def test_smpid_preload_that_cannot_be_represented_zeroes_the_channel_and_says_so
     ctl = controller("smpid", {"smpid_position": {"k": [0.0, 0.0, 0.0]}})
     ctl.preload_disturbance([0.005, 0.0, 0.0])
     assert ctl.preload_disturbance([2.0, 0.0, 0.0]) is False
-    assert ctl.state[K.S_INT_POS] == 0.0
+    assert ctl.state[K.STATE.int_pos_m_s] == 0.0
 
 
 def test_handover_estimate_ignores_a_non_finite_time():
@@ -213,7 +213,7 @@ def test_lead_before_any_step_is_the_plain_attitude():
     """led_attitude before the command filter is initialised adds no lead (filter rate 0)."""
     ctl = controller()
     out = step(ctl)            # first step: the filter starts at Phi_d with zero rate
-    np.testing.assert_array_equal(ctl.state[K.S_FILT_V:K.S_FILT_V + 3], 0.0)
+    np.testing.assert_array_equal(ctl.state[K.STATE.filt_rate_zyx_rad_s:K.STATE.filt_rate_zyx_rad_s + 3], 0.0)
     np.testing.assert_array_equal(ctl.led_attitude(0.2, 35.0), out.euler_d_rad)
 
 
@@ -221,7 +221,7 @@ def test_lead_adds_lead_times_the_filtered_rate():
     """led_attitude = euler_d + lead * dPhi_d/dt of the command filter, when within the tilt."""
     ctl = controller()
     out = ramp(ctl)
-    rate = ctl.state[K.S_FILT_V:K.S_FILT_V + 3].copy()
+    rate = ctl.state[K.STATE.filt_rate_zyx_rad_s:K.STATE.filt_rate_zyx_rad_s + 3].copy()
     assert abs(rate[0]) > 0.3 and abs(rate[1]) > 0.3       # the attitude really ramps
     for lead in (0.05, 0.1, 0.3):
         led = ctl.led_attitude(lead, 35.0)
@@ -236,7 +236,7 @@ def test_lead_beyond_the_tilt_limit_is_scaled_to_the_limit():
     ctl = controller()
     out = ramp(ctl)
     lead = 1.0
-    free = out.euler_d_rad + lead * ctl.state[K.S_FILT_V:K.S_FILT_V + 3]
+    free = out.euler_d_rad + lead * ctl.state[K.STATE.filt_rate_zyx_rad_s:K.STATE.filt_rate_zyx_rad_s + 3]
     plain_deg = math.degrees(tilt(out.euler_d_rad))
     max_tilt = plain_deg + 0.5 * (math.degrees(tilt(free)) - plain_deg)
     led = ctl.led_attitude(lead, max_tilt)

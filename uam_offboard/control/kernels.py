@@ -38,11 +38,6 @@ __all__ = ["GAIN", "GLOBAL", "KIND", "N_OUT", "N_REF", "N_STATE", "OUT", "REF", 
            "VARIANT", "controller_step", "attitude_step", "desired_attitude_kernel",
            "channel_law", "ngftsm_surface", "rbf_features", "rbf_update", "sat_or_sign"]
 
-# deprecated names of three offsets that tests/unit/test_handover.py still reads; derived
-# from the layouts (not kept by hand); remove once that test reads STATE / OUT
-S_INT_POS = STATE.int_pos_m_s
-S_FILT_V = STATE.filt_rate_zyx_rad_s
-O_ACC_CMD = OUT.acc_cmd_nwu_m_s2
 
 
 @njit(cache=True, nogil=True)
