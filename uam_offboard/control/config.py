@@ -20,7 +20,7 @@ from uam_offboard.errors import ConfigError
 
 __all__ = [
     "CONTROLLERS", "VARIANTS", "SurfaceGains", "RbfGains", "SmGains", "SmpidGains",
-    "ControllerConfig", "default_config", "gains_from_mapping",
+    "ControllerConfig", "default_config", "gains_from_mapping", "baselines_follow_surface",
 ]
 
 CONTROLLERS = ("cngftsm", "ngftsm", "sm", "smpid")
@@ -187,6 +187,9 @@ def gains_from_mapping(name: str, mapping: Mapping | None, *, file: str | None =
 
     Nested sections (``position``, ``rbf_position``, ...) override field by field; unknown
     keys, wrong types and out-of-range values raise ConfigError naming file, key and line.
+    A ``position`` (``attitude``) section also sets the SM/SMPID gains of that loop to its
+    linear equivalent (:func:`baselines_follow_surface`) before the mapping's own
+    ``sm_*``/``smpid_*`` keys are laid over them.
     """
     lines = lines or {}
     try:
@@ -200,5 +203,49 @@ def gains_from_mapping(name: str, mapping: Mapping | None, *, file: str | None =
         if k in data:
             raise ConfigError(file, f"{prefix}.{k}", "set the controller's name/variant outside "
                               "its gains", has_got=False, line=lines.get(f"{prefix}.{k}"))
+    # the surfaces first: a loop whose NGFTSM surface the mapping retunes hands its linear
+    # gains to the baselines' sections of that loop (baselines_follow_surface), and the
+    # baselines' own keys, if any, are then laid over those
+    surf = {k: data.pop(k) for k in _SURFACE_OF if isinstance(data.get(k), Mapping)}
+    if surf:
+        base = _deep_from_mapping(ControllerConfig, surf, base, file=file, prefix=prefix,
+                                  lines=lines)
+        base = baselines_follow_surface(base, loops=tuple(surf))
     return _deep_from_mapping(ControllerConfig, data, base, file=file, prefix=prefix, lines=lines)
+
+
+# the NGFTSM surface section of each loop -> that loop's SM and SMPID sections
+_SURFACE_OF = {"position": ("sm_position", "smpid_position"),
+               "attitude": ("sm_attitude", "smpid_attitude")}
+# SMPID's integral slope in units of kp^2: every shipped SMPID set has ki = 0.04 kp^2
+# (position 4 at kp 10, attitude 100 at kp 50), i.e. surface poles at -0.042 kp and
+# -0.958 kp; keeping the ratio scales the whole SMPID loop with the bandwidth
+SMPID_KI_PER_KP2 = 0.04
+
+
+def baselines_follow_surface(cfg: ControllerConfig,
+                             loops: tuple[str, ...] = ("position", "attitude")) -> ControllerConfig:
+    """Give the SM and SMPID sections of ``loops`` the linear gains of that loop's NGFTSM
+    surface, so that a mission's tuning of ``position`` reaches every law, not only NGFTSM.
+
+    Linear parts: NGFTSM (k = 1, e -> 0: the |e|^(mu/nu) term vanishes) s = edot + alpha e,
+    u = alpha edot + lam s; SM s = edot + c e, u = c edot + k s. So c = alpha, k = lam,
+    eps = eta give the same Kp = alpha lam, Kd = alpha + lam (the same closed loop up to
+    the fast-terminal term). SMPID: kp = alpha, k = lam, ki = SMPID_KI_PER_KP2 kp^2.
+    The boundary layer goes with them. Without this, a mission tuned for PX4's attitude
+    loop (alpha = lam = 3: Kp 9 s^-2) flew its baselines at the study's cascade gains
+    (Kp 100 s^-2), which PX4's slower attitude loop cannot follow: a growing 1 Hz
+    oscillation that trips the speed rule (docs/control.md, "Baselines follow the surface").
+    """
+    rep = {}
+    for loop in loops:
+        sf = getattr(cfg, loop)
+        sm_name, pid_name = _SURFACE_OF[loop]
+        rep[sm_name] = dataclasses.replace(getattr(cfg, sm_name), c=sf.alpha, k=sf.lam,
+                                           eps=sf.eta, boundary_layer=sf.boundary_layer)
+        rep[pid_name] = dataclasses.replace(
+            getattr(cfg, pid_name), kp=sf.alpha, k=sf.lam, eps=sf.eta,
+            ki=tuple(SMPID_KI_PER_KP2 * a * a for a in sf.alpha),
+            boundary_layer=sf.boundary_layer)
+    return dataclasses.replace(cfg, **rep)
 
