@@ -279,3 +279,55 @@ def test_thrust_model_hover_range_is_inclusive_5_to_95_percent():
     for bad in (0.049, 0.951):
         with pytest.raises(ValueError, match="hover_thrust_norm"):
             ThrustModel(hover_thrust_norm=bad)
+
+
+# ------------------------------------------------------------ approach shaping (issue 15)
+def _shaped_gains(name, a=5.5, vmax=0.0):
+    from uam_offboard.control.layout import pack_gains
+    cfg = default_config(name, "underactuated")
+    cfg = dataclasses.replace(cfg, position=dataclasses.replace(
+        cfg.position, approach_accel=a, approach_speed=vmax))
+    return cfg, pack_gains(cfg)
+
+
+@pytest.mark.parametrize("name", ["cngftsm", "ngftsm", "sm", "smpid"])
+def test_approach_shaping_is_c1_and_brakes_at_its_acceleration(name):
+    cfg, g = _shaped_gains(name)
+    kind, base = int(g[K.GLOBAL.kind]), K.GLOBAL.pos
+    slope = K.law_slope(kind, g, base, 0)
+    assert slope == 10.0
+    e1 = K.approach_edge(kind, g, base, 0)
+    assert e1 == pytest.approx(5.5 / 100.0)
+    # inside the edge: the unshaped law; off (a = 0): the unshaped law everywhere
+    _, g0 = _shaped_gains(name, a=0.0)
+    for e in (0.3 * e1, -0.9 * e1):
+        assert K.channel_law(kind, g, base, 0, e, 0.2, 0.01) == K.channel_law(kind, g0, base, 0, e, 0.2, 0.01)
+    # C1 at the edge: s continuous, and u (through ds/de edot) continuous
+    for ed in (-0.7, 0.0, 0.4):
+        a_in = K.channel_law(kind, g, base, 0, e1 * (1 - 1e-9), ed, 0.0)
+        a_out = K.channel_law(kind, g, base, 0, e1 * (1 + 1e-9), ed, 0.0)
+        np.testing.assert_allclose(a_in, a_out, atol=2e-3)
+    # beyond: sigma = sqrt(sigma1^2 + 2 a (|e| - e1)), odd in e; on s = 0 (edot = -sigma)
+    # the error's speed falls at exactly a: d sigma / dt = sigma'(e) edot = -a
+    for e in (0.3, 2.0, -1.2):
+        s_, _ = K.channel_law(kind, g, base, 0, e, 0.0, 0.0)
+        sig = math.copysign(math.sqrt((slope * e1) ** 2 + 2 * 5.5 * (abs(e) - e1)), e)
+        assert s_ == pytest.approx(sig, rel=1e-4)     # NGFTSM's |e1|^(5/3)/400 is ~5e-5 of it
+        sig_t, dsig = K.approach_term(slope * e1, e1, 5.5, 0.0, e, -sig)
+        assert dsig == pytest.approx(-5.5 if e > 0 else 5.5) and sig_t == pytest.approx(sig)
+    # the speed cap and a held (clamped) error: the shaped term is constant
+    assert K.approach_term(slope * e1, e1, 5.5, 2.0, 3.0, -2.0) == (2.0, 0.0)
+    s_h, u_h = K.channel_law_held(kind, g, base, 0, 0.5, -1.0, 0.0, True)
+    s_f, u_f = K.channel_law_held(kind, g, base, 0, 0.5, -1.0, 0.0, False)
+    assert s_h == s_f and u_h != u_f
+
+
+def test_underactuated_defaults_shape_the_position_loop_only():
+    for name in ("cngftsm", "ngftsm", "sm", "smpid"):
+        und, full = default_config(name, "underactuated"), default_config(name, "full")
+        assert und.position.approach_accel == 5.5 and und.attitude.approach_accel == 0.0
+        assert full.position.approach_accel == 0.0
+    # the missions' alpha = 3: the edge a / alpha^2 = 0.61 m lies beyond the 0.5 m clamp,
+    # so the app's flights (mm errors, clamp for large ones) fly exactly as before
+    m = gains_from_mapping("cngftsm", {"position": {"alpha": [3.0] * 3, "lam": [3.0] * 3}})
+    assert m.position.approach_accel / 9.0 > m.position_error_limit_m

@@ -217,3 +217,58 @@ def test_ngftsm_equals_sm_at_table_2_beta_and_differs_when_the_terminal_term_wor
     assert d < 1e-5 and ng.metrics["fast_terminal_share"]["mean"] < 1e-4
     ng, d = pair(StudyOptions(ngftsm_beta=0.05))
     assert d > 1e-3 and ng.metrics["fast_terminal_share"]["mean"] > 0.03
+
+
+# ------------------------------------------------ underactuated square (issue 15 item 5)
+def _step_overshoots_m(err):
+    """Overshoot past the new set-point of the stepped axis, per square step."""
+    from uam_offboard.study.runner import SQUARE_POINTS
+    out = []
+    for k in range(1, 6):
+        d = SQUARE_POINTS[k] - SQUARE_POINTS[k - 1]
+        i = int(np.argmax(np.abs(d)))
+        seg = err[5000 * k:5000 * (k + 1), i] * np.sign(d[i])
+        out.append(max(0.0, -float(seg.min())))
+    return out
+
+
+def test_shaped_approach_brakes_within_the_tilt_limit_without_overshoot():
+    """Without disturbance each 5 m step arrives with < 5 mm overshoot (the 0.5 m clamp alone:
+    33-104 mm, the law asking ~9 m/s^2 of a 35 deg tilt limit's 6.9), and the steady-state
+    error of the disturbed run is below last round's 6.2e-3 m."""
+    import dataclasses
+
+    from uam_offboard.control.config import default_config
+    from uam_offboard.study.runner import Run, run_one
+    cfg = default_config("cngftsm", "underactuated")
+    assert cfg.position.approach_accel > 0.0
+    r = run_one(Run("cngftsm", "square", "underactuated", False), config=cfg)
+    assert max(_step_overshoots_m(r.err)) < 5e-3
+    off = dataclasses.replace(cfg, position=dataclasses.replace(cfg.position, approach_accel=0.0))
+    r0 = run_one(Run("cngftsm", "square", "underactuated", False), config=off)
+    assert max(_step_overshoots_m(r0.err)) > 0.03
+    rd = run_one(Run("cngftsm", "square", "underactuated", True), config=cfg)
+    m = run_metrics(rd.err[:, 0:3], 1e-3, setpoint_changes("square", 30.0))
+    assert m["steady_state_error_m"] < 5e-3
+
+
+def test_time_optimal_floor_of_the_square_steps():
+    """The floor of the metric for a tilt-limited vehicle: a point mass braking bang-bang at
+    g tan(35 deg) (z: g - T_min/m) scores 1.57e-3 m, above 1e-3 m; it is the metric's 5 %
+    band that keeps the last 0.25 m of each step inside the steady-state window."""
+    from uam_offboard.study.metrics import step_floor_m, time_optimal_step_errors
+    from uam_offboard.study.runner import SQUARE_POINTS
+    a = 9.81 * math.tan(math.radians(35.0))
+    e = time_optimal_step_errors(SQUARE_POINTS, (a, a, 9.81 - 1.0 / 2.8))
+    # bang-bang: 5 m in 2 sqrt(5 / a) s, at rest at the end
+    k_end = 10000 + int(math.ceil(2.0 * math.sqrt(5.0 / a) / 1e-3))
+    assert abs(e[10000, 1] - 5.0) < 1e-3 and abs(e[k_end + 5, 1]) < 1e-12
+    f = step_floor_m(SQUARE_POINTS, (a, a, 9.81 - 1.0 / 2.8))
+    assert 1.4e-3 < f["steady_state_error_m"] < 1.7e-3
+    # the tail after the band entry: d/3 sqrt(2 d / a) per step with d = 0.25 m
+    # over x's windows: 4 unstepped segments from 1 s, 2 stepped from the band entry
+    tail = 0.25 / 3.0 * math.sqrt(2 * 0.25 / a)
+    entry = 2.0 * math.sqrt(5.0 / a) - math.sqrt(2 * 0.25 / a)
+    assert f["per_axis"]["x"] == pytest.approx(2 * tail / (4 * 4.0 + 2 * (5.0 - entry)), rel=0.01)
+    # faster braking lowers it; no acceleration bound a multirotor has removes it
+    assert step_floor_m(SQUARE_POINTS, 9.81 * math.tan(math.radians(50.0)))["steady_state_error_m"] > 1e-3

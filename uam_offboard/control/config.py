@@ -46,6 +46,12 @@ class SurfaceGains:
     nu: int = param(3, unit="-", lo=1, hi=99, doc="odd denominator of mu/nu")
     boundary_layer: float = param(0.0, unit="m/s or rad/s", lo=0.0, hi=10.0,
                                   doc="sgn(s) -> sat(s / phi) within |s| < phi; 0 keeps the paper's sgn")
+    approach_accel: float = param(0.0, unit="m/s^2 or rad/s^2", lo=0.0, hi=100.0,
+                                  doc="approach shaping of this loop's surface (every law): beyond "
+                                      "|e| = a / slope^2 the slope term becomes sqrt(2 a |e|), so on s = 0 "
+                                      "the error closes braking at a; 0 = off (the paper's form)")
+    approach_speed: float = param(0.0, unit="m/s or rad/s", lo=0.0, hi=100.0,
+                                  doc="cap of that shaped slope term: the approach speed; 0 = no cap")
 
     def __post_init__(self):
         for name in ("k", "mu", "nu"):
@@ -127,15 +133,24 @@ class ControllerConfig:
             raise ValueError("thrust_min_n must be below thrust_max_n")
 
 
+# braking acceleration of the shaped approach (SurfaceGains.approach_accel): 80 % of what the
+# default 35 deg tilt limit gives horizontally, g tan(35 deg) = 6.87 m/s^2, the rest left to
+# the disturbance and the law's corrections (docs/reproduce.md, "Underactuated square")
+APPROACH_ACCEL_M_S2 = 5.5
+
+
 def _underactuated_defaults(name: str) -> dict:
     """Tuned for the cascade through attitude setpoints (docs/control.md): the position loop
     controls the system COM with both surface poles at -10 rad/s (Kp = 100 s^-2,
     Kd = 20 s^-1), the attitude loop keeps Table 2 (poles at -20 and -50 rad/s), every
     baseline gets the same linear position gains so that only the law differs, and
     delta_p = 0.05 (Table 2: 0.01) gives the RBF an adaptation gain sum(h^2)/delta ~ 92 s^-2,
-    which keeps every closed-loop pole damped (zeta >= 0.45, tools/linear_analysis.py)."""
+    which keeps every closed-loop pole damped (zeta >= 0.45, tools/linear_analysis.py).
+    Large errors: the 0.5 m clamp bounds the approach speed and, beyond |e| = a / alpha^2
+    (0.055 m here; 0.61 m with the missions' alpha = 3, i.e. never below the clamp), the
+    position surface is shaped so that every law brakes at APPROACH_ACCEL_M_S2."""
     pos = SurfaceGains(alpha=(10.0,) * 3, beta=(400.0,) * 3, lam=(10.0,) * 3, eta=(0.01,) * 3,
-                       boundary_layer=0.05)
+                       boundary_layer=0.05, approach_accel=APPROACH_ACCEL_M_S2)
     att = SurfaceGains(boundary_layer=0.05)
     return dict(
         position=pos, attitude=att,

@@ -36,7 +36,7 @@ _numba_cache.install()  # caches keyed by every kernel source: editing a helper 
 
 __all__ = ["GAIN", "GLOBAL", "KIND", "N_OUT", "N_REF", "N_STATE", "OUT", "REF", "STATE",
            "VARIANT", "controller_step", "attitude_step", "desired_attitude_kernel",
-           "channel_law", "ngftsm_surface", "rbf_features", "rbf_update", "sat_or_sign"]
+           "channel_law", "channel_law_held", "approach_edge", "approach_term", "ngftsm_surface", "rbf_features", "rbf_update", "sat_or_sign"]
 
 
 
@@ -92,7 +92,48 @@ def rbf_update(W, i, h, s, dt, inv_delta, sigma, w_max):
 
 
 @njit(cache=True, nogil=True)
+def law_slope(kind, g, base, i):
+    """The linear slope of the law's surface (s = edot + slope e + ...): alpha, c or kp."""
+    if kind == KIND.SM:
+        return g[base + GAIN.sm_c + i]
+    if kind == KIND.SMPID:
+        return g[base + GAIN.pid_kp + i]
+    return g[base + GAIN.sf_alpha + i]
+
+
+@njit(cache=True, nogil=True)
+def approach_edge(kind, g, base, i):
+    """|e| beyond which the approach shaping acts (0 = shaping off): e1 = a / slope^2, where
+    the shaped term sqrt(.) meets the linear one with the same slope (C1)."""
+    a = g[base + GAIN.sf_approach_accel]
+    if a <= 0.0:
+        return 0.0
+    m = law_slope(kind, g, base, i)
+    return a / (m * m)
+
+
+@njit(cache=True, nogil=True)
+def approach_term(sig1, e1, a, vmax, e, ed):
+    """The shaped slope term beyond |e| = e1 and its time derivative:
+    sigma = sgn(e) sqrt(sig1^2 + 2 a (|e| - e1)), capped at vmax (> 0). On s = edot + sigma = 0
+    the error closes at speed |sigma| and d|sigma|/dt = -a: braking at a, never more."""
+    v = math.sqrt(sig1 * sig1 + 2.0 * a * (abs(e) - e1))
+    dv = a / v * ed
+    if vmax > 0.0 and v > vmax:
+        v = vmax
+        dv = 0.0
+    return (v, dv) if e >= 0.0 else (-v, dv)
+
+
+@njit(cache=True, nogil=True)
 def channel_law(kind, g, base, i, e, ed, integ_i):
+    """One channel's surface and commanded second derivative (without the feed-forward);
+    see :func:`channel_law_held` (here the error is not held by the clamp)."""
+    return channel_law_held(kind, g, base, i, e, ed, integ_i, False)
+
+
+@njit(cache=True, nogil=True)
+def channel_law_held(kind, g, base, i, e, ed, integ_i, held):
     """One channel's surface and commanded second derivative (without the feed-forward).
 
     Returns (s, u) with u the term added to the reference acceleration:
@@ -100,20 +141,47 @@ def channel_law(kind, g, base, i, e, ed, integ_i):
     SM:    s = edot + c e,             u = c edot + k s + eps sgn(s)
     SMPID: s = edot + kp e + ki int e, u = kp edot + ki e + k s + eps sgn(s)
     With pddot = pddot_d + u, each gives sdot = -(reaching law) - Ftilde (Eq. 31).
+
+    Approach shaping (the loop's ``approach_accel`` a > 0): beyond |e| = e1 = a / slope^2
+    the slope term (alpha e, c e, kp e) becomes sgn(e) sqrt(sigma1^2 + 2 a (|e| - e1))
+    (approach_term; C1 at e1, capped at ``approach_speed``), so that on s = 0 the error
+    closes braking at a: the law asks for the deceleration a tilt-limited thrust can give
+    instead of Kp e. ``held``: e is held at the clamp (position_error_limit_m), so the
+    shaped term is constant (its derivative 0).
     """
+    e1 = approach_edge(kind, g, base, i)
+    shaped = e1 > 0.0 and abs(e) > e1
+    a = g[base + GAIN.sf_approach_accel]
+    vmax = g[base + GAIN.sf_approach_speed]
     if kind == KIND.SM:
         c = g[base + GAIN.sm_c + i]
-        s = ed + c * e
-        u = c * ed + g[base + GAIN.sm_k + i] * s + g[base + GAIN.sm_eps + i] * sat_or_sign(s, g[base + GAIN.sm_bl])
+        if shaped:
+            sig, dsig = approach_term(c * e1, e1, a, vmax, e, 0.0 if held else ed)
+        else:
+            sig, dsig = c * e, c * ed
+        s = ed + sig
+        u = dsig + g[base + GAIN.sm_k + i] * s + g[base + GAIN.sm_eps + i] * sat_or_sign(s, g[base + GAIN.sm_bl])
         return s, u
     if kind == KIND.SMPID:
         kp = g[base + GAIN.pid_kp + i]
         ki = g[base + GAIN.pid_ki + i]
-        s = ed + kp * e + ki * integ_i
-        u = kp * ed + ki * e + g[base + GAIN.pid_k + i] * s + g[base + GAIN.pid_eps + i] * sat_or_sign(s, g[base + GAIN.pid_bl])
+        if shaped:   # sdot = eddot + dsigma + ki e: the integral runs unless held
+            sig, dsig = approach_term(kp * e1, e1, a, vmax, e, 0.0 if held else ed)
+            dsig += ki * e
+        else:
+            sig, dsig = kp * e, kp * ed + ki * e
+        s = ed + sig + ki * integ_i
+        u = dsig + g[base + GAIN.pid_k + i] * s + g[base + GAIN.pid_eps + i] * sat_or_sign(s, g[base + GAIN.pid_bl])
         return s, u
-    s, dterm = ngftsm_surface(e, ed, g[base + GAIN.sf_alpha + i], g[base + GAIN.sf_inv_beta + i],
-                              g[base + GAIN.sf_k], g[base + GAIN.sf_munu])
+    alpha = g[base + GAIN.sf_alpha + i]
+    ib = g[base + GAIN.sf_inv_beta + i]
+    if shaped:
+        # the surface's own value at the edge (Gamma e1^k + Lambda e1^(mu/nu)) keeps s continuous
+        s1, _ = ngftsm_surface(e1, 0.0, alpha, ib, g[base + GAIN.sf_k], g[base + GAIN.sf_munu])
+        sig, dterm = approach_term(s1, e1, a, vmax, e, 0.0 if held else ed)
+        s = ed + sig
+    else:
+        s, dterm = ngftsm_surface(e, ed, alpha, ib, g[base + GAIN.sf_k], g[base + GAIN.sf_munu])
     u = dterm + g[base + GAIN.sf_lam + i] * s + g[base + GAIN.sf_eta + i] * sat_or_sign(s, g[base + GAIN.sf_bl])
     return s, u
 
@@ -392,11 +460,14 @@ def controller_step(t, dt, q, qd, ref, prm, g, centers, Wp, Wa, st, adapt, att_l
     # (anti-windup): the RBF learns the disturbance, not the saturation
     emax = g[GLOBAL.position_error_limit_m]
     clamped = np.zeros(3)
+    held = np.zeros(3)
     if emax > 0.0:
         for i in range(3):
             if abs(e[i]) > emax:
                 e[i] = emax if e[i] > 0.0 else -emax
                 clamped[i] = 1.0
+                held[i] = 1.0
+    # (the approach shaping of channel_law keeps the motion on s = 0, so adaptation goes on)
     adapt_p = adapt and st[STATE.limited] < 0.5
 
     # ---- position law, Eq. (17)-(18), and the RBF estimate F_hat_p, Eq. (26)-(28)
@@ -407,7 +478,8 @@ def controller_step(t, dt, q, qd, ref, prm, g, centers, Wp, Wa, st, adapt, att_l
     base = GLOBAL.pos
     inv_b2 = 1.0 / (g[base + GAIN.rbf_width] ** 2)
     for i in range(3):
-        s, u = channel_law(kind, g, base, i, e[i], ed[i], st[STATE.int_pos_m_s + i])
+        s, u = channel_law_held(kind, g, base, i, e[i], ed[i], st[STATE.int_pos_m_s + i],
+                                held[i] > 0.5)
         acc[i] = ff[i] + u
         out[OUT.s_pos_nwu_m_s + i] = s
         if kind == KIND.CNGFTSM:

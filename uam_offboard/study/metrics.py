@@ -23,9 +23,12 @@ spiral one), on the 1 kHz position error e_i(t) = p_d,i(t) - p_i(t):
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-__all__ = ["AXES", "segment_metrics", "run_metrics", "robustness", "ngftsm_term_shares"]
+__all__ = ["AXES", "segment_metrics", "run_metrics", "robustness", "ngftsm_term_shares",
+           "time_optimal_step_errors", "step_floor_m"]
 
 AXES = ("x", "y", "z")
 DISTURBANCE_SWITCHES_S = (10.0, 20.0, 30.0)
@@ -127,3 +130,45 @@ def ngftsm_term_shares(e: np.ndarray, ed: np.ndarray, alpha, inv_beta, lam, munu
         sh_g = np.where(tot > 0, glob / tot, 0.0).mean(axis=1)
     return {"terminal": sh_t, "global": sh_g, "terminal_mean": float(sh_t.mean()),
             "terminal_max": float(sh_t.max()), "global_mean": float(sh_g.mean())}
+
+
+def time_optimal_step_errors(points, accel_m_s2, dt: float = 1e-3, duration_s: float = 30.0,
+                             segment_s: float = 5.0) -> np.ndarray:
+    """Position errors (n, 3) of an ideal point mass that follows a piecewise-constant set-point
+    (``points``, one row per ``segment_s``) time-optimally: bang-bang at ``accel_m_s2`` per axis
+    (x, y, z), no speed limit, no disturbance, no lag; at rest at every switch. The errors are
+    sampled as the study's (at t = (k + 1) dt). Any vehicle whose acceleration is bounded by
+    ``accel_m_s2`` has a tail at least this long after each step."""
+    pts = np.asarray(points, float)
+    acc = np.broadcast_to(np.asarray(accel_m_s2, float), (3,))
+    n = int(round(duration_s / dt))
+    t = (np.arange(n) + 1) * dt
+    e = np.zeros((n, 3))
+    for k in range(1, pts.shape[0]):
+        t0 = segment_s * k
+        sl = (t > t0) & (t <= t0 + segment_s)
+        tau = t[sl] - t0
+        for i in range(3):
+            d = pts[k, i] - pts[k - 1, i]
+            if d == 0.0:
+                continue
+            a, dist = acc[i], abs(d)
+            th = math.sqrt(dist / a)
+            x = np.where(tau < th, 0.5 * a * tau ** 2,
+                         dist - 0.5 * a * np.clip(2.0 * th - tau, 0.0, None) ** 2)
+            e[sl, i] = math.copysign(1.0, d) * (dist - x)
+    return e
+
+
+def step_floor_m(points, accel_m_s2, dt: float = 1e-3, duration_s: float = 30.0,
+                 segment_s: float = 5.0, metric: str = "reach") -> dict:
+    """The steady-state error (this module's definition) of :func:`time_optimal_step_errors`:
+    the floor that no acceleration-bounded vehicle can beat on these steps, because the
+    steady-state window of a step starts when the error enters a band of 5 % of the step
+    and the vehicle still has that distance to brake over. Per axis and averaged."""
+    e = time_optimal_step_errors(points, accel_m_s2, dt, duration_s, segment_s)
+    segs = [(segment_s * i, min(segment_s * (i + 1), duration_s))
+            for i in range(int(math.ceil(duration_s / segment_s)))]
+    m = run_metrics(e, dt, segs, metric)
+    return {"steady_state_error_m": m["steady_state_error_m"],
+            "per_axis": {a: m["per_axis"][a]["steady_state_error_m"] for a in AXES}}
