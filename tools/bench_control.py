@@ -46,14 +46,30 @@ def bench_control_step():
     return out
 
 
+def _cpu_s() -> float:
+    """CPU seconds (user + system) of this process and of its reaped children (the study's
+    worker processes are reaped when its pool shuts down)."""
+    import resource
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
 def bench_study_reproduce():
+    """The 48 runs of ``uam-offboard reproduce`` (run_study, 2 workers): wall and CPU time.
+    On a shared machine the wall time is the CPU time spread over the cores the others leave
+    free; the CPU time is the figure that does not depend on them (ideal 2-core wall = CPU / 2)."""
     from uam_offboard.study.study import run_study
 
-    walls = []
+    walls, cpus = [], []
     for _ in range(3):
-        _, info = run_study(jobs=2)
+        c0 = _cpu_s()
+        _, info = run_study(jobs=2)      # (its own warm-up compiles before its wall clock)
+        cpus.append(_cpu_s() - c0)
         walls.append(info["wall_s"])
     return {"study_48_runs_wall_s_median": round(statistics.median(walls), 2),
+            "study_48_runs_cpu_s_median": round(statistics.median(cpus), 2),
+            "study_48_runs_ideal_2core_wall_s": round(statistics.median(cpus) / 2, 2),
             "study_runs": info["runs"], "study_jobs": info["jobs"],
             "study_sum_of_run_times_s": round(info["cpu_s"], 2)}
 
