@@ -74,4 +74,57 @@ def bench_study_reproduce():
             "study_sum_of_run_times_s": round(info["cpu_s"], 2)}
 
 
-BENCHES = {"control_step": bench_control_step, "study_reproduce": bench_study_reproduce}
+def bench_study_step_split():
+    """Per 1 kHz step of a study run: the controller (controller_step) and the plant (RK4
+    _step, arm swing) separately, each in a compiled loop of 30 000 calls (process CPU time,
+    median of 5)."""
+    from numba import njit
+
+    from uam_offboard.control import kernels as K
+    from uam_offboard.control.config import default_config
+    from uam_offboard.control.layout import pack_gains
+    from uam_offboard.model.params import UamParams
+    from uam_offboard.model.plant import PAPER_SWING, _step
+
+    @njit
+    def ctl_loop(n, q, qd, ref, prm, g, centers, Wp, Wa, st, out):
+        for k in range(n):
+            q[0] = 1e-4 * (k % 7)
+            K.controller_step(k * 1e-3, 1e-3, q, qd, ref, prm, g, centers, Wp, Wa, st, True, True, out)
+
+    @njit
+    def plant_loop(n, x, u, dist, prm, act, arm_prm, nxt):
+        for k in range(n):
+            _step(k * 1e-3, x, 1e-3, u, dist, prm, act, 1, arm_prm, arm_prm[0:2], nxt)
+
+    prm = UamParams.paper().as_vector()
+    res = {}
+    for variant, act in (("full", 1), ("underactuated", 0)):
+        cfg = default_config("cngftsm", variant)
+        g = pack_gains(cfg)
+        centers = np.array([cfg.rbf_position.centers_e, cfg.rbf_position.centers_edot])
+        arm_prm = np.concatenate([PAPER_SWING.vector(), [12.0, 1.0]])
+        tc, tp = [], []
+        for rep in range(6):
+            q, qd, ref = np.zeros(8), np.zeros(8), np.zeros(K.N_REF)
+            q[6] = 0.3
+            Wp, Wa = np.zeros((3, 5)), np.zeros((3, 5))
+            st, out = np.zeros(K.N_STATE), np.zeros(K.N_OUT)
+            x, u, dist, nxt = np.zeros(16), np.zeros(8), np.zeros(8), np.zeros(16)
+            u[0 if act == 0 else 2] = 27.5
+            n = 10 if rep == 0 else 30000
+            t0 = time.process_time()
+            ctl_loop(n, q, qd, ref, prm, g, centers, Wp, Wa, st, out)
+            t1 = time.process_time()
+            plant_loop(n, x, u, dist, prm, act, arm_prm, nxt)
+            t2 = time.process_time()
+            if rep:
+                tc.append((t1 - t0) / n)
+                tp.append((t2 - t1) / n)
+        res[f"controller_step_{variant}_us"] = round(statistics.median(tc) * 1e6, 2)
+        res[f"plant_step_{variant}_us"] = round(statistics.median(tp) * 1e6, 2)
+    return res
+
+
+BENCHES = {"control_step": bench_control_step, "study_reproduce": bench_study_reproduce,
+           "study_step_split": bench_study_step_split}
