@@ -137,7 +137,12 @@ def write_report(data: dict, figures: list[Path], out: Path) -> Path:
               "the full variant; the idealised plant obeys, which is why the full-variant square has "
               "large transients (and why the paper's Fig. 5 clips them). In the underactuated variant "
               "the tilt and thrust limits bound the response: convergence to a 5 m step takes seconds, "
-              "not 0.45 s, for every controller.",
+              "not 0.45 s, for every controller. The position surface is shaped beyond "
+              "|e| = a / alpha^2 so that the approach brakes at a = 5.5 m/s^2 (80 % of the 35 deg tilt "
+              "limit) instead of overshooting against it. Even so the steady-state window (it opens "
+              "when the error enters a 5 % band, 0.25 m of a 5 m step) still holds the last 0.25 m of "
+              "braking: an ideal point mass braking at the tilt limit scores 1.57e-3 m there "
+              "(`uam_offboard.study.metrics.step_floor_m`, docs/reproduce.md).",
               "- **Underactuated variant = our design, not the paper's.** The paper's Table 2 position "
               "gains diverge through attitude setpoints (docs/control.md explains the +-j14 rad/s zeros "
               "from M12); our cascade controls the system COM with position poles at -10 rad/s and the "
