@@ -55,73 +55,210 @@ def _hover_mission(tmp: Path, seconds: float, rate_hz: float) -> Path:
     return path
 
 
-def bench_app_tick(ticks: int = 5000) -> dict:
-    """The tick's own cost, in process, without sockets."""
-    from uam_offboard.app.runner import FlightRunner, FlyOptions
-    from uam_offboard.app.ticker import Tick, Ticker
-    from uam_offboard.app.watchdog import LoopWatchdog
-    from uam_offboard.mission import load_mission
-    from uam_offboard.model.params import UamParams
+class _RunnerRig:
+    """``FlightRunner`` in its tracking phase, engaged, fed synthetic telemetry (no sockets,
+    no sim): ``tick(i)`` runs one ``FlightRunner._tick``. Used by ``app_tick`` and
+    ``app_tick_stages``; ``close()`` closes the flight log."""
 
-    m = load_mission(ROOT / "missions" / "polygon_1m8.yaml")
-    out = {}
-
-    async def run(tmp: str) -> None:
+    def __init__(self, tmp: str):
+        from uam_offboard.app.runner import FlightRunner, FlyOptions
+        from uam_offboard.app.ticker import Tick, Ticker
+        from uam_offboard.app.watchdog import LoopWatchdog
         from uam_offboard.flight import Flight
         from uam_offboard.flight.sequencer import Step, TrackRef
+        from uam_offboard.mission import load_mission
+        from uam_offboard.model.params import UamParams
 
-        loop = asyncio.get_running_loop()
+        m = load_mission(ROOT / "missions" / "polygon_1m8.yaml")
+        self.loop = loop = asyncio.new_event_loop()
         r = FlightRunner(m, FlyOptions(log_dir=tmp, quiet=True, handle_sigint=False),
                          params=UamParams.paper())
+        self.runner = r
         r._t0 = loop.time()
         r._warm_up()
         r._open_log()
         r.flight = Flight(m, r.params, period_s=1.0 / 250.0, t0_s=r._t0)
-        c = r.cache
-        pv = NS(position=NS(north_m=0.01, east_m=0.0, down_m=-1.8),
-                velocity=NS(north_m_s=0.0, east_m_s=0.01, down_m_s=0.0))
-        att = NS(w=1.0, x=0.001, y=0.0, z=0.0)
-        rates = NS(roll_rad_s=0.0, pitch_rad_s=0.0, yaw_rad_s=0.0)
-        c.on_position_velocity_ned(pv)
-        c.on_attitude_quaternion(att)
-        c.on_angular_velocity_body(rates)
+        c = self.cache = r.cache
+        self.pv = NS(position=NS(north_m=0.01, east_m=0.0, down_m=-1.8),
+                     velocity=NS(north_m_s=0.0, east_m_s=0.01, down_m_s=0.0))
+        self.att = NS(w=1.0, x=0.001, y=0.0, z=0.0)
+        self.rates = NS(roll_rad_s=0.0, pitch_rad_s=0.0, yaw_rad_s=0.0)
+        self._feed()
         r.flight.preflight_done(loop.time(), c.snapshot(), hover_thrust_norm=0.5,
                                 thr_mdl_fac=0.0)
         c.on_flight_mode(NS(name="OFFBOARD"))
         c.on_armed(True)
         r.flight.home_ned_m[:] = 0.0
         r.ticker = Ticker(250.0)
+        r.ticker._loop = loop
         r.watchdog = LoopWatchdog(0.25, lambda s: "")
         r._finished = loop.create_future()
         r._init_ticks()
-        mach = r.flight.machine       # put the machine in its tracking phase, engaged
+        self.mach = mach = r.flight.machine   # the machine in its tracking phase, engaged
         mach.step_, mach.streaming, mach.engaged, mach.adapt = Step.TRACKING, True, True, True
         mach._armed_seen = mach._expect_armed = True
         mach._allowed = frozenset({"OFFBOARD"})
         mach.t_track_s = 0.0
         mach.reference = TrackRef(m, 0.0)
-        tk = Tick()
-        dt = np.empty(ticks)
-        for i in range(ticks):
-            c.on_position_velocity_ned(pv)
-            c.on_attitude_quaternion(att)
-            c.on_angular_velocity_body(rates)
-            tk.index, tk.start_s, tk.period_s, tk.lateness_s = i, time.monotonic(), 0.004, 0.0
-            a = time.perf_counter_ns()
-            r._tick(tk)
-            assert not mach.done, mach.end_reason
-            dt[i] = time.perf_counter_ns() - a
-        r.flight_log.close()
-        us = dt[ticks // 5:] / 1e3
-        out.update(median_us=round(float(np.median(us)), 1),
-                   p99_us=round(float(np.percentile(us, 99)), 1),
-                   max_us=round(float(us.max()), 1),
-                   median_pct_of_4ms=round(100 * float(np.median(us)) / TICK_BUDGET_US, 2),
-                   ticks=ticks)
+        self.tk = Tick()
 
+    def _feed(self) -> None:
+        c = self.cache
+        c.on_position_velocity_ned(self.pv)
+        c.on_attitude_quaternion(self.att)
+        c.on_angular_velocity_body(self.rates)
+
+    def tick(self, i: int) -> None:
+        self._feed()
+        tk = self.tk
+        tk.index, tk.start_s, tk.period_s, tk.lateness_s = i, time.monotonic(), 0.004, 0.0
+        self.runner._tick(tk)
+
+    def close(self) -> None:
+        assert not self.mach.done, self.mach.end_reason
+        self.runner.flight_log.close()
+        self.loop.close()
+
+
+def _per_tick(fn, ticks: int) -> tuple[np.ndarray, np.ndarray]:
+    """Wall (perf_counter_ns) and CPU (thread_time_ns: this thread only, so the other
+    helpers' load on a shared machine does not count) of ``fn(i)`` per call, in us, the
+    first fifth (warm-up) dropped."""
+    wall, cpu = np.empty(ticks), np.empty(ticks)
+    pc, tt = time.perf_counter_ns, time.thread_time_ns
+    for i in range(ticks):
+        c0, a = tt(), pc()
+        fn(i)
+        b, c1 = pc(), tt()
+        wall[i], cpu[i] = b - a, c1 - c0
+    k = ticks // 5
+    return wall[k:] / 1e3, cpu[k:] / 1e3
+
+
+def _load() -> str:
+    try:
+        return " ".join(Path("/proc/loadavg").read_text().split()[:3])
+    except OSError:
+        return "n/a"
+
+
+def bench_app_tick(ticks: int = 5000) -> dict:
+    """The tick's own cost, in process, without sockets: ``FlightRunner._tick`` (snapshot,
+    ``Flight.tick``, the send, the flight-log record, the dashboard view)."""
     with tempfile.TemporaryDirectory() as tmp:
-        asyncio.run(run(tmp))
-    return out
+        rig = _RunnerRig(tmp)
+        try:
+            us, cpu = _per_tick(rig.tick, ticks)
+        finally:
+            rig.close()
+    return {"median_us": round(float(np.median(us)), 1),
+            "cpu_median_us": round(float(np.median(cpu)), 1),
+            "p99_us": round(float(np.percentile(us, 99)), 1),
+            "max_us": round(float(us.max()), 1),
+            "median_pct_of_4ms": round(100 * float(np.median(us)) / TICK_BUDGET_US, 2),
+            "ticks": ticks, "load_avg": _load()}
+
+
+# (label, parent label or None, module path, attribute path): the stages of one
+# FlightRunner._tick timed by wrapping them; absent ones are skipped
+TICK_STAGES = [
+    ("LoopWatchdog.kick", None, "uam_offboard.app.watchdog", "LoopWatchdog.kick"),
+    ("TelemetryCache.snapshot", None, "uam_offboard.link.telemetry", "TelemetryCache.snapshot"),
+    ("Flight.tick", None, "uam_offboard.flight.core", "Flight.tick"),
+    ("observe", "Flight.tick", "uam_offboard.flight.core", "observe"),
+    ("Sequencer.step", "Flight.tick", "uam_offboard.flight.sequencer", "Sequencer.step"),
+    ("reference r(t)", "Flight.tick", "uam_offboard.flight.sequencer", "TrackRef.at"),
+    ("state_from_telemetry", "Flight.tick", "uam_offboard.flight.core",
+     "state_from_telemetry"),
+    ("OffboardControl.step", "Flight.tick", "uam_offboard.flight.setpoint",
+     "OffboardControl.step"),
+    ("UamController.step", "OffboardControl.step", "uam_offboard.control.controller",
+     "UamController.step"),
+    ("fused_offboard_step", "OffboardControl.step", "uam_offboard.flight.setpoint",
+     "fused_offboard_step"),
+    ("attitude_setpoint_ned", "OffboardControl.step", "uam_offboard.flight.setpoint",
+     "attitude_setpoint_ned"),
+    ("error sample", "Flight.tick", "uam_offboard.flight.core", "Flight._error_sample"),
+    ("SafetyMonitor.check", "Flight.tick", "uam_offboard.flight.safety",
+     "SafetyMonitor.check"),
+    ("VehicleLink.send_attitude", None, "uam_offboard.link.vehicle",
+     "VehicleLink.send_attitude"),
+    ("TickRecorder.record", None, "uam_offboard.app.tick_io", "TickRecorder.record"),
+    ("fill_record", "TickRecorder.record", "uam_offboard.app.tick_io", "fill_record"),
+    ("fill_control_terms", "TickRecorder.record", "uam_offboard.app.tick_io",
+     "fill_control_terms"),
+    ("FlightLog.record", "TickRecorder.record", "uam_offboard.records.flightlog",
+     "FlightLog.record"),
+    ("update_view (dashboard)", "TickRecorder.record", "uam_offboard.app.tick_io",
+     "update_view"),
+]
+
+
+def bench_tick_stages(ticks: int = 4000) -> dict:
+    """Where one ``FlightRunner._tick``'s time goes: each stage of TICK_STAGES wrapped
+    with a perf_counter_ns timer (the wrappers add ~0.2 us per stage to their parents);
+    per stage the median over the ticks of its time in that tick and its share of the
+    median tick. ``the rest`` = the tick minus its top-level stages."""
+    import importlib
+
+    sums: dict[str, np.ndarray] = {}
+    k_now = [0]
+    patched = []
+
+    def wrap(label, fn):
+        acc = sums.setdefault(label, np.zeros(ticks))
+        pc = time.perf_counter_ns
+
+        def timed(*a, **kw):
+            t0 = pc()
+            try:
+                return fn(*a, **kw)
+            finally:
+                acc[k_now[0]] += pc() - t0
+        return timed
+
+    for label, _parent, modname, attr in TICK_STAGES:
+        mod = importlib.import_module(modname)
+        owner_name, _, name = attr.rpartition(".")
+        owner = getattr(mod, owner_name) if owner_name else mod
+        if not hasattr(owner, name):
+            continue
+        orig = owner.__dict__[name] if isinstance(owner, type) else getattr(owner, name)
+        patched.append((owner, name, orig))
+        setattr(owner, name, wrap(label, orig))
+    total = np.zeros(ticks)
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            rig = _RunnerRig(tmp)
+            try:
+                pc = time.perf_counter_ns
+                for i in range(ticks):
+                    k_now[0] = i
+                    a = pc()
+                    rig.tick(i)
+                    total[i] = pc() - a
+            finally:
+                rig.close()
+    finally:
+        for owner, name, orig in reversed(patched):
+            setattr(owner, name, orig)
+    k = ticks // 5
+    tick_med = float(np.median(total[k:])) / 1e3
+    top = sum(v for lab, v in sums.items()
+              if any(lab == s[0] and s[1] is None for s in TICK_STAGES))
+    rows = {}
+    for label, parent, _m, _a in TICK_STAGES:
+        if label in sums:
+            med = float(np.median(sums[label][k:])) / 1e3
+            rows[label] = {"median_us": round(med, 1),
+                           "share_pct": round(100 * med / tick_med, 1),
+                           "in": parent or "FlightRunner._tick"}
+    rest = float(np.median((total - top)[k:])) / 1e3
+    rows["the rest (runner glue)"] = {"median_us": round(rest, 1),
+                                      "share_pct": round(100 * rest / tick_med, 1),
+                                      "in": "FlightRunner._tick"}
+    return {"tick_median_us": round(tick_med, 1), "ticks": ticks, "load_avg": _load(),
+            "stages": rows}
 
 
 def bench_flight_tick(ticks: int = 5000) -> dict:
@@ -167,7 +304,10 @@ def bench_flight_tick(ticks: int = 5000) -> dict:
         s.posvel_seq += 1
         f.tick(t, s)
 
-    out = {"flight_tick_median_us": median_us(tick, ticks)}
+    us, cpu = _per_tick(tick, ticks)
+    out = {"flight_tick_median_us": round(float(np.median(us)), 1),
+           "flight_tick_cpu_median_us": round(float(np.median(cpu)), 1),
+           "load_avg": _load()}
     assert not mach.done, mach.end_reason
     ref = m.reference(1.0)
     st = f.state
@@ -199,9 +339,13 @@ def bench_app_loop(rate_hz: float = 250.0, seconds: float = 20.0, *,
         if runner.phase == Phase.TRACKING:
             if "cpu0" not in marks:
                 marks.update(cpu0=time.process_time(), wall0=time.monotonic(),
-                             k0=runner.ticker.stats.ticks, ov0=runner.ticker.stats.overruns)
+                             k0=runner.ticker.stats.ticks, ov0=runner.ticker.stats.overruns,
+                             threads0=_thread_cpu())
             marks.update(cpu1=time.process_time(), wall1=time.monotonic(),
                          k1=runner.ticker.stats.ticks, ov1=runner.ticker.stats.overruns)
+            if runner.ticker.stats.ticks % 50 == 0:
+                marks["threads1"] = _thread_cpu()
+                marks["wall_threads1"] = time.monotonic()
 
     with tempfile.TemporaryDirectory() as tmp:
         mission = load_mission(_hover_mission(Path(tmp), seconds, rate_hz))
@@ -220,6 +364,14 @@ def bench_app_loop(rate_hz: float = 250.0, seconds: float = 20.0, *,
         lat = st.lateness_s[idx] * 1e3
         comp = st.compute_s[idx] * 1e3
         wall = marks["wall1"] - marks["wall0"]
+        t0, t1 = marks["threads0"], marks.get("threads1", marks["threads0"])
+        wall_t = marks.get("wall_threads1", marks["wall0"]) - marks["wall0"]
+        by_thread: dict[str, float] = {}
+        for tid, (name, cpu) in t1.items():
+            d = cpu - t0.get(tid, (name, 0.0))[1]
+            by_thread[name] = by_thread.get(name, 0.0) + d
+        threads = {n: round(100.0 * v / wall_t, 1) for n, v in
+                   sorted(by_thread.items(), key=lambda kv: -kv[1]) if wall_t > 0 and v > 0}
         return {
             "rate_target_hz": rate_hz,
             "rate_hz": round((k1 - k0 - 1) / wall, 2) if wall > 0 else math.nan,
@@ -231,10 +383,37 @@ def bench_app_loop(rate_hz: float = 250.0, seconds: float = 20.0, *,
             "compute_median_ms": round(float(np.median(comp)), 3),
             "compute_p99_ms": round(float(np.percentile(comp, 99)), 3),
             "cpu_pct_one_core": round(100.0 * (marks["cpu1"] - marks["cpu0"]) / wall, 1),
+            "cpu_pct_by_thread": threads,
             "tracking_s": round(wall, 1),
+            "load_avg": _load(),
             "completed": summary["completed"],
             "mean_abs_error_mm": [round(1e3 * e, 2) for e in summary["mean_abs_error_m"]],
         }
+
+
+def _thread_cpu() -> dict[int, tuple[str, float]]:
+    """CPU seconds (user + system) of every thread of this process, by thread id, with a
+    name: the Python thread's name where there is one, else the kernel's (MAVSDK's)."""
+    import os
+    import threading
+
+    names = {t.native_id: t.name for t in threading.enumerate()}
+    tick = os.sysconf("SC_CLK_TCK")
+    out = {}
+    base = Path("/proc/self/task")
+    try:
+        tids = [int(d.name) for d in base.iterdir()]
+    except OSError:
+        return out
+    for tid in tids:
+        try:
+            stat = (base / str(tid) / "stat").read_text()
+            comm = (base / str(tid) / "comm").read_text().strip()
+        except OSError:
+            continue
+        f = stat[stat.rindex(")") + 2:].split()
+        out[tid] = (names.get(tid, comm), (int(f[11]) + int(f[12])) / tick)
+    return out
 
 
 def bench_machine_ticks(rate_hz: float = 250.0, seconds: float = 5.0) -> dict:
@@ -256,7 +435,8 @@ def bench_machine_ticks(rate_hz: float = 250.0, seconds: float = 5.0) -> dict:
     lat = st.lateness_s[:n] * 1e3
     return {"rate_target_hz": rate_hz, "p50_lateness_ms": round(float(np.median(lat)), 3),
             "p99_lateness_ms": round(float(np.percentile(lat, 99)), 3),
-            "max_lateness_ms": round(float(lat.max()), 2), "overruns": st.overruns}
+            "max_lateness_ms": round(float(lat.max()), 2), "overruns": st.overruns,
+            "load_avg": _load()}
 
 
 def bench_machine_gaps(seconds: float = 3.0) -> dict:
@@ -283,6 +463,7 @@ BENCHES = {
     "app_machine_ticks_250hz": bench_machine_ticks,
     "app_flight_tick": bench_flight_tick,
     "app_tick": bench_app_tick,
+    "app_tick_stages": bench_tick_stages,
     "app_loop_250hz": lambda: bench_app_loop(250.0),
     "app_loop_100hz": lambda: bench_app_loop(100.0),
 }
@@ -291,6 +472,8 @@ BENCHES = {
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description="Timing and CPU of the flying app's loop.")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--no-flight", action="store_true",
+                    help="in-process benches only (no real-time flight against the sim)")
     ap.add_argument("--rate", type=float, default=250.0, help="loop rate of the flight (Hz)")
     ap.add_argument("--seconds", type=float, default=20.0, help="tracking time of the flight")
     ap.add_argument("--ticks", type=int, default=5000, help="ticks of app_tick")
@@ -304,17 +487,25 @@ def main(argv: list[str] | None = None) -> int:
            "app_machine_ticks": bench_machine_ticks(args.rate),
            "app_flight_tick": bench_flight_tick(args.ticks),
            "app_tick": bench_app_tick(args.ticks),
-           f"app_loop_{args.rate:g}hz": bench_app_loop(args.rate, args.seconds,
-                                                        precise=not args.coarse_timer,
-                                                        spin_s=None if args.spin_ms is None
-                                                        else args.spin_ms * 1e-3)}
+           "app_tick_stages": bench_tick_stages(min(args.ticks, 4000)),
+           }
+    if not args.no_flight:
+        res[f"app_loop_{args.rate:g}hz"] = bench_app_loop(
+            args.rate, args.seconds, precise=not args.coarse_timer,
+            spin_s=None if args.spin_ms is None else args.spin_ms * 1e-3)
     if args.json:
         print(json.dumps(res, indent=2))
     else:
         for name, figs in res.items():
             print(f"{name}:")
             for k, v in figs.items():
-                print(f"  {k:<24} {v}")
+                if k == "stages":
+                    print(f"  {'stage':<30} {'in':<22} {'median_us':>9} {'share_%':>7}")
+                    for lab, row in v.items():
+                        print(f"  {lab:<30} {row['in']:<22} {row['median_us']:>9} "
+                              f"{row['share_pct']:>7}")
+                else:
+                    print(f"  {k:<24} {v}")
     return 0
 
 
