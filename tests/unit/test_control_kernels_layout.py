@@ -109,3 +109,92 @@ def test_every_package_kernel_caches_under_the_sources_hash_directory():
 
     loc_cls = NC._state["locator"]
     assert loc_cls.from_function(outside, __file__) is None
+
+
+# ----------------------------------------------------------------------------- fused step
+def _old_step(ctl: UamController, t, state, ref, dt, adapt):
+    """The path before control/fused.py: state_to_q (np.linalg.solve of Q), pack_reference,
+    the kernel; the lead in Python (UamController.led_attitude as it was)."""
+    from uam_offboard.control.controller import state_to_q
+
+    q, qd = state_to_q(state)
+    o = ctl.step_raw(t, dt, q, qd, L.pack_reference(ref), adapt)
+    return o.copy()
+
+
+def _old_lead(ctl: UamController, lead_s, max_tilt_deg):
+    import math
+
+    eul = ctl.out[K.OUT.euler_d_zyx_rad:K.OUT.euler_d_zyx_rad + 3].copy()
+    if lead_s <= 0.0 or ctl.state[K.STATE.filt_init] < 0.5:
+        return eul
+    eul += lead_s * ctl.state[K.STATE.filt_rate_zyx_rad_s:K.STATE.filt_rate_zyx_rad_s + 3]
+    lim = math.cos(math.radians(max_tilt_deg))
+    if math.cos(eul[0]) * math.cos(eul[1]) < lim:
+        lo, hi = 0.0, 1.0
+        for _ in range(40):
+            mid = 0.5 * (lo + hi)
+            if math.cos(mid * eul[0]) * math.cos(mid * eul[1]) >= lim:
+                lo = mid
+            else:
+                hi = mid
+        eul[0] *= lo
+        eul[1] *= lo
+    return eul
+
+
+def _sequence(n=600, seed=3):
+    """A recorded-like sequence: a vehicle swinging through a wind gust, the arm moving,
+    big attitudes (the lead's tilt scaling runs), with a few refused inputs among them."""
+    rng = np.random.default_rng(seed)
+    for k in range(n):
+        t = 0.004 * k
+        st = VehicleState(t_s=t, pos_m=np.array([0.3 * np.sin(t), 0.2 * np.cos(2 * t), 1.0 + 0.1 * t]),
+                          vel_m_s=rng.normal(0, 0.3, 3),
+                          euler_rad=np.array([0.5 * np.sin(3 * t), 0.4 * np.cos(2 * t), 0.2 * t]),
+                          omega_b_rad_s=rng.normal(0, 0.8, 3),
+                          arm_rad=np.array([0.3 * np.sin(t), -0.2]), arm_rate_rad_s=rng.normal(0, 0.1, 2))
+        ref = Reference(pos_m=np.array([0.5, -0.3, 1.2]), vel_m_s=rng.normal(0, 0.2, 3),
+                        acc_m_s2=rng.normal(0, 0.5, 3), yaw_rad=0.1, yaw_rate_rad_s=0.05,
+                        arm_rad=np.array([0.2, 0.1]), arm_rate_rad_s=np.zeros(2),
+                        arm_acc_rad_s2=np.zeros(2))
+        if k % 97 == 50:
+            st.pos_m[1] = np.nan            # refused: nothing may change
+        yield t, st, ref, (0.004 if k % 13 else 0.006), k > 100
+
+
+@pytest.mark.parametrize("name", ["cngftsm", "smpid", "ngftsm"])
+def test_fused_step_matches_the_previous_path_on_a_recorded_sequence(name):
+    """UamController.step / step_packed (one compiled call: Q^-1 in closed form, the
+    reference packed in the kernel) against the previous path (np.linalg.solve, Python
+    packing) in lockstep: outputs, RBF weights, integrators and filters agree within float
+    rounding (the closed-form inverse rounds differently from LAPACK's), the lead exactly."""
+    cfg = default_config(name, "underactuated")
+    new, old = (UamController(cfg, attitude_loop=False) for _ in range(2))
+    for t, st, ref, dt, adapt in _sequence():
+        reason = new.step_packed(t, st, ref, dt, adapt=adapt)
+        o_old = _old_step(old, t, st, ref, dt, adapt)
+        assert (reason == "") == (o_old[K.OUT.valid] > 0.5)
+        np.testing.assert_allclose(new.out, o_old, rtol=1e-9, atol=1e-11, equal_nan=True)
+        np.testing.assert_allclose(new.W_pos, old.W_pos, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(new.state, old.state, rtol=1e-9, atol=1e-12)
+        for lead in (0.0, 0.08, 0.8):
+            np.testing.assert_allclose(new.led_attitude(lead, 20.0), _old_lead(new, lead, 20.0),
+                                       rtol=0, atol=0, equal_nan=True)
+    wrapped = new.step(1.0, st, ref, 0.004)
+    assert wrapped.valid and wrapped.thrust_n == new.out[K.OUT.thrust_n]
+
+
+def test_fused_step_refuses_wrong_sizes_and_reads_lists():
+    ctl = UamController()
+    bad = VehicleState(pos_m=np.zeros(2))
+    out = ctl.step(0.0, bad, Reference(), 1e-3)
+    assert not out.valid and "expected pos/vel/euler/omega of 3" in out.reason
+    assert np.all(np.isnan(ctl.out[:K.OUT.valid]))
+    with pytest.raises(ValueError, match="reference"):
+        ctl.step(0.0, VehicleState(), Reference(arm_rad=np.zeros(3)), 1e-3)
+    listed = ctl.step(0.0, VehicleState(pos_m=[0.0, 0.0, 1], vel_m_s=(0, 0, 0)), Reference(), 1e-3)
+    assert listed.valid
+    flat = VehicleState(euler_rad=np.array([0.0, np.pi / 2, 0.0]))
+    flat.euler_rad[1] = np.arccos(0.0)   # cos = 6e-17, not 0: a (badly) convertible state
+    assert ctl.step(0.0, flat, Reference(), 1e-3).reason in ("", "non-finite state, reference or dt")

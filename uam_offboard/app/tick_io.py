@@ -14,6 +14,7 @@ import numpy as np
 from uam_offboard.flight.sequencer import Step
 from uam_offboard.flight.vocabulary import Flag
 from uam_offboard.frames import euler_zup_to_ned, frd_to_flu, ned_to_zup, zup_to_ned
+from uam_offboard.control.layout import OUT_LAYOUT
 from uam_offboard.records import FlightLog, FlightRecord, TruthRecord
 from uam_offboard.records.flightlog import ARMING_STATE_ARMED, ARMING_STATE_DISARMED, nav_state_of
 from uam_offboard.rotations import euler_rates_matrix_Q, quat_to_euler_zyx
@@ -60,15 +61,22 @@ def fill_record(rec, *, t_s: float, now_s: float, snap, tick, out, home_ned_m,
     return eul_ned
 
 
+# the record's controller columns <- the controller's raw output vector (control/layout.py)
+_CONTROL_TERMS = tuple((FlightRecord.schema.slices[key], OUT_LAYOUT.slice(name))
+                       for key, name in (("thrust_n", "thrust_n"),
+                                         ("tau_p_zup_n", "tau_p_nwu_n"),
+                                         ("s_pos_zup_m_s", "s_pos_nwu_m_s"),
+                                         ("s_att_zup_rad_s", "s_att_rad_s"),
+                                         ("f_hat_pos_zup_m_s2", "f_hat_pos_nwu_m_s2"),
+                                         ("f_hat_att_zup_rad_s2", "f_hat_att_rad_s2")))
+
+
 def fill_control_terms(rec, control) -> None:
-    """The controller's internals of this tick (z-up), when it ran."""
-    o = control.output
-    rec.thrust_n = o.thrust_n
-    rec.tau_p_zup_n = o.tau_p_n
-    rec.s_pos_zup_m_s = o.s_pos
-    rec.s_att_zup_rad_s = o.s_att
-    rec.f_hat_pos_zup_m_s2 = o.f_hat_pos
-    rec.f_hat_att_zup_rad_s2 = o.f_hat_att
+    """The controller's internals of this tick (z-up), when it ran: copied from its raw
+    output vector (``control.controller.out``), no ControlOutput built."""
+    o, v = control.controller.out, rec.values
+    for dst, src in _CONTROL_TERMS:
+        v[dst] = o[src]
 
 
 def fill_truth(r, tr, *, t_s: float, ts_us: int, euler_zup_rad) -> None:
@@ -145,7 +153,7 @@ class TickRecorder:
         flags = out.flags | (int(Flag.WATCHDOG) if watchdog_tripped else 0)
         eul_ned = fill_record(rec, t_s=t, now_s=now, snap=snap, tick=tick, out=out,
                               home_ned_m=flight.home_ned_m, overruns=ticker.stats.overruns)
-        if out.setpoint is not None and flight.control.output is not None:
+        if out.setpoint is not None and flight.control.output_ready:
             fill_control_terms(rec, flight.control)
         rec.ctrl_valid = 1 if out.valid else 0
         rec.phase = int(flight.machine.phase)

@@ -16,6 +16,15 @@ import numpy as np
 
 from uam_offboard.control import kernels as K
 from uam_offboard.control import layout as L
+from uam_offboard.control.fused import (
+    STEP_BAD_REF,
+    STEP_BAD_STATE,
+    STEP_INVALID,
+    STEP_OK,
+    STEP_SINGULAR,
+    led_attitude_into,
+    pack_step,
+)
 from uam_offboard.control.config import ControllerConfig, default_config
 from uam_offboard.control.layout import pack_gains, pack_reference
 from uam_offboard.control.types import Reference, VehicleState
@@ -119,6 +128,9 @@ class UamController:
         self.state = np.zeros(K.N_STATE)
         self.out = np.empty(K.N_OUT)
         self._ref = np.empty(K.N_REF)
+        self._q = np.empty(8)
+        self._qd = np.empty(8)
+        self._led = np.empty(3)
 
     def reset(self) -> None:
         """Forget everything learned: RBF weights, integrators, command filter."""
@@ -201,22 +213,13 @@ class UamController:
         inversion (tau s + 1) gives it back below about 1 / lead_s. Roll and pitch are
         scaled down together if the lead would tilt beyond ``max_tilt_deg``.
         docs/flying.md, "Attitude-loop lead"."""
-        eul = self.out[K.OUT.euler_d_zyx_rad:K.OUT.euler_d_zyx_rad + 3].copy()
-        if lead_s <= 0.0 or self.state[K.STATE.filt_init] < 0.5:
-            return eul
-        eul += lead_s * self.state[K.STATE.filt_rate_zyx_rad_s:K.STATE.filt_rate_zyx_rad_s + 3]
-        lim = math.cos(math.radians(max_tilt_deg))
-        if math.cos(eul[0]) * math.cos(eul[1]) < lim:
-            lo, hi = 0.0, 1.0      # bisection on the common scale of roll and pitch
-            for _ in range(40):
-                mid = 0.5 * (lo + hi)
-                if math.cos(mid * eul[0]) * math.cos(mid * eul[1]) >= lim:
-                    lo = mid
-                else:
-                    hi = mid
-            eul[0] *= lo
-            eul[1] *= lo
+        eul = np.empty(3)
+        self.led_attitude_into(lead_s, math.cos(math.radians(max_tilt_deg)), eul)
         return eul
+
+    def led_attitude_into(self, lead_s: float, cos_max_tilt: float, eul: np.ndarray) -> None:
+        """:meth:`led_attitude` into ``eul`` (3,), the tilt limit given as its cosine."""
+        led_attitude_into(self.out, self.state, float(lead_s), float(cos_max_tilt), eul)
 
     def step_raw(self, t_s: float, dt_s: float, q: np.ndarray, qd: np.ndarray,
                  ref_vec: np.ndarray, adapt: bool = True) -> np.ndarray:
@@ -231,21 +234,52 @@ class UamController:
              max_state_age_s: float = math.inf) -> ControlOutput:
         """One control step. Stale (age > max) or non-finite input gives ``valid=False`` and
         updates nothing (weights, integrators and filters keep their values)."""
-        if not (state_age_s <= max_state_age_s):
-            return self._invalid(f"stale state ({state_age_s:.3f} s > {max_state_age_s:.3f} s)")
-        try:
-            q, qd = state_to_q(state)
-        except (np.linalg.LinAlgError, ValueError):
-            return self._invalid("state not convertible (Euler singularity)")
-        pack_reference(ref, self._ref)
-        o = self.step_raw(t_s, dt_s, q, qd, self._ref, adapt)
-        if o[K.OUT.valid] < 0.5:
-            return self._invalid("non-finite state, reference or dt")
-        return self._wrap(o, True, "")
+        reason = self.step_packed(t_s, state, ref, dt_s, adapt=adapt, state_age_s=state_age_s,
+                                  max_state_age_s=max_state_age_s)
+        return self._wrap(self.out, not reason, reason)
 
-    def _invalid(self, reason: str) -> ControlOutput:
+    def step_packed(self, t_s: float, state: VehicleState, ref: Reference, dt_s: float, *,
+                    adapt: bool = True, state_age_s: float = 0.0,
+                    max_state_age_s: float = math.inf) -> str:
+        """:meth:`step` without building a :class:`ControlOutput` (the flying app's tick):
+        the outputs stay in :attr:`out` (layout ``control/layout.py`` OUT; NaN and
+        ``valid`` 0 when refused). Returns "" when valid, else the reason. One compiled
+        call (control/fused.py): state packing (Eq. 2), the law, nothing else."""
+        if not (state_age_s <= max_state_age_s):
+            self._invalidate()
+            return f"stale state ({state_age_s:.3f} s > {max_state_age_s:.3f} s)"
+        s, r = state, ref
+        args = [s.pos_m, s.vel_m_s, s.euler_rad, s.omega_b_rad_s, s.arm_rad, s.arm_rate_rad_s,
+                r.pos_m, r.vel_m_s, r.acc_m_s2, r.yaw_rad, r.yaw_rate_rad_s, r.arm_rad,
+                r.arm_rate_rad_s, r.arm_acc_rad_s2]
+        try:
+            code = self._pack_step(float(t_s), float(dt_s), args, adapt)
+        except Exception:  # noqa: BLE001 - numba refused the types: normalise, then retry
+            code = self._pack_step(float(t_s), float(dt_s), _normalised(args), adapt)
+        if code == STEP_OK:
+            return ""
+        if code == STEP_BAD_REF:
+            raise ValueError("reference: expected pos/vel/acc of 3, arm terms of 2 numbers")
+        if code == STEP_INVALID:
+            return "non-finite state, reference or dt"
+        self._invalidate()
+        if code == STEP_BAD_STATE:
+            return "state not convertible (expected pos/vel/euler/omega of 3, arm of 2 numbers)"
+        assert code == STEP_SINGULAR, code
+        return "state not convertible (Euler singularity)"
+
+    def _pack_step(self, t_s: float, dt_s: float, a: list, adapt: bool) -> int:
+        return pack_step(t_s, dt_s, a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7], a[8],
+                         float(a[9]), float(a[10]), a[11], a[12], a[13], self.prm, self.g,
+                         self.centers, self.W_pos, self.W_att, self.state, bool(adapt),
+                         self.attitude_loop, self.out, self._q, self._qd, self._ref)
+
+    def _invalidate(self) -> None:
         self.out[:] = np.nan
         self.out[K.OUT.valid] = 0.0
+
+    def _invalid(self, reason: str) -> ControlOutput:
+        self._invalidate()
         return self._wrap(self.out, False, reason)
 
     @staticmethod
@@ -254,6 +288,14 @@ class UamController:
             valid=valid, reason=reason, thrust_n=float(o[K.OUT.thrust_n]),
             limited=bool(o[K.OUT.limited] > 0.5) if valid else False,
             **{n: o[sl].copy() for n, sl in _VSLICES})
+
+
+def _normalised(args: list) -> list:
+    """The step's inputs as numba's one signature wants them: flat contiguous float64
+    arrays (a size mismatch is then the kernel's to report), floats for the two yaw terms."""
+    out = [np.ascontiguousarray(np.asarray(a, dtype=np.float64).reshape(-1)) for a in args]
+    out[9], out[10] = float(args[9]), float(args[10])
+    return out
 
 
 def desired_attitude_from_force(force_n, yaw_rad: float, *, max_tilt_deg: float = 89.0,

@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from uam_offboard.control import ControlOutput, Reference, UamController, VehicleState
+from uam_offboard.control.layout import OUT, OUT_LAYOUT
 from uam_offboard.control.thrust import ThrustModel
 from uam_offboard.frames import (
     euler_zup_to_ned,
@@ -50,6 +51,9 @@ ARM_STALE_S = 0.5        # arm joint telemetry older than this: use the commande
 TILT_MARGIN_DEG = 0.5    # numerical slack over the controller's own tilt limit [deg]
 DT_CLAMP_PERIODS = (0.25, 4.0)   # the law's dt is clamped to this many loop periods [-]
 HOVER_CLAMP_NORM = (0.05, 0.95)  # a hover thrust read from the vehicle is clamped to this
+
+_EUL_D, _QUAT_D, _THRUST = (OUT.euler_d_zyx_rad, OUT_LAYOUT.slice("quat_d_nwu_flu"),
+                            OUT.thrust_n)   # the controller's raw output vector
 
 
 def clamp_dt(dt_s, period_s: float):
@@ -230,24 +234,55 @@ class OffboardControl:
             raise ValueError(f"attitude_lead_s {attitude_lead_s}: expected 0 .. 1 s")
         self.attitude_lead_s = float(attitude_lead_s)
         self.setpoint = Setpoint()
-        self.output: ControlOutput | None = None
+        self._cos_max_tilt = math.cos(math.radians(self.max_tilt_deg))
+        self._led = np.empty(3)
+        self._output: ControlOutput | None = None
+        self._stepped = False
+        self._valid = False
+        self._reason = ""
+
+    @property
+    def output(self) -> ControlOutput | None:
+        """The last step's :class:`ControlOutput` (None before the first step), built when
+        read: the tick itself reads the controller's raw vector (``controller.out``)."""
+        if self._output is None and self._stepped:
+            self._output = self.controller._wrap(self.controller.out, self._valid, self._reason)
+        return self._output
+
+    @property
+    def output_ready(self) -> bool:
+        """True once the law ran (``controller.out`` holds its last step, NaN if refused)."""
+        return self._stepped
 
     def step(self, t_s: float, state: VehicleState, ref: Reference, dt_s: float, *,
              adapt: bool, state_age_s: float, max_state_age_s: float) -> Setpoint:
-        """Run the law; fill and return :attr:`setpoint` (valid or not, never raises)."""
-        out = self.controller.step(t_s, state, ref, dt_s, adapt=adapt, state_age_s=state_age_s,
-                                   max_state_age_s=max_state_age_s)
-        self.output = out
+        """Run the law; fill and return :attr:`setpoint` (valid or not, never raises).
+
+        One compiled call for the state packing and the law (``UamController.step_packed``)
+        and one for the lead; then the frame change, the thrust model and the checks."""
+        ctl = self.controller
+        reason = ctl.step_packed(t_s, state, ref, dt_s, adapt=adapt, state_age_s=state_age_s,
+                                 max_state_age_s=max_state_age_s)
+        self._stepped, self._valid, self._reason, self._output = True, not reason, reason, None
         sp = self.setpoint
-        if not out.valid:
-            sp.valid, sp.reason = False, out.reason
+        if reason:
+            sp.valid, sp.reason = False, reason
             return sp
-        (roll, pitch, yaw), q = attitude_setpoint_ned(self.controller, out,
-                                                      self.attitude_lead_s, self.max_tilt_deg)
+        o = ctl.out
+        if self.attitude_lead_s <= 0.0:
+            e = _EUL_D
+            roll, pitch, yaw = euler_zup_to_ned(float(o[e]), float(o[e + 1]), float(o[e + 2]))
+            q = quat_zup_to_ned(o[_QUAT_D])
+        else:
+            led = self._led
+            ctl.led_attitude_into(self.attitude_lead_s, self._cos_max_tilt, led)
+            roll, pitch, yaw = euler_zup_to_ned(float(led[0]), float(led[1]), float(led[2]))
+            q = euler_zyx_to_quat(roll, pitch, yaw)
         tilt = math.degrees(math.acos(max(-1.0, min(1.0, math.cos(roll) * math.cos(pitch)))))
-        u = thrust_setpoint_norm(self.thrust_model, out.thrust_n, self.thrust_min_norm,
+        u = thrust_setpoint_norm(self.thrust_model, float(o[_THRUST]), self.thrust_min_norm,
                                  self.thrust_max_norm)
-        sp.euler_ned_rad[:] = (roll, pitch, yaw)
+        e = sp.euler_ned_rad
+        e[0], e[1], e[2] = roll, pitch, yaw
         sp.q_ned[:] = q
         sp.roll_deg, sp.pitch_deg, sp.yaw_deg = (math.degrees(roll), math.degrees(pitch),
                                                  math.degrees(yaw))

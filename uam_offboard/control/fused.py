@@ -1,0 +1,115 @@
+"""One compiled call per control tick of the flying app (issue 14 item 6): the state
+packing (Eq. 2), the law (``kernels.controller_step``, Eq. 16-23) and the attitude the app
+sends (the desired attitude of Eq. 22, led by the command filter's rate) in one numba call,
+so the tick pays Python's call overhead once instead of for a dozen small numpy steps.
+
+Numbers in, numbers out, like ``kernels.py`` (whose helpers it calls and does not copy):
+
+- :func:`pack_step` - ``q``/``qd`` from the z-up state, the reference vector from its
+  fields, then ``controller_step``; returns ``STEP_OK``, ``STEP_SINGULAR`` (cos(pitch) = 0:
+  Q(Phi) of Eq. 2 has no inverse) or ``STEP_INVALID`` (the kernel refused non-finite input).
+- :func:`led_attitude_into` - ``Phi_sp = Phi_d + lead dPhi_d/dt`` with the common
+  roll/pitch scale that keeps the tilt limit (``UamController.led_attitude``'s rule).
+
+``pack_step`` checks the arrays' sizes (STEP_BAD_STATE / STEP_BAD_REF) before it reads.
+
+``UamController.step`` and ``UamController.step_packed`` are the Python faces of it; the
+parity with the previous path (``np.linalg.solve`` of Q, ``pack_reference``, the Python lead)
+is pinned by tests/unit/test_control_kernels_layout.py.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+from numba import njit
+
+from uam_offboard import _numba_cache
+from uam_offboard.control.kernels import controller_step
+from uam_offboard.control.layout import OUT, REF, STATE
+from uam_offboard.control.types import Reference
+
+_numba_cache.install()
+
+__all__ = ["pack_step", "led_attitude_into", "STEP_OK", "STEP_SINGULAR", "STEP_INVALID",
+           "STEP_BAD_STATE", "STEP_BAD_REF"]
+
+STEP_OK, STEP_SINGULAR, STEP_INVALID, STEP_BAD_STATE, STEP_BAD_REF = 0, 1, 2, 3, 4
+
+# pack_step writes every field of Reference by name: a new field must be added there too
+_PACKED_REF = ("pos_m", "vel_m_s", "acc_m_s2", "yaw_rad", "yaw_rate_rad_s", "arm_rad",
+               "arm_rate_rad_s", "arm_acc_rad_s2")
+if tuple(f.name for f in dataclasses.fields(Reference)) != _PACKED_REF:
+    raise RuntimeError("control/fused.py: pack_step does not pack every Reference field")
+
+
+@njit(cache=True, nogil=True)
+def pack_step(t, dt, pos, vel, eul, omega, arm, arm_rate,
+              r_pos, r_vel, r_acc, r_yaw, r_yaw_rate, r_arm, r_arm_rate, r_arm_acc,
+              prm, g, centers, Wp, Wa, st, adapt, att_loop, out, q, qd, ref):
+    """State (z-up: pos, vel, ZYX Euler, body rates FLU, arm joints and rates) and the
+    reference's fields -> ``q``, ``qd``, ``ref`` (layout REF) -> one controller step.
+    A wrong size is reported (STEP_BAD_STATE / STEP_BAD_REF), never read past."""
+    if (pos.shape[0] != 3 or vel.shape[0] != 3 or eul.shape[0] != 3 or omega.shape[0] != 3
+            or arm.shape[0] != 2 or arm_rate.shape[0] != 2):
+        return STEP_BAD_STATE
+    if (r_pos.shape[0] != 3 or r_vel.shape[0] != 3 or r_acc.shape[0] != 3
+            or r_arm.shape[0] != 2 or r_arm_rate.shape[0] != 2 or r_arm_acc.shape[0] != 2):
+        return STEP_BAD_REF
+    for i in range(3):
+        q[i] = pos[i]
+        q[3 + i] = eul[i]
+        qd[i] = vel[i]
+    q[6] = arm[0]
+    q[7] = arm[1]
+    qd[6] = arm_rate[0]
+    qd[7] = arm_rate[1]
+    # Eq. (2): omega_b = Q(Phi) Phidot, Q = [[1, 0, -sp], [0, cr, sr cp], [0, -sr, cr cp]];
+    # its inverse in closed form: [[1, sr tp, cr tp], [0, cr, -sr], [0, sr/cp, cr/cp]]
+    cr, sr = math.cos(eul[0]), math.sin(eul[0])
+    cp, sp = math.cos(eul[1]), math.sin(eul[1])
+    if cp == 0.0:
+        return STEP_SINGULAR
+    p, qq, r = omega[0], omega[1], omega[2]
+    tp = sp / cp
+    qd[3] = p + sr * tp * qq + cr * tp * r
+    qd[4] = cr * qq - sr * r
+    qd[5] = (sr * qq + cr * r) / cp
+    for i in range(3):
+        ref[REF.pos_m + i] = r_pos[i]
+        ref[REF.vel_m_s + i] = r_vel[i]
+        ref[REF.acc_m_s2 + i] = r_acc[i]
+    ref[REF.yaw_rad] = r_yaw
+    ref[REF.yaw_rate_rad_s] = r_yaw_rate
+    for i in range(2):
+        ref[REF.arm_rad + i] = r_arm[i]
+        ref[REF.arm_rate_rad_s + i] = r_arm_rate[i]
+        ref[REF.arm_acc_rad_s2 + i] = r_arm_acc[i]
+    if not controller_step(t, dt, q, qd, ref, prm, g, centers, Wp, Wa, st, adapt, att_loop,
+                           out):
+        return STEP_INVALID
+    return STEP_OK
+
+
+@njit(cache=True, nogil=True)
+def led_attitude_into(out, st, lead_s, cos_max_tilt, eul):
+    """``eul`` = the last step's desired attitude (ZYX, z-up) led by ``lead_s`` of the
+    command filter's rate; roll and pitch scaled down together (bisection, 40 halvings)
+    when the lead would tilt beyond the limit (``cos_max_tilt`` = cos of it)."""
+    for i in range(3):
+        eul[i] = out[OUT.euler_d_zyx_rad + i]
+    if lead_s <= 0.0 or st[STATE.filt_init] < 0.5:
+        return
+    for i in range(3):
+        eul[i] += lead_s * st[STATE.filt_rate_zyx_rad_s + i]
+    if math.cos(eul[0]) * math.cos(eul[1]) < cos_max_tilt:
+        lo, hi = 0.0, 1.0
+        for _ in range(40):
+            mid = 0.5 * (lo + hi)
+            if math.cos(mid * eul[0]) * math.cos(mid * eul[1]) >= cos_max_tilt:
+                lo = mid
+            else:
+                hi = mid
+        eul[0] *= lo
+        eul[1] *= lo
