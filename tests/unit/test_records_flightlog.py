@@ -563,3 +563,45 @@ def test_a_real_full_filesystem_mid_log(tmp_path):
         assert any(len(d) < k or not d.complete for d in reads)   # the one that failed is cut
     finally:
         subprocess.run(["umount", str(mnt)], check=False)
+
+
+def test_csv_rows_are_formatted_by_the_disk_thread_byte_for_byte_as_csvwriter(tmp_path,
+                                                                              monkeypatch):
+    """The control loop keeps the row; the disk thread formats it (issue 14 item 6). The
+    file is exactly what CsvWriter writes from the same rows, and the ULog packing (which
+    extends its row in place) does not leak into the CSV."""
+    import io
+
+    from uam_offboard.records import flightlog as FL
+    from uam_offboard.records.csvlog import CsvWriter
+
+    threads = []
+    render = FL._RowChunk.render
+    monkeypatch.setattr(FL._RowChunk, "render",
+                        lambda self: (threads.append(threading.current_thread().name),
+                                      render(self))[1])
+    rng = np.random.default_rng(5)
+    rows = []
+    with FlightLog.open(tmp_path / "f", start_time_us=T0_US, flush_interval_s=0.1) as log:
+        rec = log.new_record()
+        for k in range(400):
+            _fill(rng, k, rec)
+            log.record(rec)
+            v = rec.values.tolist()
+            for i in FLIGHT_SCHEMA.int_index:
+                v[i] = int(v[i])
+            rows.append(v)
+            if k == 210:
+                assert log._csv._rows, "rows wait unformatted for the flush"
+        truth = TruthRecord()
+        truth.values[:] = rng.standard_normal(len(TRUTH_SCHEMA))
+        truth.timestamp_us = T0_US + 5
+        log.truth(truth)
+    buf = io.BytesIO()
+    ref = CsvWriter(buf, FLIGHT_SCHEMA.columns)
+    for v in rows:
+        ref.write_row(v)
+    ref.flush()
+    assert (tmp_path / "f.csv").read_bytes() == buf.getvalue()
+    assert threads and set(threads) == {"uam-flightlog-io"}
+    assert len(read_flight_log(tmp_path / "f.csv").truth) == 1

@@ -10,10 +10,13 @@ FRD) as sent to / received from PX4; the controller internals (sliding variables
 estimates, tau_p) and the sim truth are in the paper's z-up frames (world NWU), as the
 controller library computes them. The names say which.
 
-Cost and crash safety: :meth:`FlightLog.record` formats the row into memory buffers only;
-every ``flush_interval_s`` of record time (default 0.5 s) the buffers are handed to one
-background thread that writes them and ``os.fsync``-s the files, so the control loop never
-waits on the disk and a ``kill -9`` (or a power loss) loses at most about one interval.
+Cost and crash safety: :meth:`FlightLog.record` packs the row's ULog messages into a memory
+buffer and keeps the row itself (a list of numbers) for the CSV; every ``flush_interval_s`` of
+record time (default 0.5 s) the buffers and the kept rows are handed to one background thread
+that formats the CSV rows (``repr`` of ~70 floats is ~30 us a row: off the control loop, the
+GIL released between rows), writes everything and ``os.fsync``-s the files, so the control
+loop never waits on the disk and a ``kill -9`` (or a power loss) loses at most about one
+interval.
 """
 
 from __future__ import annotations
@@ -555,7 +558,7 @@ class _DiskThread(threading.Thread):
                     if fd in self._dead:
                         self.lost_chunks += 1
                         continue
-                    view = memoryview(chunk)
+                    view = memoryview(chunk.render() if type(chunk) is _RowChunk else chunk)
                     while view:
                         view = view[self._write(fd, view):]
                     self.chunks_written += 1
@@ -575,6 +578,59 @@ class _DiskThread(threading.Thread):
                         self._failed(fd, exc)
             for done in barriers:
                 done.set()
+
+
+class _RowChunk:
+    """CSV rows handed to the disk thread unformatted: it formats them (:meth:`render`)
+    just before writing. ``len()`` is an estimate of the bytes, fixed at creation, so the
+    disk thread's bound counts the chunk in and out by the same number."""
+
+    __slots__ = ("fmt", "rows", "_n")
+
+    def __init__(self, fmt: str, rows: list, est_row_bytes: int):
+        self.fmt, self.rows = fmt, rows
+        self._n = len(rows) * est_row_bytes
+
+    def __len__(self) -> int:
+        return self._n
+
+    def render(self) -> bytes:
+        fmt, parts, yield_ = self.fmt, [], os.sched_yield
+        for row in self.rows:
+            parts.append(fmt % tuple(row))
+            yield_()        # releases the GIL: the control loop never waits behind a batch
+        return "".join(parts).encode("ascii")
+
+
+class _DeferredCsv(CsvWriter):
+    """A :class:`CsvWriter` whose rows are formatted by the disk thread (:class:`_RowChunk`):
+    ``write_row`` keeps the row (the caller must not change it afterwards); ``flush``
+    hands the header bytes, then the kept rows, to the target. The file is byte for byte
+    what CsvWriter writes."""
+
+    def __init__(self, target, columns):
+        super().__init__(target, columns)
+        self._rows: list = []
+        self._est = 20 * len(self.columns)
+
+    def write_row(self, values) -> None:
+        if len(values) != len(self.columns):
+            raise ValueError(f"CSV row has {len(values)} values, expected {len(self.columns)}")
+        self._rows.append(values)
+        self.rows += 1
+        if len(self._rows) * self._est >= self._auto:
+            self.flush()
+
+    @property
+    def buffered_bytes(self) -> int:
+        return len(self._buf) + len(self._rows) * self._est
+
+    def flush(self, fsync: bool = False) -> None:
+        super().flush()
+        if self._rows:
+            chunk, self._rows = _RowChunk(self._fmt, self._rows, self._est), []
+            self._out.write(chunk)
+            self.bytes_written += len(chunk)
 
 
 class _ThreadedFile:
@@ -798,8 +854,8 @@ class FlightLog:
                 self._file_meta = self._meta_document(closed=False)
                 _write_json(self.paths["meta"], self._file_meta, exclusive=True)
                 created.append(self.paths["meta"])
-                self._csv = CsvWriter(self._open(self.paths["csv"], created),
-                                      FLIGHT_SCHEMA.columns)
+                self._csv = _DeferredCsv(self._open(self.paths["csv"], created),
+                                         FLIGHT_SCHEMA.columns)
                 self._events = _EventsCsv(self._open(self.paths["events"], created))
             if "ulog" in formats:
                 self._ulog = UlogWriter(self._open(self.paths["ulog"], created),
@@ -945,9 +1001,9 @@ class FlightLog:
                 from None
         ts = vals[self._ts_idx]
         if self._csv is not None:
-            self._csv.write_row(vals)
+            self._csv.write_row(vals)          # kept as it is: the disk thread formats it
         if self._ulog is not None:
-            self._plan.write(self._ulog, ts, vals)
+            self._plan.write(self._ulog, ts, list(vals))   # (extends its row in place)
         self.records += 1
         self._last_t = (vals[0], ts)
         if ts >= self._next_flush_us:
@@ -969,11 +1025,11 @@ class FlightLog:
         ts = vals[TRUTH_SCHEMA.index["timestamp_us"]]
         if self.paths.get("csv") is not None:
             if self._truth_csv is None:
-                self._truth_csv = CsvWriter(self._open(self.paths["truth"], []),
-                                            TRUTH_SCHEMA.columns)
+                self._truth_csv = _DeferredCsv(self._open(self.paths["truth"], []),
+                                               TRUTH_SCHEMA.columns)
             self._truth_csv.write_row(vals)
         if self._ulog is not None:
-            self._truth_plan.write(self._ulog, ts, vals)
+            self._truth_plan.write(self._ulog, ts, list(vals))
         self.truths += 1
         if ts >= self._next_flush_us:
             self._flush()
