@@ -11,10 +11,10 @@ from pathlib import Path
 
 import numpy as np
 
+from uam_offboard.control.layout import OUT_LAYOUT
 from uam_offboard.flight.sequencer import Step
 from uam_offboard.flight.vocabulary import Flag
 from uam_offboard.frames import euler_zup_to_ned, frd_to_flu, ned_to_zup, zup_to_ned
-from uam_offboard.control.layout import OUT_LAYOUT
 from uam_offboard.records import FlightLog, FlightRecord, TruthRecord
 from uam_offboard.records.flightlog import ARMING_STATE_ARMED, ARMING_STATE_DISARMED, nav_state_of
 from uam_offboard.rotations import euler_rates_matrix_Q, quat_to_euler_zyx
@@ -28,36 +28,51 @@ DASH_EVERY_S = 0.1          # dashboard view refresh (rendering: Dashboard.refre
 
 
 
+_SL = FlightRecord.schema.slices
+_IX = {k: sl.start for k, sl in _SL.items()}
+_NAN3 = (math.nan, math.nan, math.nan)
+
+
 def fill_record(rec, *, t_s: float, now_s: float, snap, tick, out, home_ned_m,
-                overruns: int) -> tuple:
-    """Fill the preallocated FlightRecord of this tick; returns the measured NED Euler angles."""
-    rec.t_s = t_s
-    rec.timestamp_us = int(now_s * 1e6)
-    rec.pos_ned_m = snap.pos_ned_m
-    rec.vel_ned_m_s = snap.vel_ned_m_s
-    rec.q_ned = snap.q_ned
-    eul_ned = quat_to_euler_zyx(snap.q_ned) if snap.attitude_seq else (math.nan,) * 3
-    rec.euler_ned_rad = eul_ned
-    rec.omega_frd_rad_s = snap.omega_frd_rad_s
-    rec.arm_rad = snap.arm_rad
-    rec.arm_rate_rad_s = snap.arm_rate_rad_s
-    rec.lateness_ms = tick.lateness_s * 1e3
-    rec.period_ms = tick.period_s * 1e3
+                overruns: int, euler_zup_rad=None) -> tuple:
+    """Fill the preallocated FlightRecord of this tick (straight into its value row);
+    returns the measured NED Euler angles. ``euler_zup_rad``: the flight's state of this
+    tick, when it computed one from this snapshot (its angles are those of ``q_ned``,
+    through frames.py); else they are computed here."""
+    v, ix, sl = rec.values, _IX, _SL
+    v[ix["t_s"]] = t_s
+    v[ix["timestamp_us"]] = int(now_s * 1e6)
+    v[sl["pos_ned_m"]] = snap.pos_ned_m
+    v[sl["vel_ned_m_s"]] = snap.vel_ned_m_s
+    v[sl["q_ned"]] = snap.q_ned
+    if not snap.attitude_seq:
+        eul_ned = _NAN3
+    elif euler_zup_rad is not None:
+        eul_ned = euler_zup_to_ned(float(euler_zup_rad[0]), float(euler_zup_rad[1]),
+                                   float(euler_zup_rad[2]))
+    else:
+        eul_ned = quat_to_euler_zyx(snap.q_ned)
+    v[sl["euler_ned_rad"]] = eul_ned
+    v[sl["omega_frd_rad_s"]] = snap.omega_frd_rad_s
+    v[sl["arm_rad"]] = snap.arm_rad
+    v[sl["arm_rate_rad_s"]] = snap.arm_rate_rad_s
+    v[ix["lateness_ms"]] = tick.lateness_s * 1e3
+    v[ix["period_ms"]] = tick.period_s * 1e3
     age = snap.age_posvel_s
-    rec.pos_age_ms = age * 1e3 if math.isfinite(age) else math.nan
-    rec.overruns = overruns
+    v[ix["pos_age_ms"]] = age * 1e3 if math.isfinite(age) else math.nan
+    v[ix["overruns"]] = overruns
     sp, ref = out.setpoint, out.ref
     if sp is not None and ref is not None:
-        rec.ref_pos_ned_m = zup_to_ned(ref.pos_m) + home_ned_m
-        rec.ref_vel_ned_m_s = zup_to_ned(ref.vel_m_s)
-        rec.ref_acc_ned_m_s2 = zup_to_ned(ref.acc_m_s2)
-        rec.ref_yaw_ned_rad = euler_zup_to_ned(0.0, 0.0, ref.yaw_rad)[2]
-        rec.ref_arm_rad = ref.arm_rad
-        rec.q_d_ned = sp.q_ned
-        rec.euler_d_ned_rad = sp.euler_ned_rad
-        rec.thrust_norm = sp.thrust_norm if sp.valid else math.nan
+        v[sl["ref_pos_ned_m"]] = zup_to_ned(ref.pos_m) + home_ned_m
+        v[sl["ref_vel_ned_m_s"]] = zup_to_ned(ref.vel_m_s)
+        v[sl["ref_acc_ned_m_s2"]] = zup_to_ned(ref.acc_m_s2)
+        v[ix["ref_yaw_ned_rad"]] = euler_zup_to_ned(0.0, 0.0, ref.yaw_rad)[2]
+        v[sl["ref_arm_rad"]] = ref.arm_rad
+        v[sl["q_d_ned"]] = sp.q_ned
+        v[sl["euler_d_ned_rad"]] = sp.euler_ned_rad
+        v[ix["thrust_norm"]] = sp.thrust_norm if sp.valid else math.nan
         return eul_ned
-    rec.thrust_norm = math.nan
+    v[ix["thrust_norm"]] = math.nan
     return eul_ned
 
 
@@ -152,7 +167,9 @@ class TickRecorder:
         rec, t = self.rec, now - self.t0_s
         flags = out.flags | (int(Flag.WATCHDOG) if watchdog_tripped else 0)
         eul_ned = fill_record(rec, t_s=t, now_s=now, snap=snap, tick=tick, out=out,
-                              home_ned_m=flight.home_ned_m, overruns=ticker.stats.overruns)
+                              home_ned_m=flight.home_ned_m, overruns=ticker.stats.overruns,
+                              euler_zup_rad=flight.state.euler_rad if out.ref is not None
+                              else None)
         if out.setpoint is not None and flight.control.output_ready:
             fill_control_terms(rec, flight.control)
         rec.ctrl_valid = 1 if out.valid else 0

@@ -16,6 +16,7 @@ import numpy as np
 
 from uam_offboard.control import kernels as K
 from uam_offboard.control import layout as L
+from uam_offboard.control.config import ControllerConfig, default_config
 from uam_offboard.control.fused import (
     STEP_BAD_REF,
     STEP_BAD_STATE,
@@ -25,7 +26,6 @@ from uam_offboard.control.fused import (
     led_attitude_into,
     pack_step,
 )
-from uam_offboard.control.config import ControllerConfig, default_config
 from uam_offboard.control.layout import pack_gains, pack_reference
 from uam_offboard.control.types import Reference, VehicleState
 from uam_offboard.model.params import UamParams

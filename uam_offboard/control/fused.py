@@ -23,16 +23,18 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import numpy as np
 from numba import njit
 
 from uam_offboard import _numba_cache
 from uam_offboard.control.kernels import controller_step
 from uam_offboard.control.layout import OUT, REF, STATE
 from uam_offboard.control.types import Reference
+from uam_offboard.rotations import euler_from_R_into
 
 _numba_cache.install()
 
-__all__ = ["pack_step", "led_attitude_into", "STEP_OK", "STEP_SINGULAR", "STEP_INVALID",
+__all__ = ["pack_step", "led_attitude_into", "quat_to_euler_zyx_into", "STEP_OK", "STEP_SINGULAR", "STEP_INVALID",
            "STEP_BAD_STATE", "STEP_BAD_REF"]
 
 STEP_OK, STEP_SINGULAR, STEP_INVALID, STEP_BAD_STATE, STEP_BAD_REF = 0, 1, 2, 3, 4
@@ -113,3 +115,29 @@ def led_attitude_into(out, st, lead_s, cos_max_tilt, eul):
                 hi = mid
         eul[0] *= lo
         eul[1] *= lo
+
+
+@njit(cache=True, nogil=True)
+def quat_to_euler_zyx_into(q, eul):
+    """``rotations.quat_to_euler_zyx`` compiled: R of the quaternion [w, x, y, z] (the same
+    expressions as ``rotations.quat_to_R``), then ``euler_from_R_into`` (Eq. 22's ZYX
+    extraction). Any frame: the angles are of the rotation the quaternion is in. A wrong
+    size gives NaN."""
+    if q.shape[0] != 4 or eul.shape[0] != 3:
+        for i in range(eul.shape[0]):
+            eul[i] = math.nan
+        return
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    n = w * w + x * x + y * y + z * z
+    s = 2.0 / n if n > 0.0 else 0.0
+    R = np.empty((3, 3))
+    R[0, 0] = 1.0 - s * (y * y + z * z)
+    R[0, 1] = s * (x * y - w * z)
+    R[0, 2] = s * (x * z + w * y)
+    R[1, 0] = s * (x * y + w * z)
+    R[1, 1] = 1.0 - s * (x * x + z * z)
+    R[1, 2] = s * (y * z - w * x)
+    R[2, 0] = s * (x * z - w * y)
+    R[2, 1] = s * (y * z + w * x)
+    R[2, 2] = 1.0 - s * (x * x + y * y)
+    euler_from_R_into(R, eul)

@@ -97,16 +97,18 @@ class SafetyMonitor:
                 return SafetyTrip("control_invalid", "the controller gave no valid setpoint "
                                   f"for {t_s - self._invalid_since:.2f} s",
                                   Flag.CONTROL_INVALID, t_s)
-        if not np.all(np.isfinite(pos_m)):
+        x, y, z = float(pos_m[0]), float(pos_m[1]), float(pos_m[2])
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
             return None   # covered by the staleness / validity rules
         if not s.geofence.contains(pos_m):
             return SafetyTrip("geofence", f"geofence: position ({pos_m[0]:.2f}, {pos_m[1]:.2f}, "
                               f"{pos_m[2]:.2f}) m from home is outside the "
                               f"{s.geofence.describe()}", Flag.GEOFENCE, t_s)
-        if tracking and pos_m[2] < s.min_altitude_m - GEOFENCE_LOW_MARGIN_M:
+        if tracking and z < s.min_altitude_m - GEOFENCE_LOW_MARGIN_M:
             return SafetyTrip("geofence", f"geofence: height {pos_m[2]:.2f} m below the "
                               f"minimum {s.min_altitude_m:g} m", Flag.GEOFENCE, t_s)
-        speed = float(np.linalg.norm(vel_m_s))
+        vx, vy, vz = float(vel_m_s[0]), float(vel_m_s[1]), float(vel_m_s[2])
+        speed = math.sqrt(vx * vx + vy * vy + vz * vz)
         if speed > s.max_speed_m_s:
             if math.isnan(self._fast_since):
                 self._fast_since = t_s

@@ -31,16 +31,17 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from uam_offboard.control import ControlOutput, Reference, UamController, VehicleState
+from uam_offboard.control.fused import quat_to_euler_zyx_into
 from uam_offboard.control.layout import OUT, OUT_LAYOUT
 from uam_offboard.control.thrust import ThrustModel
 from uam_offboard.frames import (
+    euler_ned_to_zup,
     euler_zup_to_ned,
     frd_to_flu,
     ned_to_zup,
-    quat_ned_to_zup,
     quat_zup_to_ned,
 )
-from uam_offboard.rotations import euler_zyx_to_quat, quat_to_euler_zyx
+from uam_offboard.rotations import euler_zyx_to_quat
 
 __all__ = ["Setpoint", "OffboardControl", "HandoverEstimate", "state_from_telemetry",
            "clamp_dt", "build_offboard_control", "attitude_setpoint_ned", "thrust_setpoint_norm",
@@ -114,11 +115,13 @@ def state_from_telemetry(snap, home_ned_m: np.ndarray, out: VehicleState,
     age = snap.age_posvel_s
     pos = snap.pos_ned_m - home_ned_m
     if predict and 0.0 < age < math.inf:
-        pos = pos + snap.vel_ned_m_s * min(age, MAX_PREDICT_S)
+        pos += snap.vel_ned_m_s * min(age, MAX_PREDICT_S)
     out.t_s = snap.t_s
     out.pos_m = ned_to_zup(pos)
     out.vel_m_s = ned_to_zup(snap.vel_ned_m_s)
-    out.euler_rad = np.array(quat_to_euler_zyx(quat_ned_to_zup(snap.q_ned)))
+    eul = np.empty(3)        # the ZYX angles of q_ned (NED), then the one frame change
+    quat_to_euler_zyx_into(snap.q_ned, eul)
+    out.euler_rad = np.array(euler_ned_to_zup(float(eul[0]), float(eul[1]), float(eul[2])))
     out.omega_b_rad_s = frd_to_flu(snap.omega_frd_rad_s)
     arm_ok = snap.age_arm_s < ARM_STALE_S
     if arm_ok:
