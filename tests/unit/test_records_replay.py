@@ -206,3 +206,67 @@ def test_outputs_and_cli(flight, same, tmp_path, capsys):
     capsys.readouterr()
     assert main(["replay", str(tmp_path / "none.csv"), "--controller", "sm"]) == 2
     assert "none.csv" in capsys.readouterr().err
+
+
+def test_replay_builds_each_state_as_the_flight_core_built_it(tmp_path):
+    """Issue 14 item 3: replay's state at every record is the flight core's own state of
+    that tick - one telemetry -> state step (flight.setpoint.state_from_telemetry), not a
+    second route from the log's arrays. The flight core ticks on telemetry with a position
+    age (the forward prediction), a tilted, turning attitude, body rates and an arm stream
+    that drops out for a stretch (the fallback to the commanded joints); its states are
+    captured, the ticks logged through the app's record filler and read back."""
+    from pathlib import Path
+    from types import SimpleNamespace as NS
+
+    from uam_offboard.app.tick_io import fill_record
+    from uam_offboard.flight import Flight
+    from uam_offboard.flight.sequencer import Step, TrackRef
+    from uam_offboard.link.telemetry import TelemetrySnapshot
+    from uam_offboard.mission import load_mission
+    from uam_offboard.records import FlightLog, FlightRecord
+
+    m = load_mission(Path(__file__).resolve().parents[2] / "missions" / "polygon_1m8.yaml")
+    f = Flight(m, UamParams.paper(), period_s=0.004, t0_s=0.0)
+    s = TelemetrySnapshot(pos_ned_m=np.zeros(3), vel_ned_m_s=np.zeros(3))
+    f.preflight_done(0.0, s, hover_thrust_norm=0.5, thr_mdl_fac=0.0)
+    mach = f.machine
+    mach.step_, mach.streaming, mach.engaged, mach.adapt = Step.TRACKING, True, True, True
+    mach._armed_seen = mach._expect_armed = True
+    mach._allowed = frozenset({"OFFBOARD"})
+    mach.t_track_s, mach.reference = 0.0, TrackRef(m, 0.0)
+    s.armed, s.flight_mode = True, "OFFBOARD"
+    s.age_attitude_s = s.age_rates_s = s.age_any_s = 0.002
+    rec, tick = FlightRecord(), NS(lateness_s=0.0, period_s=0.004)
+    want = {k: [] for k in ("pos_m", "vel_m_s", "euler_rad", "omega_b_rad_s", "arm_rad",
+                            "arm_rate_rad_s")}
+    log = FlightLog.open(tmp_path / "core", formats=("csv",), start_time_us=0)
+    for k in range(400):
+        t = 0.004 * (k + 1)
+        s.t_s, s.posvel_rx_s = t, t - 0.003
+        s.pos_ned_m[:] = (0.2 * np.sin(t), 0.1 * t, -1.5 - 0.05 * np.cos(3 * t))
+        s.vel_ned_m_s[:] = (0.2 * np.cos(t), 0.1, 0.15 * np.sin(3 * t))
+        s.age_posvel_s = 0.001 + 0.004 * (k % 5) / 5 if k % 50 else (0.2 if k % 100 else 0.0)
+        s.posvel_seq += 1
+        s.q_ned[:] = euler_zyx_to_quat(0.2 * np.sin(2 * t), -0.15 * np.cos(t), 2.5 + 0.5 * t)
+        s.attitude_seq += 1
+        s.omega_frd_rad_s[:] = (0.3 * np.cos(2 * t), 0.1, -0.5)
+        if 150 <= k < 220:               # the arm stream drops out: the commanded joints
+            s.arm_rad[:] = s.arm_rate_rad_s[:] = np.nan
+            s.age_arm_s = np.inf
+        else:
+            s.arm_rad[:] = (0.1 * np.sin(t), -0.05)
+            s.arm_rate_rad_s[:] = (0.1 * np.cos(t), 0.0)
+            s.age_arm_s = 0.004
+        out = f.tick(t, s)
+        assert out.ref is not None and not mach.done
+        fill_record(rec, t_s=t, now_s=t, snap=s, tick=tick, out=out, home_ned_m=f.home_ned_m,
+                    overruns=0, euler_zup_rad=f.state.euler_rad)
+        log.record(rec)
+        for key, rows in want.items():
+            rows.append(np.array(getattr(f.state, key), dtype=float))
+    log.close()
+    inp = recorded_inputs(read_flight_log(tmp_path / "core.csv"))
+    for key, rows in want.items():
+        np.testing.assert_allclose(getattr(inp, key), np.array(rows), rtol=0, atol=1e-15,
+                                   err_msg=key)
+    assert np.all(inp.arm_rad[150:220] == 0.0)   # the mission's fixed joints, as flown

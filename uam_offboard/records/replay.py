@@ -3,8 +3,9 @@ compare its commands with the ones the flight sent - a regression tool for tunin
 
 At every record where the flight's law produced an output (a finite ``thrust_n``: the law
 updated its RBF weights, command filter and integrators there) the recorded NED/FRD state
-and reference are converted to the controller's z-up ``VehicleState`` / ``Reference`` (with
-:mod:`uam_offboard.frames` only) and passed to ``UamController.step`` with the recorded time
+goes through the flight's own telemetry -> state step (``flight.setpoint.state_from_telemetry``,
+as a ``TelemetrySnapshot`` of the record) and the reference is converted to the controller's
+z-up ``Reference`` (with :mod:`uam_offboard.frames` only); both are passed to ``UamController.step`` with the recorded time
 step (clamped as the app clamps it), the flight's resets and adaptation switches
 (:func:`run_schedule`). Records where the law refused its input (stale or non-finite state)
 are skipped: the law froze there too. The new attitude setpoint (quaternion) and thrust are
@@ -35,22 +36,21 @@ from uam_offboard.control.config import VARIANTS, gains_from_mapping
 from uam_offboard.control.thrust import ThrustModel
 from uam_offboard.errors import ConfigError
 from uam_offboard.flight.setpoint import (
-    MAX_PREDICT_S,
     attitude_setpoint_ned,
     clamp_dt,
+    state_from_telemetry,
     thrust_setpoint_norm,
 )
 from uam_offboard.flight.vocabulary import Flag
 from uam_offboard.frames import (
-    euler_ned_to_zup,
-    frd_to_flu,
     ned_to_zup,
     quat_ned_to_zup,
 )
+from uam_offboard.link.telemetry import TelemetrySnapshot
 from uam_offboard.model.params import UamParams
 from uam_offboard.records.log_facts import controller_ran, log_vehicle, pyplot, save_figure
 from uam_offboard.records.reader import FlightData, FlightSetup, flight_setup, read_flight_log
-from uam_offboard.rotations import quat_conj, quat_mul, quat_to_euler_zyx
+from uam_offboard.rotations import euler_zyx_to_quat, quat_conj, quat_mul, quat_to_euler_zyx
 
 __all__ = ["ReplaySetup", "ReplayResult", "setup_from_log", "replay", "log_vehicle",
            "controller_ran", "run_schedule", "summary_text",
@@ -400,19 +400,49 @@ class RecordedInputs:
     ref_arm_acc_rad_s2: np.ndarray
 
 
-def _euler_from_quats(q_ned: np.ndarray, fallback_euler_ned: np.ndarray) -> np.ndarray:
-    out = np.full((q_ned.shape[0], 3), np.nan)
-    for i, q in enumerate(q_ned):
-        if np.all(np.isfinite(q)) and np.dot(q, q) > 0.0:
-            out[i] = quat_to_euler_zyx(quat_ned_to_zup(q))
-        elif np.all(np.isfinite(fallback_euler_ned[i])):
-            out[i] = euler_ned_to_zup(*fallback_euler_ned[i])
+def _states_from_log(data: FlightData, t: np.ndarray, ref_arm: np.ndarray,
+                     ref_arm_rate: np.ndarray) -> dict[str, np.ndarray]:
+    """The controller's state at every record, built as the flight built it: a
+    :class:`~uam_offboard.link.TelemetrySnapshot` of the record's NED/FRD values (the
+    position sample's age from ``pos_age_ms``; arm telemetry fresh where it was logged)
+    through the flight's own :func:`~uam_offboard.flight.setpoint.state_from_telemetry`
+    (the prediction by the sample's age, the frame changes, the arm's fallback to the
+    reference). Home is the local origin: the log's positions and references are both
+    local NED. A log without the quaternion gives it from its Euler angles."""
+    n = t.size
+    cols = {k: np.asarray(data[k], dtype=float) for k in
+            ("pos_ned_m", "vel_ned_m_s", "q_ned", "omega_frd_rad_s", "arm_rad",
+             "arm_rate_rad_s", "euler_ned_rad")}
+    age = (np.asarray(data["pos_age_ms"], dtype=float) * 1e-3 if "pos_age_ms" in data
+           else np.full(n, math.nan))     # log v1: no age, no prediction (as flown)
+    out = {k: np.full((n, m), np.nan) for k, m in (("pos_m", 3), ("vel_m_s", 3),
+                                                    ("euler_rad", 3), ("omega_b_rad_s", 3),
+                                                    ("arm_rad", 2), ("arm_rate_rad_s", 2))}
+    snap, st, home = TelemetrySnapshot(), VehicleState(), np.zeros(3)
+    for i in range(n):
+        snap.t_s = float(t[i])
+        snap.pos_ned_m[:] = cols["pos_ned_m"][i]
+        snap.vel_ned_m_s[:] = cols["vel_ned_m_s"][i]
+        q = cols["q_ned"][i]
+        if not (np.all(np.isfinite(q)) and float(q @ q) > 0.0):
+            e = cols["euler_ned_rad"][i]
+            q = euler_zyx_to_quat(*e) if np.all(np.isfinite(e)) else q
+        snap.q_ned[:] = q
+        snap.omega_frd_rad_s[:] = cols["omega_frd_rad_s"][i]
+        snap.arm_rad[:] = cols["arm_rad"][i]
+        snap.arm_rate_rad_s[:] = cols["arm_rate_rad_s"][i]
+        snap.age_arm_s = 0.0 if np.all(np.isfinite(snap.arm_rad)) else math.inf
+        snap.age_posvel_s = float(age[i])
+        state_from_telemetry(snap, home, st, ref_arm[i], ref_arm_rate[i])
+        for k, a in out.items():
+            a[i] = getattr(st, k)
     return out
 
 
 def recorded_inputs(data: FlightData, *, dt_source: str = "t_s",
                     nominal_period_s: float = math.nan) -> RecordedInputs:
-    """States and references of the log in the controller's frames.
+    """States and references of the log in the controller's frames. The states come
+    through the flight's own telemetry -> state step (:func:`_states_from_log`).
 
     ``dt_source``: ``t_s`` - the mission time since the previous record (the app runs the
     law on every tick once it has a reference; the first record uses its ``period_ms``) or
@@ -441,19 +471,9 @@ def recorded_inputs(data: FlightData, *, dt_source: str = "t_s",
     ref_arm = np.asarray(data["ref_arm_rad"], dtype=float)
     arm_rate = np.column_stack([_derivative(t, ref_arm[:, j]) for j in range(2)])
     arm_acc = np.column_stack([_second_derivative(t, ref_arm[:, j]) for j in range(2)])
-    pos_m = ned_to_zup(data["pos_ned_m"])
-    vel_m_s = ned_to_zup(data["vel_ned_m_s"])
-    if "pos_age_ms" in data:  # log v2: repeat the app's forward prediction of the position
-        age_s = np.clip(np.nan_to_num(np.asarray(data["pos_age_ms"], dtype=float) * 1e-3,
-                                      nan=0.0), 0.0, MAX_PREDICT_S)
-        pos_m = pos_m + vel_m_s * age_s[:, None]
+    states = _states_from_log(data, t, ref_arm, arm_rate)
     return RecordedInputs(
-        t_s=t, dt_s=dt,
-        pos_m=pos_m, vel_m_s=vel_m_s,
-        euler_rad=_euler_from_quats(data["q_ned"], data["euler_ned_rad"]),
-        omega_b_rad_s=frd_to_flu(data["omega_frd_rad_s"]),
-        arm_rad=np.asarray(data["arm_rad"], dtype=float),
-        arm_rate_rad_s=np.asarray(data["arm_rate_rad_s"], dtype=float),
+        t_s=t, dt_s=dt, **states,
         ref_pos_m=ned_to_zup(data["ref_pos_ned_m"]), ref_vel_m_s=ned_to_zup(data["ref_vel_ned_m_s"]),
         ref_acc_m_s2=ned_to_zup(data["ref_acc_ned_m_s2"]), ref_yaw_rad=ref_yaw,
         ref_yaw_rate_rad_s=_derivative(t, yaw_unwrapped),
