@@ -343,7 +343,7 @@ def bench_app_loop(rate_hz: float = 250.0, seconds: float = 20.0, *,
                              threads0=_thread_cpu())
             marks.update(cpu1=time.process_time(), wall1=time.monotonic(),
                          k1=runner.ticker.stats.ticks, ov1=runner.ticker.stats.overruns)
-            if runner.ticker.stats.ticks % 50 == 0:
+            if runner.ticker.stats.ticks % 250 == 0:   # once a second: /proc reads cost
                 marks["threads1"] = _thread_cpu()
                 marks["wall_threads1"] = time.monotonic()
 
@@ -357,12 +357,24 @@ def bench_app_loop(rate_hz: float = 250.0, seconds: float = 20.0, *,
                                                       precise_timer=precise,
                                                       spin_s=spin_s),
                                   params=UamParams.paper(), tick_hook=hook)
+            sends = []
+            real_send = runner.link.send_attitude
+
+            def timed_send(*a, _pc=time.perf_counter_ns, _tt=time.thread_time_ns):
+                c0, w0 = _tt(), _pc()
+                ok = real_send(*a)
+                sends.append((_pc() - w0, _tt() - c0))
+                return ok
+
+            runner.link.send_attitude = timed_send
             summary = asyncio.run(runner.run())
         st = runner.ticker.stats
         k0, k1 = marks["k0"], marks["k1"]
         idx = np.arange(k0, k1) % st.capacity
         lat = st.lateness_s[idx] * 1e3
         comp = st.compute_s[idx] * 1e3
+        comp_cpu = st.compute_cpu_s[idx] * 1e3
+        send = np.array(sends[len(sends) // 5:] or [(np.nan, np.nan)]) / 1e3
         wall = marks["wall1"] - marks["wall0"]
         t0, t1 = marks["threads0"], marks.get("threads1", marks["threads0"])
         wall_t = marks.get("wall_threads1", marks["wall0"]) - marks["wall0"]
@@ -382,6 +394,11 @@ def bench_app_loop(rate_hz: float = 250.0, seconds: float = 20.0, *,
             "overruns": int(marks["ov1"] - marks["ov0"]),
             "compute_median_ms": round(float(np.median(comp)), 3),
             "compute_p99_ms": round(float(np.percentile(comp, 99)), 3),
+            "compute_cpu_median_ms": round(float(np.median(comp_cpu)), 3),
+            "compute_cpu_p99_ms": round(float(np.percentile(comp_cpu, 99)), 3),
+            "send_attitude_median_us": round(float(np.median(send[:, 0])), 1),
+            "send_attitude_cpu_median_us": round(float(np.median(send[:, 1])), 1),
+            "spin_ms": runner.ticker.spin_s * 1e3,
             "cpu_pct_one_core": round(100.0 * (marks["cpu1"] - marks["cpu0"]) / wall, 1),
             "cpu_pct_by_thread": threads,
             "tracking_s": round(wall, 1),

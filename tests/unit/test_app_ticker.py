@@ -81,3 +81,30 @@ def test_spin_is_checked(spin):
     """spin_s must be within [0, half a period)."""
     with pytest.raises(ValueError, match="spin_s"):
         Ticker(250.0, spin_s=spin)
+
+
+def test_compute_cpu_counts_the_work_not_the_waiting():
+    """done() records the loop thread's CPU time of the tick's work beside its wall time:
+    a tick that sleeps 20 ms costs wall time but almost no CPU; one that spins 5 ms costs
+    both (the summary's median/p99_compute_cpu_ms)."""
+    async def go():
+        tk = Ticker(50.0)
+        n = 0
+        async for _tick in tk:
+            n += 1                 # the n-th tick's slot is n - 1 (overruns skip indices)
+            if n == 3:
+                time.sleep(0.012)  # noqa: ASYNC251 - waiting, not working
+            elif n == 5:
+                t_end = time.thread_time() + 0.005
+                while time.thread_time() < t_end:
+                    pass
+            tk.done()
+            if n >= 6:
+                break
+        tk.close()
+        return tk
+
+    st = asyncio.run(go()).stats
+    assert st.compute_s[2] >= 0.012 and st.compute_cpu_s[2] < 0.004
+    assert st.compute_cpu_s[4] >= 0.005
+    assert st.summary()["p99_compute_cpu_ms"] >= 4.0

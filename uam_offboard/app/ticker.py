@@ -3,8 +3,8 @@
 Deadlines are ``t0 + k T``: a late tick never shifts the ones after it (no drift). A tick that
 starts one period or more late counts the deadlines it missed as overruns, runs at once (as
 the tick of the latest deadline not after now) and the schedule continues on the grid. :class:`TickStats` keeps every tick's lateness (start minus
-deadline), period (start minus the previous start) and compute time in preallocated rings
-for the summary.
+deadline), period (start minus the previous start) and compute time (wall, and the loop
+thread's CPU time) in preallocated rings for the summary.
 
 Waiting: ``asyncio.sleep`` sleeps in ``epoll`` whose timeout Python rounds *up* to whole
 milliseconds, so a tick would start 0-1 ms late at random. With ``precise=True`` (default)
@@ -35,6 +35,7 @@ class TickStats:
         self.lateness_s = np.zeros(capacity)
         self.period_meas_s = np.zeros(capacity)
         self.compute_s = np.zeros(capacity)
+        self.compute_cpu_s = np.zeros(capacity)   # the loop thread's CPU time of the work
         self.missed = np.zeros(capacity, dtype=np.int64)   # deadlines dropped before a tick
         self.ticks = 0
         self.overruns = 0
@@ -58,6 +59,7 @@ class TickStats:
         lat = self.lateness_s[idx] * 1e3
         per = self.period_meas_s[idx][1:]
         comp = self.compute_s[idx] * 1e3
+        cpu = self.compute_cpu_s[idx] * 1e3
         span = float(per.sum())
         return {
             "rate_hz": (n - 1) / span if span > 0 else 0.0,
@@ -70,6 +72,8 @@ class TickStats:
             "p99_period_error_ms": float(np.percentile(np.abs(per - self.period_s) * 1e3, 99)),
             "mean_compute_ms": float(comp.mean()),
             "p99_compute_ms": float(np.percentile(comp, 99)),
+            "median_compute_cpu_ms": float(np.median(cpu)),
+            "p99_compute_cpu_ms": float(np.percentile(cpu, 99)),
         }
 
 
@@ -150,6 +154,7 @@ class Ticker:
         self._alarm: _Alarm | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self.clock = time.monotonic     # the event loop's clock (asyncio uses monotonic)
+        self._cpu0 = 0
 
     def close(self) -> None:
         if self._alarm is not None:
@@ -210,11 +215,16 @@ class Ticker:
             st.first_start_s = now
         st.last_start_s = now
         st.ticks += 1
+        self._cpu0 = time.thread_time_ns()
         return t
 
     def done(self) -> float:
-        """End of the current tick's work: returns and records its compute time [s]."""
+        """End of the current tick's work: returns and records its compute time [s] (wall,
+        from the tick's start) and the loop thread's CPU time of it (``thread_time``: what
+        the work cost, whatever else the machine was running)."""
         c = self._loop.time() - self._tick.start_s
         st = self.stats
-        st.compute_s[(st.ticks - 1) % st.capacity] = c
+        i = (st.ticks - 1) % st.capacity
+        st.compute_s[i] = c
+        st.compute_cpu_s[i] = (time.thread_time_ns() - self._cpu0) * 1e-9
         return c
