@@ -605,3 +605,29 @@ def test_csv_rows_are_formatted_by_the_disk_thread_byte_for_byte_as_csvwriter(tm
     assert (tmp_path / "f.csv").read_bytes() == buf.getvalue()
     assert threads and set(threads) == {"uam-flightlog-io"}
     assert len(read_flight_log(tmp_path / "f.csv").truth) == 1
+
+
+def test_one_struct_packs_a_rows_ulog_messages_as_one_write_per_topic(tmp_path):
+    """FlightLog packs a row's ULog messages of every topic with one struct
+    (UlogWriter.packed_struct / write_packed): the bytes are those of one UlogWriter.write
+    per topic."""
+    rng = np.random.default_rng(9)
+    with FlightLog.open(tmp_path / "f", formats=("ulog",), start_time_us=T0_US) as log:
+        rec = log.new_record()
+        for k in (3, 8):
+            _fill(rng, k, rec)
+            rec.pos_age_ms = 2.5 if k == 3 else float("nan")   # both "@sample_us" branches
+            vals = rec.values.tolist()
+            for i in FLIGHT_SCHEMA.int_index:
+                vals[i] = int(vals[i])
+            ts = vals[FLIGHT_SCHEMA.index["timestamp_us"]]
+            plan, w = log._plan, log._ulog
+            w.start_data()
+            n0 = len(w._buf)
+            plan.write(w, ts, vals)            # extends vals in place
+            packed = bytes(w._buf[n0:])
+            n1 = len(w._buf)
+            for handle, getter in plan.items:
+                w.write(handle, ts, getter(vals))
+            assert bytes(w._buf[n1:]) == packed
+            assert len(packed) == sum(h.payload_size + 5 for h, _ in plan.items)  # hdr, id

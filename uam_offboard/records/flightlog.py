@@ -769,7 +769,12 @@ class _Plan:
                 "f": n + len(self.consts) + len(self.negated),
                 "d": n + len(self.consts) + len(self.negated) + len(self.finite)}
         self.items: list[tuple] = []
-        for topic, fields, refs in plan:
+        handles, every = [], []
+        # the extended row ends with the timestamp and each topic's message header, so one
+        # struct packs the row's messages of every topic at once (UlogWriter.packed_struct)
+        n_ext = base["d"] + len(self.derived)
+        self.headers: list[int] = []
+        for k, (topic, fields, refs) in enumerate(plan):
             handle = w.add_topic(topic.name, fields)
             idx = [base[kind] + i for kind, i in refs]
             if len(idx) == 1:
@@ -778,6 +783,12 @@ class _Plan:
             else:
                 getter = operator.itemgetter(*idx)
             self.items.append((handle, getter))
+            handles.append(handle)
+            self.headers += [handle.payload_size + 2, 68, handle.msg_id]   # 68 = ord('D')
+            h = n_ext + 1 + 3 * k
+            every += [h, h + 1, h + 2, n_ext] + idx
+        self._packed = w.packed_struct(handles) if handles else None
+        self._every = operator.itemgetter(*every) if handles else None
 
     def _const_index(self, c) -> int:
         for i, k in enumerate(self.consts):
@@ -798,9 +809,11 @@ class _Plan:
             age = vals[self._age] if self._age is not None else math.nan
             vals.append(int(timestamp_us - age * 1e3) if isfinite(age) and age >= 0.0
                         else int(timestamp_us))
-        write = w.write
-        for handle, getter in self.items:
-            write(handle, timestamp_us, getter(vals))
+        if self._packed is None:
+            return
+        vals.append(timestamp_us)
+        vals += self.headers
+        w.write_packed(self._packed.pack(*self._every(vals)))
 
 
 class FlightLog:

@@ -251,6 +251,20 @@ class UlogWriter:
         if len(self._buf) >= self._auto:
             self.flush()
 
+    def packed_struct(self, topics: Sequence[TopicHandle]) -> struct.Struct:
+        """One struct for a sample of each of ``topics`` in a row: ``pack`` it with, per
+        topic, ``(payload_size + 2, 68, msg_id, timestamp_us, *values)`` and give the bytes
+        to :meth:`write_packed` - the same bytes as one :meth:`write` per topic."""
+        return struct.Struct("<" + "".join(t._struct.format.lstrip("<") for t in topics))
+
+    def write_packed(self, data: bytes) -> None:
+        """Append data messages ('D') packed by a :meth:`packed_struct`."""
+        if not self._data_started:
+            self.start_data()
+        self._buf += data
+        if len(self._buf) >= self._auto:
+            self.flush()
+
     def log(self, level: int | str, text: str, timestamp_us: int, *,
             tag: int | None = None) -> None:
         """Append a logged text ('L', or tagged 'C' when ``tag`` is given). ``level`` is a
