@@ -367,7 +367,26 @@ def bench_app_loop(rate_hz: float = 250.0, seconds: float = 20.0, *,
                 return ok
 
             runner.link.send_attitude = timed_send
+            cb_calls: dict[str, list] = {}
+
+            def counted(name, fn, _tt=time.thread_time_ns):
+                acc = cb_calls.setdefault(name, [0, 0])
+
+                def cb(*a):
+                    c0 = _tt()
+                    try:
+                        return fn(*a)
+                    finally:
+                        acc[0] += 1
+                        acc[1] += _tt() - c0
+                return cb
+
+            cache = runner.cache       # MAVSDK's callbacks into the cache (subscribed at connect)
+            for name in [n for n in dir(cache) if n.startswith("on_")]:
+                setattr(cache, name, counted(name, getattr(cache, name)))
+            t_cb0 = time.monotonic()
             summary = asyncio.run(runner.run())
+        cb_wall = time.monotonic() - t_cb0
         st = runner.ticker.stats
         k0, k1 = marks["k0"], marks["k1"]
         idx = np.arange(k0, k1) % st.capacity
@@ -399,6 +418,10 @@ def bench_app_loop(rate_hz: float = 250.0, seconds: float = 20.0, *,
             "send_attitude_median_us": round(float(np.median(send[:, 0])), 1),
             "send_attitude_cpu_median_us": round(float(np.median(send[:, 1])), 1),
             "spin_ms": runner.ticker.spin_s * 1e3,
+            "telemetry_callbacks_per_s": {n[3:]: round(v[0] / cb_wall) for n, v in
+                                          sorted(cb_calls.items()) if v[0]},
+            "telemetry_callbacks_cpu_pct": round(100.0 * sum(v[1] for v in cb_calls.values())
+                                                 / 1e9 / cb_wall, 2),
             "cpu_pct_one_core": round(100.0 * (marks["cpu1"] - marks["cpu0"]) / wall, 1),
             "cpu_pct_by_thread": threads,
             "tracking_s": round(wall, 1),

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 
+import pytest
 from rich.console import Console
 
 from uam_offboard.app.dashboard import Dashboard
@@ -30,3 +31,34 @@ def test_a_log_fault_is_shown():
 def test_a_normal_view_has_neither():
     text = render({})
     assert "PILOT" not in text and "incomplete" not in text
+
+
+def test_the_views_loop_figures_are_the_last_two_seconds_of_the_rings_wrapped_or_not():
+    """update_view reads the last 2 s of the ticker's rings by slices (no index array) and
+    its p99 by one partition: the numbers np.mean / np.percentile give over those ticks."""
+    import math
+    from types import SimpleNamespace as NS
+
+    import numpy as np
+
+    from uam_offboard.app.dashboard import DashboardView
+    from uam_offboard.app.tick_io import update_view
+    from uam_offboard.app.ticker import TickStats
+
+    rng = np.random.default_rng(2)
+    st = TickStats(0.004, capacity=1000)
+    st.lateness_s[:] = rng.exponential(2e-4, 1000)
+    st.period_meas_s[:] = 0.004 + rng.normal(0, 1e-4, 1000)
+    snap = NS(flight_mode="OFFBOARD", armed=True, landed_state="IN_AIR",
+              pos_ned_m=np.zeros(3))
+    out = NS(pos_error_m=None, setpoint=None)
+    for ticks in (700, 1000, 1300, 2999):        # inside the ring, full, wrapped twice
+        st.ticks = ticks
+        v = DashboardView()
+        update_view(v, snap=snap, out=out, eul_ned=(0.0, 0.0, 0.0), home_ned_m=np.zeros(3),
+                    stats=st, rate_hz=250.0, phase_name="TRACKING", mission=None,
+                    track_t_s=math.nan)
+        idx = np.arange(ticks - 500, ticks) % 1000
+        assert v.p99_jitter_ms == pytest.approx(np.percentile(st.lateness_s[idx], 99) * 1e3,
+                                                rel=1e-12)
+        assert v.rate_hz == pytest.approx(1.0 / st.period_meas_s[idx].mean(), rel=1e-12)

@@ -130,11 +130,28 @@ def update_view(v, *, snap, out, eul_ned, home_ned_m, stats, rate_hz: float, pha
     n = min(stats.ticks, stats.capacity)
     if n > 10:
         k = min(n, int(rate_hz * 2))
-        idx = (np.arange(stats.ticks - k, stats.ticks)) % stats.capacity
-        per = stats.period_meas_s[idx]
-        v.rate_hz = 1.0 / float(per.mean()) if per.mean() > 0 else math.nan
-        v.p99_jitter_ms = float(np.percentile(stats.lateness_s[idx], 99) * 1e3)
+        i1 = stats.ticks % stats.capacity   # the last k ticks: one or two slices of the rings
+        i0 = i1 - k
+        if i0 >= 0:
+            per, lat = stats.period_meas_s[i0:i1], stats.lateness_s[i0:i1]
+        else:
+            per = np.concatenate((stats.period_meas_s[i0:], stats.period_meas_s[:i1]))
+            lat = np.concatenate((stats.lateness_s[i0:], stats.lateness_s[:i1]))
+        mean = float(per.mean())
+        v.rate_hz = 1.0 / mean if mean > 0 else math.nan
+        v.p99_jitter_ms = _p99(lat) * 1e3
     v.overruns = stats.overruns
+
+
+def _p99(x: np.ndarray) -> float:
+    """``np.percentile(x, 99)`` (linear interpolation) by one ``np.partition``: the same
+    number for a fraction of the cost of percentile's general machinery."""
+    n = x.shape[0]
+    pos = 0.99 * (n - 1)
+    lo = int(pos)
+    hi = min(lo + 1, n - 1)
+    part = np.partition(x, (lo, hi))
+    return float(part[lo] + (part[hi] - part[lo]) * (pos - lo))
 
 
 class TickRecorder:

@@ -8,9 +8,9 @@ thread's CPU time) in preallocated rings for the summary.
 
 Waiting: ``asyncio.sleep`` sleeps in ``epoll`` whose timeout Python rounds *up* to whole
 milliseconds, so a tick would start 0-1 ms late at random. With ``precise=True`` (default)
-the wait ends by a wake-up from a small timer thread that waits on a ``threading.Event``
-with microsecond resolution and then wakes the loop (``call_soon_threadsafe``); the loop
-itself still only awaits. Both modes use the same clock (``time.monotonic`` = ``loop.time``).
+the wait ends by a wake-up from a small timer thread that sleeps to the deadline with
+microsecond resolution (``time.sleep``: ``clock_nanosleep``) and then wakes the loop
+(``call_soon_threadsafe``); the loop itself still only awaits. Both modes use the same clock (``time.monotonic`` = ``loop.time``).
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ from __future__ import annotations
 import asyncio
 import math
 import os
+import queue
 import threading
 import time
 
@@ -87,40 +88,36 @@ class Tick:
 
 
 class _Alarm(threading.Thread):
-    """Wakes an asyncio future at an absolute monotonic time, with microsecond resolution."""
+    """Wakes an asyncio future at an absolute monotonic time, with microsecond resolution.
+
+    Requests come through a ``queue.SimpleQueue`` (C: no Python-level condition variable
+    per tick) and the wait is ``time.sleep`` to the deadline (``clock_nanosleep`` on Linux);
+    one outstanding request at a time is what the ticker makes, a stale one (its future
+    cancelled) wakes nothing."""
 
     def __init__(self, loop: asyncio.AbstractEventLoop):
         super().__init__(name="uam-tick-alarm", daemon=True)
         self._loop = loop
-        self._cv = threading.Condition()
-        self._request: tuple[float, asyncio.Future] | None = None
-        self._quit = False
-        self._event = threading.Event()   # never set: its wait() is the precise timer
+        self._q: queue.SimpleQueue = queue.SimpleQueue()
 
     def request(self, when_s: float, fut: asyncio.Future) -> None:
-        with self._cv:
-            self._request = (when_s, fut)
-            self._cv.notify()
+        self._q.put((when_s, fut))
 
     def close(self) -> None:
-        with self._cv:
-            self._quit = True
-            self._cv.notify()
+        self._q.put(None)
 
     def run(self) -> None:
+        get, clock, sleep = self._q.get, time.monotonic, time.sleep
         while True:
-            with self._cv:
-                while self._request is None and not self._quit:
-                    self._cv.wait()
-                if self._quit:
-                    return
-                when, fut = self._request
-                self._request = None
+            item = get()
+            if item is None:
+                return
+            when, fut = item
             while True:
-                left = when - time.monotonic()
+                left = when - clock()
                 if left <= 0.0:
                     break
-                self._event.wait(left)
+                sleep(left)
             try:
                 self._loop.call_soon_threadsafe(_wake, fut)
             except RuntimeError:   # loop closed
