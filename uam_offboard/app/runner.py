@@ -28,13 +28,11 @@ from dataclasses import replace
 from uam_offboard.app.dashboard import Dashboard
 from uam_offboard.app.options import SIM_SIDE_CHANNELS, FlyOptions
 from uam_offboard.app.preflight import PreflightRefused, run_preflight
-from uam_offboard.app.tick_io import TickRecorder, fly_summary, open_flight_log
+from uam_offboard.app.tick_io import TickRecorder, fly_summary, open_flight_log, warm_up_kernels
 from uam_offboard.app.ticker import Ticker
 from uam_offboard.app.watchdog import LoopWatchdog
-from uam_offboard.control import UamController, VehicleState
 from uam_offboard.errors import LinkError, UamError
 from uam_offboard.flight import Act, Flight, Phase, SequencerOptions
-from uam_offboard.flight.setpoint import state_from_telemetry
 from uam_offboard.link import VehicleLink
 from uam_offboard.records import FlightLog
 from uam_offboard.records.flightlog import flight_setup_meta
@@ -379,17 +377,7 @@ class FlightRunner:
 
     # ---------------------------------------------------------------- set-up, end
     def _warm_up(self) -> None:
-        """Compile (or load from numba's cache) every kernel the tick calls before the loop
-        runs: the law, the lead, the attitude's angles (a first call mid-flight would stall
-        the loop for the cache load)."""
-        m = self.mission
-        ctl = UamController(m.controller.config, self.params, attitude_loop=False)
-        ctl.step(0.0, VehicleState(pos_m=m.start_pos_m.copy()), m.reference(0.0), 0.01,
-                 adapt=False)
-        ctl.led_attitude(0.1, m.safety.max_tilt_deg)
-        snap = self.cache.snapshot()
-        snap.q_ned[:] = (1.0, 0.0, 0.0, 0.0)
-        state_from_telemetry(snap, snap.pos_ned_m, VehicleState())
+        warm_up_kernels(self.mission, self.params)
 
     def _open_log(self) -> None:
         params = self.preflight.log_params() if self.preflight is not None else {}

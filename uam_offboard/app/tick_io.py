@@ -11,16 +11,19 @@ from pathlib import Path
 
 import numpy as np
 
+from uam_offboard.control import UamController, VehicleState
 from uam_offboard.control.layout import OUT_LAYOUT
 from uam_offboard.flight.sequencer import Step
+from uam_offboard.flight.setpoint import state_from_telemetry
 from uam_offboard.flight.vocabulary import Flag
 from uam_offboard.frames import euler_zup_to_ned, frd_to_flu, ned_to_zup, zup_to_ned
+from uam_offboard.link.telemetry import TelemetrySnapshot
 from uam_offboard.records import FlightLog, FlightRecord, TruthRecord
 from uam_offboard.records.flightlog import ARMING_STATE_ARMED, ARMING_STATE_DISARMED, nav_state_of
 from uam_offboard.rotations import euler_rates_matrix_Q, quat_to_euler_zyx
 
 __all__ = ["TickRecorder", "fly_summary", "open_flight_log", "fill_record", "fill_control_terms", "fill_truth",
-           "update_view", "DASH_EVERY_S"]
+           "update_view", "warm_up_kernels", "DASH_EVERY_S"]
 
 log = logging.getLogger(__name__)
 
@@ -258,6 +261,19 @@ def fly_summary(flight, mission, options, link, ticker, watchdog, flight_log,
     if options.sim_wind_gear is not None:
         extra["sim_wind_gear"] = options.sim_wind_gear
     return flight.summary(loop=loop_stats, extra=extra, log_fault=fault)
+
+
+def warm_up_kernels(mission, params) -> None:
+    """Compile (or load from numba's cache) every kernel the tick calls before the loop
+    runs: the law, the lead, the attitude's angles (a first call mid-flight would stall the
+    loop for the cache load)."""
+    ctl = UamController(mission.controller.config, params, attitude_loop=False)
+    ctl.step(0.0, VehicleState(pos_m=mission.start_pos_m.copy()), mission.reference(0.0), 0.01,
+             adapt=False)
+    ctl.led_attitude(0.1, mission.safety.max_tilt_deg)
+    snap = TelemetrySnapshot()
+    snap.q_ned[:] = (1.0, 0.0, 0.0, 0.0)
+    state_from_telemetry(snap, snap.pos_ned_m, VehicleState())
 
 
 def open_flight_log(mission, options, rate_hz: float, t0_s: float, meta: dict, *,
