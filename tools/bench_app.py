@@ -1,12 +1,19 @@
 #!/usr/bin/env python3
-"""Benchmarks of the flying app (issue #6 target: at 250 Hz the loop holds its rate with p99
-jitter <= 1 ms and uses <= 30 % of one core).
+"""Benchmarks of the flying app (issue 14 item 6 targets: the runner's tick <= 80 us median,
+a 250 Hz flight with the log on <= 15 % of one core, p99 jitter <= 1 ms where the machine's
+timer floor allows).
 
 - ``app_tick``: one control tick of ``FlightRunner._tick`` alone (snapshot, ``Flight.tick``:
   the sequencer, frames, controller, setpoint, safety; flight-log record, dashboard view),
   fed synthetic telemetry, no I/O wait: its cost against the 4 ms budget of 250 Hz.
-- ``app_flight_tick``: ``Flight.tick`` alone (the pure flight core) and its parts: where the
-  tick's time goes (docs/flying.md).
+- ``app_flight_tick``: ``Flight.tick`` alone (the pure flight core) and its parts.
+- ``app_tick_stages``: where one ``FlightRunner._tick``'s time goes, stage by stage
+  (``TICK_STAGES`` wrapped with timers; the table in docs/flying.md).
+
+Every in-process figure is given as wall time (``perf_counter_ns``) and CPU time of the
+thread (``thread_time_ns``), and every bench prints the load average: on a shared machine
+the CPU time is the figure to compare. The flight reports the CPU of each of its threads,
+MAVSDK's callbacks into the telemetry cache (count and their CPU) and the send's cost.
 - ``app_machine_gaps``: a busy loop reading the clock; the share of wall time the process
   did not run (gaps > 0.5 ms: a VM's vCPU preempted by its host). No timer can beat it.
 - ``app_machine_ticks_250hz``: the same deadline timer with no work at all on an otherwise
@@ -18,7 +25,8 @@ jitter <= 1 ms and uses <= 30 % of one core).
   threads: event loop, MAVSDK's, the log's disk thread, the watchdog) as % of one core. The
   sim runs in its own process and is not counted.
 
-    python tools/bench_app.py [--json] [--seconds 20] [--rate 250] [--ticks 5000] [--spin-ms 0.3]
+    python tools/bench_app.py [--json] [--seconds 20] [--rate 250] [--ticks 5000] [--spin-ms 0.1]
+                              [--no-flight]
     python tools/bench.py --only app
 """
 
@@ -248,13 +256,16 @@ def bench_tick_stages(ticks: int = 4000) -> dict:
               if any(lab == s[0] and s[1] is None for s in TICK_STAGES))
     rows = {}
     for label, parent, _m, _a in TICK_STAGES:
-        if label in sums:
+        if label in sums and sums[label][k:].any():     # (a stage never called: no row)
             med = float(np.median(sums[label][k:])) / 1e3
             rows[label] = {"median_us": round(med, 1),
+                           "mean_us": round(float(sums[label][k:].mean()) / 1e3, 1),
                            "share_pct": round(100 * med / tick_med, 1),
                            "in": parent or "FlightRunner._tick"}
     rest = float(np.median((total - top)[k:])) / 1e3
     rows["the rest (runner glue)"] = {"median_us": round(rest, 1),
+                                      "mean_us": round(float((total - top)[k:].mean()) / 1e3,
+                                                       1),
                                       "share_pct": round(100 * rest / tick_med, 1),
                                       "in": "FlightRunner._tick"}
     return {"tick_median_us": round(tick_med, 1), "ticks": ticks, "load_avg": _load(),
@@ -519,7 +530,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ticks", type=int, default=5000, help="ticks of app_tick")
     ap.add_argument("--spin-ms", type=float, default=None,
                     help="busy-wait this long before each tick on the loop thread (default: "
-                         "the app's, 0.3 ms at >= 200 Hz)")
+                         "the app's, 0.1 ms at >= 200 Hz)")
     ap.add_argument("--coarse-timer", action="store_true",
                     help="wait with asyncio.sleep only (no microsecond alarm thread)")
     args = ap.parse_args(argv)
@@ -540,10 +551,11 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{name}:")
             for k, v in figs.items():
                 if k == "stages":
-                    print(f"  {'stage':<30} {'in':<22} {'median_us':>9} {'share_%':>7}")
+                    print(f"  {'stage':<30} {'in':<22} {'median_us':>9} {'mean_us':>8} "
+                          f"{'share_%':>7}")
                     for lab, row in v.items():
                         print(f"  {lab:<30} {row['in']:<22} {row['median_us']:>9} "
-                              f"{row['share_pct']:>7}")
+                              f"{row['mean_us']:>8} {row['share_pct']:>7}")
                 else:
                     print(f"  {k:<24} {v}")
     return 0
