@@ -403,7 +403,8 @@ def bench_app_loop(rate_hz: float = 250.0, seconds: float = 20.0, *,
         idx = np.arange(k0, k1) % st.capacity
         lat = st.lateness_s[idx] * 1e3
         comp = st.compute_s[idx] * 1e3
-        comp_cpu = st.compute_cpu_s[idx] * 1e3
+        comp_cpu = (st.compute_cpu_s[idx] * 1e3 if hasattr(st, "compute_cpu_s")  # (older
+                    else np.full(idx.size, np.nan))                           #  trees)
         send = np.array(sends[len(sends) // 5:] or [(np.nan, np.nan)]) / 1e3
         wall = marks["wall1"] - marks["wall0"]
         t0, t1 = marks["threads0"], marks.get("threads1", marks["threads0"])
