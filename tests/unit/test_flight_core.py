@@ -143,3 +143,56 @@ def test_the_printed_summary_names_a_takeover_and_an_incomplete_log(flight):
     text = format_summary(flight.summary(loop={}, extra={}, log_fault="disk full"))
     assert "pilot_takeover: mode POSCTL, armed, at 12.50 s" in text
     assert "INCOMPLETE" in text and "exit code          4 (pilot_takeover)" in text
+
+
+@pytest.mark.parametrize("lead_s", [0.0, 0.08])
+def test_the_setpoint_path_matches_the_previous_one_on_a_recorded_sequence(lead_s):
+    """OffboardControl.step (one compiled call for the packing and the law, the lead
+    compiled, the attitude from the raw output vector) against the path before issue 14
+    item 6, which replay still uses: UamController.step -> attitude_setpoint_ned ->
+    thrust_setpoint_norm. Telemetry of a swinging, turning vehicle through the flight's own
+    state_from_telemetry, a few stale ticks among them: the setpoints agree within float
+    rounding, validity and reasons exactly."""
+    from uam_offboard.control import UamController, VehicleState
+    from uam_offboard.flight.setpoint import (
+        attitude_setpoint_ned,
+        build_offboard_control,
+        state_from_telemetry,
+        thrust_setpoint_norm,
+    )
+    from uam_offboard.rotations import euler_zyx_to_quat
+
+    m = load_mission(ROOT / "missions" / "polygon_1m8.yaml")
+    p = UamParams.paper()
+    new = build_offboard_control(m, p, hover_thrust_norm=0.45, thr_mdl_fac=0.3,
+                                 attitude_lead_s=lead_s)
+    old = UamController(new.controller.config, p, attitude_loop=False)
+    s = TelemetrySnapshot()
+    st = VehicleState()
+    home = np.zeros(3)
+    n_valid = 0
+    for k in range(800):
+        t = 0.004 * k
+        s.t_s = t
+        s.pos_ned_m[:] = (0.3 * np.sin(t), -0.2 * np.cos(0.5 * t), -1.5 + 0.1 * np.sin(2 * t))
+        s.vel_ned_m_s[:] = (0.3 * np.cos(t), 0.1 * np.sin(0.5 * t), 0.2 * np.cos(2 * t))
+        s.q_ned[:] = euler_zyx_to_quat(0.25 * np.sin(3 * t), -0.2 * np.cos(2 * t), 0.7 * t)
+        s.omega_frd_rad_s[:] = (0.5 * np.cos(3 * t), 0.3, 0.7)
+        s.age_posvel_s = 0.003
+        ref = m.reference(t)
+        state_from_telemetry(s, home, st, ref.arm_rad, ref.arm_rate_rad_s)
+        age = 0.5 if k % 150 == 70 else 0.004
+        sp = new.step(t, st, ref, 0.004, adapt=k > 50, state_age_s=age, max_state_age_s=0.3)
+        out = old.step(t, st, ref, 0.004, adapt=k > 50, state_age_s=age, max_state_age_s=0.3)
+        assert sp.valid == out.valid and (sp.valid or sp.reason == out.reason)
+        if not out.valid:
+            continue
+        eul, q = attitude_setpoint_ned(old, out, lead_s, new.max_tilt_deg)
+        u = thrust_setpoint_norm(new.thrust_model, out.thrust_n, new.thrust_min_norm,
+                                 new.thrust_max_norm)
+        np.testing.assert_allclose(sp.euler_ned_rad, eul, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(sp.q_ned, q, rtol=0, atol=1e-12)
+        assert sp.thrust_norm == pytest.approx(u, abs=1e-12)
+        assert new.output.thrust_n == pytest.approx(out.thrust_n, rel=1e-12)
+        n_valid += 1
+    assert n_valid > 700
