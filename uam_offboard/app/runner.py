@@ -43,7 +43,7 @@ __all__ = ["FlyOptions", "FlightRunner", "PreflightRefusal", "TickHook", "EVENT_
 log = logging.getLogger(__name__)
 
 SPIN_S = 1e-4               # at >= 200 Hz, the last 0.1 ms before a tick on the loop thread [s]
-#                             (0.3 ms until session 2: 7.5 % of a core at 250 Hz on a quiet
+#                             (0.3 ms until 2026-12-16: 7.5 % of a core at 250 Hz on a quiet
 #                             host for a p50 the p99 target does not need; docs/flying.md)
 EVENT_PRELOAD = "hand-over: preload f_hat_pos_zup_m_s2"
 ABNORMAL_CMD_TIMEOUT_S = 5.0  # command timeout once the flight is ending abnormally [s]
