@@ -592,7 +592,7 @@ def test_csv_rows_are_formatted_by_the_disk_thread_byte_for_byte_as_csvwriter(tm
                 v[i] = int(v[i])
             rows.append(v)
             if k == 210:
-                assert log._csv._rows, "rows wait unformatted for the flush"
+                assert log._csv._n, "rows wait unformatted for the flush"
         truth = TruthRecord()
         truth.values[:] = rng.standard_normal(len(TRUTH_SCHEMA))
         truth.timestamp_us = T0_US + 5

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import json
 import logging
 import math
@@ -378,6 +379,8 @@ class FlightRunner:
     # ---------------------------------------------------------------- set-up, end
     def _warm_up(self) -> None:
         warm_up_kernels(self.mission, self.params)
+        gc.collect()   # then freeze the ~120k import-time objects: the cyclic GC's full
+        gc.freeze()    # passes no longer walk them (a 50-100 ms pause inside the loop)
 
     def _open_log(self) -> None:
         params = self.preflight.log_params() if self.preflight is not None else {}

@@ -11,7 +11,7 @@ estimates, tau_p) and the sim truth are in the paper's z-up frames (world NWU), 
 controller library computes them. The names say which.
 
 Cost and crash safety: :meth:`FlightLog.record` packs the row's ULog messages into a memory
-buffer and keeps the row itself (a list of numbers) for the CSV; every ``flush_interval_s`` of
+buffer and copies the row's numbers into a preallocated block for the CSV; every ``flush_interval_s`` of
 record time (default 0.5 s) the buffers and the kept rows are handed to one background thread
 that formats the CSV rows (``repr`` of ~70 floats is ~30 us a row: off the control loop, the
 GIL released between rows), writes everything and ``os.fsync``-s the files, so the control
@@ -581,54 +581,66 @@ class _DiskThread(threading.Thread):
 
 
 class _RowChunk:
-    """CSV rows handed to the disk thread unformatted: it formats them (:meth:`render`)
-    just before writing. ``len()`` is an estimate of the bytes, fixed at creation, so the
-    disk thread's bound counts the chunk in and out by the same number."""
+    """CSV rows handed to the disk thread unformatted: a float64 block (rows x columns; not
+    a Python object per row, so nothing the cyclic GC must walk or promote), formatted by
+    :meth:`render` just before writing, the integer columns as integers. ``len()`` is an
+    estimate of the bytes, fixed at creation, so the disk thread's bound counts the chunk in
+    and out by the same number."""
 
-    __slots__ = ("fmt", "rows", "_n")
+    __slots__ = ("fmt", "block", "ints", "_n")
 
-    def __init__(self, fmt: str, rows: list, est_row_bytes: int):
-        self.fmt, self.rows = fmt, rows
-        self._n = len(rows) * est_row_bytes
+    def __init__(self, fmt: str, block: np.ndarray, ints: tuple[int, ...], est_row_bytes: int):
+        self.fmt, self.block, self.ints = fmt, block, ints
+        self._n = block.shape[0] * est_row_bytes
 
     def __len__(self) -> int:
         return self._n
 
     def render(self) -> bytes:
-        fmt, parts, yield_ = self.fmt, [], os.sched_yield
-        for row in self.rows:
+        fmt, ints, parts, yield_ = self.fmt, self.ints, [], os.sched_yield
+        for row in self.block.tolist():
+            for i in ints:
+                row[i] = int(row[i])
             parts.append(fmt % tuple(row))
             yield_()        # releases the GIL: the control loop never waits behind a batch
         return "".join(parts).encode("ascii")
 
 
 class _DeferredCsv(CsvWriter):
-    """A :class:`CsvWriter` whose rows are formatted by the disk thread (:class:`_RowChunk`):
-    ``write_row`` keeps the row (the caller must not change it afterwards); ``flush``
-    hands the header bytes, then the kept rows, to the target. The file is byte for byte
-    what CsvWriter writes."""
+    """A :class:`CsvWriter` whose rows the disk thread formats (:class:`_RowChunk`):
+    :meth:`write_values` copies the row (float64, schema order; ``ints`` = the integer
+    columns, already checked finite by the caller) into a preallocated block; ``flush``
+    hands the header bytes, then a copy of the block's rows, to the target. The file is
+    byte for byte what CsvWriter writes from the same rows."""
 
-    def __init__(self, target, columns):
+    def __init__(self, target, columns, ints: Sequence[int], capacity: int = 512):
         super().__init__(target, columns)
-        self._rows: list = []
+        self._block = np.empty((capacity, len(self.columns)))
+        self._n = 0
+        self._ints = tuple(ints)
         self._est = 20 * len(self.columns)
+
+    def write_values(self, values: np.ndarray) -> None:
+        self._block[self._n] = values
+        self._n += 1
+        self.rows += 1
+        if self._n == self._block.shape[0]:
+            self.flush()
 
     def write_row(self, values) -> None:
         if len(values) != len(self.columns):
             raise ValueError(f"CSV row has {len(values)} values, expected {len(self.columns)}")
-        self._rows.append(values)
-        self.rows += 1
-        if len(self._rows) * self._est >= self._auto:
-            self.flush()
+        self.write_values(np.asarray(values, dtype=float))
 
     @property
     def buffered_bytes(self) -> int:
-        return len(self._buf) + len(self._rows) * self._est
+        return len(self._buf) + self._n * self._est
 
     def flush(self, fsync: bool = False) -> None:
         super().flush()
-        if self._rows:
-            chunk, self._rows = _RowChunk(self._fmt, self._rows, self._est), []
+        if self._n:
+            chunk = _RowChunk(self._fmt, self._block[:self._n].copy(), self._ints, self._est)
+            self._n = 0
             self._out.write(chunk)
             self.bytes_written += len(chunk)
 
@@ -868,7 +880,7 @@ class FlightLog:
                 _write_json(self.paths["meta"], self._file_meta, exclusive=True)
                 created.append(self.paths["meta"])
                 self._csv = _DeferredCsv(self._open(self.paths["csv"], created),
-                                         FLIGHT_SCHEMA.columns)
+                                         FLIGHT_SCHEMA.columns, FLIGHT_SCHEMA.int_index)
                 self._events = _EventsCsv(self._open(self.paths["events"], created))
             if "ulog" in formats:
                 self._ulog = UlogWriter(self._open(self.paths["ulog"], created),
@@ -1014,9 +1026,9 @@ class FlightLog:
                 from None
         ts = vals[self._ts_idx]
         if self._csv is not None:
-            self._csv.write_row(vals)          # kept as it is: the disk thread formats it
+            self._csv.write_values(rec.values)   # copied into a block: the disk thread formats
         if self._ulog is not None:
-            self._plan.write(self._ulog, ts, list(vals))   # (extends its row in place)
+            self._plan.write(self._ulog, ts, vals)     # (extends its row in place)
         self.records += 1
         self._last_t = (vals[0], ts)
         if ts >= self._next_flush_us:
@@ -1039,10 +1051,10 @@ class FlightLog:
         if self.paths.get("csv") is not None:
             if self._truth_csv is None:
                 self._truth_csv = _DeferredCsv(self._open(self.paths["truth"], []),
-                                               TRUTH_SCHEMA.columns)
-            self._truth_csv.write_row(vals)
+                                               TRUTH_SCHEMA.columns, TRUTH_SCHEMA.int_index)
+            self._truth_csv.write_values(rec.values)
         if self._ulog is not None:
-            self._truth_plan.write(self._ulog, ts, list(vals))
+            self._truth_plan.write(self._ulog, ts, vals)
         self.truths += 1
         if ts >= self._next_flush_us:
             self._flush()
