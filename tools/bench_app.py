@@ -378,6 +378,18 @@ def bench_app_loop(rate_hz: float = 250.0, seconds: float = 20.0, *,
                 return ok
 
             runner.link.send_attitude = timed_send
+            import gc
+
+            gc_pauses: dict[int, list] = {0: [], 1: [], 2: []}
+            gc_t0 = [0.0]
+
+            def gc_cb(phase, info, _pc=time.perf_counter):
+                if phase == "start":
+                    gc_t0[0] = _pc()
+                else:
+                    gc_pauses[info["generation"]].append(_pc() - gc_t0[0])
+
+            gc.callbacks.append(gc_cb)
             cb_calls: dict[str, list] = {}
 
             def counted(name, fn, _tt=time.thread_time_ns):
@@ -396,7 +408,10 @@ def bench_app_loop(rate_hz: float = 250.0, seconds: float = 20.0, *,
             for name in [n for n in dir(cache) if n.startswith("on_")]:
                 setattr(cache, name, counted(name, getattr(cache, name)))
             t_cb0 = time.monotonic()
-            summary = asyncio.run(runner.run())
+            try:
+                summary = asyncio.run(runner.run())
+            finally:
+                gc.callbacks.remove(gc_cb)
         cb_wall = time.monotonic() - t_cb0
         st = runner.ticker.stats
         k0, k1 = marks["k0"], marks["k1"]
@@ -430,6 +445,9 @@ def bench_app_loop(rate_hz: float = 250.0, seconds: float = 20.0, *,
             "send_attitude_median_us": round(float(np.median(send[:, 0])), 1),
             "send_attitude_cpu_median_us": round(float(np.median(send[:, 1])), 1),
             "spin_ms": runner.ticker.spin_s * 1e3,
+            "gc_passes_by_generation": [len(gc_pauses[g]) for g in range(3)],
+            "gc_longest_pause_ms": round(1e3 * max((max(v) for v in gc_pauses.values() if v),
+                                                   default=0.0), 2),
             "telemetry_callbacks_per_s": {n[3:]: round(v[0] / cb_wall) for n, v in
                                           sorted(cb_calls.items()) if v[0]},
             "telemetry_callbacks_cpu_pct": round(100.0 * sum(v[1] for v in cb_calls.values())
