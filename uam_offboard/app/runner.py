@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import json
 import logging
 import math
@@ -28,10 +29,9 @@ from dataclasses import replace
 from uam_offboard.app.dashboard import Dashboard
 from uam_offboard.app.options import SIM_SIDE_CHANNELS, FlyOptions
 from uam_offboard.app.preflight import PreflightRefused, run_preflight
-from uam_offboard.app.tick_io import TickRecorder, fly_summary, open_flight_log
+from uam_offboard.app.tick_io import TickRecorder, fly_summary, open_flight_log, warm_up_kernels
 from uam_offboard.app.ticker import Ticker
 from uam_offboard.app.watchdog import LoopWatchdog
-from uam_offboard.control import UamController, VehicleState
 from uam_offboard.errors import LinkError, UamError
 from uam_offboard.flight import Act, Flight, Phase, SequencerOptions
 from uam_offboard.link import VehicleLink
@@ -43,7 +43,9 @@ __all__ = ["FlyOptions", "FlightRunner", "PreflightRefusal", "TickHook", "EVENT_
 
 log = logging.getLogger(__name__)
 
-SPIN_S = 3e-4               # at >= 200 Hz, the last 0.3 ms before a tick on the loop thread [s]
+SPIN_S = 1e-4               # at >= 200 Hz, the last 0.1 ms before a tick on the loop thread [s]
+#                             (0.3 ms until 2026-12-16: 7.5 % of a core at 250 Hz on a quiet
+#                             host for a p50 the p99 target does not need; docs/flying.md)
 EVENT_PRELOAD = "hand-over: preload f_hat_pos_zup_m_s2"
 ABNORMAL_CMD_TIMEOUT_S = 5.0  # command timeout once the flight is ending abnormally [s]
 TICK_ERRORS_MAX = 25        # consecutive failing ticks before the emergency end [-]
@@ -376,11 +378,9 @@ class FlightRunner:
 
     # ---------------------------------------------------------------- set-up, end
     def _warm_up(self) -> None:
-        """Compile (or load from numba's cache) the kernels before the loop runs."""
-        m = self.mission
-        ctl = UamController(m.controller.config, self.params, attitude_loop=False)
-        ctl.step(0.0, VehicleState(pos_m=m.start_pos_m.copy()), m.reference(0.0), 0.01,
-                 adapt=False)
+        warm_up_kernels(self.mission, self.params)
+        gc.collect()   # then freeze the ~120k import-time objects: the cyclic GC's full
+        gc.freeze()    # passes no longer walk them (a 50-100 ms pause inside the loop)
 
     def _open_log(self) -> None:
         params = self.preflight.log_params() if self.preflight is not None else {}

@@ -11,15 +11,19 @@ from pathlib import Path
 
 import numpy as np
 
+from uam_offboard.control import UamController, VehicleState
+from uam_offboard.control.layout import OUT_LAYOUT
 from uam_offboard.flight.sequencer import Step
+from uam_offboard.flight.setpoint import state_from_telemetry
 from uam_offboard.flight.vocabulary import Flag
 from uam_offboard.frames import euler_zup_to_ned, frd_to_flu, ned_to_zup, zup_to_ned
+from uam_offboard.link.telemetry import TelemetrySnapshot
 from uam_offboard.records import FlightLog, FlightRecord, TruthRecord
 from uam_offboard.records.flightlog import ARMING_STATE_ARMED, ARMING_STATE_DISARMED, nav_state_of
 from uam_offboard.rotations import euler_rates_matrix_Q, quat_to_euler_zyx
 
 __all__ = ["TickRecorder", "fly_summary", "open_flight_log", "fill_record", "fill_control_terms", "fill_truth",
-           "update_view", "DASH_EVERY_S"]
+           "update_view", "warm_up_kernels", "DASH_EVERY_S"]
 
 log = logging.getLogger(__name__)
 
@@ -27,48 +31,70 @@ DASH_EVERY_S = 0.1          # dashboard view refresh (rendering: Dashboard.refre
 
 
 
+_SL = FlightRecord.schema.slices
+_IX = {k: sl.start for k, sl in _SL.items()}
+_NAN3 = (math.nan, math.nan, math.nan)
+
+
 def fill_record(rec, *, t_s: float, now_s: float, snap, tick, out, home_ned_m,
-                overruns: int) -> tuple:
-    """Fill the preallocated FlightRecord of this tick; returns the measured NED Euler angles."""
-    rec.t_s = t_s
-    rec.timestamp_us = int(now_s * 1e6)
-    rec.pos_ned_m = snap.pos_ned_m
-    rec.vel_ned_m_s = snap.vel_ned_m_s
-    rec.q_ned = snap.q_ned
-    eul_ned = quat_to_euler_zyx(snap.q_ned) if snap.attitude_seq else (math.nan,) * 3
-    rec.euler_ned_rad = eul_ned
-    rec.omega_frd_rad_s = snap.omega_frd_rad_s
-    rec.arm_rad = snap.arm_rad
-    rec.arm_rate_rad_s = snap.arm_rate_rad_s
-    rec.lateness_ms = tick.lateness_s * 1e3
-    rec.period_ms = tick.period_s * 1e3
+                overruns: int, euler_zup_rad=None) -> tuple:
+    """Fill the preallocated FlightRecord of this tick (straight into its value row);
+    returns the measured NED Euler angles. ``euler_zup_rad``: the flight's state of this
+    tick, when it computed one from this snapshot (its angles are those of ``q_ned``,
+    through frames.py); else they are computed here."""
+    v, ix, sl = rec.values, _IX, _SL
+    v[ix["t_s"]] = t_s
+    v[ix["timestamp_us"]] = int(now_s * 1e6)
+    v[sl["pos_ned_m"]] = snap.pos_ned_m
+    v[sl["vel_ned_m_s"]] = snap.vel_ned_m_s
+    v[sl["q_ned"]] = snap.q_ned
+    if not snap.attitude_seq:
+        eul_ned = _NAN3
+    elif euler_zup_rad is not None:
+        eul_ned = euler_zup_to_ned(float(euler_zup_rad[0]), float(euler_zup_rad[1]),
+                                   float(euler_zup_rad[2]))
+    else:
+        eul_ned = quat_to_euler_zyx(snap.q_ned)
+    v[sl["euler_ned_rad"]] = eul_ned
+    v[sl["omega_frd_rad_s"]] = snap.omega_frd_rad_s
+    v[sl["arm_rad"]] = snap.arm_rad
+    v[sl["arm_rate_rad_s"]] = snap.arm_rate_rad_s
+    v[ix["lateness_ms"]] = tick.lateness_s * 1e3
+    v[ix["period_ms"]] = tick.period_s * 1e3
     age = snap.age_posvel_s
-    rec.pos_age_ms = age * 1e3 if math.isfinite(age) else math.nan
-    rec.overruns = overruns
+    v[ix["pos_age_ms"]] = age * 1e3 if math.isfinite(age) else math.nan
+    v[ix["overruns"]] = overruns
     sp, ref = out.setpoint, out.ref
     if sp is not None and ref is not None:
-        rec.ref_pos_ned_m = zup_to_ned(ref.pos_m) + home_ned_m
-        rec.ref_vel_ned_m_s = zup_to_ned(ref.vel_m_s)
-        rec.ref_acc_ned_m_s2 = zup_to_ned(ref.acc_m_s2)
-        rec.ref_yaw_ned_rad = euler_zup_to_ned(0.0, 0.0, ref.yaw_rad)[2]
-        rec.ref_arm_rad = ref.arm_rad
-        rec.q_d_ned = sp.q_ned
-        rec.euler_d_ned_rad = sp.euler_ned_rad
-        rec.thrust_norm = sp.thrust_norm if sp.valid else math.nan
+        v[sl["ref_pos_ned_m"]] = zup_to_ned(ref.pos_m) + home_ned_m
+        v[sl["ref_vel_ned_m_s"]] = zup_to_ned(ref.vel_m_s)
+        v[sl["ref_acc_ned_m_s2"]] = zup_to_ned(ref.acc_m_s2)
+        v[ix["ref_yaw_ned_rad"]] = euler_zup_to_ned(0.0, 0.0, ref.yaw_rad)[2]
+        v[sl["ref_arm_rad"]] = ref.arm_rad
+        v[sl["q_d_ned"]] = sp.q_ned
+        v[sl["euler_d_ned_rad"]] = sp.euler_ned_rad
+        v[ix["thrust_norm"]] = sp.thrust_norm if sp.valid else math.nan
         return eul_ned
-    rec.thrust_norm = math.nan
+    v[ix["thrust_norm"]] = math.nan
     return eul_ned
 
 
+# the record's controller columns <- the controller's raw output vector (control/layout.py)
+_CONTROL_TERMS = tuple((FlightRecord.schema.slices[key], OUT_LAYOUT.slice(name))
+                       for key, name in (("thrust_n", "thrust_n"),
+                                         ("tau_p_zup_n", "tau_p_nwu_n"),
+                                         ("s_pos_zup_m_s", "s_pos_nwu_m_s"),
+                                         ("s_att_zup_rad_s", "s_att_rad_s"),
+                                         ("f_hat_pos_zup_m_s2", "f_hat_pos_nwu_m_s2"),
+                                         ("f_hat_att_zup_rad_s2", "f_hat_att_rad_s2")))
+
+
 def fill_control_terms(rec, control) -> None:
-    """The controller's internals of this tick (z-up), when it ran."""
-    o = control.output
-    rec.thrust_n = o.thrust_n
-    rec.tau_p_zup_n = o.tau_p_n
-    rec.s_pos_zup_m_s = o.s_pos
-    rec.s_att_zup_rad_s = o.s_att
-    rec.f_hat_pos_zup_m_s2 = o.f_hat_pos
-    rec.f_hat_att_zup_rad_s2 = o.f_hat_att
+    """The controller's internals of this tick (z-up), when it ran: copied from its raw
+    output vector (``control.controller.out``), no ControlOutput built."""
+    o, v = control.controller.out, rec.values
+    for dst, src in _CONTROL_TERMS:
+        v[dst] = o[src]
 
 
 def fill_truth(r, tr, *, t_s: float, ts_us: int, euler_zup_rad) -> None:
@@ -107,11 +133,28 @@ def update_view(v, *, snap, out, eul_ned, home_ned_m, stats, rate_hz: float, pha
     n = min(stats.ticks, stats.capacity)
     if n > 10:
         k = min(n, int(rate_hz * 2))
-        idx = (np.arange(stats.ticks - k, stats.ticks)) % stats.capacity
-        per = stats.period_meas_s[idx]
-        v.rate_hz = 1.0 / float(per.mean()) if per.mean() > 0 else math.nan
-        v.p99_jitter_ms = float(np.percentile(stats.lateness_s[idx], 99) * 1e3)
+        i1 = stats.ticks % stats.capacity   # the last k ticks: one or two slices of the rings
+        i0 = i1 - k
+        if i0 >= 0:
+            per, lat = stats.period_meas_s[i0:i1], stats.lateness_s[i0:i1]
+        else:
+            per = np.concatenate((stats.period_meas_s[i0:], stats.period_meas_s[:i1]))
+            lat = np.concatenate((stats.lateness_s[i0:], stats.lateness_s[:i1]))
+        mean = float(per.mean())
+        v.rate_hz = 1.0 / mean if mean > 0 else math.nan
+        v.p99_jitter_ms = _p99(lat) * 1e3
     v.overruns = stats.overruns
+
+
+def _p99(x: np.ndarray) -> float:
+    """``np.percentile(x, 99)`` (linear interpolation) by one ``np.partition``: the same
+    number for a fraction of the cost of percentile's general machinery."""
+    n = x.shape[0]
+    pos = 0.99 * (n - 1)
+    lo = int(pos)
+    hi = min(lo + 1, n - 1)
+    part = np.partition(x, (lo, hi))
+    return float(part[lo] + (part[hi] - part[lo]) * (pos - lo))
 
 
 class TickRecorder:
@@ -144,8 +187,10 @@ class TickRecorder:
         rec, t = self.rec, now - self.t0_s
         flags = out.flags | (int(Flag.WATCHDOG) if watchdog_tripped else 0)
         eul_ned = fill_record(rec, t_s=t, now_s=now, snap=snap, tick=tick, out=out,
-                              home_ned_m=flight.home_ned_m, overruns=ticker.stats.overruns)
-        if out.setpoint is not None and flight.control.output is not None:
+                              home_ned_m=flight.home_ned_m, overruns=ticker.stats.overruns,
+                              euler_zup_rad=flight.state.euler_rad if out.ref is not None
+                              else None)
+        if out.setpoint is not None and flight.control.output_ready:
             fill_control_terms(rec, flight.control)
         rec.ctrl_valid = 1 if out.valid else 0
         rec.phase = int(flight.machine.phase)
@@ -216,6 +261,19 @@ def fly_summary(flight, mission, options, link, ticker, watchdog, flight_log,
     if options.sim_wind_gear is not None:
         extra["sim_wind_gear"] = options.sim_wind_gear
     return flight.summary(loop=loop_stats, extra=extra, log_fault=fault)
+
+
+def warm_up_kernels(mission, params) -> None:
+    """Compile (or load from numba's cache) every kernel the tick calls before the loop
+    runs: the law, the lead, the attitude's angles (a first call mid-flight would stall the
+    loop for the cache load)."""
+    ctl = UamController(mission.controller.config, params, attitude_loop=False)
+    ctl.step(0.0, VehicleState(pos_m=mission.start_pos_m.copy()), mission.reference(0.0), 0.01,
+             adapt=False)
+    ctl.led_attitude(0.1, mission.safety.max_tilt_deg)
+    snap = TelemetrySnapshot()
+    snap.q_ned[:] = (1.0, 0.0, 0.0, 0.0)
+    state_from_telemetry(snap, snap.pos_ned_m, VehicleState())
 
 
 def open_flight_log(mission, options, rate_hz: float, t0_s: float, meta: dict, *,

@@ -3,14 +3,14 @@
 Deadlines are ``t0 + k T``: a late tick never shifts the ones after it (no drift). A tick that
 starts one period or more late counts the deadlines it missed as overruns, runs at once (as
 the tick of the latest deadline not after now) and the schedule continues on the grid. :class:`TickStats` keeps every tick's lateness (start minus
-deadline), period (start minus the previous start) and compute time in preallocated rings
-for the summary.
+deadline), period (start minus the previous start) and compute time (wall, and the loop
+thread's CPU time) in preallocated rings for the summary.
 
 Waiting: ``asyncio.sleep`` sleeps in ``epoll`` whose timeout Python rounds *up* to whole
 milliseconds, so a tick would start 0-1 ms late at random. With ``precise=True`` (default)
-the wait ends by a wake-up from a small timer thread that waits on a ``threading.Event``
-with microsecond resolution and then wakes the loop (``call_soon_threadsafe``); the loop
-itself still only awaits. Both modes use the same clock (``time.monotonic`` = ``loop.time``).
+the wait ends by a wake-up from a small timer thread that sleeps to the deadline with
+microsecond resolution (``time.sleep``: ``clock_nanosleep``) and then wakes the loop
+(``call_soon_threadsafe``); the loop itself still only awaits. Both modes use the same clock (``time.monotonic`` = ``loop.time``).
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ from __future__ import annotations
 import asyncio
 import math
 import os
+import queue
 import threading
 import time
 
@@ -35,6 +36,7 @@ class TickStats:
         self.lateness_s = np.zeros(capacity)
         self.period_meas_s = np.zeros(capacity)
         self.compute_s = np.zeros(capacity)
+        self.compute_cpu_s = np.zeros(capacity)   # the loop thread's CPU time of the work
         self.missed = np.zeros(capacity, dtype=np.int64)   # deadlines dropped before a tick
         self.ticks = 0
         self.overruns = 0
@@ -58,6 +60,7 @@ class TickStats:
         lat = self.lateness_s[idx] * 1e3
         per = self.period_meas_s[idx][1:]
         comp = self.compute_s[idx] * 1e3
+        cpu = self.compute_cpu_s[idx] * 1e3
         span = float(per.sum())
         return {
             "rate_hz": (n - 1) / span if span > 0 else 0.0,
@@ -70,6 +73,8 @@ class TickStats:
             "p99_period_error_ms": float(np.percentile(np.abs(per - self.period_s) * 1e3, 99)),
             "mean_compute_ms": float(comp.mean()),
             "p99_compute_ms": float(np.percentile(comp, 99)),
+            "median_compute_cpu_ms": float(np.median(cpu)),
+            "p99_compute_cpu_ms": float(np.percentile(cpu, 99)),
         }
 
 
@@ -83,40 +88,36 @@ class Tick:
 
 
 class _Alarm(threading.Thread):
-    """Wakes an asyncio future at an absolute monotonic time, with microsecond resolution."""
+    """Wakes an asyncio future at an absolute monotonic time, with microsecond resolution.
+
+    Requests come through a ``queue.SimpleQueue`` (C: no Python-level condition variable
+    per tick) and the wait is ``time.sleep`` to the deadline (``clock_nanosleep`` on Linux);
+    one outstanding request at a time is what the ticker makes, a stale one (its future
+    cancelled) wakes nothing."""
 
     def __init__(self, loop: asyncio.AbstractEventLoop):
         super().__init__(name="uam-tick-alarm", daemon=True)
         self._loop = loop
-        self._cv = threading.Condition()
-        self._request: tuple[float, asyncio.Future] | None = None
-        self._quit = False
-        self._event = threading.Event()   # never set: its wait() is the precise timer
+        self._q: queue.SimpleQueue = queue.SimpleQueue()
 
     def request(self, when_s: float, fut: asyncio.Future) -> None:
-        with self._cv:
-            self._request = (when_s, fut)
-            self._cv.notify()
+        self._q.put((when_s, fut))
 
     def close(self) -> None:
-        with self._cv:
-            self._quit = True
-            self._cv.notify()
+        self._q.put(None)
 
     def run(self) -> None:
+        get, clock, sleep = self._q.get, time.monotonic, time.sleep
         while True:
-            with self._cv:
-                while self._request is None and not self._quit:
-                    self._cv.wait()
-                if self._quit:
-                    return
-                when, fut = self._request
-                self._request = None
+            item = get()
+            if item is None:
+                return
+            when, fut = item
             while True:
-                left = when - time.monotonic()
+                left = when - clock()
                 if left <= 0.0:
                     break
-                self._event.wait(left)
+                sleep(left)
             try:
                 self._loop.call_soon_threadsafe(_wake, fut)
             except RuntimeError:   # loop closed
@@ -150,6 +151,7 @@ class Ticker:
         self._alarm: _Alarm | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self.clock = time.monotonic     # the event loop's clock (asyncio uses monotonic)
+        self._cpu0 = 0
 
     def close(self) -> None:
         if self._alarm is not None:
@@ -210,11 +212,16 @@ class Ticker:
             st.first_start_s = now
         st.last_start_s = now
         st.ticks += 1
+        self._cpu0 = time.thread_time_ns()
         return t
 
     def done(self) -> float:
-        """End of the current tick's work: returns and records its compute time [s]."""
+        """End of the current tick's work: returns and records its compute time [s] (wall,
+        from the tick's start) and the loop thread's CPU time of it (``thread_time``: what
+        the work cost, whatever else the machine was running)."""
         c = self._loop.time() - self._tick.start_s
         st = self.stats
-        st.compute_s[(st.ticks - 1) % st.capacity] = c
+        i = (st.ticks - 1) % st.capacity
+        st.compute_s[i] = c
+        st.compute_cpu_s[i] = (time.thread_time_ns() - self._cpu0) * 1e-9
         return c

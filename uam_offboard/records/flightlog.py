@@ -10,10 +10,13 @@ FRD) as sent to / received from PX4; the controller internals (sliding variables
 estimates, tau_p) and the sim truth are in the paper's z-up frames (world NWU), as the
 controller library computes them. The names say which.
 
-Cost and crash safety: :meth:`FlightLog.record` formats the row into memory buffers only;
-every ``flush_interval_s`` of record time (default 0.5 s) the buffers are handed to one
-background thread that writes them and ``os.fsync``-s the files, so the control loop never
-waits on the disk and a ``kill -9`` (or a power loss) loses at most about one interval.
+Cost and crash safety: :meth:`FlightLog.record` packs the row's ULog messages into a memory
+buffer and copies the row's numbers into a preallocated block for the CSV; every ``flush_interval_s`` of
+record time (default 0.5 s) the buffers and the kept rows are handed to one background thread
+that formats the CSV rows (``repr`` of ~70 floats is ~30 us a row: off the control loop, the
+GIL released between rows), writes everything and ``os.fsync``-s the files, so the control
+loop never waits on the disk and a ``kill -9`` (or a power loss) loses at most about one
+interval.
 """
 
 from __future__ import annotations
@@ -555,7 +558,7 @@ class _DiskThread(threading.Thread):
                     if fd in self._dead:
                         self.lost_chunks += 1
                         continue
-                    view = memoryview(chunk)
+                    view = memoryview(chunk.render() if type(chunk) is _RowChunk else chunk)
                     while view:
                         view = view[self._write(fd, view):]
                     self.chunks_written += 1
@@ -575,6 +578,71 @@ class _DiskThread(threading.Thread):
                         self._failed(fd, exc)
             for done in barriers:
                 done.set()
+
+
+class _RowChunk:
+    """CSV rows handed to the disk thread unformatted: a float64 block (rows x columns; not
+    a Python object per row, so nothing the cyclic GC must walk or promote), formatted by
+    :meth:`render` just before writing, the integer columns as integers. ``len()`` is an
+    estimate of the bytes, fixed at creation, so the disk thread's bound counts the chunk in
+    and out by the same number."""
+
+    __slots__ = ("fmt", "block", "ints", "_n")
+
+    def __init__(self, fmt: str, block: np.ndarray, ints: tuple[int, ...], est_row_bytes: int):
+        self.fmt, self.block, self.ints = fmt, block, ints
+        self._n = block.shape[0] * est_row_bytes
+
+    def __len__(self) -> int:
+        return self._n
+
+    def render(self) -> bytes:
+        fmt, ints, parts, yield_ = self.fmt, self.ints, [], os.sched_yield
+        for row in self.block.tolist():
+            for i in ints:
+                row[i] = int(row[i])
+            parts.append(fmt % tuple(row))
+            yield_()        # releases the GIL: the control loop never waits behind a batch
+        return "".join(parts).encode("ascii")
+
+
+class _DeferredCsv(CsvWriter):
+    """A :class:`CsvWriter` whose rows the disk thread formats (:class:`_RowChunk`):
+    :meth:`write_values` copies the row (float64, schema order; ``ints`` = the integer
+    columns, already checked finite by the caller) into a preallocated block; ``flush``
+    hands the header bytes, then a copy of the block's rows, to the target. The file is
+    byte for byte what CsvWriter writes from the same rows."""
+
+    def __init__(self, target, columns, ints: Sequence[int], capacity: int = 512):
+        super().__init__(target, columns)
+        self._block = np.empty((capacity, len(self.columns)))
+        self._n = 0
+        self._ints = tuple(ints)
+        self._est = 20 * len(self.columns)
+
+    def write_values(self, values: np.ndarray) -> None:
+        self._block[self._n] = values
+        self._n += 1
+        self.rows += 1
+        if self._n == self._block.shape[0]:
+            self.flush()
+
+    def write_row(self, values) -> None:
+        if len(values) != len(self.columns):
+            raise ValueError(f"CSV row has {len(values)} values, expected {len(self.columns)}")
+        self.write_values(np.asarray(values, dtype=float))
+
+    @property
+    def buffered_bytes(self) -> int:
+        return len(self._buf) + self._n * self._est
+
+    def flush(self, fsync: bool = False) -> None:
+        super().flush()
+        if self._n:
+            chunk = _RowChunk(self._fmt, self._block[:self._n].copy(), self._ints, self._est)
+            self._n = 0
+            self._out.write(chunk)
+            self.bytes_written += len(chunk)
 
 
 class _ThreadedFile:
@@ -713,7 +781,12 @@ class _Plan:
                 "f": n + len(self.consts) + len(self.negated),
                 "d": n + len(self.consts) + len(self.negated) + len(self.finite)}
         self.items: list[tuple] = []
-        for topic, fields, refs in plan:
+        handles, every = [], []
+        # the extended row ends with the timestamp and each topic's message header, so one
+        # struct packs the row's messages of every topic at once (UlogWriter.packed_struct)
+        n_ext = base["d"] + len(self.derived)
+        self.headers: list[int] = []
+        for k, (topic, fields, refs) in enumerate(plan):
             handle = w.add_topic(topic.name, fields)
             idx = [base[kind] + i for kind, i in refs]
             if len(idx) == 1:
@@ -722,6 +795,12 @@ class _Plan:
             else:
                 getter = operator.itemgetter(*idx)
             self.items.append((handle, getter))
+            handles.append(handle)
+            self.headers += [handle.payload_size + 2, 68, handle.msg_id]   # 68 = ord('D')
+            h = n_ext + 1 + 3 * k
+            every += [h, h + 1, h + 2, n_ext] + idx
+        self._packed = w.packed_struct(handles) if handles else None
+        self._every = operator.itemgetter(*every) if handles else None
 
     def _const_index(self, c) -> int:
         for i, k in enumerate(self.consts):
@@ -742,9 +821,11 @@ class _Plan:
             age = vals[self._age] if self._age is not None else math.nan
             vals.append(int(timestamp_us - age * 1e3) if isfinite(age) and age >= 0.0
                         else int(timestamp_us))
-        write = w.write
-        for handle, getter in self.items:
-            write(handle, timestamp_us, getter(vals))
+        if self._packed is None:
+            return
+        vals.append(timestamp_us)
+        vals += self.headers
+        w.write_packed(self._packed.pack(*self._every(vals)))
 
 
 class FlightLog:
@@ -798,8 +879,8 @@ class FlightLog:
                 self._file_meta = self._meta_document(closed=False)
                 _write_json(self.paths["meta"], self._file_meta, exclusive=True)
                 created.append(self.paths["meta"])
-                self._csv = CsvWriter(self._open(self.paths["csv"], created),
-                                      FLIGHT_SCHEMA.columns)
+                self._csv = _DeferredCsv(self._open(self.paths["csv"], created),
+                                         FLIGHT_SCHEMA.columns, FLIGHT_SCHEMA.int_index)
                 self._events = _EventsCsv(self._open(self.paths["events"], created))
             if "ulog" in formats:
                 self._ulog = UlogWriter(self._open(self.paths["ulog"], created),
@@ -945,9 +1026,9 @@ class FlightLog:
                 from None
         ts = vals[self._ts_idx]
         if self._csv is not None:
-            self._csv.write_row(vals)
+            self._csv.write_values(rec.values)   # copied into a block: the disk thread formats
         if self._ulog is not None:
-            self._plan.write(self._ulog, ts, vals)
+            self._plan.write(self._ulog, ts, vals)     # (extends its row in place)
         self.records += 1
         self._last_t = (vals[0], ts)
         if ts >= self._next_flush_us:
@@ -969,9 +1050,9 @@ class FlightLog:
         ts = vals[TRUTH_SCHEMA.index["timestamp_us"]]
         if self.paths.get("csv") is not None:
             if self._truth_csv is None:
-                self._truth_csv = CsvWriter(self._open(self.paths["truth"], []),
-                                            TRUTH_SCHEMA.columns)
-            self._truth_csv.write_row(vals)
+                self._truth_csv = _DeferredCsv(self._open(self.paths["truth"], []),
+                                               TRUTH_SCHEMA.columns, TRUTH_SCHEMA.int_index)
+            self._truth_csv.write_values(rec.values)
         if self._ulog is not None:
             self._truth_plan.write(self._ulog, ts, vals)
         self.truths += 1
