@@ -107,6 +107,11 @@ class PreflightRefused(UamError):
         super().__init__(" ".join(message.split()))
 
 
+class PreflightRefusal(Exception):
+    """Raised in ``FlightRunner._preflight`` from a :class:`PreflightRefused` (or a refused
+    parameter read): one line, exit 3, the vehicle untouched."""
+
+
 @dataclass(frozen=True)
 class PreflightPolicy:
     """The flags that change the pre-flight rules (``uam-offboard fly``)."""

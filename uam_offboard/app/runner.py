@@ -21,31 +21,37 @@ import gc
 import json
 import logging
 import math
-import re
 import signal
 from collections.abc import Callable
 from dataclasses import replace
 
 from uam_offboard.app.dashboard import Dashboard
 from uam_offboard.app.options import SIM_SIDE_CHANNELS, FlyOptions
-from uam_offboard.app.preflight import PreflightRefused, run_preflight
-from uam_offboard.app.tick_io import TickRecorder, fly_summary, open_flight_log, warm_up_kernels
+from uam_offboard.app.preflight import PreflightRefusal, PreflightRefused, run_preflight
+from uam_offboard.app.tick_io import (
+    TickRecorder,
+    close_flight_log,
+    command_failure,
+    drain_events,
+    fly_summary,
+    init_view,
+    log_flight_setup,
+    open_flight_log,
+    warm_up_kernels,
+)
 from uam_offboard.app.ticker import Ticker
 from uam_offboard.app.watchdog import LoopWatchdog
 from uam_offboard.errors import LinkError, UamError
 from uam_offboard.flight import Act, Flight, Phase, SequencerOptions
 from uam_offboard.link import VehicleLink
 from uam_offboard.records import FlightLog
-from uam_offboard.records.flightlog import flight_setup_meta
 
 __all__ = ["FlyOptions", "FlightRunner", "PreflightRefusal", "TickHook", "EVENT_PRELOAD",
            "SIM_SIDE_CHANNELS"]
 
 log = logging.getLogger(__name__)
 
-SPIN_S = 1e-4               # at >= 200 Hz, the last 0.1 ms before a tick on the loop thread [s]
-#                             (0.3 ms until 2026-12-16: 7.5 % of a core at 250 Hz on a quiet
-#                             host for a p50 the p99 target does not need; docs/flying.md)
+SPIN_S = 1e-4               # at >= 200 Hz, busy-wait the last 0.1 ms before a tick [s] (flying.md)
 EVENT_PRELOAD = "hand-over: preload f_hat_pos_zup_m_s2"
 ABNORMAL_CMD_TIMEOUT_S = 5.0  # command timeout once the flight is ending abnormally [s]
 TICK_ERRORS_MAX = 25        # consecutive failing ticks before the emergency end [-]
@@ -55,10 +61,6 @@ _SIGNAMES = {signal.SIGINT: "Ctrl-C, SIGINT", signal.SIGTERM: "SIGTERM",
 
 
 TickHook = Callable[["FlightRunner", float], None]
-
-
-class PreflightRefusal(Exception):
-    """Raised in ``FlightRunner._preflight``: one line, exit 3, the vehicle untouched."""
 
 
 class FlightRunner:
@@ -116,14 +118,8 @@ class FlightRunner:
                              t0_s=self._t0, options=SequencerOptions(
                                  offboard_retries=self.options.offboard_retries,
                                  pilot_watch_s=self.options.pilot_watch_s))
-        if self.options.handle_sigint:
-            for s in SIGNALS:
-                with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
-                    loop.add_signal_handler(s, self._on_signal, s)
-        v = self.dash.view
-        v.mission, v.controller = self.mission.name, self.mission.controller.name
-        v.connection, v.target_rate_hz = self.options.connect, self.rate_hz
-        v.mission_duration_s, v.wind_gear = self.mission.duration_s, self.options.sim_wind_gear
+        self._signal_handlers(loop, install=True)
+        init_view(self.dash.view, self.mission, self.options, self.rate_hz)
         self.dash.start()
         try:
             pre = asyncio.ensure_future(self._preflight())
@@ -136,10 +132,7 @@ class FlightRunner:
                 await self._after_preflight(pre)
             await self._finished
         finally:
-            if self.options.handle_sigint:
-                for s in SIGNALS:
-                    with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
-                        loop.remove_signal_handler(s)
+            self._signal_handlers(loop, install=False)
             await self._shutdown()
             self.dash.stop()
         return self.summary()
@@ -184,18 +177,7 @@ class FlightRunner:
         snap = self.cache.snapshot()
         actions = self.flight.preflight_done(now, snap, hover_thrust_norm=self.hover,
                                              thr_mdl_fac=self.thr_mdl_fac)
-        tm = self.flight.control.thrust_model if self.flight.control else None
-        if self.flight.control is not None:   # replay from the log alone (records/reader.py)
-            self.flight_log.add_meta(flight_setup_meta(
-                self.flight.control.controller.config, self.params, self.mission.safety,
-                self.preflight))
-        if tm is not None:
-            self.flight_log.event(f"home (local NED) {self.flight.home_ned_m.round(3).tolist()} "
-                                  "m")
-            self.flight_log.event(
-                f"thrust model: hover {tm.hover_thrust_norm:.3f}, THR_MDL_FAC "
-                f"{tm.thr_mdl_fac:.2f}, mass {self.params.total_mass_kg:.2f} kg -> full thrust "
-                f"{tm.max_thrust_n:.1f} N")
+        log_flight_setup(self.flight_log, self.flight, self.mission, self.params, self.preflight)
         if not self.flight.machine.done:
             self._start_loop()
         self._perform(actions)
@@ -246,12 +228,15 @@ class FlightRunner:
             else:
                 await aw
         except (LinkError, TimeoutError) as exc:
-            ok, msg = False, str(exc) or f"{a.kind.value}: no answer"
-            found = re.search(r"\(([A-Z_]+)\)", msg)
-            name = found.group(1) if found else ("TIMEOUT" if isinstance(exc, TimeoutError)
-                                                 else "")
+            ok, (msg, name) = False, command_failure(exc, a.kind.value)
             self.dash.note(f"command failed: {msg}", "warning")
         self.flight.machine.command_done(a.token, ok, msg, result_name=name)
+
+    def _signal_handlers(self, loop, *, install: bool) -> None:
+        for s in SIGNALS if self.options.handle_sigint else ():
+            with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
+                (loop.add_signal_handler(s, self._on_signal, s) if install
+                 else loop.remove_signal_handler(s))
 
     def _on_signal(self, signum: int) -> None:
         if self.flight is None:
@@ -261,15 +246,7 @@ class FlightRunner:
         self._perform(self.flight.machine.interrupt(t, name, int(signum)))
 
     def _drain_events(self) -> None:
-        ev = self.flight.machine.events
-        while ev:
-            level, text = ev.popleft()
-            if self.flight_log is not None:
-                self.flight_log.event(text, level)
-            dash_level = {"critical": "error", "warning": "warning"}.get(level, "info")
-            self.dash.note(text, dash_level)
-            if level in ("critical", "warning"):
-                log.warning("%s", text)
+        drain_events(self.flight.machine.events, self.flight_log, self.dash)
 
     # ---------------------------------------------------------------- the loop
     def _start_loop(self) -> None:
@@ -411,15 +388,8 @@ class FlightRunner:
         if self.flight is not None:
             self._drain_events()
         if self.flight_log is not None:
-            if not self.flight.machine.done:   # else the sequencer's own "end:" is logged
-                self.flight_log.event(f"end: {self.flight.machine.end_reason}", "notice")
-            self.flight_log.close(raise_error=False)   # a fault is reported (exit 6), not raised
-            fault = self.flight_log.fault
-            rec = getattr(self, "recorder", None)
-            if fault and not (rec is not None and rec.fault_seen):   # it came at the close
-                self.dash.note(f"FLIGHT LOG FAULT: {fault} (the log is incomplete)", "error")
-                self.dash.view.log_fault = str(fault)
-                log.error("flight log fault at close: %s", fault)
+            close_flight_log(self.flight_log, self.flight, self.dash,
+                             getattr(self, "recorder", None))
 
     def summary(self) -> dict:
         doc = fly_summary(self.flight, self.mission, self.options, self.link, self.ticker,

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import logging
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +20,12 @@ from uam_offboard.flight.vocabulary import Flag
 from uam_offboard.frames import euler_zup_to_ned, frd_to_flu, ned_to_zup, zup_to_ned
 from uam_offboard.link.telemetry import TelemetrySnapshot
 from uam_offboard.records import FlightLog, FlightRecord, TruthRecord
-from uam_offboard.records.flightlog import ARMING_STATE_ARMED, ARMING_STATE_DISARMED, nav_state_of
+from uam_offboard.records.flightlog import (
+    ARMING_STATE_ARMED,
+    ARMING_STATE_DISARMED,
+    flight_setup_meta,
+    nav_state_of,
+)
 from uam_offboard.rotations import euler_rates_matrix_Q, quat_to_euler_zyx
 
 __all__ = ["TickRecorder", "fly_summary", "open_flight_log", "fill_record", "fill_control_terms", "fill_truth",
@@ -290,3 +296,61 @@ def open_flight_log(mission, options, rate_hz: float, t0_s: float, meta: dict, *
            "loop_rate_hz": rate_hz, **meta}
     return FlightLog.open(d, meta=doc, params={"UAM_RATE_HZ": rate_hz, **(params or {})},
                           start_time_us=int(t0_s * 1e6))
+
+
+def log_flight_setup(flight_log, flight, mission, params, preflight) -> None:
+    """After the pre-flight: the set-up that replay needs from the log alone
+    (records/reader.py), home and the thrust model as events."""
+    if flight.control is None:
+        return
+    flight_log.add_meta(flight_setup_meta(flight.control.controller.config, params,
+                                          mission.safety, preflight))
+    tm = flight.control.thrust_model
+    flight_log.event(f"home (local NED) {flight.home_ned_m.round(3).tolist()} m")
+    flight_log.event(f"thrust model: hover {tm.hover_thrust_norm:.3f}, THR_MDL_FAC "
+                     f"{tm.thr_mdl_fac:.2f}, mass {params.total_mass_kg:.2f} kg -> full thrust "
+                     f"{tm.max_thrust_n:.1f} N")
+
+
+def close_flight_log(flight_log, flight, dash, recorder) -> None:
+    """The flight's last event, then close; a write fault is reported (exit 6), not raised -
+    on the dashboard too when it came at the close (the recorder saw none in flight)."""
+    if not flight.machine.done:   # else the sequencer's own "end:" is logged
+        flight_log.event(f"end: {flight.machine.end_reason}", "notice")
+    flight_log.close(raise_error=False)
+    fault = flight_log.fault
+    if fault and not (recorder is not None and recorder.fault_seen):
+        dash.note(f"FLIGHT LOG FAULT: {fault} (the log is incomplete)", "error")
+        dash.view.log_fault = str(fault)
+        log.error("flight log fault at close: %s", fault)
+
+
+_DASH_LEVEL = {"critical": "error", "warning": "warning"}
+
+
+def drain_events(events, flight_log, dash) -> None:
+    """The sequencer's events (a deque of (level, text)) to the log, the dashboard and, for
+    warnings and worse, the Python log."""
+    while events:
+        level, text = events.popleft()
+        if flight_log is not None:
+            flight_log.event(text, level)
+        dash.note(text, _DASH_LEVEL.get(level, "info"))
+        if level in ("critical", "warning"):
+            log.warning("%s", text)
+
+
+def command_failure(exc: BaseException, kind: str) -> tuple[str, str]:
+    """A failed vehicle command's message and its result name (MAVSDK's ``(DENIED)`` etc.,
+    ``TIMEOUT`` for no answer, else "") for the sequencer's retry rules."""
+    msg = str(exc) or f"{kind}: no answer"
+    found = re.search(r"\(([A-Z_]+)\)", msg)
+    name = found.group(1) if found else ("TIMEOUT" if isinstance(exc, TimeoutError) else "")
+    return msg, name
+
+
+def init_view(v, mission, options, rate_hz: float) -> None:
+    """The dashboard view's fixed fields."""
+    v.mission, v.controller = mission.name, mission.controller.name
+    v.connection, v.target_rate_hz = options.connect, rate_hz
+    v.mission_duration_s, v.wind_gear = mission.duration_s, options.sim_wind_gear
