@@ -1,27 +1,39 @@
 #!/usr/bin/env python3
 """Mutation testing of the control laws and the model (issue 15 item 6), with cosmic-ray.
 
-    nice -n 10 python tools/mutation.py [--sample N] [--seed S] [--timeout S] [--json PATH]
+    nice -n 10 python tools/mutation.py [--sample N] [--seed S] [--workers W] [--json PATH]
+    nice -n 10 python tools/mutation.py --rerun PREVIOUS.json --json NEW.json
+    python tools/mutation.py --mutant uam_offboard/control/kernels.py:83 [--operator OP]
 
 What it does:
-1. copies the tree (``uam_offboard/``, ``tests/``, ``pyproject.toml``, ``vehicles/``) into a
-   temporary directory: cosmic-ray edits the files it mutates in place, so it never runs in
-   the working tree;
-2. ``cosmic-ray init`` over ``uam_offboard/control`` and ``uam_offboard/model`` (without
-   ``model/_generated.py``, which tools/gen_model.py writes and test_model.py compares to an
-   independent transcription, and without ``model/cli.py``, print-only glue);
+1. copies the tree (``uam_offboard/``, ``tests/``, ``pyproject.toml``, ``vehicles/``, ...)
+   into one temporary directory per worker: a mutant is written into a copy, never into the
+   working tree;
+2. enumerates cosmic-ray's mutants of ``uam_offboard/control`` and ``uam_offboard/model``
+   (without ``model/_generated.py``, which tools/gen_model.py writes and test_model.py
+   compares to an independent transcription, and without ``model/cli.py``, print-only glue);
 3. keeps the operators that change arithmetic, comparisons, constants, logic and control
    flow (``KEPT_OPERATORS``); drops the ones that cannot say anything here: bitwise
    operators on floats (TypeError at once: counting them would inflate the ratio), identity
-   comparisons (``is``) of numbers, and the removal of decorators or any change of their
-   arguments (``@njit(cache=True, nogil=True)`` is a no-op under ``NUMBA_DISABLE_JIT``, and
-   cache/nogil change no result with the JIT either: equivalent mutants);
-4. draws a uniform random sample of ``--sample`` of those mutants (fixed seed; 0 = all) and
-   runs the fast test subset (``TESTS``) against each with ``NUMBA_DISABLE_JIT=1`` (a jitted
-   mutant would otherwise recompile for every run), the first failure ending the run;
-   (only the tests that can see the mutated module, ``TESTS_FOR``);
-5. prints the kill ratio with its 95 % Wilson interval and every survivor (file, line,
-   operator, source line); ``--json`` writes them.
+   comparisons (``is``) of numbers, and any change on a decorator line
+   (``@njit(cache=True, nogil=True)`` is a no-op under ``NUMBA_DISABLE_JIT``, and cache/nogil
+   change no result with the JIT either: equivalent mutants);
+4. draws a uniform random sample of ``--sample`` of those mutants (fixed seed; 0 = all;
+   ``--only FILE`` restricts the population to some files) and runs, on ``--workers``
+   copies in parallel, each mutant against the unit tests that can see its module
+   (``TESTS_FOR``) under ``NUMBA_DISABLE_JIT=1`` (a jitted mutant would recompile for every
+   run), fastest test first (the baseline's own durations), ``pytest -x`` so that the first
+   failure ends the run; a mutant whose tests run past the timeout (its subset's baseline
+   time x 4 + 30 s, or ``--timeout``) is stopped with its process group and counted as
+   killed by timeout, separately;
+5. prints the kill ratio with its 95 % Wilson interval, the test that killed each mutant and
+   every survivor (file, line, operator, source line); ``--json`` writes every result.
+
+``--rerun PREVIOUS.json`` re-runs that run's survivors against today's tests and reports the
+same sample's ratio (tests are only added, so a mutant killed before stays killed; the
+code under test must be the same, which the tool checks by the mutated line's text).
+``--mutant FILE:LINE`` runs every kept mutant of that line (``--operator`` narrows it) and
+prints its diff and the test that killed it: the check that a new test kills its target.
 
 A baseline run of the subset on the unmutated copy must pass first.
 """
@@ -29,49 +41,57 @@ A baseline run of the subset on the unmutated copy must pass first.
 from __future__ import annotations
 
 import argparse
+import concurrent.futures as cf
 import json
 import math
 import os
 import random
+import re
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
+import xml.etree.ElementTree as ET
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 MODULES = ["uam_offboard/control", "uam_offboard/model"]
 EXCLUDED = ["uam_offboard/model/_generated.py", "uam_offboard/model/cli.py"]
+_EQ = "tests/unit/test_control_equations.py"
+_MUT = "tests/unit/test_mutants_*.py"      # globbed in the copy
 TESTS = [
+    _EQ, _MUT,
     "tests/unit/test_control_docs_tables.py",
-    "tests/unit/test_control_equations.py",
     "tests/unit/test_control_kernels_layout.py",
     "tests/unit/test_control.py",
     "tests/unit/test_control_attitude.py",
     "tests/unit/test_model.py",
 ]
-# the tests that can see a mutant of each module (the copy is a git repository: the test
-# command asks git which file the mutant changed and runs only these, fastest first)
+_STUDY_DIST = ["tests/unit/test_study.py::test_disturbance_reading_of_eq_39_40",
+               "tests/unit/test_study.py::test_disturbances_live_with_the_model_and_the_old_path_reexports_them"]
+# the tests that can see a mutant of each module (a module not listed gets all of TESTS)
 TESTS_FOR = {
-    "uam_offboard/model/disturbances.py": [
-        "tests/unit/test_study.py::test_disturbance_reading_of_eq_39_40",
-        "tests/unit/test_study.py::test_disturbances_live_with_the_model_and_the_old_path_reexports_them"],
-    "uam_offboard/model/reference.py": ["tests/unit/test_model.py"],
-    "uam_offboard/model/params.py": ["tests/unit/test_control_docs_tables.py",
-                                     "tests/unit/test_control_equations.py",
+    "uam_offboard/model/disturbances.py": [_EQ, _MUT, *_STUDY_DIST],
+    "uam_offboard/model/reference.py": [_EQ, _MUT, "tests/unit/test_model.py"],
+    "uam_offboard/model/params.py": [_EQ, _MUT, "tests/unit/test_control_docs_tables.py",
                                      "tests/unit/test_model.py"],
-    "uam_offboard/control/config.py": ["tests/unit/test_control_docs_tables.py",
-                                       "tests/unit/test_control_equations.py",
+    "uam_offboard/model/propulsion.py": [_EQ, _MUT, "tests/unit/test_control_attitude.py"],
+    "uam_offboard/control/config.py": [_EQ, _MUT, "tests/unit/test_control_docs_tables.py",
+                                       "tests/unit/test_control_kernels_layout.py",
                                        "tests/unit/test_control.py"],
-    "uam_offboard/control/thrust.py": ["tests/unit/test_control_equations.py",
-                                       "tests/unit/test_control.py"],
-    "uam_offboard/control/attitude.py": ["tests/unit/test_control_equations.py",
-                                         "tests/unit/test_control_attitude.py"],
-    "uam_offboard/model/plant.py": ["tests/unit/test_model.py", "tests/unit/test_control.py",
+    "uam_offboard/control/thrust.py": [_EQ, _MUT, "tests/unit/test_control.py"],
+    "uam_offboard/control/attitude.py": [_EQ, _MUT, "tests/unit/test_control_attitude.py"],
+    "uam_offboard/control/kernels.py": [_EQ, _MUT, "tests/unit/test_control_kernels_layout.py",
+                                        "tests/unit/test_control.py",
+                                        "tests/unit/test_control_attitude.py"],
+    "uam_offboard/model/plant.py": [_EQ, _MUT, "tests/unit/test_model.py",
+                                    "tests/unit/test_control.py",
                                     "tests/unit/test_control_attitude.py"],
 }
-# deselected: 30 s of swing under the interpreter (test_model.py has a 5 s version)
+# deselected: 60 s of swing under the interpreter (test_model.py has a 5 s version)
 DESELECT = ["tests/unit/test_model.py::test_swing_clip_events_conserve_momentum_of_the_free_body",
             # three closed loops stay (one per law family); the other five repeat them
             *[f"tests/unit/test_control.py::test_closed_loop_converges_and_lyapunov_decreases[{c}]"
@@ -92,17 +112,6 @@ KEPT_OPERATORS = (
 )
 
 
-def _on_decorator_line(m) -> bool:
-    """A mutant of a decorator's arguments (``@njit(cache=True, nogil=True)``): under
-    NUMBA_DISABLE_JIT the decorator is a no-op, and with the JIT cache/nogil change neither
-    a result nor an exception: equivalent by construction, like RemoveDecorator."""
-    try:
-        line = (ROOT / m.module_path).read_text().splitlines()[m.start_pos[0] - 1]
-    except (OSError, IndexError):
-        return False
-    return line.lstrip().startswith("@")
-
-
 def _kept(op: str) -> bool:
     if not op.startswith(KEPT_OPERATORS):
         return False
@@ -112,31 +121,165 @@ def _kept(op: str) -> bool:
     return True
 
 
+def _modules() -> list[str]:
+    out = []
+    for m in MODULES:
+        for p in sorted((ROOT / m).glob("*.py")):
+            rel = str(p.relative_to(ROOT))
+            if rel not in EXCLUDED:
+                out.append(rel)
+    return out
+
+
+def enumerate_mutants(files: list[str]) -> tuple[int, list[dict]]:
+    """Every mutant cosmic-ray's core operators make of ``files`` (count), and the kept ones,
+    in a deterministic order (file, operator, occurrence)."""
+    from cosmic_ray.commands.init import _all_work_items
+
+    generated, kept = 0, []
+    for rel in files:
+        lines = (ROOT / rel).read_text().splitlines()
+        for item in _all_work_items([ROOT / rel], {}):
+            m = item.mutations[0]
+            generated += 1
+            src = lines[m.start_pos[0] - 1]
+            if not _kept(m.operator_name) or src.lstrip().startswith("@"):
+                continue
+            kept.append({"file": rel, "operator": m.operator_name, "occurrence": m.occurrence,
+                         "line": m.start_pos[0], "col": m.start_pos[1], "source": src.strip()})
+    kept.sort(key=lambda d: (d["file"], d["operator"], d["occurrence"]))
+    return generated, kept
+
+
 def _copy_tree(dst: Path) -> None:
     ign = shutil.ignore_patterns("__pycache__", "*.nbi", "*.nbc", "*.pyc", ".pytest_cache")
+    dst.mkdir(parents=True)
     for name in ("uam_offboard", "tests", "vehicles", "missions", "docs"):
         if (ROOT / name).exists():
             shutil.copytree(ROOT / name, dst / name, ignore=ign)
     shutil.copy2(ROOT / "pyproject.toml", dst / "pyproject.toml")
 
 
-def _pytest_args(tests: list[str]) -> list[str]:
+def _expand(tests: list[str], cwd: Path) -> list[str]:
+    out = []
+    for t in tests:
+        if "*" in t:
+            out += sorted(str(p.relative_to(cwd)) for p in cwd.glob(t))
+        else:
+            out.append(t)
+    return out
+
+
+def _pytest_cmd(args: list[str]) -> list[str]:
     return [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider",
-            "-o", "addopts=", *tests, *[f"--deselect={d}" for d in DESELECT]]
+            "-o", "addopts=", "-o", "console_output_style=classic", *args,
+            *[f"--deselect={d}" for d in DESELECT]]
 
 
-def _test_command() -> str:
-    return f"{sys.executable} {Path(__file__).resolve()} --run-tests"
+def _env(copy: Path) -> dict:
+    return dict(os.environ, NUMBA_DISABLE_JIT="1", PYTHONPATH=str(copy),
+                PYTHONDONTWRITEBYTECODE="1")
 
 
-def _run_tests() -> int:
-    """The test command of one mutant (cwd = the copy): the subset for the changed file."""
-    changed = subprocess.run(["git", "diff", "--name-only"], capture_output=True, text=True,
-                             check=True).stdout.split()
-    tests = TESTS
-    if len(changed) == 1 and changed[0] in TESTS_FOR:
-        tests = TESTS_FOR[changed[0]]
-    return subprocess.run(_pytest_args(tests)).returncode
+def _run(cmd: list[str], cwd: Path, timeout: float) -> tuple[int | None, str, float]:
+    """(returncode or None on timeout, output, seconds); a timed-out run loses its whole
+    process group."""
+    t0 = time.perf_counter()
+    p = subprocess.Popen(cmd, cwd=cwd, env=_env(cwd), stdout=subprocess.PIPE,
+                         stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    try:
+        out, _ = p.communicate(timeout=timeout)
+        return p.returncode, out, time.perf_counter() - t0
+    except subprocess.TimeoutExpired:
+        os.killpg(p.pid, signal.SIGKILL)
+        out, _ = p.communicate()
+        return None, out, time.perf_counter() - t0
+
+
+class Plan:
+    """The test node ids for each module, fastest first (from the baseline's junit times)."""
+
+    def __init__(self, copy: Path, skip_baseline: bool):
+        self.copy = copy
+        self.durations: dict[str, float] = {}
+        self.order: dict[str, list[str]] = {}
+        groups = {tuple(TESTS)} | {tuple(v) for v in TESTS_FOR.values()}
+        every = list(dict.fromkeys(t for g in groups for t in _expand(list(g), copy)))
+        self.baseline_s = 0.0
+        if not skip_baseline:
+            xml = copy / "baseline.xml"
+            rc, out, self.baseline_s = _run(_pytest_cmd([*every, f"--junitxml={xml}"]),
+                                            copy, 3600)
+            if rc != 0:
+                raise SystemExit(f"{out[-3000:]}\nbaseline test run failed on the unmutated copy")
+            for tc in ET.parse(xml).getroot().iter("testcase"):
+                if tc.find("skipped") is not None:
+                    continue
+                # junit classname: tests.unit.test_x[.TestClass]
+                cls = tc.get("classname", "")
+                path, rest = cls.replace(".", "/") + ".py", []
+                parts = cls.split(".")
+                for cut in range(len(parts), 0, -1):
+                    cand = "/".join(parts[:cut]) + ".py"
+                    if (copy / cand).exists():
+                        path = cand
+                        rest = parts[cut:]
+                        break
+                node = "::".join([path, *rest, tc.get("name")])
+                self.durations[node] = float(tc.get("time", 0.0))
+
+    def tests_for(self, rel: str) -> list[str]:
+        if rel in self.order:
+            return self.order[rel]
+        files = _expand(TESTS_FOR.get(rel, TESTS), self.copy)
+        if not self.durations:
+            self.order[rel] = files
+            return files
+        nodes = [n for n in self.durations
+                 if any(n == f or n.startswith(f + "::") for f in files)]
+        nodes.sort(key=lambda n: self.durations[n])
+        self.order[rel] = nodes
+        return nodes
+
+    def time_for(self, rel: str) -> float:
+        return sum(self.durations.get(n, 0.0) for n in self.tests_for(rel))
+
+
+_FAILED = re.compile(r"^(?:FAILED|ERROR) (\S+)", re.M)
+
+
+def run_mutant(m: dict, copy: Path, plan: Plan, timeout: float | None) -> dict:
+    from cosmic_ray.mutating import mutate_code
+    from cosmic_ray.plugins import get_operator
+
+    path = copy / m["file"]
+    original = path.read_text()
+    mutated = mutate_code(original, get_operator(m["operator"])(), m["occurrence"])
+    res = dict(m)
+    if mutated is None:
+        res.update(outcome="incompetent", why="no mutation at this occurrence")
+        return res
+    lim = timeout if timeout else plan.time_for(m["file"]) * 4 + 30.0
+    try:
+        path.write_text(mutated)
+        rc, out, secs = _run(_pytest_cmd(plan.tests_for(m["file"])), copy, lim)
+    finally:
+        path.write_text(original)
+    import difflib
+    res["diff"] = "".join(difflib.unified_diff(original.splitlines(True), mutated.splitlines(True),
+                                               m["file"], m["file"], n=0))
+    res["seconds"] = round(secs, 2)
+    if rc is None:
+        res.update(outcome="timeout", killed_by=f"timeout after {lim:.0f} s")
+    elif rc == 0:
+        res["outcome"] = "survived"
+    elif rc in (1, 2, 3):   # tests failed / collection or import error / internal error
+        hit = _FAILED.search(out)
+        res.update(outcome="killed", killed_by=hit.group(1) if hit else f"pytest exit {rc}: "
+                   + (out.strip().splitlines() or [""])[-1][:200])
+    else:                   # 4 usage error, 5 no tests: the tool's fault, not a verdict
+        res.update(outcome="incompetent", why=f"pytest exit {rc}: {out[-300:]}")
+    return res
 
 
 def _wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -149,140 +292,163 @@ def _wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
     return c - h, c + h
 
 
+def _key(r: dict) -> tuple:
+    return (r["file"], r["operator"], r["source"], r["col"])
+
+
+def summarize(results: list[dict]) -> dict:
+    k = sum(r["outcome"] == "killed" for r in results)
+    t = sum(r["outcome"] == "timeout" for r in results)
+    s = [r for r in results if r["outcome"] == "survived"]
+    n = k + t + len(s)
+    lo, hi = _wilson(k + t, n)
+    per_file: dict[str, list[int]] = {}
+    for r in results:
+        if r["outcome"] in ("killed", "timeout", "survived"):
+            c = per_file.setdefault(r["file"], [0, 0])
+            c[0] += r["outcome"] != "survived"
+            c[1] += 1
+    return {"killed": k, "killed_by_timeout": t, "survived_n": len(s), "n": n,
+            "incompetent": sum(r["outcome"] == "incompetent" for r in results),
+            "ratio": (k + t) / max(n, 1), "wilson95": [lo, hi], "per_file": per_file}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sample", type=int, default=400, help="mutants to run (0 = all kept)")
     ap.add_argument("--seed", type=int, default=15)
-    ap.add_argument("--timeout", type=float, default=120.0, help="seconds per mutant")
-    ap.add_argument("--json", type=Path, help="write the results here")
+    ap.add_argument("--only", action="append", metavar="FILE",
+                    help="draw from these files' mutants only (repeatable)")
+    ap.add_argument("--workers", type=int, default=2, help="mutants run in parallel")
+    ap.add_argument("--timeout", type=float, default=None,
+                    help="seconds per mutant (default: its subset's baseline time x 4 + 30)")
+    ap.add_argument("--json", type=Path, help="write every result here")
     ap.add_argument("--budget-s", type=float, default=math.inf,
-                    help="stop starting new mutants after this many seconds (the ones run so far "
-                         "are a uniform sample: they run in random order)")
-    ap.add_argument("--keep", action="store_true", help="keep the temporary copy")
+                    help="stop starting new mutants after this many seconds (they run in random "
+                         "order, so the ones run are still a uniform sample)")
+    ap.add_argument("--keep", action="store_true", help="keep the temporary copies")
     ap.add_argument("--rerun", type=Path, metavar="JSON",
-                    help="run only the survivors listed in a previous --json (file, operator, "
-                         "occurrence) against the current tests")
+                    help="re-run a previous --json's survivors against the current tests and "
+                         "report that sample's ratio")
+    ap.add_argument("--mutant", metavar="FILE:LINE", help="run every kept mutant of that line")
+    ap.add_argument("--operator", help="with --mutant: only operators containing this text")
     ap.add_argument("--skip-baseline", action="store_true",
-                    help="do not run the unmutated subset first (only when it is known to pass)")
-    ap.add_argument("--run-tests", action="store_true", help=argparse.SUPPRESS)
+                    help="do not run the unmutated subset first (tests then run in file order)")
     args = ap.parse_args(argv)
-    if args.run_tests:
-        return _run_tests()
-    from cosmic_ray.work_db import WorkDB, use_db
-    from cosmic_ray.work_item import TestOutcome, WorkerOutcome, WorkResult
+
+    files = _modules()
+    if args.only:
+        files = [f for f in files if f in args.only]
+        if not files:
+            ap.error(f"--only: none of {args.only} is a mutated module ({_modules()})")
+    previous = None
+    if args.mutant:
+        f, _, line = args.mutant.rpartition(":")
+        files = [f]
+    generated, kept = enumerate_mutants(files)
+    prior: list[dict] = []
+    if args.mutant:
+        chosen = [m for m in kept if m["line"] == int(line)
+                  and (not args.operator or args.operator in m["operator"])]
+        if not chosen:
+            ap.error(f"no kept mutant at {args.mutant}")
+    elif args.rerun:
+        previous = json.loads(args.rerun.read_text())
+        by_key: dict[tuple, list[dict]] = {}
+        for m in kept:
+            by_key.setdefault(_key(m), []).append(m)
+        chosen = []
+        for r in previous["results"]:
+            if r["outcome"] != "survived":
+                prior.append(r)
+                continue
+            cands = by_key.get(_key(r), [])
+            if not cands:
+                raise SystemExit(f"{r['file']}:{r['line']} {r['operator']} ({r['source']}) is "
+                                 "not a mutant of today's code: re-measure instead")
+            chosen.append(min(cands, key=lambda c: abs(c["line"] - r["line"])))
+    elif args.sample <= 0 or args.sample >= len(kept):
+        chosen = list(kept)
+    else:
+        chosen = random.Random(args.seed).sample(kept, args.sample)
+    order = list(chosen)
+    random.Random(args.seed + 1).shuffle(order)
+    print(f"mutants: {generated} generated in {len(files)} files, {len(kept)} with kept "
+          f"operators, {len(chosen)} to run (seed {args.seed}, {args.workers} workers)",
+          flush=True)
 
     tmp = Path(tempfile.mkdtemp(prefix="uam-mutation-"))
     try:
-        _copy_tree(tmp)
-        git = ["git", "-c", "user.name=mutation", "-c", "user.email=mutation@localhost"]
-        subprocess.run(["git", "init", "-q"], cwd=tmp, check=True)
-        subprocess.run(["git", "add", "-A"], cwd=tmp, check=True)
-        subprocess.run([*git, "commit", "-qm", "unmutated"], cwd=tmp, check=True)
-        env = dict(os.environ, NUMBA_DISABLE_JIT="1", PYTHONPATH=str(tmp),
-                   PYTHONDONTWRITEBYTECODE="1")
-        cmd = _test_command()
-        cfg = tmp / "cosmic-ray.toml"
-        cfg.write_text(
-            "[cosmic-ray]\n"
-            f"module-path = {json.dumps(MODULES)}\n"
-            f"timeout = {args.timeout}\n"
-            f"excluded-modules = {json.dumps(EXCLUDED)}\n"
-            f"test-command = {json.dumps(cmd)}\n\n"
-            "[cosmic-ray.distributor]\nname = \"local\"\n")
-        t0 = time.perf_counter()
-        base = subprocess.CompletedProcess([], 0, "", "") if args.skip_baseline else subprocess.run(_pytest_args(TESTS + [t for v in TESTS_FOR.values() for t in v
-                                                    if t.startswith("tests/unit/test_study")]),
-                              cwd=tmp, env=env, capture_output=True, text=True)
-        t_base = time.perf_counter() - t0
+        copies = [tmp / f"w{i}" for i in range(max(1, args.workers))]
+        for c in copies:
+            _copy_tree(c)
         probe = subprocess.run([sys.executable, "-c", "import uam_offboard; print(uam_offboard.__file__)"],
-                               cwd=tmp, env=env, capture_output=True, text=True).stdout.strip()
-        if not probe.startswith(str(tmp)):
+                               cwd=copies[0], env=_env(copies[0]), capture_output=True,
+                               text=True).stdout.strip()
+        if not probe.startswith(str(copies[0])):
             print(f"the copy does not shadow the installed package: {probe}", file=sys.stderr)
             return 2
-        if base.returncode != 0:
-            print(base.stdout[-3000:], file=sys.stderr)
-            print("baseline test run failed on the unmutated copy", file=sys.stderr)
-            return 2
-        print("baseline: skipped" if args.skip_baseline
-              else f"baseline: the subset passes in {t_base:.1f} s ({cmd})")
-        session = tmp / "session.sqlite"
-        subprocess.run(["cosmic-ray", "init", str(cfg), str(session)], cwd=tmp, env=env,
-                       check=True, capture_output=True)
-        with use_db(str(session), WorkDB.Mode.open) as db:
-            items = list(db.pending_work_items)
-            kept = [w for w in items if all(_kept(m.operator_name) and not _on_decorator_line(m)
-                                            for m in w.mutations)]
-            rng = random.Random(args.seed)
-            if args.rerun:
-                # matched by file, operator, the mutated line's text and column, so that edits
-                # elsewhere in the file (which shift cosmic-ray's occurrence numbers) do not matter
-                want = {(v["file"], "core/" + v["operator"], v["source"], v.get("col"))
-                        for v in json.loads(args.rerun.read_text())["survived"]}
+        plan = Plan(copies[0], args.skip_baseline or bool(args.mutant))
+        print("baseline: skipped" if not plan.durations
+              else f"baseline: {len(plan.durations)} tests pass in {plan.baseline_s:.0f} s", flush=True)
 
-                def key(m, with_col=True):
-                    src = (tmp / m.module_path).read_text().splitlines()[m.start_pos[0] - 1].strip()
-                    return (str(m.module_path), m.operator_name, src, m.start_pos[1] if with_col else None)
-
-                chosen = [w for w in kept if any(key(m) in want or key(m, False) in want
-                                                 for m in w.mutations)]
-            elif args.sample <= 0 or args.sample >= len(kept):
-                chosen = kept
-            else:
-                chosen = rng.sample(kept, args.sample)
-            chosen_ids = {w.job_id for w in chosen}
-            skip = [w.job_id for w in items if w.job_id not in chosen_ids]
-            db.set_multiple_results(skip, WorkResult(output="not in the sample or operator dropped",
-                                                     worker_outcome=WorkerOutcome.SKIPPED))
-        print(f"mutants: {len(items)} generated, {len(kept)} with kept operators, "
-              f"{len(chosen)} sampled (seed {args.seed})", flush=True)
-        # run the sample in a random order (so that a run cut by --budget-s is still a
-        # uniform sample), each mutant through cosmic-ray's own mutate-test-restore step
-        from cosmic_ray.mutating import mutate_and_test
-
-        order = list(chosen)
-        rng.shuffle(order)
-        os.environ.update(env)
-        os.chdir(tmp)
-        killed, survived, incompetent, done = 0, [], 0, 0
+        free = list(copies)
+        lock = threading.Lock()
+        results: list[dict] = []
         t0 = time.perf_counter()
-        with use_db(str(session), WorkDB.Mode.open) as db:
-            for item in order:
-                if time.perf_counter() - t0 > args.budget_s:
-                    break
-                res = mutate_and_test(item.mutations, cmd, args.timeout)
-                db.set_result(item.job_id, res)
-                done += 1
-                if res.worker_outcome != WorkerOutcome.NORMAL or res.test_outcome == TestOutcome.INCOMPETENT:
-                    incompetent += 1
-                elif res.test_outcome == TestOutcome.KILLED:
-                    killed += 1
-                else:
-                    m = item.mutations[0]
-                    src = (ROOT / m.module_path).read_text().splitlines()[m.start_pos[0] - 1]
-                    survived.append({"file": str(m.module_path), "line": m.start_pos[0],
-                                     "col": m.start_pos[1],
-                                     "operator": m.operator_name.split("/")[-1],
-                                     "occurrence": m.occurrence, "source": src.strip(),
-                                     "diff": res.diff})
-                    print(f"  survived: {m.module_path}:{m.start_pos[0]} {m.operator_name}", flush=True)
-                if done % 10 == 0:
-                    print(f"  {done}/{len(order)} run, {killed} killed, {len(survived)} survived "
-                          f"({time.perf_counter() - t0:.0f} s)", flush=True)
+
+        def job(m: dict) -> dict | None:
+            if time.perf_counter() - t0 > args.budget_s:
+                return None
+            with lock:
+                c = free.pop()
+            try:
+                return run_mutant(m, c, plan, args.timeout)
+            finally:
+                with lock:
+                    free.append(c)
+
+        with cf.ThreadPoolExecutor(len(copies)) as ex:
+            for r in ex.map(job, order):
+                if r is None:
+                    continue
+                results.append(r)
+                tag = {"killed": "killed by " + r.get("killed_by", ""),
+                       "timeout": "KILLED BY TIMEOUT", "survived": "SURVIVED",
+                       "incompetent": "incompetent: " + r.get("why", "")[:80]}[r["outcome"]]
+                if args.mutant or r["outcome"] != "killed":
+                    print(f"  {r['file']}:{r['line']}:{r['col']} {r['operator']} "
+                          f"({r.get('seconds', 0):.0f} s) {tag}", flush=True)
+                if args.mutant:
+                    print(r.get("diff", ""))
+                if len(results) % 10 == 0:
+                    s = summarize(results)
+                    print(f"  {len(results)}/{len(order)} run, {s['killed'] + s['killed_by_timeout']}"
+                          f" killed, {s['survived_n']} survived ({time.perf_counter() - t0:.0f} s)",
+                          flush=True)
         wall = time.perf_counter() - t0
-        os.chdir(ROOT)
-        n = killed + len(survived)
-        lo, hi = _wilson(killed, n)
-        print(f"\nkilled {killed} / {n} = {100.0 * killed / max(n, 1):.1f} % "
-              f"(95 % interval {100 * lo:.1f}-{100 * hi:.1f} %); {incompetent} incompetent "
-              f"(mutant does not run: not counted); {done} of {len(chosen)} sampled run in {wall:.0f} s")
-        for s in sorted(survived, key=lambda s: (s["file"], s["line"])):
-            print(f"SURVIVED {s['file']}:{s['line']} {s['operator']}: {s['source']}")
+        allres = prior + results
+        s = summarize(allres)
+        lo, hi = s["wilson95"]
+        what = f"the sample of {args.rerun}, survivors re-run" if args.rerun else "this run"
+        print(f"\n{what}: killed {s['killed'] + s['killed_by_timeout']} / {s['n']} = "
+              f"{100.0 * s['ratio']:.1f} % (95 % Wilson interval {100 * lo:.1f}-{100 * hi:.1f} %);"
+              f" {s['killed_by_timeout']} of them by timeout; {s['incompetent']} incompetent (not "
+              f"counted); {len(results)} of {len(order)} run in {wall:.0f} s")
+        for f, (k, n) in sorted(s["per_file"].items()):
+            print(f"  {f}: {k}/{n}")
+        for r in sorted((r for r in allres if r["outcome"] == "survived"),
+                        key=lambda r: (r["file"], r["line"])):
+            print(f"SURVIVED {r['file']}:{r['line']}:{r['col']} {r['operator']}: {r['source']}")
         if args.json:
+            args.json.parent.mkdir(parents=True, exist_ok=True)
             args.json.write_text(json.dumps({
-                "killed": killed, "survived": survived, "incompetent": incompetent,
-                "ratio": killed / max(n, 1), "wilson95": [lo, hi], "sampled": len(chosen),
-                "kept": len(kept), "generated": len(items), "seed": args.seed, "run": done,
-                "test_command": cmd, "wall_s": wall}, indent=1))
+                **s, "results": allres, "generated": generated, "kept": len(kept),
+                "files": files, "seed": args.seed if not previous else previous.get("seed"),
+                "sampled": len(chosen) + len(prior), "run": len(results),
+                "workers": args.workers, "wall_s": wall,
+                "rerun_of": str(args.rerun) if args.rerun else None,
+                "command": " ".join(sys.argv)}, indent=1))
         return 0
     finally:
         if args.keep:
