@@ -22,7 +22,8 @@ What it does:
    ``--only FILE`` restricts the population to some files) and runs, on ``--workers``
    copies in parallel, each mutant against the unit tests that can see its module
    (``TESTS_FOR``) under ``NUMBA_DISABLE_JIT=1`` (a jitted mutant would recompile for every
-   run), fastest test first (the baseline's own durations), ``pytest -x`` so that the first
+   run), fastest test first (a small plugin sorts them by the baseline's junit durations),
+   ``pytest -x`` so that the first
    failure ends the run; a mutant whose tests run past the timeout (its subset's baseline
    time x 4 + 30 s, or ``--timeout``) is stopped with its process group and counted as
    killed by timeout, separately;
@@ -158,6 +159,7 @@ def _copy_tree(dst: Path) -> None:
         if (ROOT / name).exists():
             shutil.copytree(ROOT / name, dst / name, ignore=ign)
     shutil.copy2(ROOT / "pyproject.toml", dst / "pyproject.toml")
+    (dst / "_uam_mutation_order.py").write_text(_ORDER_PLUGIN)
 
 
 def _expand(tests: list[str], cwd: Path) -> list[str]:
@@ -170,15 +172,30 @@ def _expand(tests: list[str], cwd: Path) -> list[str]:
     return out
 
 
+# a pytest plugin written into each copy: runs the collected tests fastest first, by the
+# baseline's durations (a test the baseline did not see, e.g. a parameter id a mutant of
+# layout.py renamed, runs last); by collection order when there is no baseline
+_ORDER_PLUGIN = '''
+import json, os
+def pytest_collection_modifyitems(session, config, items):
+    path = os.environ.get("UAM_MUTATION_DURATIONS")
+    if not path or not os.path.exists(path):
+        return
+    d = json.load(open(path))
+    items.sort(key=lambda it: d.get(it.nodeid, 1e9))
+'''
+
+
 def _pytest_cmd(args: list[str]) -> list[str]:
     return [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider",
-            "-o", "addopts=", "-o", "console_output_style=classic", *args,
-            *[f"--deselect={d}" for d in DESELECT]]
+            "-p", "_uam_mutation_order", "-o", "addopts=", "-o", "console_output_style=classic",
+            *args, *[f"--deselect={d}" for d in DESELECT]]
 
 
 def _env(copy: Path) -> dict:
     return dict(os.environ, NUMBA_DISABLE_JIT="1", PYTHONPATH=str(copy),
-                PYTHONDONTWRITEBYTECODE="1")
+                PYTHONDONTWRITEBYTECODE="1",
+                UAM_MUTATION_DURATIONS=str(copy.parent / "durations.json"))
 
 
 def _run(cmd: list[str], cwd: Path, timeout: float) -> tuple[int | None, str, float]:
@@ -202,7 +219,6 @@ class Plan:
     def __init__(self, copy: Path, skip_baseline: bool):
         self.copy = copy
         self.durations: dict[str, float] = {}
-        self.order: dict[str, list[str]] = {}
         groups = {tuple(TESTS)} | {tuple(v) for v in TESTS_FOR.values()}
         every = list(dict.fromkeys(t for g in groups for t in _expand(list(g), copy)))
         self.baseline_s = 0.0
@@ -227,22 +243,18 @@ class Plan:
                         break
                 node = "::".join([path, *rest, tc.get("name")])
                 self.durations[node] = float(tc.get("time", 0.0))
+            (copy.parent / "durations.json").write_text(json.dumps(self.durations))
 
     def tests_for(self, rel: str) -> list[str]:
-        if rel in self.order:
-            return self.order[rel]
-        files = _expand(TESTS_FOR.get(rel, TESTS), self.copy)
-        if not self.durations:
-            self.order[rel] = files
-            return files
-        nodes = [n for n in self.durations
-                 if any(n == f or n.startswith(f + "::") for f in files)]
-        nodes.sort(key=lambda n: self.durations[n])
-        self.order[rel] = nodes
-        return nodes
+        """The pytest arguments for a mutant of ``rel`` (files or node ids; the plugin orders
+        the collected tests)."""
+        return _expand(TESTS_FOR.get(rel, TESTS), self.copy)
 
     def time_for(self, rel: str) -> float:
-        return sum(self.durations.get(n, 0.0) for n in self.tests_for(rel))
+        args = self.tests_for(rel)
+        return sum(t for n, t in self.durations.items()
+                   if any(n == a or n.startswith(a + "::") or n.startswith(a + "[")
+                          for a in args))
 
 
 _FAILED = re.compile(r"^(?:FAILED|ERROR) (\S+)", re.M)

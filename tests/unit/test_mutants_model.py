@@ -1,0 +1,90 @@
+"""Closed-form expectations written for the survivors of tools/mutation.py in model/
+(issue 15 item 6; docs/mutation.md lists each survivor and the test that kills it)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from uam_offboard.model import UamModel, UamParams
+from uam_offboard.model.plant import PAPER_SWING, Plant, _arm_accel, _gen_force
+from uam_offboard.rotations import euler_rates_matrix_Q, euler_zyx_to_R
+
+P = UamParams.paper()
+
+
+def test_paper_swing_is_section_5():
+    """Section 5: phi1 = sin(0.5 t) in [-pi/3, pi/3], phi2 = cos(0.5 t) in [-pi/6, pi/6]."""
+    assert (PAPER_SWING.amp1_rad, PAPER_SWING.omega1_rad_s, PAPER_SWING.clip1_rad) == \
+        (1.0, 0.5, math.pi / 3)
+    assert (PAPER_SWING.amp2_rad, PAPER_SWING.omega2_rad_s, PAPER_SWING.clip2_rad) == \
+        (1.0, 0.5, math.pi / 6)
+    pl = Plant(P, arm="swing")
+    a, ad, add = pl.arm_profile(3.0)                  # both joints inside their clips
+    np.testing.assert_allclose(a, [math.sin(1.5), math.cos(1.5)], rtol=1e-14)
+    np.testing.assert_allclose(ad, [0.5 * math.cos(1.5), -0.5 * math.sin(1.5)], rtol=1e-14)
+    np.testing.assert_allclose(add, [-0.25 * math.sin(1.5), -0.25 * math.cos(1.5)], rtol=1e-14)
+    a, ad, add = pl.arm_profile(0.0)                  # phi2 = cos(0) = 1 > pi/6: held at the clip
+    assert a[1] == math.pi / 6 and ad[1] == 0.0 and add[1] == 0.0
+
+
+def test_arm_servo_is_a_second_order_lag():
+    """The servo arm mode: phi'' = wn^2 (phi_cmd - phi) - 2 zeta wn phi' per joint."""
+    wn, z = 9.0, 0.7
+    pl = Plant(P, arm="servo", servo_wn_rad_s=wn, servo_zeta=z)
+    x = np.zeros(16)
+    x[6:8] = (0.2, -0.3)
+    x[14:16] = (0.5, -0.8)
+    cmd = np.array([0.6, 0.1])
+    qa = np.empty(2)
+    _arm_accel(0.0, x, 2, pl.arm_prm, cmd, qa, -1.0)
+    np.testing.assert_allclose(qa, wn * wn * (cmd - x[6:8]) - 2.0 * z * wn * x[14:16], rtol=1e-14)
+    # and the plant integrates it: one 1 ms step moves the joints by ~ phi' dt + phi'' dt^2 / 2
+    y = pl.step(0.0, x, pl.hover_input(x), arm_cmd_rad=cmd)
+    np.testing.assert_allclose(y[14:16], x[14:16] + 1e-3 * qa, rtol=2e-2)
+
+
+def test_underactuated_generalised_force_passes_the_arm_torques():
+    """Underactuated input u = [T, tau_b (3), tau_arm (2)]: the joints get tau_arm as is,
+    the body T R_b e3 and Q^T tau_b (Eq. 2), plus the external force."""
+    x = np.zeros(16)
+    x[3:6] = (0.3, -0.2, 0.5)
+    u = np.array([20.0, 0.1, -0.2, 0.3, 0.7, -0.9, 0.0, 0.0])
+    ext = np.arange(1.0, 9.0)
+    tau = np.empty(8)
+    _gen_force(x, u, ext, 0, tau)
+    np.testing.assert_allclose(tau[6:8], u[4:6] + ext[6:8], rtol=1e-14)
+    np.testing.assert_allclose(tau[0:3], 20.0 * euler_zyx_to_R(0.3, -0.2, 0.5)[:, 2] + ext[0:3],
+                               rtol=1e-12)
+    np.testing.assert_allclose(tau[3:6], euler_rates_matrix_Q(0.3, -0.2).T @ u[1:4] + ext[3:6],
+                               rtol=1e-12)
+    _gen_force(x, np.arange(10.0, 18.0), ext, 1, tau)           # full: u is tau itself
+    np.testing.assert_allclose(tau, np.arange(10.0, 18.0) + ext, rtol=1e-14)
+
+
+@pytest.mark.parametrize("actuation", ["underactuated", "full"])
+def test_hover_input_balances_gravity_at_a_tilted_pose(actuation):
+    """hover_input: the generalised force equals G(q) on the attitude and the arm (Eq. 11 at
+    rest); underactuated, the body torques solve tau_Phi = Q^T tau_b (Eq. 2) at the pose's
+    own roll and pitch."""
+    pl = Plant(P, actuation=actuation, arm="servo", arm_fixed_rad=(0.4, -0.3))
+    x = pl.initial_state(pos_m=(0.5, -1.0, 2.0), euler_rad=(0.25, -0.15, 0.6))
+    _, _, G = UamModel(P).mcg(x[0:8], np.zeros(8))
+    u = pl.hover_input(x)
+    tau = np.empty(8)
+    _gen_force(x, np.r_[u, np.zeros(8 - u.size)], np.zeros(8), 0 if actuation == "underactuated" else 1, tau)
+    np.testing.assert_allclose(tau[3:8], G[3:8], rtol=1e-10, atol=1e-12)
+    if actuation == "full":
+        np.testing.assert_allclose(tau, G, rtol=1e-12)
+
+
+@pytest.mark.parametrize("shape_q, shape_qd", [((4, 7), (4, 7)), ((4, 9), (4, 9)), ((8,), (8,)),
+                                               ((4, 8), (3, 8))])
+def test_batched_model_refuses_anything_but_two_n_by_8_arrays(shape_q, shape_qd):
+    """q, qdot of the 8-DoF model (Eq. 11) in batches: (N, 8) and (N, 8), nothing else."""
+    with pytest.raises(ValueError, match=r"\(N, 8\)"):
+        UamModel(P).mcg_batch(np.zeros(shape_q), np.zeros(shape_qd))
+    M, C, G = UamModel(P).mcg_batch(np.zeros((2, 8)), np.zeros((2, 8)))
+    assert M.shape == (2, 8, 8) and C.shape == (2, 8, 8) and G.shape == (2, 8)
