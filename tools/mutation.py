@@ -19,7 +19,8 @@ What it does:
    (``@njit(cache=True, nogil=True)`` is a no-op under ``NUMBA_DISABLE_JIT``, and cache/nogil
    change no result with the JIT either: equivalent mutants);
 4. draws a uniform random sample of ``--sample`` of those mutants (fixed seed; 0 = all;
-   ``--only FILE`` restricts the population to some files) and runs, on ``--workers``
+   ``--only FILE`` restricts the population to some files, ``--function NAME`` to some of
+   their functions) and runs, on ``--workers``
    copies in parallel, each mutant against the unit tests that can see its module
    (``TESTS_FOR``) under ``NUMBA_DISABLE_JIT=1`` (a jitted mutant would recompile for every
    run), fastest test first (a small plugin sorts them by the baseline's junit durations),
@@ -152,6 +153,17 @@ def enumerate_mutants(files: list[str]) -> tuple[int, list[dict]]:
     return generated, kept
 
 
+def in_functions(rel: str, names: list[str]) -> set[int]:
+    """The line numbers of the top-level functions or classes ``names`` of module ``rel``."""
+    import ast
+
+    lines: set[int] = set()
+    for node in ast.parse((ROOT / rel).read_text()).body:
+        if getattr(node, "name", None) in names:
+            lines.update(range(node.lineno, node.end_lineno + 1))
+    return lines
+
+
 def _copy_tree(dst: Path) -> None:
     ign = shutil.ignore_patterns("__pycache__", "*.nbi", "*.nbc", "*.pyc", ".pytest_cache")
     dst.mkdir(parents=True)
@@ -271,7 +283,8 @@ def run_mutant(m: dict, copy: Path, plan: Plan, timeout: float | None) -> dict:
     if mutated is None:
         res.update(outcome="incompetent", why="no mutation at this occurrence")
         return res
-    lim = timeout if timeout else plan.time_for(m["file"]) * 4 + 30.0
+    lim = timeout if timeout else (plan.time_for(m["file"]) * 4 + 30.0 if plan.durations
+                                   else 600.0)
     try:
         path.write_text(mutated)
         rc, out, secs = _run(_pytest_cmd(plan.tests_for(m["file"])), copy, lim)
@@ -331,9 +344,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=15)
     ap.add_argument("--only", action="append", metavar="FILE",
                     help="draw from these files' mutants only (repeatable)")
+    ap.add_argument("--function", action="append", metavar="NAME",
+                    help="with --only: draw from the mutants inside these top-level functions "
+                         "or classes only (repeatable)")
     ap.add_argument("--workers", type=int, default=2, help="mutants run in parallel")
     ap.add_argument("--timeout", type=float, default=None,
-                    help="seconds per mutant (default: its subset's baseline time x 4 + 30)")
+                    help="seconds per mutant (default: its subset's baseline time x 4 + 30; "
+                         "600 without a baseline)")
     ap.add_argument("--json", type=Path, help="write every result here")
     ap.add_argument("--budget-s", type=float, default=math.inf,
                     help="stop starting new mutants after this many seconds (they run in random "
@@ -358,6 +375,9 @@ def main(argv: list[str] | None = None) -> int:
         f, _, line = args.mutant.rpartition(":")
         files = [f]
     generated, kept = enumerate_mutants(files)
+    if args.function:
+        inside = {f: in_functions(f, args.function) for f in files}
+        kept = [m for m in kept if m["line"] in inside[m["file"]]]
     prior: list[dict] = []
     if args.mutant:
         chosen = [m for m in kept if m["line"] == int(line)
@@ -456,7 +476,7 @@ def main(argv: list[str] | None = None) -> int:
             args.json.parent.mkdir(parents=True, exist_ok=True)
             args.json.write_text(json.dumps({
                 **s, "results": allres, "generated": generated, "kept": len(kept),
-                "files": files, "seed": args.seed if not previous else previous.get("seed"),
+                "files": files, "functions": args.function, "seed": args.seed if not previous else previous.get("seed"),
                 "sampled": len(chosen) + len(prior), "run": len(results),
                 "workers": args.workers, "wall_s": wall,
                 "rerun_of": str(args.rerun) if args.rerun else None,

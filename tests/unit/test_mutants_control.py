@@ -161,3 +161,30 @@ def test_no_lead_returns_phi_d_itself_even_beyond_the_lead_tilt_bound():
     assert math.cos(eul[0]) * math.cos(eul[1]) < math.cos(math.radians(1.0))   # beyond 1 deg
     for lead in (0.0, -0.05):
         np.testing.assert_array_equal(ctl.led_attitude(lead, 1.0), eul)
+
+
+def test_lead_within_the_tilt_bound_is_not_scaled():
+    """Phi_sp = Phi_d + lead dPhi_d/dt exactly (to the last bit) when its tilt is inside
+    the bound: the scaling applies only beyond it."""
+    ctl = UamController(default_config("cngftsm", "underactuated"))
+    ctl.step(0.0, _state(), _ref(), 4e-3)
+    out = ctl.step(0.0, _state(), _ref(pos=(0.3, -0.2, 0.0)), 4e-3)
+    rate = ctl.state[K.STATE.filt_rate_zyx_rad_s:K.STATE.filt_rate_zyx_rad_s + 3]
+    want = np.asarray(out.euler_d_rad) + 0.05 * rate
+    np.testing.assert_array_equal(ctl.led_attitude(0.05, 80.0), want)
+
+
+def test_smpid_preload_is_clamped_to_the_integrator_bound():
+    """The SMPID preload solves k s + eps sgn(s) = -F_i for s = ki int e and, like the
+    integrator itself, keeps |int e| <= i_max."""
+    from uam_offboard.control.config import SmpidGains
+
+    pid = SmpidGains(kp=(10.0,) * 3, ki=(4.0,) * 3, k=(0.5,) * 3, eps=(0.2,) * 3, i_max=0.3,
+                     boundary_layer=0.0)
+    ctl = UamController(dataclasses.replace(default_config("smpid", "full"), smpid_position=pid))
+    f = np.array([1.0, -2.0, 0.3])
+    assert ctl.preload_disturbance(f)
+    integ = ctl.state[K.STATE.int_pos_m_s:K.STATE.int_pos_m_s + 3]
+    want = np.clip(-(f + np.copysign(0.2, -f)) / 0.5 / 4.0, -0.3, 0.3)
+    np.testing.assert_allclose(integ, want, rtol=1e-12)
+    assert integ[0] == -0.3 and integ[1] == 0.3 and abs(integ[2]) < 0.3

@@ -88,3 +88,41 @@ def test_batched_model_refuses_anything_but_two_n_by_8_arrays(shape_q, shape_qd)
         UamModel(P).mcg_batch(np.zeros(shape_q), np.zeros(shape_qd))
     M, C, G = UamModel(P).mcg_batch(np.zeros((2, 8)), np.zeros((2, 8)))
     assert M.shape == (2, 8, 8) and C.shape == (2, 8, 8) and G.shape == (2, 8)
+
+
+def test_mcg_kernel_returns_the_8_dof_model_of_eq_11():
+    from uam_offboard.model.dynamics import mcg_kernel
+
+    q = np.array([0.1, -0.2, 0.3, 0.2, -0.1, 0.4, 0.5, -0.3])
+    qd = np.array([0.3, 0.1, -0.2, 0.1, 0.2, -0.3, 0.4, 0.2])
+    M, C, G = mcg_kernel(q, qd, P.as_vector())
+    assert M.shape == (8, 8) and C.shape == (8, 8) and G.shape == (8,)
+    Mw, Cw, Gw = UamModel(P).mcg(q, qd)
+    np.testing.assert_allclose(M, Mw, rtol=1e-14)
+    np.testing.assert_allclose(C, Cw, rtol=1e-14)
+    np.testing.assert_allclose(G, Gw, rtol=1e-14)
+
+
+@pytest.mark.parametrize("f", [0.0, 0.3, 1.0])
+def test_thrust_curve_is_px4_thr_mdl_fac_and_its_inverse(f):
+    """PX4 THR_MDL_FAC: rel_thrust = f u^2 + (1 - f) u, u clipped to [0, 1]; the inverse
+    is the positive root of f u^2 + (1 - f) u - rel = 0."""
+    from uam_offboard.model.propulsion import rel_thrust, thrust_norm_from_rel
+
+    for u in (0.0, 0.2, 0.55, 1.0):
+        assert rel_thrust(u, f) == pytest.approx(f * u * u + (1 - f) * u, rel=1e-14, abs=1e-15)
+        assert thrust_norm_from_rel(f * u * u + (1 - f) * u, f) == pytest.approx(u, rel=1e-12,
+                                                                                 abs=1e-15)
+    assert rel_thrust(1.7, f) == 1.0 and rel_thrust(-0.3, f) == 0.0
+    assert thrust_norm_from_rel(1.5, f) == pytest.approx(1.0) and thrust_norm_from_rel(-1.0, f) == 0.0
+
+
+def test_fixed_arm_stays_at_its_command():
+    """arm="fixed": the joints are held where they are commanded (no swing, no events)."""
+    pl = Plant(P, actuation="full", arm="fixed", arm_fixed_rad=(0.4, -0.2))
+    x = pl.initial_state()
+    for k in range(5):
+        x = pl.step(k * 1e-3, x, pl.hover_input(x))
+    np.testing.assert_array_equal(x[6:8], [0.4, -0.2])
+    np.testing.assert_array_equal(x[14:16], 0.0)
+    assert pl.events == 0
