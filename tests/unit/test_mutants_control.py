@@ -188,3 +188,22 @@ def test_smpid_preload_is_clamped_to_the_integrator_bound():
     want = np.clip(-(f + np.copysign(0.2, -f)) / 0.5 / 4.0, -0.3, 0.3)
     np.testing.assert_allclose(integ, want, rtol=1e-12)
     assert integ[0] == -0.3 and integ[1] == 0.3 and abs(integ[2]) < 0.3
+
+
+def test_roll_only_lead_is_held_to_the_tilt_bound():
+    """The lead's tilt bound is on the tilt cos(roll) cos(pitch) (ZYX): a lead in roll
+    alone is scaled back onto it like one in both axes."""
+    ctl = UamController(default_config("cngftsm", "underactuated"))
+    ctl.step(0.0, _state(), _ref(), 4e-3)
+    out = ctl.step(0.0, _state(), _ref(pos=(0.0, -0.3, 0.0)), 4e-3)   # y error: roll only
+    assert abs(out.euler_d_rad[0]) > 1e-3 and out.euler_d_rad[1] == pytest.approx(0.0, abs=1e-12)
+    led = ctl.led_attitude(0.05, 1.0)
+    assert math.cos(led[0]) * math.cos(led[1]) == pytest.approx(math.cos(math.radians(1.0)),
+                                                                abs=1e-9)
+
+
+@pytest.mark.parametrize("tmin, tmax", [(10.0, 10.0), (12.0, 10.0)])
+def test_thrust_limits_must_leave_a_range(tmin, tmax):
+    """Eq. (20)-(23)'s thrust limit needs thrust_min_n < thrust_max_n."""
+    with pytest.raises(ValueError, match="thrust_min_n"):
+        dataclasses.replace(default_config("cngftsm", "full"), thrust_min_n=tmin, thrust_max_n=tmax)

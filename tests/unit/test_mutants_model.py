@@ -126,3 +126,40 @@ def test_fixed_arm_stays_at_its_command():
     np.testing.assert_array_equal(x[6:8], [0.4, -0.2])
     np.testing.assert_array_equal(x[14:16], 0.0)
     assert pl.events == 0
+
+
+@pytest.mark.parametrize("nq, nqd", [(7, 8), (9, 8), (8, 7), (8, 9)])
+def test_model_refuses_a_state_that_is_not_8_dof(nq, nqd):
+    """q = [p, Phi, phi] and qdot have exactly 8 entries (Eq. 11)."""
+    with pytest.raises(ValueError):
+        UamModel(P).mcg(np.zeros(nq), np.zeros(nqd))
+
+
+def test_coriolis_matrix_has_no_translational_velocity_columns():
+    """M(q) does not depend on the position p, and the model's C (Christoffel form of
+    Eq. 11) has C[:, p] = 0 at every state: a term C_{i,p} pdot is zero in Eq. (19) and
+    (25). (docs/mutation.md leans on this to call a mutant of such a term equivalent.)"""
+    rng = np.random.default_rng(7)
+    m = UamModel(P)
+    for _ in range(5):
+        q = rng.uniform(-1.0, 1.0, 8)
+        qd = rng.uniform(-2.0, 2.0, 8)
+        _, C, _ = m.mcg(q, qd)
+        np.testing.assert_array_equal(C[:, 0:3], 0.0)
+        assert np.abs(C[:, 3:8]).max() > 1e-3
+
+
+@pytest.mark.parametrize("key, value", [("motor_time_constant_s", -0.01), ("thr_mdl_fac", -0.1),
+                                        ("thr_mdl_fac", 1.1), ("hover_thrust_norm", 0.0),
+                                        ("hover_thrust_norm", 1.0), ("max_tilt_deg", 90.0),
+                                        ("min_thrust_norm", -0.1), ("max_thrust_norm", 1.1)])
+def test_propulsion_refuses_physically_impossible_values(key, value):
+    """A negative motor lag, THR_MDL_FAC outside PX4's [0, 1] (the curve f u^2 + (1 - f) u
+    leaves [0, 1]), a hover thrust of 0 or of full thrust, a 90 deg tilt, thrust outside
+    [0, 1]: refused with the key named."""
+    from uam_offboard.errors import ConfigError
+    from uam_offboard.model.propulsion import PropulsionParams
+
+    with pytest.raises(ConfigError, match=key):
+        PropulsionParams.from_mapping({key: value})
+    PropulsionParams.from_mapping({"thr_mdl_fac": 1.0, "motor_time_constant_s": 0.0})
