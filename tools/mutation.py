@@ -193,7 +193,8 @@ def pytest_collection_modifyitems(session, config, items):
     path = os.environ.get("UAM_MUTATION_DURATIONS")
     if not path or not os.path.exists(path):
         return
-    d = json.load(open(path))
+    with open(path) as f:
+        d = json.load(f)
     items.sort(key=lambda it: d.get(it.nodeid, 1e9))
 '''
 
@@ -256,6 +257,13 @@ class Plan:
                 node = "::".join([path, *rest, tc.get("name")])
                 self.durations[node] = float(tc.get("time", 0.0))
             (copy.parent / "durations.json").write_text(json.dumps(self.durations))
+            # the ordering plugin is live only from here on: one group must still pass with
+            # it (a plugin error would otherwise count every mutant as killed)
+            probe = "uam_offboard/model/disturbances.py"
+            rc, out, _ = _run(_pytest_cmd(self.tests_for(probe)), copy, 600)
+            if rc != 0:
+                raise SystemExit(f"{out[-3000:]}\nthe ordered subset of {probe} fails on the "
+                                 "unmutated copy")
 
     def tests_for(self, rel: str) -> list[str]:
         """The pytest arguments for a mutant of ``rel`` (files or node ids; the plugin orders
@@ -301,7 +309,7 @@ def run_mutant(m: dict, copy: Path, plan: Plan, timeout: float | None) -> dict:
     elif rc in (1, 2, 3):   # tests failed / collection or import error / internal error
         hit = _FAILED.search(out)
         res.update(outcome="killed", killed_by=hit.group(1) if hit else f"pytest exit {rc}: "
-                   + (out.strip().splitlines() or [""])[-1][:200])
+                   + (out.strip().splitlines() or [""])[-1][:200], tail=out[-400:])
     else:                   # 4 usage error, 5 no tests: the tool's fault, not a verdict
         res.update(outcome="incompetent", why=f"pytest exit {rc}: {out[-300:]}")
     return res
