@@ -207,3 +207,15 @@ def test_thrust_limits_must_leave_a_range(tmin, tmax):
     """Eq. (20)-(23)'s thrust limit needs thrust_min_n < thrust_max_n."""
     with pytest.raises(ValueError, match="thrust_min_n"):
         dataclasses.replace(default_config("cngftsm", "full"), thrust_min_n=tmin, thrust_max_n=tmax)
+
+
+def test_smpid_preload_without_reaching_gain_holds_a_force_of_exactly_eps():
+    """k = 0: eps sgn(s) alone holds |F_i| <= eps (s -> 0, integrator 0, True); only a force
+    *beyond* eps has no integrator value (docstring of preload_disturbance)."""
+    from uam_offboard.control.config import SmpidGains
+
+    pid = SmpidGains(k=(0.0,) * 3, eps=(0.25,) * 3, boundary_layer=0.0)
+    ctl = UamController(dataclasses.replace(default_config("smpid", "full"), smpid_position=pid))
+    assert ctl.preload_disturbance([0.25, -0.25, 0.1])
+    np.testing.assert_array_equal(ctl.state[K.STATE.int_pos_m_s:K.STATE.int_pos_m_s + 3], 0.0)
+    assert not ctl.preload_disturbance([0.2500001, 0.0, 0.0])

@@ -81,7 +81,7 @@ def test_hover_input_balances_gravity_at_a_tilted_pose(actuation):
 
 
 @pytest.mark.parametrize("shape_q, shape_qd", [((4, 7), (4, 7)), ((4, 9), (4, 9)), ((8,), (8,)),
-                                               ((4, 8), (3, 8))])
+                                               ((4, 8), (3, 8)), ((3, 8), (4, 8))])
 def test_batched_model_refuses_anything_but_two_n_by_8_arrays(shape_q, shape_qd):
     """q, qdot of the 8-DoF model (Eq. 11) in batches: (N, 8) and (N, 8), nothing else."""
     with pytest.raises(ValueError, match=r"\(N, 8\)"):
