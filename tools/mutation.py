@@ -329,6 +329,25 @@ def _key(r: dict) -> tuple:
     return (r["file"], r["operator"], r["source"], r["col"])
 
 
+def _changed_lines(diff: str) -> list[str]:
+    return [ln[1:].strip() for ln in diff.splitlines()
+            if ln.startswith("+") and not ln.startswith("+++")]
+
+
+def mutated_lines(m: dict) -> list[str]:
+    """The lines a mutant writes (its diff's + side, stripped): tells apart the mutants one
+    operator makes at one position (NumberReplacer's n + 1 and n - 1)."""
+    import difflib
+
+    from cosmic_ray.mutating import mutate_code
+    from cosmic_ray.plugins import get_operator
+
+    src = (ROOT / m["file"]).read_text()
+    mut = mutate_code(src, get_operator(m["operator"])(), m["occurrence"]) or src
+    return _changed_lines("".join(difflib.unified_diff(src.splitlines(True),
+                                                       mut.splitlines(True), n=0)))
+
+
 def summarize(results: list[dict]) -> dict:
     k = sum(r["outcome"] == "killed" for r in results)
     t = sum(r["outcome"] == "timeout" for r in results)
@@ -402,7 +421,10 @@ def main(argv: list[str] | None = None) -> int:
             if r["outcome"] != "survived":
                 prior.append(r)
                 continue
-            cands = by_key.get(_key(r), [])
+            # the same mutation: same file, operator, source line, column and mutated text
+            # (the line number and occurrence may move with edits elsewhere in the file)
+            want = _changed_lines(r.get("diff", ""))
+            cands = [c for c in by_key.get(_key(r), []) if mutated_lines(c) == want]
             if not cands:
                 raise SystemExit(f"{r['file']}:{r['line']} {r['operator']} ({r['source']}) is "
                                  "not a mutant of today's code: re-measure instead")
