@@ -89,12 +89,11 @@ def test_command_filter_substeps_a_long_control_period():
     integrated in sub-steps of at most 0.2 / wn, so a long period (dt wn = 4) still follows
     the continuous critically damped step response 1 - (1 + wn t) exp(-wn t) (one explicit
     step of 0.2 s would overshoot it by an order of magnitude)."""
-    cfg = default_config("ngftsm", "full")
+    cfg = dataclasses.replace(default_config("ngftsm", "full"), cmd_filter_zeta=1.0)
     ctl = UamController(cfg)
     st = _state()
     ctl.step(0.0, st, _ref(), 1e-3)                   # filter starts level
     wn = cfg.cmd_filter_wn_rad_s
-    assert cfg.cmd_filter_zeta == 1.0
     dt = 4.0 / wn
     out = ctl.step(0.0, st, _ref(pos=(0.5, 0.0, 0.0)), dt)
     theta = out.euler_d_rad[1]
