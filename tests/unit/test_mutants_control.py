@@ -218,3 +218,33 @@ def test_smpid_preload_without_reaching_gain_holds_a_force_of_exactly_eps():
     assert ctl.preload_disturbance([0.25, -0.25, 0.1])
     np.testing.assert_array_equal(ctl.state[K.STATE.int_pos_m_s:K.STATE.int_pos_m_s + 3], 0.0)
     assert not ctl.preload_disturbance([0.2500001, 0.0, 0.0])
+
+
+def test_a_force_exactly_on_a_limit_is_not_limited():
+    """Eq. (20)-(23)'s limits act beyond them: a force whose vertical part is exactly
+    tmin cos(tilt), whose tilt is exactly max_tilt or whose norm is exactly tmax is passed
+    through unchanged and not flagged (the flag freezes adaptation: anti-windup)."""
+    tilt, tmin, tmax = math.radians(35.0), 2.0, 80.0
+    fz_min = tmin * math.cos(tilt)
+    for F in ([0.0, 0.0, fz_min], [10.0 * math.tan(tilt), 0.0, 10.0], [0.0, 0.0, tmax]):
+        T, lim, Fl, _ = _extract(F, 0.0, tilt, tmin, tmax)
+        assert lim == 0.0, F
+        np.testing.assert_array_equal(Fl, F)
+
+
+@pytest.mark.parametrize("yaw", _YAWS + (0.3, 2.2))
+def test_extraction_fallback_is_the_printed_eq_21_to_rounding(yaw):
+    """Inside the fallback (z_b within 1e-9 of y_c, so z_b tilts at most 1e-9 from the
+    horizontal) R is the printed Eq. (21) with x* = [cos psi, sin psi, 0]:
+    y_b = z* x x* / ||z* x x*||, x_b = y_b x z_b, to rounding (1e-15), so every term of it
+    counts, also the ones of the size of z_b's vertical component (here 5e-10)."""
+    yc = np.array([-math.sin(yaw), math.cos(yaw), 0.0])
+    T, _, Fl, R = _extract(2e3 * yc, yaw, math.pi / 2, 0.0, 1e7)
+    z = Fl / T
+    assert 1e-10 < z[2] < 1e-9 and np.linalg.norm(np.cross(yc, z)) < 1e-9   # the fallback
+    xs = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+    y = np.cross(z, xs)
+    y /= np.linalg.norm(y)
+    np.testing.assert_allclose(R[:, 2], z, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(R[:, 1], y, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(R[:, 0], np.cross(y, z), rtol=0, atol=1e-15)
