@@ -248,3 +248,14 @@ def test_extraction_fallback_is_the_printed_eq_21_to_rounding(yaw):
     np.testing.assert_allclose(R[:, 2], z, rtol=0, atol=1e-15)
     np.testing.assert_allclose(R[:, 1], y, rtol=0, atol=1e-15)
     np.testing.assert_allclose(R[:, 0], np.cross(y, z), rtol=0, atol=1e-15)
+
+
+def test_thrust_limit_scales_a_small_horizontal_part_instead_of_dropping_it():
+    """Thrust limit with the vertical part inside it (Eq. 20-23, vertical prioritised): the
+    horizontal part is scaled to sqrt(tmax^2 - fz^2), however small it is (here < 1 N)."""
+    tmax, fz = 80.0, 79.999
+    T, lim, Fl, _ = _extract([0.3, -0.4, fz], 0.0, math.radians(35.0), 2.0, tmax)
+    fh_ok = math.sqrt(tmax * tmax - fz * fz)
+    assert lim == 1.0 and T == pytest.approx(tmax, rel=1e-12)
+    np.testing.assert_allclose(Fl, [0.6 * fh_ok, -0.8 * fh_ok, fz], rtol=1e-9)
+    assert 0.0 < fh_ok < 0.5
