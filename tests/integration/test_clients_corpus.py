@@ -32,7 +32,8 @@ import pytest
 
 from uam_offboard.sim.launch import ScriptClient, free_udp_port, run_sim_process
 
-pytestmark = pytest.mark.integration
+# one worker flies the whole corpus: its cases share the module fixture ``records``
+pytestmark = [pytest.mark.integration, pytest.mark.xdist_group("clients_corpus")]
 
 CORPUS = Path(__file__).resolve().parents[1] / "clients"
 PARALLEL = int(os.environ.get("UAM_CLIENTS_PARALLEL", "5"))
