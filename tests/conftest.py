@@ -4,9 +4,9 @@ Per-test timeouts come from pytest-timeout (the ``test`` extra). A venv made bef
 dependency still runs the suite - without timeouts, said in the header - rather than failing
 on the unknown ``timeout`` option: ``pip install -e '.[test]'`` brings it.
 
-``python -m pytest -q -n 4 --dist loadgroup`` (the README's test command) runs the suite on
+``python -m pytest -q -n 3 --dist loadgroup`` (the README's test command) runs the suite on
 pytest-xdist workers with this suite's scheduler: the CPU tests first on one worker per core,
-then the real-time tests on all four (tests/suite_schedule.py says why)."""
+then the real-time tests on all three (tests/suite_schedule.py says why)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""How ``python -m pytest -n 4 --dist loadgroup`` spreads this suite over its workers.
+"""How ``python -m pytest -q -n 3 --dist loadgroup`` spreads this suite over its workers.
 
 The suite holds two kinds of test, and they must not be mixed on a 2-core machine:
 
@@ -23,6 +23,11 @@ from ``pytest_runtest_setup`` before any of its fixtures) until the scheduler ha
 CPU test complete. A real-time test therefore never shares the cores with a CPU test of the
 suite; the other helpers' load and ``tools/cpu_hog.py`` are another matter, and the real-time
 tests are written to hold beside them.
+
+Three workers, not four: the real-time phase then flies three things at once - at worst the
+client corpus (five scripts at ``--speed 3``, about one core by itself) beside two flights.
+With four, two timed checks failed once at a machine load of 11-14 (an orbit radius 4.703 m
+against < 4.7, telemetry 0.308 s old against 0.3 s); with three the suite passed at 9-11.
 
 The scheduler keeps ``--dist loadgroup``'s contract (tests of one ``xdist_group`` run on one
 worker); without ``--dist loadgroup`` xdist schedules as usual and this module is unused.
