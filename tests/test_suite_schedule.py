@@ -10,6 +10,14 @@ handed out again.
 
 from __future__ import annotations
 
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
 import pytest
 from suite_schedule import PhasedScheduling, is_realtime
 
@@ -144,3 +152,66 @@ def test_a_replacement_worker_with_another_collection_is_not_used(tmp_path):
 ])
 def test_which_tests_run_on_the_wall_clock(nodeid, realtime):
     assert is_realtime(nodeid) is realtime
+
+
+# ------------------------------------------------------------------ end to end, real xdist
+TINY_CPU = '''
+import json, os, time
+def _log(kind, t0):
+    with open(os.environ["UAM_SCHED_LOG"], "a") as f:
+        f.write(json.dumps([kind, os.environ.get("PYTEST_XDIST_WORKER"), t0, time.time()]) + "\\n")
+'''
+
+
+def _tiny_suite(tmp_path, fail_cpu: bool = False):
+    """A copy of the suite's conftest and scheduler with 6 CPU and 6 real-time tests."""
+    here = Path(__file__).resolve().parent
+    root = tmp_path / "proj"
+    (root / "tests" / "unit").mkdir(parents=True)
+    (root / "tests" / "integration").mkdir()
+    (root / "pytest.ini").write_text("[pytest]\ntestpaths = tests\naddopts = -p no:cacheprovider"
+                                     "\nmarkers =\n    realtime: wall clock\n")
+    for name in ("conftest.py", "suite_schedule.py"):
+        shutil.copy(here / name, root / "tests" / name)
+    body = TINY_CPU + "".join(
+        f"\ndef test_cpu_{i}():\n    t0 = time.time(); time.sleep(0.4); _log('cpu', t0)\n"
+        + ("    assert False\n" if fail_cpu and i == 0 else "") for i in range(6))
+    (root / "tests" / "unit" / "test_cpu.py").write_text(body)
+    body = TINY_CPU + "".join(
+        f"\ndef test_rt_{i}():\n    t0 = time.time(); time.sleep(0.3); _log('rt', t0)\n"
+        for i in range(6))
+    (root / "tests" / "integration" / "test_rt.py").write_text(body)
+    return root
+
+
+def _run_tiny(root, *args):
+    log = root / "sched.log"
+    env = dict(os.environ, UAM_SCHED_LOG=str(log))
+    env.pop("PYTEST_XDIST_WORKER", None)
+    t0 = time.monotonic()
+    proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-n", "3", "--dist",
+                           "loadgroup", *args], cwd=root, env=env, capture_output=True,
+                          text=True, timeout=120)
+    rows = [json.loads(x) for x in log.read_text().splitlines()] if log.exists() else []
+    return proc, rows, time.monotonic() - t0
+
+
+def test_under_real_xdist_no_real_time_test_starts_before_the_last_cpu_test_ends(tmp_path):
+    pytest.importorskip("xdist")
+    proc, rows, _ = _run_tiny(_tiny_suite(tmp_path))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "12 passed" in proc.stdout
+    cpu = [r for r in rows if r[0] == "cpu"]
+    rt = [r for r in rows if r[0] == "rt"]
+    assert len(cpu) == len(rt) == 6
+    assert max(r[3] for r in cpu) <= min(r[2] for r in rt)
+    assert len({r[1] for r in cpu}) <= min(2, os.cpu_count() or 1)   # one worker per core
+    assert len({r[1] for r in rt}) >= 2                                # the flights overlap
+
+
+def test_under_real_xdist_a_stop_on_failure_does_not_wait_at_the_barrier(tmp_path):
+    pytest.importorskip("xdist")
+    proc, rows, wall_s = _run_tiny(_tiny_suite(tmp_path, fail_cpu=True), "-x")
+    assert proc.returncode in (1, 2), proc.stdout + proc.stderr   # 2: xdist's Interrupted
+    assert "1 failed" in proc.stdout
+    assert wall_s < 60.0, f"the stopped run took {wall_s:.0f} s"      # barrier: 240 s
