@@ -14,7 +14,8 @@ So the run has two phases:
 1. the CPU phase: CPU tests on at most ``cpu_slots`` workers (one per core), a module (or an
    ``xdist_group``) at a time, so a module-scoped fixture is computed once;
 2. the real-time phase: real-time tests on every worker, one test (or one ``xdist_group``,
-   e.g. the client corpus) at a time, the groups first (they are the long ones).
+   e.g. the client corpus) at a time, the groups first (they are the long ones); a group in
+   ``RT_WEIGHT`` takes that many workers' places while it runs.
 
 A worker whose last CPU test is running must already be handed its next test (xdist runs a
 test only once it knows the one after it), so the real-time phase can be handed out while the
@@ -24,10 +25,13 @@ CPU test complete. A real-time test therefore never shares the cores with a CPU 
 suite; the other helpers' load and ``tools/cpu_hog.py`` are another matter, and the real-time
 tests are written to hold beside them.
 
-Three workers, not four: the real-time phase then flies three things at once - at worst the
-client corpus (five scripts at ``--speed 3``, about one core by itself) beside two flights.
-With four, two timed checks failed once at a machine load of 11-14 (an orbit radius 4.703 m
-against < 4.7, telemetry 0.308 s old against 0.3 s); with three the suite passed at 9-11.
+Three workers, not four: the real-time phase then flies three things at once, and the client
+corpus (five scripts at ``--speed 3``, about one core by itself) takes two places
+(``RT_WEIGHT``), so one flight runs beside it. Measured on the shared 2-core machine (five
+other helpers at work, load 9-14): with four workers and no weight two timed checks failed
+(an orbit radius 4.703 m against < 4.7, telemetry 0.308 s old against 0.3 s); with three
+the suite passed at load 9-11; with three beside ``tools/cpu_hog.py`` at load 14, six
+timed checks failed, four of them while the corpus flew beside two flights - hence the weight.
 
 The scheduler keeps ``--dist loadgroup``'s contract (tests of one ``xdist_group`` run on one
 worker); without ``--dist loadgroup`` xdist schedules as usual and this module is unused.
@@ -48,6 +52,10 @@ CPU_INTEGRATION_MODULES = frozenset({
     "tests/integration/test_campaign_run.py",
     "tests/integration/test_campaign_ray.py",
 })
+
+# Real-time groups that load the machine like several flights: the client corpus flies five
+# scripts at --speed 3 at once (about one core), so it counts as two of the workers' places.
+RT_WEIGHT = {"clients_corpus": 2}
 
 BARRIER_KEY = "uam_realtime_barrier"       # workerinput key: the file that opens phase 2
 BARRIER_TIMEOUT_S = 240.0                  # [s] a CPU phase that never ends fails the test
@@ -100,6 +108,8 @@ class PhasedScheduling:
         self.rt_queue: list[list[int]] = []
         self.cpu_left: set[int] = set()           # CPU tests not completed yet
         self.cpu_nodes: list = []                  # the workers of the CPU phase
+        self.groups: list[str | None] = []
+        self.rt_indices: set[int] = set()
 
     # ------------------------------------------------------------------ protocol
     @property
@@ -162,9 +172,14 @@ class PhasedScheduling:
         assert self.collection is not None
         crashed = pending.pop(0)
         self._done(crashed)                       # reported as failed by xdist
-        for index in reversed(pending):           # handed out again, at the front
-            queue = self.rt_queue if is_realtime(self.collection[index]) else self.cpu_queue
-            queue.insert(0, [index])
+        # handed out again, at the front: a group (or the CPU tests) as one chunk
+        chunks: dict = {}
+        for index in pending:
+            rt = index in self.rt_indices
+            key = (rt, self.groups[index] if (self.groups[index] or not rt) else index)
+            chunks.setdefault(key, []).append(index)
+        for (rt, _), chunk in reversed(list(chunks.items())):
+            (self.rt_queue if rt else self.cpu_queue).insert(0, chunk)
         self._fill_all()
         return self.collection[crashed]
 
@@ -189,11 +204,13 @@ class PhasedScheduling:
     def _make_queues(self, collection: list[str], groups: list[str | None]) -> None:
         """CPU chunks: a group or a module each, in collection order. Real-time chunks: the
         groups first, then each test on its own."""
+        self.groups = list(groups)
         cpu_chunks: dict[str, list[int]] = {}
         rt_groups: dict[str, list[int]] = {}
         rt_single: list[list[int]] = []
         for index, (nodeid, group) in enumerate(zip(collection, groups, strict=True)):
             if is_realtime(nodeid):
+                self.rt_indices.add(index)
                 if group is not None:
                     rt_groups.setdefault(group, []).append(index)
                 else:
@@ -217,6 +234,27 @@ class PhasedScheduling:
         self.barrier.touch()
         self.log("CPU phase over: real-time tests may start")
 
+    def _weight(self, indices) -> int:
+        assert self.collection is not None
+        return max((RT_WEIGHT.get(self.groups[i], 1) for i in indices), default=0)
+
+    def _take_rt(self, node) -> list[int] | None:
+        """The first real-time chunk that fits beside what the other workers hold (their
+        heaviest chunk each, ``RT_WEIGHT``) within one unit per worker. A worker that holds
+        holds a CPU test must get a next one whatever it weighs: xdist starts a test only once
+        the worker knows the one after it, and the barrier waits for every CPU test. One that
+        holds only a real-time test may wait (that test then waits unstarted)."""
+        held = sum(self._weight([i for i in p if i in self.rt_indices])
+                   for n, p in self.node2pending.items()
+                   if n is not node and (len(p) >= 2 or n.shutting_down))   # running
+        mine = self._weight([i for i in self.node2pending[node] if i in self.rt_indices])
+        for k, chunk in enumerate(self.rt_queue):
+            if held + max(mine, self._weight(chunk)) <= len(self.node2pending):
+                return self.rt_queue.pop(k)
+        if any(i not in self.rt_indices for i in self.node2pending[node]):
+            return self.rt_queue.pop(0)
+        return None
+
     def _fill_all(self) -> None:
         if self.collection is None:
             return
@@ -233,7 +271,9 @@ class PhasedScheduling:
                     return                        # idle until the real-time phase
                 chunk = self.cpu_queue.pop(0)
             elif self.rt_queue:
-                chunk = self.rt_queue.pop(0)
+                chunk = self._take_rt(node)
+                if chunk is None:
+                    return                        # the heavy group leaves no room now
             else:
                 if not self.cpu_queue and not self.rt_queue:
                     node.shutdown()

@@ -63,6 +63,8 @@ def drive(sched, workers, barrier, collection, crash_at: int | None = None):
     [(seq, node, nodeid)], seq at which the barrier opened)."""
     started: list = []
     barrier_seq = 0 if barrier.exists() else None
+    grouped = [i for i, g in enumerate(sched.groups) if g == "clients_corpus"]
+    heavy = grouped[0] if grouped else None
     while sched.has_pending:
         progressed = False
         for w in list(sched.nodes):
@@ -72,6 +74,13 @@ def drive(sched, workers, barrier, collection, crash_at: int | None = None):
             head = queue[0]
             if is_realtime(collection[head]) and not barrier.exists():
                 continue                          # held at the barrier
+            # what runs at once: the corpus group's first test (its module fixture flies
+            # every script) counts as two workers' places
+            heads = [sched.node2pending[x][0] for x in sched.nodes if sched.node2pending[x]
+                     and (len(sched.node2pending[x]) >= 2 or x.shutting_down)]
+            places = sum(2 if i == heavy else 1 for i in heads
+                         if is_realtime(collection[i]))
+            assert places <= len(workers), (places, dict(sched.node2pending))
             started.append((len(started) + 1, w, collection[head]))
             if crash_at is not None and len(started) == crash_at:
                 crash_at = None
