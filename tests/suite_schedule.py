@@ -110,6 +110,7 @@ class PhasedScheduling:
         self.cpu_nodes: list = []                  # the workers of the CPU phase
         self.groups: list[str | None] = []
         self.rt_indices: set[int] = set()
+        self.heavy: set[int] = set()               # first tests of RT_WEIGHT groups
 
     # ------------------------------------------------------------------ protocol
     @property
@@ -221,6 +222,7 @@ class PhasedScheduling:
                 self.cpu_left.add(index)
         self.cpu_queue = list(cpu_chunks.values())
         self.rt_queue = list(rt_groups.values()) + rt_single
+        self.heavy = {chunk[0] for group, chunk in rt_groups.items() if group in RT_WEIGHT}
         if not self.cpu_left:
             self._open_barrier()
 
@@ -235,8 +237,10 @@ class PhasedScheduling:
         self.log("CPU phase over: real-time tests may start")
 
     def _weight(self, indices) -> int:
-        assert self.collection is not None
-        return max((RT_WEIGHT.get(self.groups[i], 1) for i in indices), default=0)
+        """A group's weight is its first test's (that one's set-up flies the whole group:
+        the corpus's module fixture); the tests after it only read records."""
+        return max((RT_WEIGHT.get(self.groups[i], 1) if i in self.heavy else 1
+                    for i in indices), default=0)
 
     def _take_rt(self, node) -> list[int] | None:
         """The first real-time chunk that fits beside what the other workers hold (their

@@ -41,7 +41,7 @@ class FakeNode:
 CPU = [f"tests/unit/test_a.py::test_{i}" for i in range(5)] + \
       [f"tests/unit/test_b.py::test_{i}" for i in range(3)] + \
       ["tests/integration/test_campaign_run.py::test_campaign"]
-RT = [f"tests/integration/test_fly.py::test_{i}" for i in range(6)] + \
+RT = [f"tests/integration/test_fly.py::test_{i}" for i in range(12)] + \
      [f"tests/integration/test_clients_corpus.py::test_{i}" for i in range(4)]
 
 
@@ -110,6 +110,11 @@ def test_cpu_first_on_two_workers_then_real_time_on_all(tmp_path):
     assert len({w.name for _, w, _ in rt}) == 3                          # all workers
     corpus = {w.name for _, w, n in rt if "corpus" in n}
     assert len(corpus) == 1                                              # one worker
+    # once the corpus has flown, its worker flies again (it is not left holding its last
+    # records check), and so do the others
+    last_corpus = max(seq for seq, _, n in rt if "corpus" in n)
+    after = [(seq, w.name) for seq, w, n in rt if "corpus" not in n and seq > last_corpus]
+    assert corpus <= {w for _, w in after}, (after, corpus)
     # a CPU module is one chunk: test_a's tests ran on one worker, one after the other
     a = [w.name for _, w, n in started if "test_a.py" in n]
     assert len(set(a)) == 1
