@@ -30,6 +30,7 @@ from uam_offboard.link.vehicle import arm_rad_to_actuator
 from uam_offboard.mission import Mission
 from uam_offboard.model.params import UamParams
 from uam_offboard.sim.commander import Commander
+from uam_offboard.sim.estimator import E_OM, E_POS, E_Q, E_VEL
 from uam_offboard.sim.vehicle import PropulsionParams, SimVehicle, sim_vehicle_options
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -38,6 +39,8 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 __all__ = ["OfflineOptions", "fly_offline"]
 
 _GCS_SYS, _GCS_COMP = 245, 190   # the ids MAVSDK uses as a ground station
+_SV = np.array([1.0, -1.0, -1.0])         # frames.S: z-up <-> NED, FLU <-> FRD
+_SQ = np.array([1.0, 1.0, -1.0, -1.0])    # frames.quat_zup_to_ned
 
 
 @dataclass(frozen=True)
@@ -123,18 +126,24 @@ class _InProcessVehicle:
                                            _GCS_COMP))
 
     def snapshot(self, snap: TelemetrySnapshot, t_sample_s: float) -> None:
+        """What the link's telemetry would hold: the simulator's estimate in NED/FRD (the
+        read-outs of :class:`SimVehicle`, converted in place from its z-up estimate: the
+        sign changes of frames.S are exact, so the numbers are those of ``v.pos_ned_m``
+        etc. without the temporaries of seven property calls per tick)."""
         v, c = self.v, self.cmd
-        snap.pos_ned_m[:] = v.pos_ned_m
-        snap.vel_ned_m_s[:] = v.vel_ned_m_s
-        snap.q_ned[:] = v.q_ned
-        snap.omega_frd_rad_s[:] = v.omega_frd_rad_s
-        snap.arm_rad[:] = v.arm_rad
-        snap.arm_rate_rad_s[:] = v.arm_rate_rad_s
+        es = v._es
+        np.multiply(es[E_POS:E_POS + 3], _SV, out=snap.pos_ned_m)
+        np.multiply(es[E_VEL:E_VEL + 3], _SV, out=snap.vel_ned_m_s)
+        np.multiply(es[E_Q:E_Q + 4], _SQ, out=snap.q_ned)
+        np.multiply(es[E_OM:E_OM + 3], _SV, out=snap.omega_frd_rad_s)
+        x = v._x
+        snap.arm_rad[:] = x[6:8]
+        snap.arm_rate_rad_s[:] = x[14:16]
         snap.posvel_seq += 1
         snap.attitude_seq += 1
         snap.posvel_rx_s = t_sample_s
         snap.armed = bool(c.armed)
-        snap.flight_mode = px4_mode_name(c.heartbeat().custom_mode)
+        snap.flight_mode = px4_mode_name(c.mode.custom_mode)
         snap.landed_state = landed_state_name(c.landed_state)
         snap.in_air = not bool(v.landed)
         snap.connected = True

@@ -187,7 +187,7 @@ def _fly(mission_path: str, law: str, gains_json: str, f: dict, sim_seed: int,
     opts = OfflineOptions(rate_hz=rate, setpoint_delay_s=float(f["setpoint_delay_s"]),
                           telemetry_delay_s=float(f["telemetry_delay_s"]), seed=sim_seed,
                           wind_gear=gear, attitude_lead_s=f["attitude_lead_s"],
-                          keep_trace=keep_trace,
+                          keep_trace=keep_trace, land=False,
                           vehicle_factory=truth_factory(vehicle_kwargs(f), params))
     # the truth's hover thrust is the nominal one; the app believes prop_app's
     return fly_offline(m, params, prop_app, opts)

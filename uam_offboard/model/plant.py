@@ -71,7 +71,14 @@ PAPER_SWING = SwingProfile()  # Section 5: phi1 = sin(0.5t) in +-pi/3, phi2 = co
 @njit(cache=True, nogil=True)
 def _chol_solve(A, b, n, out):
     """Solve A x = b for SPD A (leading n x n block) by Cholesky; A is not modified."""
-    L = np.zeros((8, 8))
+    _chol_solve_ws(A, b, n, out, np.empty((8, 8)), np.empty(8))
+
+
+@njit(cache=True, nogil=True)
+def _chol_solve_ws(A, b, n, out, L, y):
+    """:func:`_chol_solve` in the caller's workspace (``L`` 8 x 8, ``y`` 8): only the
+    lower triangle of the leading n x n block of ``L`` is written and read, so its
+    previous contents do not matter."""
     for i in range(n):
         for j in range(i + 1):
             s = A[i, j]
@@ -81,7 +88,6 @@ def _chol_solve(A, b, n, out):
                 L[i, i] = math.sqrt(s) if s > 0.0 else 1e-300
             else:
                 L[i, j] = s / L[j, j]
-    y = np.empty(8)
     for i in range(n):
         s = b[i]
         for k in range(i):
@@ -184,28 +190,30 @@ def _arm_accel(t, x, arm_mode, arm_prm, arm_cmd, qdd_a, t_side):
 
 
 @njit(cache=True, nogil=True)
-def _deriv(t, x, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, xdot, t_side):
-    M = np.empty((8, 8))
-    C = np.empty((8, 8))
-    G = np.empty(8)
+def _deriv(t, x, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, xdot, t_side, ws8, ws88):
+    """xdot = f(t, x). ``ws8`` (6, 8) and ``ws88`` (3, 8, 8) are scratch space (RK4
+    evaluates this four times per step: no allocation per evaluation)."""
+    M = ws88[0]
+    C = ws88[1]
+    G = ws8[0]
     mcg_into(x[0:8], x[8:16], prm, M, C, G)
-    tau = np.empty(8)
+    tau = ws8[1]
     _gen_force(x, u, tau_ext, act, tau)
-    rhs = np.empty(8)
+    rhs = ws8[2]
     for i in range(8):
         s = tau[i] - G[i]
         for j in range(8):
             s -= C[i, j] * x[8 + j]
         rhs[i] = s
-    qdd = np.empty(8)
+    qdd = ws8[3]
     if arm_mode == _TORQUE:
-        _chol_solve(M, rhs, 8, qdd)
+        _chol_solve_ws(M, rhs, 8, qdd, ws88[2], ws8[4])
     else:
-        qa = np.empty(2)
+        qa = ws8[5]
         _arm_accel(t, x, arm_mode, arm_prm, arm_cmd, qa, t_side)
         for i in range(6):
             rhs[i] -= M[i, 6] * qa[0] + M[i, 7] * qa[1]
-        _chol_solve(M, rhs, 6, qdd)
+        _chol_solve_ws(M, rhs, 6, qdd, ws88[2], ws8[4])
         qdd[6] = qa[0]
         qdd[7] = qa[1]
     for i in range(8):
@@ -214,23 +222,26 @@ def _deriv(t, x, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, xdot, t_side)
 
 
 @njit(cache=True, nogil=True)
-def _rk4(t, x, h, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, out):
-    k1 = np.empty(16)
-    k2 = np.empty(16)
-    k3 = np.empty(16)
-    k4 = np.empty(16)
-    tmp = np.empty(16)
+def _rk4(t, x, h, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, out, ws16, ws8, ws88):
+    """One RK4 step; ``ws16`` (5, 16), ``ws8``, ``ws88``: scratch space (see _deriv)."""
+    k1 = ws16[0]
+    k2 = ws16[1]
+    k3 = ws16[2]
+    k4 = ws16[3]
+    tmp = ws16[4]
     tm = t + 0.5 * h  # the substep's branch of the clipped swing
-    _deriv(t, x, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, k1, tm)
+    _deriv(t, x, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, k1, tm, ws8, ws88)
     for i in range(16):
         tmp[i] = x[i] + 0.5 * h * k1[i]
-    _deriv(t + 0.5 * h, tmp, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, k2, tm)
+    _deriv(t + 0.5 * h, tmp, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, k2, tm, ws8,
+           ws88)
     for i in range(16):
         tmp[i] = x[i] + 0.5 * h * k2[i]
-    _deriv(t + 0.5 * h, tmp, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, k3, tm)
+    _deriv(t + 0.5 * h, tmp, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, k3, tm, ws8,
+           ws88)
     for i in range(16):
         tmp[i] = x[i] + h * k3[i]
-    _deriv(t + h, tmp, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, k4, tm)
+    _deriv(t + h, tmp, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, k4, tm, ws8, ws88)
     for i in range(16):
         out[i] = x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
 
@@ -266,12 +277,20 @@ def _swing_impulse(t, x, prm, sw):
 @njit(cache=True, nogil=True)
 def _step(t, x, dt, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, out):
     """One plant step of dt from t (splitting at swing clip events). Returns #events."""
+    return _step_ws(t, x, dt, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, out,
+                    np.empty((6, 16)), np.empty((6, 8)), np.empty((3, 8, 8)))
+
+
+@njit(cache=True, nogil=True)
+def _step_ws(t, x, dt, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, out, ws16, ws8, ws88):
+    """:func:`_step` in the caller's scratch space (``ws16`` (6, 16), ``ws8`` (6, 8),
+    ``ws88`` (3, 8, 8); contents irrelevant): a loop of many steps allocates it once."""
     for i in range(16):
         out[i] = x[i]
     nev = 0
     tc = t
     t_end = t + dt
-    cur = np.empty(16)
+    cur = ws16[5]
     while True:
         te = _swing_next_event(tc, arm_prm) if arm_mode == _SWING else np.inf
         stop = te if te < t_end - 1e-12 else t_end
@@ -279,7 +298,8 @@ def _step(t, x, dt, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, out):
         if h > 1e-12:
             for i in range(16):
                 cur[i] = out[i]
-            _rk4(tc, cur, h, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, out)
+            _rk4(tc, cur, h, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, out, ws16, ws8,
+                 ws88)
         tc = stop
         if arm_mode == _SWING:
             if stop < t_end:

@@ -49,7 +49,7 @@ from uam_offboard.frames import (
 )
 from uam_offboard.model.disturbances import paper_disturbance_into
 from uam_offboard.model.params import UamParams
-from uam_offboard.model.plant import ARM_MODES, PAPER_SWING, Plant, SwingProfile, _step
+from uam_offboard.model.plant import ARM_MODES, PAPER_SWING, Plant, SwingProfile, _step_ws
 from uam_offboard.rotations import euler_rates_matrix_Q, euler_zyx_to_quat, quat_to_euler_zyx
 from uam_offboard.sim.attitude_control import (
     AttitudeControlParams,
@@ -184,6 +184,9 @@ def _advance(n, k, dt, x, ctl, sp, mode, cfg, attg, posg, wc, ws, noise, ni, win
     drag = np.empty(3)
     fh = np.empty(2)
     vel = np.empty(3)
+    ws16 = np.empty((6, 16))       # the plant step's scratch space, once per call
+    ws8 = np.empty((6, 8))
+    ws88 = np.empty((3, 8, 8))
     pos = es[E_POS:E_POS + 3]      # the estimate: what PX4's controllers read
     vel_e = es[E_VEL:E_VEL + 3]
     q = es[E_Q:E_Q + 4]
@@ -291,7 +294,7 @@ def _advance(n, k, dt, x, ctl, sp, mode, cfg, attg, posg, wc, ws, noise, ni, win
                 arm[j] += min(max(sp[S_ARM + j] - arm[j], -r), r)
         for i in range(16):
             xp[i] = x[i]
-        _step(t, x, dt, u, te, prm, 0, arm_mode, arm_prm, arm, out)
+        _step_ws(t, x, dt, u, te, prm, 0, arm_mode, arm_prm, arm, out, ws16, ws8, ws88)
         fh[0] = thrust * bz[0] + te[0]
         fh[1] = thrust * bz[1] + te[1]
         ctl[K_CONTACT] = ground_contact_nb(xp, out, ctl[K_CONTACT], thrust * bz[2] + te[2], fh,
@@ -485,6 +488,7 @@ class SimVehicle:
         self._set_limits(None)
         self._noise = NoiseStream(self._seed)
         self._wind_t0_s = None
+        self._sched_next = None
         if self.wind_schedule is not None:
             if self.wind_schedule.origin == "start" or not on_ground:
                 self._wind_t0_s = 0.0
@@ -632,9 +636,16 @@ class SimVehicle:
 
     def _steps_to_schedule_change(self) -> int | None:
         """Physics steps until the wind schedule's next change (None: none known yet)."""
-        if self.wind_schedule is None or self._wind_t0_s is None:
+        t0, sched = self._wind_t0_s, self.wind_schedule
+        if sched is None or t0 is None:
             return None
-        t_next = self._wind_t0_s + self.wind_schedule.next_change_s(self.t_s - self._wind_t0_s)
+        t_rel = self.t_s - t0
+        nxt = self._sched_next      # (schedule, t0, its time of the next change), cached
+        if nxt is None or nxt[0] is not sched or nxt[1] != t0 or not nxt[2] > t_rel + 1e-12:
+            # the cached change is still the first one after t_rel while it lies ahead
+            # (the steps are sorted): WindSchedule.next_change_s only when it has passed
+            nxt = self._sched_next = (sched, t0, sched.next_change_s(t_rel))
+        t_next = t0 + nxt[2]
         if not math.isfinite(t_next):
             return None
         return max(1, int(math.ceil((t_next - self.t_s) / self.dt_s - 1e-9)))
