@@ -90,15 +90,18 @@ def test_bad_factors_name_file_key_and_expectation(factors, key, text):
     assert msg.startswith("t.yaml") and key in msg and text in msg
 
 
-@pytest.mark.parametrize("name", [n for n, f in FACTORS.items() if not f.applied])
-def test_factors_the_loop_cannot_apply_are_refused_not_ignored(name):
-    fac = FACTORS[name]
-    spec({name: fac.default})                      # the default is fine
-    other = "noisy" if fac.kind is str else 0.01
+def test_a_factor_the_loop_cannot_apply_is_refused_not_ignored(monkeypatch):
+    # every factor is applied today; the refusal stays for the next one declared early
+    import dataclasses
+    from uam_offboard.campaign import spec as spec_mod
+    fac = dataclasses.replace(FACTORS["rate_p_scale"], name="future_x", applied=False,
+                              needs="a model of it")
+    monkeypatch.setitem(spec_mod.FACTORS, "future_x", fac)
+    spec({"future_x": fac.default})                # the default is fine
     with pytest.raises(CampaignSpecError) as ei:
-        spec({name: other})
+        spec({"future_x": 0.5})
     msg = str(ei.value)
-    assert f"factor '{name}' cannot be applied" in msg and "\n" not in msg
+    assert "factor 'future_x' cannot be applied" in msg and "\n" not in msg
 
 
 def test_errors_carry_the_line(tmp_path):

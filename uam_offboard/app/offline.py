@@ -12,6 +12,20 @@ timing (ticks are exact). Transport is two fixed delays: the telemetry sample is
 and a setpoint takes effect ``setpoint_delay_s`` after the tick that computed it (at tick
 granularity). 10 ms of setpoint delay reproduces the errors of real ``fly --sim`` flights
 (docs/flying.md).
+
+An imperfect link (``setpoint_jitter_s``, ``setpoint_loss_frac``, ``telemetry_jitter_s``,
+``telemetry_loss_frac``; all 0 by default, and then no random number is drawn): each
+setpoint is lost with probability ``setpoint_loss_frac`` or else takes effect |N(0,
+``setpoint_jitter_s``)| later than ``setpoint_delay_s`` (first in, first out: a setpoint
+never overtakes an earlier one, as on one serial or UDP link without reordering). Each
+tick's telemetry sample (position, velocity, attitude, rates, joints) is lost with
+probability ``telemetry_loss_frac`` or else is |N(0, ``telemetry_jitter_s``)| older than
+``telemetry_delay_s``; a sample that would be a control period old or more has been
+overtaken by the next one and counts as lost. A tick without a fresh sample reads the last
+one, with its true age (the flight predicts it forward by that age, and its staleness rules
+see it). Heartbeat, mode and landed state are not subject to it. Draws come from their own
+stream seeded by (``seed``, "LINK"): the vehicle's wind and sensor noise are the same with
+and without a lossy link.
 """
 
 from __future__ import annotations
@@ -58,6 +72,10 @@ class OfflineOptions:
     keep_trace: bool = False              # return per-tick arrays (t, e, f_hat, tilt, ...)
     land: bool = True                     # False: stop at the end of tracking (faster)
     max_time_s: float | None = None       # stop the flight after this much sim time [s]
+    setpoint_jitter_s: float = 0.0        # std of the extra setpoint latency |N(0, s)| [s]
+    setpoint_loss_frac: float = 0.0       # probability that a setpoint is lost
+    telemetry_jitter_s: float = 0.0       # std of the extra telemetry sample age [s]
+    telemetry_loss_frac: float = 0.0      # probability that a tick's sample is lost
     # builds the simulated vehicle (the truth) from (params, propulsion, **SimVehicle
     # keywords); None: SimVehicle itself. Campaigns pass one to fly a vehicle that differs
     # from the model the controller is given (model error, motor lag, servo, PX4 gains)
@@ -125,6 +143,16 @@ class _InProcessVehicle:
         self._take(self.cmd.handle_command(mavlink.MAV_CMD_DO_SET_ACTUATOR, p, t_s, _GCS_SYS,
                                            _GCS_COMP))
 
+    def status(self, snap: TelemetrySnapshot) -> None:
+        """The vehicle's status in the snapshot (heartbeat, landed state), without a new
+        position/attitude sample (a lost telemetry sample)."""
+        v, c = self.v, self.cmd
+        snap.armed = bool(c.armed)
+        snap.flight_mode = px4_mode_name(c.mode.custom_mode)
+        snap.landed_state = landed_state_name(c.landed_state)
+        snap.in_air = not bool(v.landed)
+        snap.connected = True
+
     def snapshot(self, snap: TelemetrySnapshot, t_sample_s: float) -> None:
         """What the link's telemetry would hold: the simulator's estimate in NED/FRD (the
         read-outs of :class:`SimVehicle`, converted in place from its z-up estimate: the
@@ -168,9 +196,20 @@ def fly_offline(mission: Mission, params: UamParams | None = None,
     n_tel = int(round(o.telemetry_delay_s / dt_phys))
     if not 0 <= n_tel < n_tick:
         raise ValueError("telemetry_delay_s: expected 0 .. one control period")
+    sp_jit, sp_loss = float(o.setpoint_jitter_s), float(o.setpoint_loss_frac)
+    tel_jit, tel_loss = float(o.telemetry_jitter_s), float(o.telemetry_loss_frac)
+    for name, val, hi in (("setpoint_jitter_s", sp_jit, math.inf),
+                          ("telemetry_jitter_s", tel_jit, math.inf),
+                          ("setpoint_loss_frac", sp_loss, 1.0),
+                          ("telemetry_loss_frac", tel_loss, 1.0)):
+        if not 0.0 <= val <= hi:
+            raise ValueError(f"{name}: expected 0 .. {hi:g}, got {val!r}")
+    seed = s.seed if o.seed is None else o.seed
+    lossy = bool(sp_jit or sp_loss or tel_jit or tel_loss)
+    link_rng = np.random.default_rng([int(seed), 0x4C494E4B]) if lossy else None  # "LINK"
     make_vehicle = o.vehicle_factory or SimVehicle
     v = make_vehicle(params, propulsion, dt_s=dt_phys,
-                     seed=s.seed if o.seed is None else o.seed,
+                     seed=seed,
                      wind_gear=s.wind_gear if o.wind_gear is None else o.wind_gear,
                      disturbance=s.disturbance, turbulence=s.turbulence,
                      **sim_vehicle_options(s, constant_wind=o.wind_gear is not None))
@@ -194,6 +233,8 @@ def fly_offline(mission: Mission, params: UamParams | None = None,
     actions = flight.preflight_done(t, snap, hover_thrust_norm=cmd.params["MPC_THR_HOVER"],
                                     thr_mdl_fac=cmd.params["THR_MDL_FAC"])
     pending: list[tuple[int, np.ndarray, float]] = []    # (physics step, q_ned, thrust)
+    k_last_sp = 0            # delivery step of the newest pending setpoint (FIFO)
+    sp_lost = tel_lost = sp_sent = 0
     streaming = False
     results: list[tuple[int, bool, str, str]] = []
     invalid = 0
@@ -225,15 +266,34 @@ def fly_offline(mission: Mission, params: UamParams | None = None,
         for token, ok, msg, name in results:
             mach.command_done(token, ok, msg, result_name=name)
         results.clear()
-        # sample (telemetry_delay_s before the tick), then the rest of the way to the tick
-        v.step(n_tick - n_tel)
-        sim.snapshot(snap, t + period - o.telemetry_delay_s)
-        v.step(n_tel)
-        k_now += n_tick
-        t = k_now * dt_phys
-        snap.t_s = t
-        snap.age_posvel_s = snap.age_attitude_s = snap.age_rates_s = snap.age_arm_s = \
-            o.telemetry_delay_s
+        if not lossy:
+            # sample (telemetry_delay_s before the tick), then the rest of the way to it
+            v.step(n_tick - n_tel)
+            sim.snapshot(snap, t + period - o.telemetry_delay_s)
+            v.step(n_tel)
+            k_now += n_tick
+            t = k_now * dt_phys
+            snap.t_s = t
+            snap.age_posvel_s = snap.age_attitude_s = snap.age_rates_s = snap.age_arm_s = \
+                o.telemetry_delay_s
+        else:
+            n_age = n_tel
+            if tel_jit:
+                n_age += int(round(abs(float(link_rng.normal(0.0, tel_jit))) / dt_phys))
+            lost = bool(tel_loss) and float(link_rng.random()) < tel_loss
+            if lost or n_age >= n_tick:      # lost, or overtaken by the next sample
+                v.step(n_tick)
+                sim.status(snap)
+                tel_lost += 1
+            else:
+                v.step(n_tick - n_age)
+                sim.snapshot(snap, (k_now + n_tick - n_age) * dt_phys)
+                v.step(n_age)
+            k_now += n_tick
+            t = k_now * dt_phys
+            snap.t_s = t
+            snap.age_posvel_s = snap.age_attitude_s = snap.age_rates_s = snap.age_arm_s = \
+                t - snap.posvel_rx_s
         snap.age_any_s = o.telemetry_delay_s
         while pending and pending[0][0] <= k_now:   # setpoints whose time has come
             _, qsp, u = pending.pop(0)
@@ -244,7 +304,17 @@ def fly_offline(mission: Mission, params: UamParams | None = None,
         done = perform(out.actions)
         sp = out.setpoint
         if out.send and streaming:
-            pending.append((k_now + n_sp, sp.q_ned.copy(), sp.thrust_norm))
+            sp_sent += 1
+            if not lossy:
+                pending.append((k_now + n_sp, sp.q_ned.copy(), sp.thrust_norm))
+            elif sp_loss and float(link_rng.random()) < sp_loss:
+                sp_lost += 1
+            else:
+                k_del = k_now + n_sp
+                if sp_jit:
+                    k_del += int(round(abs(float(link_rng.normal(0.0, sp_jit))) / dt_phys))
+                k_last_sp = max(k_del, k_last_sp)
+                pending.append((k_last_sp, sp.q_ned.copy(), sp.thrust_norm))
         if sp is not None and not sp.valid and mach.engaged:
             invalid += 1
         if out.arm_rad is not None and streaming:
@@ -273,7 +343,9 @@ def fly_offline(mission: Mission, params: UamParams | None = None,
         "mission": m.name, "controller": m.controller.name,
         "offline": {"setpoint_delay_s": o.setpoint_delay_s,
                     "telemetry_delay_s": o.telemetry_delay_s,
-                    "physics_dt_s": dt_phys, "invalid_setpoints": invalid},
+                    "physics_dt_s": dt_phys, "invalid_setpoints": invalid,
+                    "setpoints_sent": sp_sent, "setpoints_lost": sp_lost,
+                    "telemetry_samples_lost": tel_lost},
     })
     if not o.land and mach.tracking_done:
         doc["completed"] = not mach.failsafes

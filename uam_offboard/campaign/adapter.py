@@ -8,7 +8,11 @@ How each factor reaches the loop (the loop and the vehicle are not this branch's
 only their public constructors are used):
 
 - transport, loop rate, attitude lead: :class:`OfflineOptions` fields;
-- disturbance, turbulence: ``dataclasses.replace`` of the mission's ``sim`` section;
+- disturbance, turbulence, the estimator profile (``sim.sensors``) and the wind schedule
+  (``sim.wind_schedule``): ``dataclasses.replace`` of the mission's ``sim`` section;
+- the initial offset: ``dataclasses.replace`` of the mission's start point (the path is
+  relative to it), so the app's approach starts that far from where it engages;
+- setpoint/telemetry jitter and loss: :class:`OfflineOptions` fields (its link model);
 - the controller and its gains: ``dataclasses.replace`` of the mission's controller
   (``gains_from_mapping`` builds and validates the config, as the mission loader does);
 - model error (the truth differs from what the controller and the thrust model assume),
@@ -60,7 +64,9 @@ def _mission(path: str):
 
 @lru_cache(maxsize=256)
 def _mission_for(path: str, law: str, gains_json: str, disturbance: str | None,
-                 turbulence: bool | None):
+                 turbulence: bool | None, sensors: str | None = None,
+                 wind_schedule: str | None = None, offset_m: float = 0.0,
+                 offset_dir_deg: float = 0.0):
     import json
 
     from uam_offboard.control.config import gains_from_mapping
@@ -76,7 +82,27 @@ def _mission_for(path: str, law: str, gains_json: str, disturbance: str | None,
         sim = dataclasses.replace(sim, disturbance=disturbance)
     if turbulence is not None:
         sim = dataclasses.replace(sim, turbulence=bool(turbulence))
-    return dataclasses.replace(m, controller=ctl, sim=sim, _plan=None)
+    if sensors is not None:
+        sim = dataclasses.replace(sim, sensors=sensors)
+    if wind_schedule is not None:
+        sim = _with_schedule(sim, wind_schedule)
+    start = m.start_pos_m
+    if offset_m:
+        az = math.radians(offset_dir_deg)      # NED azimuth -> z-up (x north, y west)
+        start = start + np.array([offset_m * math.cos(az), -offset_m * math.sin(az), 0.0])
+    return dataclasses.replace(m, controller=ctl, sim=sim, start_pos_m=start, _plan=None)
+
+
+def _with_schedule(sim, text: str):
+    """The mission's ``sim`` with the wind schedule ``text`` ('none': constant wind at the
+    mission's rated gear), through the mission schema's own types and checks."""
+    from uam_offboard.mission.schema import WindStepSpec
+    from uam_offboard.sim.wind import WindSchedule
+    if text == "none":
+        return dataclasses.replace(sim, wind_schedule=None)
+    steps = tuple(WindStepSpec(at_s=at, gear=g, turbulence=bool(turb))
+                  for at, g, turb in WindSchedule.parse(text).steps)
+    return dataclasses.replace(sim, wind_schedule=steps, wind_gear=steps[-1].gear)
 
 
 def _scale3(v, s):
@@ -159,7 +185,8 @@ def twin_factors(f: dict) -> dict:
     (rate, attitude lead) kept."""
     t = {n: fac.default for n, fac in FACTORS.items()}
     t.update(rate_hz=f["rate_hz"], attitude_lead_s=f["attitude_lead_s"], wind_gear=0,
-             disturbance="none", turbulence=False, wind_speed_m_s=None)
+             disturbance="none", turbulence=False, wind_speed_m_s=None,
+             wind_schedule="none", estimator_profile=f.get("estimator_profile"))
     return t
 
 
@@ -173,14 +200,17 @@ def _gains_json(mission_path: str, variant) -> str:
 def _fly(mission_path: str, law: str, gains_json: str, f: dict, sim_seed: int,
          keep_trace: bool) -> dict:
     from uam_offboard.app.offline import OfflineOptions, fly_offline
-    m = _mission_for(mission_path, law, gains_json, f["disturbance"], f["turbulence"])
+    m = _mission_for(mission_path, law, gains_json, f["disturbance"], f["turbulence"],
+                     f["estimator_profile"], f["wind_schedule"], float(f["initial_offset_m"]),
+                     float(f["initial_offset_direction_deg"]))
     rate = float(f["rate_hz"] or m.loop_rate_hz)
     if f["telemetry_delay_s"] >= 1.0 / rate - 1e-3:
         raise ValueError(f"telemetry_delay_s {f['telemetry_delay_s']:g} s: expected below "
                          f"one control period ({1.0 / rate:g} s) minus one physics step")
     gear = f["wind_gear"]
-    if f["wind_speed_m_s"] is not None:
-        gear = 2
+    if f["wind_speed_m_s"] is not None and f["wind_schedule"] in (None, "none"):
+        gear = 2        # a constant wind at that speed (with a wind_schedule factor: the
+                        # schedule's gear 2 blows at that speed)
     params, prop = controller_view()
     prop_app = dataclasses.replace(prop, hover_thrust_norm=prop.hover_thrust_norm * (
         1.0 + float(f["hover_thrust_error_frac"])))
@@ -188,6 +218,10 @@ def _fly(mission_path: str, law: str, gains_json: str, f: dict, sim_seed: int,
                           telemetry_delay_s=float(f["telemetry_delay_s"]), seed=sim_seed,
                           wind_gear=gear, attitude_lead_s=f["attitude_lead_s"],
                           keep_trace=keep_trace, land=False,
+                          setpoint_jitter_s=float(f["setpoint_jitter_s"]),
+                          setpoint_loss_frac=float(f["setpoint_loss_frac"]),
+                          telemetry_jitter_s=float(f["telemetry_jitter_s"]),
+                          telemetry_loss_frac=float(f["telemetry_loss_frac"]),
                           vehicle_factory=truth_factory(vehicle_kwargs(f), params))
     # the truth's hover thrust is the nominal one; the app believes prop_app's
     return fly_offline(m, params, prop_app, opts)
@@ -202,11 +236,12 @@ def _tracking_errors(doc: dict) -> np.ndarray:
 
 @lru_cache(maxsize=64)
 def _twin(mission_path: str, law: str, gains_json: str, rate_hz, lead_s,
-          sim_seed: int) -> np.ndarray:
+          sim_seed: int, sensors: str | None = None) -> np.ndarray:
     """The undisturbed twin flies the run's own seed: the simulator's estimator noise (the
     mission's ``sim.sensors`` profile) is then the same realisation in both flights, so the
     difference is the disturbances' doing alone, as the paper's metric means it."""
-    f = twin_factors({"rate_hz": rate_hz, "attitude_lead_s": lead_s})
+    f = twin_factors({"rate_hz": rate_hz, "attitude_lead_s": lead_s,
+                      "estimator_profile": sensors})
     return _tracking_errors(_fly(mission_path, law, gains_json, f, sim_seed, True))
 
 
@@ -235,11 +270,14 @@ def fly_run(run: RunSpec) -> dict:
                    convergence_time_s=_float(doc["convergence_time_s"]) if have else None,
                    failsafes=len(doc.get("failsafes") or []),
                    invalid_setpoints=int(doc["offline"]["invalid_setpoints"]),
+                   setpoints_lost=int(doc["offline"].get("setpoints_lost", 0)),
+                   telemetry_samples_lost=int(doc["offline"].get("telemetry_samples_lost",
+                                                                 0)),
                    tracking_samples=int(doc["tracking_samples"]))
         if run.robustness and have:
             e = _tracking_errors(doc)
             e0 = _twin(run.mission, run.controller.name, gj, f["rate_hz"],
-                       f["attitude_lead_s"], run.sim_seed)
+                       f["attitude_lead_s"], run.sim_seed, f["estimator_profile"])
             n = min(len(e), len(e0))
             rob = (np.mean(np.abs(e[:n] - e0[:n]), axis=0) if n else np.full(3, math.nan))
             rec["robustness_axes_m"] = [float(x) for x in rob]

@@ -20,7 +20,8 @@ from uam_offboard.campaign.spec import FACTORS, CampaignSpecError, RunSpec, load
 #: factors ``fly --sim`` can be told through the mission file it flies
 EXPRESSIBLE = {"wind_gear": "sim.wind_gear", "turbulence": "sim.turbulence",
                "disturbance": "sim.disturbance", "rate_hz": "loop_rate_hz",
-               "attitude_lead_s": "controller.attitude_lead_s"}
+               "attitude_lead_s": "controller.attitude_lead_s",
+               "estimator_profile": "sim.sensors", "wind_schedule": "sim.wind_schedule"}
 #: why the others cannot be, yet
 _WHY = {
     "setpoint_delay_s": "real transport over MAVLink (measure it in the flight summary)",
@@ -42,6 +43,13 @@ _WHY = {
     "rate_p_scale": "no sim flag for PX4's rate gains",
     "rate_i_scale": "no sim flag for PX4's rate gains",
     "rate_d_scale": "no sim flag for PX4's rate gains",
+    "setpoint_jitter_s": "real transport over MAVLink (the sim has no jitter or loss flag)",
+    "setpoint_loss_frac": "real transport over MAVLink (the sim has no jitter or loss flag)",
+    "telemetry_jitter_s": "real transport over MAVLink (the sim has no jitter or loss flag)",
+    "telemetry_loss_frac": "real transport over MAVLink (the sim has no jitter or loss flag)",
+    "initial_offset_m": "a mission's start point is (0, 0, takeoff.altitude_m) from home",
+    "initial_offset_direction_deg": "a mission's start point is (0, 0, takeoff.altitude_m) "
+                                    "from home",
 }
 
 
@@ -196,6 +204,17 @@ def write_mission(run: RunSpec, out_dir: Path) -> Path:
         sim["turbulence"] = bool(f["turbulence"])
     if f["disturbance"] is not None:
         sim["disturbance"] = f["disturbance"]
+    if f["estimator_profile"] is not None:
+        sim["sensors"] = f["estimator_profile"]
+    if f["wind_schedule"] == "none" or (gear is not None and f["wind_schedule"] is None):
+        sim.pop("wind_schedule", None)        # a constant gear (as the in-process run flies)
+        sim.pop("wind_schedule_from", None)
+    elif f["wind_schedule"] is not None:
+        from uam_offboard.sim.wind import WindSchedule
+        steps = WindSchedule.parse(f["wind_schedule"]).steps
+        sim["wind_schedule"] = [{"at_s": float(at), "gear": int(g), "turbulence": bool(tb)}
+                                for at, g, tb in steps]
+        sim["wind_gear"] = int(steps[-1][1])
     path = out_dir / f"{raw['name']}.yaml"
     path.write_text(f"# written by: uam-offboard campaign --run {run.k} --write-mission\n"
                     f"# not expressed (see {path.stem}.settings.json): "

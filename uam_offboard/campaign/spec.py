@@ -69,14 +69,24 @@ class Factor:
     choices: tuple | None = None
     applied: bool = True        # False: declared, but the loop cannot apply it yet
     needs: str = ""             # for applied=False: what must exist first
+    check: Any = None           # str factors: callable(value) raising ValueError if bad
 
 
 def _f(name, default, unit, doc, **kw) -> tuple[str, Factor]:
     return name, Factor(name, default, unit, doc, **kw)
 
 
-_PENDING_EST = "the estimator branch's sensor/estimator profiles (sim/estimator.py)"
-_PENDING_LINK = "a transport model with jitter and loss in the offline driver (flight-core)"
+def _check_schedule(text: str) -> None:
+    """A ``wind_schedule`` factor value: 'none' or ``uam-offboard sim --wind-schedule``
+    text (``T:GEAR[+turb],...``, times increasing)."""
+    if text == "none":
+        return
+    from uam_offboard.sim.wind import WindSchedule
+    steps = WindSchedule.parse(text).steps
+    if any(b[0] <= a[0] for a, b in zip(steps, steps[1:], strict=False)):
+        raise ValueError(f"wind schedule {text!r}: expected increasing times")
+    if any(g not in (0, 1, 2) or at < 0 for at, g, _ in steps):
+        raise ValueError(f"wind schedule {text!r}: expected times >= 0 and gears 0, 1, 2")
 
 #: Every factor a campaign may randomize, with its default and where it acts.
 FACTORS: dict[str, Factor] = dict([
@@ -85,17 +95,18 @@ FACTORS: dict[str, Factor] = dict([
        "reproduces real `fly --sim` flights)", lo=0.0, hi=0.5),
     _f("telemetry_delay_s", 0.002, "s", "age of the telemetry sample a tick reads (must be "
        "below one control period)", lo=0.0, hi=0.1),
-    _f("setpoint_jitter_s", 0.0, "s", "random extra setpoint latency (std)", lo=0.0, hi=0.5,
-       applied=False, needs=_PENDING_LINK),
-    _f("setpoint_loss_frac", 0.0, "-", "fraction of setpoints lost", lo=0.0, hi=1.0,
-       applied=False, needs=_PENDING_LINK),
-    _f("telemetry_jitter_s", 0.0, "s", "random extra telemetry latency (std)", lo=0.0,
-       hi=0.5, applied=False, needs=_PENDING_LINK),
-    _f("telemetry_loss_frac", 0.0, "-", "fraction of telemetry samples lost", lo=0.0,
-       hi=1.0, applied=False, needs=_PENDING_LINK),
+    _f("setpoint_jitter_s", 0.0, "s", "std of a random extra setpoint latency |N(0, s)| "
+       "per setpoint (first in, first out)", lo=0.0, hi=0.5),
+    _f("setpoint_loss_frac", 0.0, "-", "probability that a setpoint is lost", lo=0.0,
+       hi=1.0),
+    _f("telemetry_jitter_s", 0.0, "s", "std of a random extra age |N(0, s)| of each tick's "
+       "telemetry sample (a period or more: overtaken, counts as lost)", lo=0.0, hi=0.5),
+    _f("telemetry_loss_frac", 0.0, "-", "probability that a tick's telemetry sample is "
+       "lost (the tick reads the previous one, older)", lo=0.0, hi=1.0),
     # ---- sensors
-    _f("estimator_profile", "ideal", "-", "sensor noise + delay profile of the simulated "
-       "estimator ('ideal': the true state)", kind=str, applied=False, needs=_PENDING_EST),
+    _f("estimator_profile", None, "-", "sensor noise + delay profile of the simulated "
+       "estimator (sim/estimator.py; default: the mission's sim.sensors)", kind=str,
+       choices=("ideal", "indoor_mocap", "gps_outdoor")),
     # ---- model error: the truth (SimVehicle) differs from what the controller assumes
     _f("body_mass_scale", 1.0, "-", "true body mass / the model's", lo=0.5, hi=2.0),
     _f("link_mass_scale", 1.0, "-", "true link masses / the model's (both links)",
@@ -128,14 +139,16 @@ FACTORS: dict[str, Factor] = dict([
        "(7.7 light, 15 moderate)", lo=0.0, hi=40.0),
     _f("disturbance", None, "-", "Eq. (39)-(40) disturbances 'paper' or 'none' (default: "
        "the mission's sim.disturbance)", kind=str, choices=("paper", "none")),
-    _f("wind_schedule", "constant", "-", "wind changing during the flight (gear steps, "
-       "gust fronts)", kind=str, applied=False,
-       needs="the estimator branch's wind schedule (sim/wind.py)"),
+    _f("wind_schedule", None, "-", "the fan by time, 'T:GEAR[+turb],...' from the "
+       "mission's sim.wind_schedule_from (as `sim --wind-schedule`), or 'none' (constant: "
+       "the mission's wind_gear); with wind_speed_m_s its gear 2 blows at that speed "
+       "(default: the mission's sim.wind_schedule)", kind=str, check=_check_schedule),
     # ---- initial conditions
-    _f("initial_offset_m", 0.0, "m", "offset of the vehicle from the start point when the "
-       "controller engages", lo=0.0, hi=5.0, applied=False,
-       needs="an initial-state option in the offline driver (flight-core): fly_offline "
-       "always engages where PX4's takeoff ended"),
+    _f("initial_offset_m", 0.0, "m", "horizontal offset of the mission's start point (and "
+       "path) from where PX4's takeoff ends and the controller engages: the app's approach "
+       "must cover it", lo=0.0, hi=5.0),
+    _f("initial_offset_direction_deg", 0.0, "deg", "direction of initial_offset_m (NED "
+       "azimuth: 0 north, 90 east)", lo=-360.0, hi=360.0),
     # ---- PX4's attitude loop (the sim's AttitudeControlParams)
     _f("att_p_scale", 1.0, "-", "PX4 MC_ROLL_P/MC_PITCH_P/MC_YAW_P / default", lo=0.1,
        hi=5.0),
@@ -452,6 +465,9 @@ def spec_from_mapping(data: Any, *, file: str = "<campaign>", base_dir: Path | s
                    f"(needs {fac.needs}); only its default {fac.default!r} is accepted",
                    has_got=False)
         factors[fname] = dist
+    if "wind_schedule" in factors and "wind_gear" in factors:
+        c.fail("factors.wind_schedule", "expected either wind_gear (a constant gear) or "
+               "wind_schedule, not both", has_got=False)
     if "wind_speed_m_s" in factors and "wind_gear" in factors:
         c.fail("factors.wind_speed_m_s", "expected either wind_gear or wind_speed_m_s, not "
                "both (a wind speed is flown as gear 2 at that speed)", has_got=False)
@@ -552,6 +568,11 @@ def _check_value(c: _Ctx, key: str, fac: Factor, v: Any) -> Any:
             c.fail(key, "expected a string", v)
         if fac.choices and v not in fac.choices:
             c.fail(key, f"expected one of {list(fac.choices)}", v)
+        if fac.check is not None:
+            try:
+                fac.check(v)
+            except ValueError as exc:
+                c.fail(key, f"expected a valid value ({exc})", v)
         return v
     if fac.kind is int:
         if isinstance(v, bool) or not isinstance(v, int):
