@@ -1,22 +1,25 @@
-# A gains grid: CNGFTSM's position gains around the shipped ones (alpha = lam = 3) over the
-# field spread of robustness.yaml (the same factors), 2 x 3 gain sets, every set flying the
-# same draws. This is the campaign form of tools/tune_offline.py's grid (that tool is
-# flight-core's file). Run:
-#   nice -n 10 uam-offboard campaign campaigns/gains_cngftsm.yaml --out campaign_out/gains
+# A gains grid: CNGFTSM with the shipped lam 2 against last round's lam 3, over the field spread of
+# robustness.yaml (the same factors, the same seed: the same draws), every gain set flying
+# every draw. The campaign form of tools/tune_offline.py (which now runs this file). Run:
+#   nice -n 10 uam-offboard campaign campaigns/gains_cngftsm.yaml --jobs 2 --out campaign_out/gains
 name: gains_cngftsm
 seed: 20261216                 # the robustness campaign's draws
 runs: 30
+robustness: false              # the error is the criterion here; the twin would double the CPU
 missions: [../missions/polygon_1m8.yaml]
 gains_grid:
   - name: cngftsm
     base: mission              # layered over the mission's gains
     grid:
-      position.alpha: [[2.0, 2.0, 2.0], [3.0, 3.0, 3.0]]
-      position.lam: [[1.5, 1.5, 1.5], [2.0, 2.0, 2.0], [3.0, 3.0, 3.0]]
+      position.lam: [[2.0, 2.0, 2.0], [3.0, 3.0, 3.0]]   # lam 2: shipped since this round
 factors:
   # transport between the app and PX4 (companion computer, MAVLink over UDP)
   setpoint_delay_s: {dist: uniform, low: 0.005, high: 0.030}
   telemetry_delay_s: {dist: uniform, low: 0.001, high: 0.008}
+  setpoint_jitter_s: {dist: uniform, low: 0.0, high: 0.005}
+  setpoint_loss_frac: {dist: uniform, low: 0.0, high: 0.02}
+  telemetry_jitter_s: {dist: uniform, low: 0.0, high: 0.003}
+  telemetry_loss_frac: {dist: uniform, low: 0.0, high: 0.02}
   # model error: what the controller assumes vs the airframe
   body_mass_scale: {dist: normal, mean: 1.0, std: 0.03, low: 0.92, high: 1.08}
   link_mass_scale: {dist: normal, mean: 1.0, std: 0.05, low: 0.85, high: 1.15}
@@ -28,10 +31,18 @@ factors:
   arm_servo_lag_s: {dist: lognormal, median: 0.17, sigma: 0.35, low: 0.05, high: 0.50}
   # wind: calm to a gentle breeze, any direction, gusts and Dryden turbulence
   wind_speed_m_s: {dist: uniform, low: 0.0, high: 5.0}
+  # half the draws: the wind steps up during the flight as the paper's fan did (calm, gear 1
+  # at the sim's 2 m/s from 14 s after lift-off, the drawn speed from 22 s); the others: the
+  # drawn speed all along
+  wind_schedule: {dist: choice, values: [none, "0:0,14:1,22:2"]}
   wind_direction_deg: {dist: uniform, low: 0.0, high: 360.0}
   gust_sigma_scale: {dist: uniform, low: 0.5, high: 1.5}
   turbulence: {dist: choice, values: [false, true]}
   turbulence_w20_m_s: {dist: uniform, low: 3.0, high: 7.7}
+  # where PX4's takeoff ends, relative to the start point (drift in the climb, home offset)
+  initial_offset_m: {dist: uniform, low: 0.0, high: 0.3}
+  initial_offset_direction_deg: {dist: uniform, low: 0.0, high: 360.0}
+  # the sensors: the mission's (indoor_mocap, the paper's lab); gps_outdoor is another cell
   # PX4's attitude and rate loops, as tuned on different airframes
   att_p_scale: {dist: uniform, low: 0.8, high: 1.2}
   rate_p_scale: {dist: uniform, low: 0.8, high: 1.2}

@@ -1,17 +1,24 @@
-# A field-realistic spread for the polygon flight test (paper Sec. 6), CNGFTSM against the
-# three baselines, each flying every draw (a paired comparison). Every number is sourced in
-# docs/campaigns.md ("The robustness spread"). Run:
+# A field-realistic spread for the polygon flight test (paper Sec. 6) and the paper's three
+# simulated missions (Sec. 5: hover, square, spiral), CNGFTSM against the three baselines,
+# each flying every draw (a paired comparison). Every number is sourced in docs/campaigns.md
+# ("The robustness spread"). Run:
 #   nice -n 10 uam-offboard campaign campaigns/robustness.yaml --out campaign_out/robustness
+# (campaigns/robustness_cngftsm.yaml: the same draws, CNGFTSM on the polygon alone, 1,000.)
 name: robustness
 seed: 20261216
-runs: 250                      # x 4 controllers = 1000 flights
-missions: [../missions/polygon_1m8.yaml]
+runs: 200                      # x 4 missions x 4 controllers = 3,200 flights (+ the twins)
+missions: [../missions/polygon_1m8.yaml, ../missions/hover.yaml, ../missions/square.yaml,
+           ../missions/spiral.yaml]
 controllers: [cngftsm, ngftsm, sm, smpid]    # the mission's gains, as fly --controller NAME
 divergence: {max_error_m: 2.0}
 factors:
   # transport between the app and PX4 (companion computer, MAVLink over UDP)
   setpoint_delay_s: {dist: uniform, low: 0.005, high: 0.030}
   telemetry_delay_s: {dist: uniform, low: 0.001, high: 0.008}
+  setpoint_jitter_s: {dist: uniform, low: 0.0, high: 0.005}
+  setpoint_loss_frac: {dist: uniform, low: 0.0, high: 0.02}
+  telemetry_jitter_s: {dist: uniform, low: 0.0, high: 0.003}
+  telemetry_loss_frac: {dist: uniform, low: 0.0, high: 0.02}
   # model error: what the controller assumes vs the airframe
   body_mass_scale: {dist: normal, mean: 1.0, std: 0.03, low: 0.92, high: 1.08}
   link_mass_scale: {dist: normal, mean: 1.0, std: 0.05, low: 0.85, high: 1.15}
@@ -23,10 +30,18 @@ factors:
   arm_servo_lag_s: {dist: lognormal, median: 0.17, sigma: 0.35, low: 0.05, high: 0.50}
   # wind: calm to a gentle breeze, any direction, gusts and Dryden turbulence
   wind_speed_m_s: {dist: uniform, low: 0.0, high: 5.0}
+  # half the draws: the wind steps up during the flight as the paper's fan did (calm, gear 1
+  # at the sim's 2 m/s from 14 s after lift-off, the drawn speed from 22 s); the others: the
+  # drawn speed all along
+  wind_schedule: {dist: choice, values: [none, "0:0,14:1,22:2"]}
   wind_direction_deg: {dist: uniform, low: 0.0, high: 360.0}
   gust_sigma_scale: {dist: uniform, low: 0.5, high: 1.5}
   turbulence: {dist: choice, values: [false, true]}
   turbulence_w20_m_s: {dist: uniform, low: 3.0, high: 7.7}
+  # where PX4's takeoff ends, relative to the start point (drift in the climb, home offset)
+  initial_offset_m: {dist: uniform, low: 0.0, high: 0.3}
+  initial_offset_direction_deg: {dist: uniform, low: 0.0, high: 360.0}
+  # the sensors: the mission's (indoor_mocap, the paper's lab); gps_outdoor is another cell
   # PX4's attitude and rate loops, as tuned on different airframes
   att_p_scale: {dist: uniform, low: 0.8, high: 1.2}
   rate_p_scale: {dist: uniform, low: 0.8, high: 1.2}

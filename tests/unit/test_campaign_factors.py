@@ -10,7 +10,6 @@ import pytest
 
 import uam_offboard.app.offline as offline
 from uam_offboard.app.offline import OfflineOptions, fly_offline
-from uam_offboard.campaign import adapter
 from uam_offboard.campaign.adapter import fly_run
 from uam_offboard.campaign.spec import FACTORS, CampaignSpecError, spec_from_mapping
 from uam_offboard.mission import load_mission

@@ -93,6 +93,7 @@ def test_bad_factors_name_file_key_and_expectation(factors, key, text):
 def test_a_factor_the_loop_cannot_apply_is_refused_not_ignored(monkeypatch):
     # every factor is applied today; the refusal stays for the next one declared early
     import dataclasses
+
     from uam_offboard.campaign import spec as spec_mod
     fac = dataclasses.replace(FACTORS["rate_p_scale"], name="future_x", applied=False,
                               needs="a model of it")

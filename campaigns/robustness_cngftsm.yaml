@@ -1,20 +1,23 @@
-# The candidate from campaigns/gains_cngftsm.yaml (CNGFTSM alpha 3, lam 2 instead of the
-# shipped lam 3) over the full robustness campaign: the same seed and factors, so the same
-# 250 draws as robustness.yaml's CNGFTSM column (a paired comparison). Run:
-#   nice -n 10 uam-offboard campaign campaigns/robustness_lam2.yaml --out campaign_out/lam2
-name: robustness_lam2
+# campaigns/robustness.yaml's spread and seed (the same draws, k for k), CNGFTSM alone on the
+# polygon: the issue's "no divergence in 1,000 runs" and the p95 bar on a large sample. The
+# robustness twin is off (the error is the criterion; the twin doubles the CPU): the paper's
+# metric comes from robustness.yaml. Run:
+#   nice -n 10 uam-offboard campaign campaigns/robustness_cngftsm.yaml --jobs 2 --out campaign_out/rob_cngftsm
+name: robustness_cngftsm
 seed: 20261216
-runs: 250
+runs: 1000
+robustness: false
 missions: [../missions/polygon_1m8.yaml]
-gains_grid:
-  - name: cngftsm
-    base: mission
-    grid:
-      position.lam: [[2.0, 2.0, 2.0]]
+controllers: [cngftsm]
+divergence: {max_error_m: 2.0}
 factors:
   # transport between the app and PX4 (companion computer, MAVLink over UDP)
   setpoint_delay_s: {dist: uniform, low: 0.005, high: 0.030}
   telemetry_delay_s: {dist: uniform, low: 0.001, high: 0.008}
+  setpoint_jitter_s: {dist: uniform, low: 0.0, high: 0.005}
+  setpoint_loss_frac: {dist: uniform, low: 0.0, high: 0.02}
+  telemetry_jitter_s: {dist: uniform, low: 0.0, high: 0.003}
+  telemetry_loss_frac: {dist: uniform, low: 0.0, high: 0.02}
   # model error: what the controller assumes vs the airframe
   body_mass_scale: {dist: normal, mean: 1.0, std: 0.03, low: 0.92, high: 1.08}
   link_mass_scale: {dist: normal, mean: 1.0, std: 0.05, low: 0.85, high: 1.15}
@@ -26,10 +29,18 @@ factors:
   arm_servo_lag_s: {dist: lognormal, median: 0.17, sigma: 0.35, low: 0.05, high: 0.50}
   # wind: calm to a gentle breeze, any direction, gusts and Dryden turbulence
   wind_speed_m_s: {dist: uniform, low: 0.0, high: 5.0}
+  # half the draws: the wind steps up during the flight as the paper's fan did (calm, gear 1
+  # at the sim's 2 m/s from 14 s after lift-off, the drawn speed from 22 s); the others: the
+  # drawn speed all along
+  wind_schedule: {dist: choice, values: [none, "0:0,14:1,22:2"]}
   wind_direction_deg: {dist: uniform, low: 0.0, high: 360.0}
   gust_sigma_scale: {dist: uniform, low: 0.5, high: 1.5}
   turbulence: {dist: choice, values: [false, true]}
   turbulence_w20_m_s: {dist: uniform, low: 3.0, high: 7.7}
+  # where PX4's takeoff ends, relative to the start point (drift in the climb, home offset)
+  initial_offset_m: {dist: uniform, low: 0.0, high: 0.3}
+  initial_offset_direction_deg: {dist: uniform, low: 0.0, high: 360.0}
+  # the sensors: the mission's (indoor_mocap, the paper's lab); gps_outdoor is another cell
   # PX4's attitude and rate loops, as tuned on different airframes
   att_p_scale: {dist: uniform, low: 0.8, high: 1.2}
   rate_p_scale: {dist: uniform, low: 0.8, high: 1.2}
