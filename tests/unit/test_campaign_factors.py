@@ -190,3 +190,15 @@ def test_the_mission_writer_carries_the_profile_and_the_schedule(tmp_path):
     st = json.loads(path.with_suffix(".settings.json").read_text())
     assert "initial_offset_m" in st["not_expressed"]
     assert st["expressed"]["wind_schedule"] == "sim.wind_schedule"
+
+
+def test_without_arm_telemetry_the_flight_uses_the_commanded_joints(spy):
+    fly_run(one_run(arm_telemetry=False))
+    assert spy["options"].arm_telemetry is False
+
+
+def test_arm_telemetry_off_changes_the_flight_of_a_lagging_servo():
+    on = fly_run(one_run(arm_servo_lag_s=0.4))
+    off = fly_run(one_run(arm_servo_lag_s=0.4, arm_telemetry=False))
+    assert on["error"] is None and off["error"] is None
+    assert on["mean_abs_error_m"] != off["mean_abs_error_m"]

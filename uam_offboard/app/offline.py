@@ -76,6 +76,9 @@ class OfflineOptions:
     setpoint_loss_frac: float = 0.0       # probability that a setpoint is lost
     telemetry_jitter_s: float = 0.0       # std of the extra telemetry sample age [s]
     telemetry_loss_frac: float = 0.0      # probability that a tick's sample is lost
+    # False: the telemetry carries no joint angles (a vehicle without joint encoders): the
+    # flight's state falls back to the commanded joint trajectory (flight/setpoint.py)
+    arm_telemetry: bool = True
     # builds the simulated vehicle (the truth) from (params, propulsion, **SimVehicle
     # keywords); None: SimVehicle itself. Campaigns pass one to fly a vehicle that differs
     # from the model the controller is given (model error, motor lag, servo, PX4 gains)
@@ -276,6 +279,8 @@ def fly_offline(mission: Mission, params: UamParams | None = None,
             snap.t_s = t
             snap.age_posvel_s = snap.age_attitude_s = snap.age_rates_s = snap.age_arm_s = \
                 o.telemetry_delay_s
+            if not o.arm_telemetry:
+                snap.age_arm_s = math.inf
         else:
             n_age = n_tel
             if tel_jit:
@@ -294,6 +299,8 @@ def fly_offline(mission: Mission, params: UamParams | None = None,
             snap.t_s = t
             snap.age_posvel_s = snap.age_attitude_s = snap.age_rates_s = snap.age_arm_s = \
                 t - snap.posvel_rx_s
+            if not o.arm_telemetry:
+                snap.age_arm_s = math.inf
         snap.age_any_s = o.telemetry_delay_s
         while pending and pending[0][0] <= k_now:   # setpoints whose time has come
             _, qsp, u = pending.pop(0)

@@ -222,6 +222,7 @@ def _fly(mission_path: str, law: str, gains_json: str, f: dict, sim_seed: int,
                           setpoint_loss_frac=float(f["setpoint_loss_frac"]),
                           telemetry_jitter_s=float(f["telemetry_jitter_s"]),
                           telemetry_loss_frac=float(f["telemetry_loss_frac"]),
+                          arm_telemetry=bool(f["arm_telemetry"]),
                           vehicle_factory=truth_factory(vehicle_kwargs(f), params))
     # the truth's hover thrust is the nominal one; the app believes prop_app's
     return fly_offline(m, params, prop_app, opts)

@@ -47,6 +47,7 @@ _WHY = {
     "setpoint_loss_frac": "real transport over MAVLink (the sim has no jitter or loss flag)",
     "telemetry_jitter_s": "real transport over MAVLink (the sim has no jitter or loss flag)",
     "telemetry_loss_frac": "real transport over MAVLink (the sim has no jitter or loss flag)",
+    "arm_telemetry": "the sim always reports the joints (NAMED_VALUE_FLOAT side channel)",
     "initial_offset_m": "a mission's start point is (0, 0, takeoff.altitude_m) from home",
     "initial_offset_direction_deg": "a mission's start point is (0, 0, takeoff.altitude_m) "
                                     "from home",

@@ -124,6 +124,9 @@ FACTORS: dict[str, Factor] = dict([
        "of the critically damped servo (the sim's default wn 12 rad/s: 0.167 s)",
        lo=0.01, hi=2.0),
     _f("arm_servo_rate_max_rad_s", 3.0, "rad/s", "servo slew-rate limit", lo=0.05, hi=50.0),
+    _f("arm_telemetry", True, "-", "the telemetry carries the measured joint angles (false: "
+       "a vehicle without joint encoders; the flight's state uses the commanded joints)",
+       kind=bool),
     # ---- wind
     _f("wind_gear", None, "-", "fan gear 0, 1, 2 (default: the mission's sim.wind_gear)",
        kind=int, choices=(0, 1, 2)),
