@@ -1,11 +1,14 @@
 # How the arm servo's lag costs tracking accuracy: the paper's hover (Sec. 5.1, the arm
 # swinging, Eq. 39-40 disturbances) with the servo lag swept from 20 ms to 0.5 s and every
-# other factor at its default; CNGFTSM (COM-based design + RBF) against NGFTSM. Run:
-#   nice -n 10 uam-offboard campaign campaigns/arm_lag.yaml --out campaign_out/arm_lag
+# other factor at its default, CNGFTSM; the flight's state carries the measured joint angles
+# (flight/setpoint.py: the telemetry's arm_rad while fresh). campaigns/arm_lag_commanded.yaml
+# flies the same draws with the commanded joints instead (the design before). Run:
+#   nice -n 10 uam-offboard campaign campaigns/arm_lag.yaml --jobs 1 --out campaign_out/arm_lag
 name: arm_lag
 seed: 17
-runs: 40
+runs: 20
+robustness: false
 missions: [../missions/hover.yaml]
-controllers: [cngftsm, ngftsm]
+controllers: [cngftsm]
 factors:
   arm_servo_lag_s: {dist: uniform, low: 0.02, high: 0.5}

@@ -1,17 +1,22 @@
-# A gains grid: CNGFTSM with the shipped lam 2 against last round's lam 3, over the field spread of
-# robustness.yaml (the same factors, the same seed: the same draws), every gain set flying
-# every draw. The campaign form of tools/tune_offline.py (which now runs this file). Run:
+# A gains campaign: CNGFTSM's position surface as shipped last round (alpha = lam = 3), last
+# round's candidate (alpha 3, lam 2) and this round's shipped gains (alpha 2, lam 1.5), over
+# the field spread of robustness.yaml (the same factors and seed: the same draws, k for k).
+# The campaign form of tools/tune_offline.py (which builds files like this one). Run:
 #   nice -n 10 uam-offboard campaign campaigns/gains_cngftsm.yaml --jobs 2 --out campaign_out/gains
 name: gains_cngftsm
 seed: 20261216                 # the robustness campaign's draws
-runs: 30
+runs: 40
 robustness: false              # the error is the criterion here; the twin would double the CPU
 missions: [../missions/polygon_1m8.yaml]
-gains_grid:
+gains_grid:                    # layered over the mission's gains (alpha 2, lam 1.5 shipped)
   - name: cngftsm
-    base: mission              # layered over the mission's gains
     grid:
-      position.lam: [[2.0, 2.0, 2.0], [3.0, 3.0, 3.0]]   # lam 2: shipped since this round
+      position.alpha: [[3.0, 3.0, 3.0]]
+      position.lam: [[3.0, 3.0, 3.0], [2.0, 2.0, 2.0]]
+  - name: cngftsm
+    grid:
+      position.alpha: [[2.0, 2.0, 2.0]]
+      position.lam: [[1.5, 1.5, 1.5]]
 factors:
   # transport between the app and PX4 (companion computer, MAVLink over UDP)
   setpoint_delay_s: {dist: uniform, low: 0.005, high: 0.030}

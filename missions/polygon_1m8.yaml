@@ -41,7 +41,9 @@ arm:
 controller:
   name: cngftsm
   gains:                     # tuned in the sim for PX4's slower attitude loop (docs/flying.md)
-    position: {alpha: [3.0, 3.0, 3.0], lam: [2.0, 2.0, 2.0], boundary_layer: 0.02}
+    # alpha 2, lam 1.5 (was 3, 3): margin against PX4's attitude-loop lag over the field
+    # spread (campaigns/robustness_cngftsm.yaml; docs/campaigns.md "Gains")
+    position: {alpha: [2.0, 2.0, 2.0], lam: [1.5, 1.5, 1.5], boundary_layer: 0.02}
     rbf_position: {delta: 0.3, width: 2.0}
   handover: estimate         # preload the RBF with the wind PX4's hold is fighting
   attitude_lead_s: 0.1       # lead for PX4's attitude-loop lag (the sim's; docs/flying.md)

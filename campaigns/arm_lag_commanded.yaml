@@ -1,0 +1,13 @@
+# campaigns/arm_lag.yaml's draws (the same seed: the same servo lags, k for k) with the
+# commanded joints in the flight's state instead of the measured ones - a vehicle without
+# joint encoders, the design before the measured joints were used. Run:
+#   nice -n 10 uam-offboard campaign campaigns/arm_lag_commanded.yaml --jobs 1 --out campaign_out/arm_lag_commanded
+name: arm_lag_commanded
+seed: 17
+runs: 20
+robustness: false
+missions: [../missions/hover.yaml]
+controllers: [cngftsm]
+factors:
+  arm_servo_lag_s: {dist: uniform, low: 0.02, high: 0.5}
+  arm_telemetry: false         # no joint encoders: the state uses the commanded joints
