@@ -5,7 +5,7 @@
 #   nice -n 10 uam-offboard campaign campaigns/gains_cngftsm.yaml --jobs 2 --out campaign_out/gains
 name: gains_cngftsm
 seed: 20261216                 # the robustness campaign's draws
-runs: 40
+runs: 30
 robustness: false              # the error is the criterion here; the twin would double the CPU
 missions: [../missions/polygon_1m8.yaml]
 gains_grid:                    # layered over the mission's gains (alpha 2, lam 1.5 shipped)
