@@ -23,10 +23,23 @@ def spec(factors=None, **kw):
 
 
 def test_shipped_specs_load():
-    for name in ("smoke.yaml", "robustness.yaml", "gains_cngftsm.yaml", "robustness_lam2.yaml",
-                 "arm_lag.yaml"):
-        s = load_spec(ROOT / "campaigns" / name)
+    files = sorted((ROOT / "campaigns").glob("*.yaml"))
+    assert {f.name for f in files} >= {"smoke.yaml", "robustness.yaml", "gains_cngftsm.yaml",
+                                       "robustness_cngftsm.yaml", "arm_lag.yaml",
+                                       "arm_lag_commanded.yaml"}
+    for f in files:
+        s = load_spec(f)
         assert s.missions and s.controllers and s.randomized()
+
+
+def test_the_robustness_files_share_their_draws():
+    """robustness_cngftsm.yaml and gains_cngftsm.yaml fly robustness.yaml's draws, k for k
+    (the paired comparisons in docs/campaigns.md rest on it)."""
+    rob = load_spec(ROOT / "campaigns" / "robustness.yaml")
+    for name in ("robustness_cngftsm.yaml", "gains_cngftsm.yaml"):
+        other = load_spec(ROOT / "campaigns" / name)
+        assert other.seed == rob.seed and other.factors == rob.factors
+        assert other.draw(7) == rob.draw(7) and other.sim_seed(7) == rob.sim_seed(7)
 
 
 def test_draw_is_a_pure_function_of_seed_and_k():
