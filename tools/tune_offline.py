@@ -42,8 +42,10 @@ def build_spec(mission: str, grid: list[str], *, runs: int, spread: str | None,
     for it in grid:
         key, _, vals = it.partition("=")
         if key not in GAINS or not vals:
+            hint = (" (the attitude lead is the campaign factor attitude_lead_s)"
+                    if key == "lead" else "")
             raise SystemExit(f"--grid {it!r}: expected KEY=V1,V2,... with KEY one of "
-                             f"{sorted(GAINS)}")
+                             f"{sorted(GAINS)}{hint}")
         try:
             vs = [float(v) for v in vals.split(",")]
         except ValueError:
@@ -79,7 +81,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--jobs", type=int, help="local processes (default: all cores)")
     ap.add_argument("--out", help="results folder (default: a temporary one)")
     ap.add_argument("--print-spec", action="store_true", help="print the campaign file")
+    ap.add_argument("--seeds", help="(old flag) 1-6 or 1,4,7: as many draws as seeds")
     args = ap.parse_args(argv)
+    if args.seeds:      # the campaign draws its own seeds: keep only their number
+        a_, dash, b_ = args.seeds.partition("-")
+        args.runs = int(b_) - int(a_) + 1 if dash else len(args.seeds.split(","))
     doc = build_spec(args.mission, args.grid, runs=args.runs, spread=args.spread,
                      delays=args.delays)
     if args.print_spec:
