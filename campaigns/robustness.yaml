@@ -9,7 +9,15 @@ seed: 20261216
 runs: 200                      # x 4 missions x 4 controllers = 3,200 flights (+ the twins)
 missions: [../missions/polygon_1m8.yaml, ../missions/hover.yaml, ../missions/square.yaml,
            ../missions/spiral.yaml]
-controllers: [cngftsm, ngftsm, sm, smpid]    # the mission's gains, as fly --controller NAME
+controllers:
+  - cngftsm                    # the mission's gains, as fly --controller cngftsm
+  # the baselines with the position surface they were tuned with (alpha = lam = 3: the laws
+  # branch's rule maps it onto SM's c, k and SMPID's kp, ki, k; NGFTSM uses it directly).
+  # The polygon's own surface (alpha 2, lam 1.5, tuned for CNGFTSM + RBF) leaves them, with
+  # no disturbance estimate, outside the start point's 0.1 m in wind: they never start.
+  - {name: ngftsm, gains: &surface3 {position: {alpha: [3.0, 3.0, 3.0], lam: [3.0, 3.0, 3.0], boundary_layer: 0.02}}}
+  - {name: sm, gains: *surface3}
+  - {name: smpid, gains: *surface3}
 divergence: {max_error_m: 2.0}
 factors:
   # transport between the app and PX4 (companion computer, MAVLink over UDP)

@@ -77,7 +77,7 @@ def _rate(n: int, jobs: int | None, ray: bool = False) -> float:
 
 
 def bench_throughput() -> dict:
-    n = 24
+    n = 16
     r1 = _rate(n, 1)
     r2 = _rate(n, 2)
     out = {"runs": n, "local_1_runs_s": round(r1, 2), "local_2_runs_s": round(r2, 2),
