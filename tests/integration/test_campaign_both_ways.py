@@ -53,6 +53,11 @@ def test_one_seeded_run_in_process_and_over_mavlink(tmp_path):
     m = load_mission(path)
     assert m.sim.disturbance == "paper" and m.sim.wind_schedule_text() == "0:0,4:1"
     assert m.sim.seed == settings["sim_seed"]
+    # this test is about the errors, not the 0.3 s staleness rule (it has its own tests):
+    # beside a CPU hog the real-time flight tripped it at 0.41 s once
+    raw = yaml.safe_load(path.read_text())
+    raw.setdefault("safety", {})["stale_telemetry_s"] = 1.0
+    path.write_text(yaml.safe_dump(raw, sort_keys=False))
     out = tmp_path / "summary.json"
     proc = subprocess.run(
         [sys.executable, "-m", "uam_offboard", "fly", str(path), "--sim", "--quiet",
