@@ -84,7 +84,11 @@ def test_baseline_law_is_the_surface_linear_part(name):
 # ------------------------------------------------------------------- offline flight
 @cache
 def _polygon(law: str) -> dict:
-    m = load_mission(POLYGON, {"controller.name": law})
+    # the surface the fix was measured on (alpha = lam = 3, the baselines' shipped surface in
+    # campaigns/robustness.yaml); the polygon's own CNGFTSM surface is softer since 2026-12-16
+    m = load_mission(POLYGON, {"controller.name": law,
+                               "controller.gains.position.alpha": [3.0, 3.0, 3.0],
+                               "controller.gains.position.lam": [3.0, 3.0, 3.0]})
     return fly_offline(m, options=OfflineOptions(wind_gear=0, keep_trace=True))
 
 
