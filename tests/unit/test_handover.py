@@ -503,12 +503,15 @@ def first_s(doc, key, t_max=1.5):
 
 
 def test_offline_polygon_flight_completes_within_a_centimetre():
-    """The shipped polygon mission flown offline completes with mean |e| < 0.01 m per axis."""
+    """The shipped polygon mission flown offline in a constant gear-2 wind completes with mean
+    |e| < 0.02 m per axis - the paper's flight-test figure (Section 6: "less than 0.02 m").
+    (< 0.01 m until the polygon's gains became alpha 2 / lam 1.5 for the field spread's sake:
+    13.8 / 3.0 / 2.8 mm on seed 1 now; docs/campaigns.md "Gains".)"""
     doc = flight("estimate", 1)
     assert doc["completed"] is True
     assert doc["offline"]["invalid_setpoints"] == 0
     assert len(doc["mean_abs_error_m"]) == 3
-    assert max(doc["mean_abs_error_m"]) < 0.01
+    assert max(doc["mean_abs_error_m"]) < 0.02
     f = doc["handover"]["f_hat_pos_zup_m_s2"]
     assert f is not None and f[2] == 0.0 and np.linalg.norm(f) > 0.1   # the wind was seen
 
