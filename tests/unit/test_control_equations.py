@@ -621,11 +621,16 @@ def test_attitude_step_rejects_a_non_finite_target_on_any_axis():
 
 def test_use_com_false_controls_the_body_point():
     cfg = dataclasses.replace(default_config("ngftsm", "underactuated"), use_com=False)
-    out = UamController(cfg).step(0.0, _state(arm=(0.5, -0.3)), _ref(pos=(0.1, -0.05, 0.2)), 1e-3)
+    st = _state(arm=(0.5, -0.3), arm_rate=(0.8, -0.4))
+    out = UamController(cfg).step(0.0, st, _ref(pos=(0.1, -0.05, 0.2)), 1e-3)
     np.testing.assert_allclose(out.e_pos_m, [0.1, -0.05, 0.2], rtol=1e-12)
     com = UamController(default_config("ngftsm", "underactuated")).step(
-        0.0, _state(arm=(0.5, -0.3)), _ref(pos=(0.1, -0.05, 0.2)), 1e-3)
-    assert np.abs(com.e_pos_m - out.e_pos_m).max() > 1e-3   # the COM reference differs
+        0.0, st, _ref(pos=(0.1, -0.05, 0.2)), 1e-3)
+    # the COM reference is built from the state's joints, so its error is Eq. (16)'s too
+    # (tests/unit/test_control_armref.py); the COM law differs in the arm's fed-forward
+    # reaction m_tot R rddot_b (the centripetal terms of the moving arm)
+    np.testing.assert_allclose(com.e_pos_m, out.e_pos_m, atol=1e-12)
+    assert np.abs(com.tau_p_n - out.tau_p_n).max() > 1e-3
 
 
 def test_disturbance_is_zero_outside_0_30_s_and_fills_every_entry():

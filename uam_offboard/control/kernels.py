@@ -428,13 +428,22 @@ def controller_step(t, dt, q, qd, ref, prm, g, centers, Wp, Wa, st, adapt, att_l
     if use_com:
         # control the system COM c = p + R_b r_b(phi): its translational dynamics are exactly
         # m_tot cddot = thrust R_b e3 - m_tot g e3 + tau_p_ext (Eq. 15 with M12 = 0 holds
-        # exactly); the reference p_d maps to c_d = p_d + R_ref r_b(phi_ref).
+        # exactly); the reference p_d maps to c_d = p_d + R_ref r_b(phi) with phi the *state's*
+        # joints q[6:8] (measured, or the commanded fallback), the same joints c is built from.
+        # Why: Eq. (16) asks e = p_d - p; with r_b of one set of joints on both sides,
+        # c_d - c = (p_d - p) + (R_ref - R) r_b(phi), i.e. Eq. (16) once R tracks R_ref. With
+        # r_b(phi_ref) in c_d instead, e = 0 holds the body at p = p_d + R (r_b(phi_ref) -
+        # r_b(phi)): a lagging arm (phi != phi_ref) leaves that COM offset as a position error
+        # (docs/campaigns.md, "Arm servo lag"). The offset's rate uses the state's joint rates
+        # (as c's rate does); its acceleration, the feed-forward of Eq. (18), uses the state's
+        # joints and rates with the reference's joint acceleration, the only one known (Eq. 13
+        # takes the joints' derivatives as negligible; the RBF of Eq. 26-28 takes the rest).
         cc = np.empty(9)
         com_kernel(q, qd, prm, cc)
         r = np.empty(3)
         rd = np.empty(3)
         rdd = np.empty(3)
-        _arm_offset(prm, ref[REF.arm_rad], ref[REF.arm_rad + 1], ref[REF.arm_rate_rad_s], ref[REF.arm_rate_rad_s + 1],
+        _arm_offset(prm, q[6], q[7], qd[6], qd[7],
                     ref[REF.arm_acc_rad_s2], ref[REF.arm_acc_rad_s2 + 1], r, rd, rdd)
         Rr = np.empty((3, 3))
         if st[STATE.filt_init] > 0.5:
