@@ -1,7 +1,8 @@
 # campaigns/arm_lag.yaml's draws (the same seed: the same servo lags, k for k) with the
 # commanded joints in the flight's state instead of the measured ones - a vehicle without
-# joint encoders, the design before the measured joints were used. Run:
-#   nice -n 10 uam-offboard campaign campaigns/arm_lag_commanded.yaml --jobs 1 --out campaign_out/arm_lag_commanded
+# joint encoders, the design before the measured joints were used (the state's joints are then
+# the reference's, so the COM reference is the same either way). Run:
+#   nice -n 5 uam-offboard campaign campaigns/arm_lag_commanded.yaml --jobs 2 --out campaign_out/arm_lag_commanded
 name: arm_lag_commanded
 seed: 17
 runs: 20
