@@ -139,6 +139,31 @@ def test_the_edge_is_zero_exactly_when_the_shaping_is_off(a):
                     assert e1 == 0.0
 
 
+def test_shaping_off_reads_no_slope_and_a_negative_speed_is_no_cap():
+    """a <= 0 is off and vmax <= 0 is no cap, as the kernels state (`if a <= 0.0`,
+    `if vmax > 0.0`). The mission/mapping loader rejects a < 0, vmax < 0 and slopes <= 0, but
+    the dataclasses do not range-check, so a Python caller (dataclasses.replace, as the
+    campaigns do) can hand them to the kernels: off must then not divide by the slope."""
+    for name in LAWS:
+        kind = getattr(KIND, name.upper())
+        for a in (0.0, -0.5, -3.0):
+            for slope in (0.0, 2.0):
+                cfg = _cfg(name, a={"position": a, "attitude": a})
+                cfg = dataclasses.replace(
+                    cfg, position=dataclasses.replace(cfg.position, alpha=(slope,) * 3),
+                    sm_position=dataclasses.replace(cfg.sm_position, c=(slope,) * 3),
+                    smpid_position=dataclasses.replace(cfg.smpid_position, kp=(slope,) * 3))
+                g = pack_gains(cfg)
+                for i in range(3):
+                    assert K.approach_edge(kind, g, K.GLOBAL.pos, i) == 0.0
+    for vmax in (-0.1, -5.0):
+        for x in (0.7, -0.7):
+            v = math.sqrt(0.25 ** 2 + 2 * 5.0 * (0.7 - 0.05))
+            sig, dsig = K.approach_term(0.25, 0.05, 5.0, vmax, x, -0.8)
+            assert sig == pytest.approx(math.copysign(v, x), rel=1e-14)
+            assert dsig == pytest.approx(5.0 / v * -0.8, rel=1e-14)
+
+
 # ------------------------------------------------------------------ approach_term
 def test_the_square_root_branch_joins_the_line_with_equal_value_and_slope():
     """At e1 = a / m^2, sigma1 = m e1: sqrt(sigma1^2) = m e1 and d sigma / de = a / sigma1 = m."""
