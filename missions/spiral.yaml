@@ -33,7 +33,11 @@ arm:
 controller:
   name: cngftsm
   gains:                     # tuned in the sim for PX4's slower attitude loop (docs/flying.md)
-    position: {alpha: [3.0, 3.0, 3.0], lam: [3.0, 3.0, 3.0], boundary_layer: 0.02}
+    # alpha 2.5, lam 1.75 (was 3, 3): with alpha = lam = 3 PX4's attitude-loop lag over the
+    # field spread drove a limit cycle into the speed rule in 19 of 40 draws, 2 of 40 now
+    # (the best of six surfaces; not zero: campaigns/robustness_missions_cngftsm*.yaml;
+    # docs/campaigns.md "Results" 4)
+    position: {alpha: [2.5, 2.5, 2.5], lam: [1.75, 1.75, 1.75], boundary_layer: 0.02}
     rbf_position: {delta: 0.3, width: 2.0}
   handover: estimate         # preload the RBF with the wind PX4's hold is fighting
   attitude_lead_s: 0.1       # lead for PX4's attitude-loop lag (the sim's; docs/flying.md)
