@@ -35,10 +35,11 @@ arm:
 controller:
   name: cngftsm
   gains:                     # tuned in the sim for PX4's slower attitude loop (docs/flying.md)
-    # alpha 2, lam 1.5 (was 3, 3): with alpha = lam = 3 PX4's attitude-loop lag over the
+    # alpha 2.5, lam 1.75 (was 3, 3): with alpha = lam = 3 PX4's attitude-loop lag over the
     # field spread drove a limit cycle into the speed rule in 17 of 40 draws, 0 of 40 now
-    # (campaigns/robustness_missions_cngftsm.yaml; docs/campaigns.md "Results" 4)
-    position: {alpha: [2.0, 2.0, 2.0], lam: [1.5, 1.5, 1.5], boundary_layer: 0.02}
+    # (as with the polygon's alpha 2 / lam 1.5, which costs 8 mm more median error)
+    # (campaigns/robustness_missions_cngftsm*.yaml; docs/campaigns.md "Results" 4)
+    position: {alpha: [2.5, 2.5, 2.5], lam: [1.75, 1.75, 1.75], boundary_layer: 0.02}
     rbf_position: {delta: 0.3, width: 2.0}
   handover: estimate         # preload the RBF with the wind PX4's hold is fighting
   attitude_lead_s: 0.1       # lead for PX4's attitude-loop lag (the sim's; docs/flying.md)
