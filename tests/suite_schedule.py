@@ -161,6 +161,9 @@ class PhasedScheduling:
         self._fill_all()
 
     def remove_pending_tests_from_node(self, node, indices: Sequence[int]) -> None:
+        """Part of xdist's protocol for work stealing: DSession calls it only when a worker
+        answers a "steal" request, which only WorkStealingScheduling sends - never this
+        scheduler. Reaching it would mean xdist changed its protocol: fail loudly."""
         raise NotImplementedError("this scheduler never steals tests")
 
     def remove_node(self, node) -> str | None:
