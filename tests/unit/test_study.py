@@ -46,7 +46,7 @@ def test_convergence_time_of_a_first_order_error_is_its_5_percent_settling_time(
     conv, ss, band = segment_metrics(e, dt, 0.0, 10.0)
     assert conv == pytest.approx(tau * math.log(20), abs=2e-3)
     assert band == pytest.approx(0.05 * 0.01, rel=1e-3)
-    m = run_metrics(np.stack([e, 2 * e, 0 * e], axis=1), dt, [(0.0, 10.0)])
+    m = run_metrics(np.stack([e, 2 * e, 0 * e], axis=1), dt, [(0.0, 10.0)], ss_window="settle")
     assert m["per_axis"]["z"]["convergence_time_s"] == 0.0
     assert m["steady_state_error_m"] == pytest.approx(np.mean([np.abs(e[1000:]).mean(), 2 * np.abs(e[1000:]).mean(), 0]), rel=1e-6)
 
@@ -150,7 +150,7 @@ def test_every_ablation_row_changes_exactly_one_option():
 def test_study_options_are_checked():
     from uam_offboard.study.runner import StudyOptions
 
-    for bad in (dict(arm="folded"), dict(metric="x"), dict(disturbance_frame="ned"),
+    for bad in (dict(arm="folded"), dict(metric="x"), dict(ss_window="tail"), dict(disturbance_frame="ned"),
                 dict(dt_s=0.0), dict(dt_s=0.1)):
         with pytest.raises(ValueError):
             StudyOptions(**bad)
@@ -248,12 +248,12 @@ def test_shaped_approach_brakes_within_the_tilt_limit_without_overshoot():
     r0 = run_one(Run("cngftsm", "square", "underactuated", False), config=off)
     assert max(_step_overshoots_m(r0.err)) > 0.03
     rd = run_one(Run("cngftsm", "square", "underactuated", True), config=cfg)
-    m = run_metrics(rd.err[:, 0:3], 1e-3, setpoint_changes("square", 30.0))
+    m = run_metrics(rd.err[:, 0:3], 1e-3, setpoint_changes("square", 30.0), ss_window="settle")
     assert m["steady_state_error_m"] < 5e-3
 
 
 def test_time_optimal_floor_of_the_square_steps():
-    """The floor of the metric for a tilt-limited vehicle: a point mass braking bang-bang at
+    """The floor of the ``settle`` window for a tilt-limited vehicle: a point mass braking bang-bang at
     g tan(35 deg) (z: g - T_min/m) scores 1.57e-3 m, above 1e-3 m; it is the metric's 5 %
     band that keeps the last 0.25 m of each step inside the steady-state window."""
     from uam_offboard.study.metrics import step_floor_m, time_optimal_step_errors
@@ -263,7 +263,7 @@ def test_time_optimal_floor_of_the_square_steps():
     # bang-bang: 5 m in 2 sqrt(5 / a) s, at rest at the end
     k_end = 10000 + int(math.ceil(2.0 * math.sqrt(5.0 / a) / 1e-3))
     assert abs(e[10000, 1] - 5.0) < 1e-3 and abs(e[k_end + 5, 1]) < 1e-12
-    f = step_floor_m(SQUARE_POINTS, (a, a, 9.81 - 1.0 / 2.8))
+    f = step_floor_m(SQUARE_POINTS, (a, a, 9.81 - 1.0 / 2.8), ss_window="settle")
     assert 1.4e-3 < f["steady_state_error_m"] < 1.7e-3
     # the tail after the band entry: d/3 sqrt(2 d / a) per step with d = 0.25 m
     # over x's windows: 4 unstepped segments from 1 s, 2 stepped from the band entry
@@ -271,4 +271,5 @@ def test_time_optimal_floor_of_the_square_steps():
     entry = 2.0 * math.sqrt(5.0 / a) - math.sqrt(2 * 0.25 / a)
     assert f["per_axis"]["x"] == pytest.approx(2 * tail / (4 * 4.0 + 2 * (5.0 - entry)), rel=0.01)
     # faster braking lowers it; no acceleration bound a multirotor has removes it
-    assert step_floor_m(SQUARE_POINTS, 9.81 * math.tan(math.radians(50.0)))["steady_state_error_m"] > 1e-3
+    assert step_floor_m(SQUARE_POINTS, 9.81 * math.tan(math.radians(50.0)),
+                        ss_window="settle")["steady_state_error_m"] > 1e-3

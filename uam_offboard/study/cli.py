@@ -30,6 +30,10 @@ def register(sub) -> None:
     o.add_argument("--metric", choices=("reach", "settle"), default="reach",
                    help="convergence time: first entry into the band after the peak (reach, how the "
                         "paper's figures read) or last exit from the band (settle)")
+    o.add_argument("--ss-window", choices=("arrival", "settle"), default="arrival",
+                   help="where the steady-state window opens: when the error has arrived at its "
+                        "steady level (arrival, how Table 4 reads) or at the last exit from the "
+                        "5%%-of-peak band (settle); both are in the JSON either way")
     o.add_argument("--no-feedforward", action="store_true",
                    help="regulation form of Eq. 16-18: no reference velocity / acceleration")
     o.add_argument("--disturbance-frame", choices=("generalised", "body"), default="generalised",
@@ -94,6 +98,7 @@ def run(args) -> int:
         options = StudyOptions(feedforward=not args.no_feedforward,
                                disturbance_frame=args.disturbance_frame, arm=args.arm,
                                max_tilt_deg=args.max_tilt_deg, dt_s=args.dt, metric=args.metric,
+                               ss_window=args.ss_window,
                                ngftsm_beta=args.ngftsm_beta)
     except ValueError as exc:
         console.print(f"[red]reproduce: {exc}[/red]")

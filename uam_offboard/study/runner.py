@@ -179,6 +179,10 @@ class StudyOptions:
     - ``dt_s``: the integration and control step;
     - ``metric``: ``reach`` (first entry into the band after the peak: how Section 5 reads
       convergence off its figures) or ``settle`` (last exit from the band), metrics.py;
+    - ``ss_window``: where each segment's steady-state window opens (metrics.py):
+      ``arrival`` (the error has arrived at its steady level; how Table 4 reads, the square
+      scoring the hover's numbers) or ``settle`` (the last exit from the 5 %-of-peak band,
+      the textbook settling criterion); both are computed and reported either way;
     - ``smpid_kp_ki``: SMPID position (kp, ki) override; (10, 25) puts both roots of
       s^2 + kp s + ki at -5 rad/s (the default (8, 4) has a slow root at -0.54 rad/s);
     - ``ngftsm_beta``: NGFTSM/CNGFTSM position beta override (Lambda = 1/beta): with
@@ -193,6 +197,7 @@ class StudyOptions:
     cmd_filter_wn_rad_s: float | None = None
     dt_s: float = DT_S
     metric: str = "reach"
+    ss_window: str = "arrival"
     smpid_kp_ki: tuple[float, float] | None = None
     ngftsm_beta: float | None = None
 
@@ -203,6 +208,8 @@ class StudyOptions:
             raise ValueError(f"arm: expected swing|held|massless, got {self.arm!r}")
         if self.metric not in ("settle", "reach"):
             raise ValueError(f"metric: expected settle|reach, got {self.metric!r}")
+        if self.ss_window not in ("arrival", "settle"):
+            raise ValueError(f"ss_window: expected arrival|settle, got {self.ss_window!r}")
         if self.ngftsm_beta is not None and not self.ngftsm_beta > 0.0:
             raise ValueError(f"ngftsm_beta: expected > 0, got {self.ngftsm_beta!r}")
         if not (0.0 < self.dt_s <= 0.01):

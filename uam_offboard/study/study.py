@@ -78,7 +78,7 @@ def run_task(task: Task) -> TaskResult:
     rn = run_one(Run(task.controller, task.scenario, task.variant, False, task.duration_s, options=o))
     segs = setpoint_changes(task.scenario, task.duration_s)
     dt = o.dt_s
-    m = run_metrics(rd.err[:, 0:3], dt, segs, o.metric)
+    m = run_metrics(rd.err[:, 0:3], dt, segs, o.metric, o.ss_window)
     rob, rob_axes = robustness(rd.err, rn.err)
     m["robustness_error_m"] = rob
     for a, v in rob_axes.items():
