@@ -33,6 +33,9 @@ ABLATIONS = (
     Ablation("metric_settle", "metric window", StudyOptions(metric="settle"),
              "convergence = last exit from the band (metrics.py, 'settle') instead of the first "
              "entry after the peak"),
+    Ablation("ss_settle", "metric window (steady state)", StudyOptions(ss_window="settle"),
+             "steady-state window opens at the last exit from the 5 %-of-peak band (metrics.py, "
+             "'settle') instead of the error's arrival at its steady level"),
     Ablation("arm_held", "arm geometry", StudyOptions(arm="held"),
              "the arm at rest, hanging, instead of the Section 5 swing"),
     Ablation("arm_massless", "arm geometry", StudyOptions(arm="massless"),
