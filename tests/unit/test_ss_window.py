@@ -137,3 +137,27 @@ def test_reproduce_ss_window_flag_and_json(tmp_path):
     with pytest.raises(SystemExit) as ex:   # argparse: bad flag value, exit 2
         main(["reproduce", "--quick", "--ss-window", "tail"])
     assert ex.value.code == 2
+
+
+@pytest.mark.parametrize("conv_s, settle_min, settle_max", [(0.455, 5e-5, 1e-4),    # CNGFTSM
+                                                            (1.031, 4e-3, 8e-3)])   # SM
+def test_table_4_square_equals_hover_only_under_arrival(conv_s, settle_min, settle_max):
+    """The evidence for the default (docs/reproduce.md): a first-order response that reaches
+    the 5 % band at Table 3's square time, on Eq. (41)'s steps, over a 1e-6 m steady level
+    (Table 4's CNGFTSM hover). Table 4 gives the square the hover's number (CNGFTSM 1e-6
+    both; SM 0.023 / 0.024). ``arrival`` adds ~1e-6 m to the level; ``settle`` adds the
+    steps' last 5 % of decay: 7e-5 m for CNGFTSM (70x the paper's square), 6e-3 m for SM."""
+    from uam_offboard.study.runner import SQUARE_POINTS, setpoint_changes
+
+    n = 30000
+    t = (np.arange(n) + 1) * DT
+    tau = conv_s / math.log(20.0)
+    e = np.full((n, 3), 1e-6)
+    for k in range(1, 6):
+        d = SQUARE_POINTS[k] - SQUARE_POINTS[k - 1]
+        sl = (t > 5.0 * k) & (t <= 5.0 * k + 5.0)
+        for i in range(3):
+            e[sl, i] += d[i] * np.exp(-(t[sl] - 5.0 * k) / tau)
+    m = run_metrics(e, DT, setpoint_changes("square", 30.0))["steady_state_error_by_window_m"]
+    assert m["arrival"] - 1e-6 < 4e-6, m
+    assert settle_min < m["settle"] - 1e-6 < settle_max, m
