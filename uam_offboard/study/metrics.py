@@ -90,11 +90,8 @@ def window_opens(dev: np.ndarray, dt: float, band: float, steady_band: float,
     raise ValueError(f"ss_window: expected {'|'.join(SS_WINDOWS)}, got {ss_window!r}")
 
 
-def segment_metrics(e: np.ndarray, dt: float, t0: float, t1: float, metric: str = "reach",
-                    ss_window: str = DEFAULT_SS_WINDOW):
-    """(convergence time, steady-state samples |e|, band) of one axis over one segment;
-    ``metric`` ``settle`` (last exit from the band) or ``reach`` (first entry after the peak);
-    ``ss_window`` where the steady-state samples start (``arrival`` | ``settle``)."""
+def _segment(e: np.ndarray, dt: float, t0: float, t1: float, metric: str, windows):
+    """(convergence time, {reading: steady-state samples |e|}, band) of one axis, one segment."""
     win, e_ss, dev, band, steady_band = _bands(e, dt, t0, t1)
     n = win.shape[0]
     if metric == "reach":
@@ -105,11 +102,23 @@ def segment_metrics(e: np.ndarray, dt: float, t0: float, t1: float, metric: str 
         conv = _settle_index(dev, band) * dt
     else:
         raise ValueError(f"metric: expected settle|reach, got {metric!r}")
-    opens = window_opens(dev, dt, band, steady_band, ss_window)
-    # the steady state starts when the transient is over (T_open, at least 1 s), whatever
-    # the convergence reading, so that Table 4 does not depend on it
-    start = int(round((t0 + max(opens, MIN_TRANSIENT_S)) / dt))
-    return conv, np.abs(e[start:int(round(t1 / dt))]), band
+    ss = {}
+    for w in windows:
+        opens = window_opens(dev, dt, band, steady_band, w)
+        # the steady state starts when the transient is over (T_open, at least 1 s), whatever
+        # the convergence reading, so that Table 4 does not depend on it
+        start = int(round((t0 + max(opens, MIN_TRANSIENT_S)) / dt))
+        ss[w] = np.abs(e[start:int(round(t1 / dt))])
+    return conv, ss, band
+
+
+def segment_metrics(e: np.ndarray, dt: float, t0: float, t1: float, metric: str = "reach",
+                    ss_window: str = DEFAULT_SS_WINDOW):
+    """(convergence time, steady-state samples |e|, band) of one axis over one segment;
+    ``metric`` ``settle`` (last exit from the band) or ``reach`` (first entry after the peak);
+    ``ss_window`` where the steady-state samples start (``arrival`` | ``settle``)."""
+    conv, ss, band = _segment(e, dt, t0, t1, metric, (ss_window,))
+    return conv, ss[ss_window], band
 
 
 def run_metrics(err_pos: np.ndarray, dt: float, segments, metric: str = "reach",
@@ -127,10 +136,10 @@ def run_metrics(err_pos: np.ndarray, dt: float, segments, metric: str = "reach",
         samples: dict = {w: [] for w in SS_WINDOWS}
         opens: dict = {w: [] for w in SS_WINDOWS}
         for t0, t1 in segments:
+            c, ss, _ = _segment(err_pos[:, a], dt, t0, t1, metric, SS_WINDOWS)
             for w in SS_WINDOWS:
-                c, ss, _ = segment_metrics(err_pos[:, a], dt, t0, t1, metric, w)
-                samples[w].append(ss)
-                opens[w].append(float(t1 - t0 - ss.shape[0] * dt))
+                samples[w].append(ss[w])
+                opens[w].append(float(t1 - t0 - ss[w].shape[0] * dt))
             convs.append(c)
         by_w = {}
         for w in SS_WINDOWS:
