@@ -161,3 +161,15 @@ def test_table_4_square_equals_hover_only_under_arrival(conv_s, settle_min, sett
     m = run_metrics(e, DT, setpoint_changes("square", 30.0))["steady_state_error_by_window_m"]
     assert m["arrival"] - 1e-6 < 4e-6, m
     assert settle_min < m["settle"] - 1e-6 < settle_max, m
+
+
+def test_report_shows_table_4_under_both_readings():
+    from uam_offboard.study.report import _window_table
+
+    per = {c: {"steady_state_error_by_window_m": {"arrival": 1e-3 * (i + 1), "settle": 2e-3 * (i + 1)}}
+           for i, c in enumerate(("cngftsm", "ngftsm", "sm", "smpid"))}
+    lines = _window_table({"square": per}, "arrival")
+    assert "arrival / settle" in lines[0]
+    assert lines[4] == ("| square | 1.00e-03 / 2.00e-03 (1.00e-06) | 2.00e-03 / 4.00e-03 (2.00e-03) | "
+                        "3.00e-03 / 6.00e-03 (2.40e-02) | 4.00e-03 / 8.00e-03 (1.50e-02) |")
+    assert _window_table({"square": {"sm": {}}}, "arrival") == []   # older JSON: no table
