@@ -2,7 +2,10 @@
 
 The mission (and every flag) is validated before anything connects: a bad file exits 2 with
 one line, without arming. ``--sim`` starts ``uam-offboard sim`` as a child process on free
-ports with the mission's sim settings, flies against it and stops it at the end.
+ports with the mission's sim settings, flies against it and stops it at the end;
+``--speed X`` runs that sim at X times wall time and the app's clock with it (the same flight
+in sim time, ``app/clock.py``), ``--sim-config FILE`` hands the sim a settings file (the
+simulated vehicle's truth, wind, PX4 gains: ``sim/server.py`` SimSettings).
 Exit codes (docs/flying.md): 0 completed and landed; 1 not completed, an app-side failsafe
 (the vehicle was left holding or landing); 2 bad mission or flags; 3 refused before flight,
 the vehicle untouched; 4 the pilot took over; 5 PX4's own failsafe took over; 6 completed
@@ -15,8 +18,11 @@ from __future__ import annotations
 import argparse
 import asyncio
 import logging
+import math
 import sys
 from pathlib import Path
+
+from uam_offboard.app.clock import MAX_SPEED, SANE_SPEED
 
 __all__ = ["register", "run"]
 
@@ -35,6 +41,16 @@ def register(subparsers) -> None:
                    "serial:///dev/ttyACM0:921600 for a Pixhawk)")
     p.add_argument("--sim", action="store_true",
                    help="start the built-in simulator on free ports and fly against it")
+    p.add_argument("--speed", type=float, metavar="X",
+                   help=f"with --sim: the simulator runs X times faster than the wall clock "
+                   f"and the app's clock with it, the same flight in sim time "
+                   f"(0.25 .. {MAX_SPEED:g}; above {SANE_SPEED:g} a warning: the limit "
+                   "measured on 2 cores, docs/flying.md)")
+    p.add_argument("--sim-config", metavar="FILE",
+                   help="with --sim: the simulator's settings file (the simulated vehicle "
+                   "where it differs from the controller's model, wind speeds, gusts and "
+                   "Dryden intensity, PX4's attitude gains, the arm servo, MPC_THR_HOVER, "
+                   "joint telemetry); `campaign --run K --write-mission` writes one")
     p.add_argument("--summary", metavar="PATH", help="write the flight summary JSON here")
     p.add_argument("--log-dir", metavar="DIR", default="logs",
                    help="directory of the flight logs (default ./logs, created)")
@@ -63,6 +79,38 @@ def register(subparsers) -> None:
                    "unknown, Terminate/Disarm, or slower than 2 s (COM_OBL_RC_ACT, "
                    "COM_OF_LOSS_T; docs/flying.md)")
     p.set_defaults(func=run)
+
+
+MIN_SPEED = 0.25     # fly --sim --speed below this is refused [x real time]
+
+
+def _check_sim_flags(args: argparse.Namespace) -> None:
+    """``--speed`` and ``--sim-config`` need ``--sim`` (a real vehicle runs in real time and
+    has no settings file); the speed's range; the settings file read and checked now, so a
+    bad one exits 2 before anything starts."""
+    from uam_offboard.errors import ConfigError
+
+    speed = getattr(args, "speed", None)
+    if speed is not None:
+        if not args.sim:
+            raise ConfigError("<command line>", "--speed", "needs --sim: a real vehicle runs "
+                              "in real time", speed)
+        if not (math.isfinite(speed) and MIN_SPEED <= speed <= MAX_SPEED):
+            raise ConfigError("<command line>", "--speed", f"expected {MIN_SPEED:g} .. "
+                              f"{MAX_SPEED:g} (times the wall clock)", speed)
+        if speed > SANE_SPEED:
+            print(f"uam-offboard fly: warning: --speed {speed:g} is above {SANE_SPEED:g}, the "
+                  "highest speed at which the polygon flew as in real time on a 2-core host "
+                  "(docs/flying.md); the sim may fall behind and the flight differ",
+                  file=sys.stderr)
+    cfg = getattr(args, "sim_config", None)
+    if cfg is not None:
+        if not args.sim:
+            raise ConfigError("<command line>", "--sim-config", "needs --sim (a settings "
+                              "file of the built-in simulator)", cfg)
+        from uam_offboard.sim.launch import sim_settings_args
+
+        args.sim_settings_args = sim_settings_args(cfg)     # ConfigError naming file, key
 
 
 def _setup_logging(log_dir: Path) -> logging.Handler:
@@ -96,6 +144,7 @@ def run(args: argparse.Namespace) -> int:
     if args.sim and args.connect:
         raise ConfigError("<command line>", "--connect", "give --connect or --sim, not both",
                           args.connect)
+    _check_sim_flags(args)
     if args.vehicle:
         from uam_offboard.model.params import load_vehicle_file
 
@@ -142,12 +191,18 @@ def _fly_with_sim(args, mission, params, log_dir: Path) -> int:
     sim_args = s.sim_args()     # wind (constant or schedule), disturbance, seed, sensors
     if args.vehicle:
         sim_args += ["--vehicle", args.vehicle]
+    if getattr(args, "speed", None) is not None:
+        sim_args += ["--speed", f"{args.speed:g}"]
+    sim_args += getattr(args, "sim_settings_args", [])
     port, gcs = free_udp_port(), free_udp_port()
     if not args.quiet:
         wind = f"wind gear {s.wind_gear}" if s.wind_schedule is None else \
             f"wind schedule {s.wind_schedule_text()}"
+        more = f", speed x{args.speed:g}" if getattr(args, "speed", None) else ""
+        if getattr(args, "sim_config", None):
+            more += f", settings {args.sim_config}"
         print(f"starting the simulator ({wind}, disturbance {s.disturbance}, sensors "
-              f"{s.sensors})", flush=True)
+              f"{s.sensors}{more})", flush=True)
     with run_sim_process(offboard_port=port, gcs_port=gcs, args=sim_args) as sim:
         logging.getLogger(__name__).info("sim ready: %s", sim.ready)
         return _fly(args, mission, params, log_dir, f"udpin://127.0.0.1:{port}", s.wind_gear)
@@ -159,9 +214,10 @@ def _fly(args, mission, params, log_dir: Path, url: str, wind_gear) -> int:
     from uam_offboard.app.runner import FlightRunner, FlyOptions
     from uam_offboard.app.summary import format_summary, write_summary
 
+    speed = float(getattr(args, "speed", None) or 1.0) if args.sim else 1.0
     opts = FlyOptions(connect=url, log_dir=str(log_dir), summary_path=args.summary,
                       quiet=args.quiet, sim_wind_gear=wind_gear,
-                      preflight=args.preflight_policy)
+                      preflight=args.preflight_policy, speed=speed)
     dash = Dashboard(enabled=not args.quiet)
     meta = {"vehicle": args.vehicle or "paper", "sim": bool(args.sim),
             "overrides": dict(args.overrides_applied)}
@@ -169,6 +225,9 @@ def _fly(args, mission, params, log_dir: Path, url: str, wind_gear) -> int:
         meta["sim_wind_gear"] = wind_gear
     if args.sim:
         meta["sim_sensors"] = mission.sim.sensors
+        meta["sim_speed"] = speed
+        if getattr(args, "sim_config", None):
+            meta["sim_config"] = str(args.sim_config)
         if mission.sim.wind_schedule is not None:
             meta["sim_wind_schedule"] = mission.sim.wind_schedule_text()
     runner = FlightRunner(mission, opts, params=params, dashboard=dash, meta=meta)

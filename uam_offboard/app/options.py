@@ -42,3 +42,6 @@ class FlyOptions:
     pilot_watch_s: float = 10.0         # after a takeover, log at most this long [s]
     side_channels: SideChannels = field(default_factory=lambda: SIM_SIDE_CHANNELS)
     preflight: PreflightPolicy = PreflightPolicy()  # --hover-thrust, --allow-unsafe-failsafe
+    # the flight clock runs this many times the wall clock (fly --sim --speed; the sim must
+    # run at the same speed): 1 on a real vehicle (app/clock.py)
+    speed: float = 1.0

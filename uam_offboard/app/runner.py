@@ -11,6 +11,12 @@ The logic is :class:`uam_offboard.flight.Flight` (pure); this module does the I/
    perform its actions (commands run as tasks reporting back to the sequencer), send the
    setpoint and the joints, log, dashboard. It awaits nothing but its next deadline.
 3. Signals (SIGINT, SIGTERM, SIGHUP) and the watchdog's trip go to the sequencer.
+
+Time: one :class:`~uam_offboard.app.clock.FlightClock` (``options.speed``; 1 = the wall
+clock) is the clock of the ticker, the watchdog, the telemetry cache's receive times and
+ages, every time handed to the flight core (its hand-over, timeouts, staleness and lost-link
+rules), the log and the summary. Only the waits around MAVSDK calls stay wall-clock, like
+MAVSDK's own timeouts (``app/clock.py``).
 """
 
 from __future__ import annotations
@@ -25,6 +31,7 @@ import signal
 from collections.abc import Callable
 from dataclasses import replace
 
+from uam_offboard.app.clock import FlightClock
 from uam_offboard.app.dashboard import Dashboard
 from uam_offboard.app.options import SIM_SIDE_CHANNELS, FlyOptions
 from uam_offboard.app.preflight import PreflightRefusal, PreflightRefused, run_preflight
@@ -53,7 +60,7 @@ log = logging.getLogger(__name__)
 
 SPIN_S = 1e-4               # at >= 200 Hz, busy-wait the last 0.1 ms before a tick [s] (flying.md)
 EVENT_PRELOAD = "hand-over: preload f_hat_pos_zup_m_s2"
-ABNORMAL_CMD_TIMEOUT_S = 5.0  # command timeout once the flight is ending abnormally [s]
+ABNORMAL_CMD_TIMEOUT_S = 5.0  # command timeout once the flight is ending abnormally [s, wall]
 TICK_ERRORS_MAX = 25        # consecutive failing ticks before the emergency end [-]
 SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 _SIGNAMES = {signal.SIGINT: "Ctrl-C, SIGINT", signal.SIGTERM: "SIGTERM",
@@ -79,7 +86,8 @@ class FlightRunner:
         if mission.safety.watchdog_timeout_s < 2.0 / self.rate_hz:
             raise UamError(f"safety.watchdog_timeout_s {mission.safety.watchdog_timeout_s:g} "
                            f"s is shorter than 2 loop periods at {self.rate_hz:g} Hz")
-        self.link = VehicleLink(options.connect)
+        self.clock = FlightClock(options.speed)
+        self.link = VehicleLink(options.connect, clock=self.clock)
         self.cache = self.link.cache
         self.cache.set_side_channels(options.side_channels)
         self.flight: Flight | None = None
@@ -95,6 +103,7 @@ class FlightRunner:
         self._internal_error: str | None = None
         self.preflight = None    # app.preflight.PreflightReport (also of a parameter refusal)
         self.hover = self.thr_mdl_fac = math.nan
+        self._truth_first = None     # (t_rx, time_usec) of the sim's first truth sample
 
     # ---------------------------------------------------------------- read by tests, tools
     @property
@@ -106,13 +115,13 @@ class FlightRunner:
         return self.flight.machine.t_track_s if self.flight is not None else math.nan
 
     def mission_time(self) -> float:
-        return asyncio.get_running_loop().time() - self._t0
+        return self.clock() - self._t0
 
     # ---------------------------------------------------------------- run
     async def run(self) -> dict:
         """Fly; always returns the summary (the vehicle is left as the flight's end says)."""
         loop = asyncio.get_running_loop()
-        self._t0 = loop.time()
+        self._t0 = self.clock()
         self._finished = loop.create_future()
         self.flight = Flight(self.mission, self.params, period_s=1.0 / self.rate_hz,
                              t0_s=self._t0, options=SequencerOptions(
@@ -165,7 +174,7 @@ class FlightRunner:
         await link.set_rates(self.rate_hz)
 
     async def _after_preflight(self, pre: asyncio.Task) -> None:
-        now = asyncio.get_running_loop().time()
+        now = self.clock()
         try:
             pre.result()
         except PreflightRefusal as exc:
@@ -241,7 +250,7 @@ class FlightRunner:
     def _on_signal(self, signum: int) -> None:
         if self.flight is None:
             return
-        t = asyncio.get_running_loop().time() - self._t0
+        t = self.clock() - self._t0
         name = _SIGNAMES.get(signum, f"signal {signum}")
         self._perform(self.flight.machine.interrupt(t, name, int(signum)))
 
@@ -253,9 +262,11 @@ class FlightRunner:
         spin = self.options.spin_s
         if spin is None:
             spin = SPIN_S if self.rate_hz >= 200.0 and self.options.precise_timer else 0.0
-        self.ticker = Ticker(self.rate_hz, precise=self.options.precise_timer, spin_s=spin)
+        self.ticker = Ticker(self.rate_hz, precise=self.options.precise_timer, spin_s=spin,
+                             clock=self.clock)
         self.watchdog = LoopWatchdog(self.mission.safety.watchdog_timeout_s,
-                                     lambda stall: self.link.stop_offboard_blocking())
+                                     lambda stall: self.link.stop_offboard_blocking(),
+                                     clock=self.clock)
         self.watchdog.start()
         self._init_ticks()
         self._loop_task = asyncio.ensure_future(self._ticks())
@@ -306,7 +317,7 @@ class FlightRunner:
         """Hold, land: without the sequencer (it failed), then finish."""
         with contextlib.suppress(LinkError, TimeoutError):
             await asyncio.wait_for(self.link.hold(), ABNORMAL_CMD_TIMEOUT_S)
-            await asyncio.sleep(1.0)
+            await self.clock.sleep(1.0)
             await asyncio.wait_for(self.link.land(), ABNORMAL_CMD_TIMEOUT_S)
         if not self._finished.done():
             self._finished.set_result(None)
@@ -325,6 +336,10 @@ class FlightRunner:
                                   f"{self.mission.safety.watchdog_timeout_s:g} s): the "
                                   "watchdog stopped the setpoints and commanded Hold"))
         cache.snapshot(snap, now)
+        if self._truth_first is None:
+            tr = cache.truth()
+            if tr is not None:
+                self._truth_first = (tr.t_rx_s, tr.time_usec)
         texts = self.recorder.vehicle_texts(cache) if cache.status_seq != \
             self.recorder.status_seq else ()
         engaged_before, adapt_before = m.engaged, m.adapt
@@ -397,4 +412,20 @@ class FlightRunner:
                           self._track_end_tick, preflight=self.preflight)
         if self._internal_error is not None and doc["exit_code"] == 1:
             doc["exit_code"], doc["end_kind"] = 70, "internal_error"
+        doc["clock"] = self.clock_report()
         return doc
+
+    def clock_report(self) -> dict:
+        """The flight clock's speed and, against a simulator, how far sim time fell behind
+        it over the flight (``sim_lag_s``, from the first and the latest truth samples: the
+        app-clock time between their arrivals minus the sim time between their stamps;
+        positive: the sim ran slower than the app's clock, e.g. when it overran at a high
+        ``--speed``). None without the sim's truth channel (a real vehicle)."""
+        out = {"speed": self.clock.speed, "sim_lag_s": None, "sim_span_s": None}
+        last = self.cache.truth()
+        if self._truth_first is not None and last is not None:
+            t_rx0, tu0 = self._truth_first
+            sim_span = (last.time_usec - tu0) * 1e-6
+            out["sim_span_s"] = round(sim_span, 4)
+            out["sim_lag_s"] = round((last.t_rx_s - t_rx0) - sim_span, 4)
+        return out

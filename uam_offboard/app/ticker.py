@@ -11,6 +11,12 @@ milliseconds, so a tick would start 0-1 ms late at random. With ``precise=True``
 the wait ends by a wake-up from a small timer thread that sleeps to the deadline with
 microsecond resolution (``time.sleep``: ``clock_nanosleep``) and then wakes the loop
 (``call_soon_threadsafe``); the loop itself still only awaits. Both modes use the same clock (``time.monotonic`` = ``loop.time``).
+
+The flight's clock: ``Ticker(rate, clock=FlightClock(speed))`` puts the deadlines, the
+lateness, the periods and the compute times on that clock (``app/clock.py``; ``fly --sim
+--speed X``: sim seconds, X times faster than the wall); the waits are converted to the wall
+clock (:meth:`FlightClock.wall_at`). Without one the clock is ``time.monotonic``.
+``spin_s`` is wall time (it is about the wake-up latency of the host, not of the flight).
 """
 
 from __future__ import annotations
@@ -23,6 +29,8 @@ import threading
 import time
 
 import numpy as np
+
+from uam_offboard.app.clock import FlightClock
 
 __all__ = ["Ticker", "TickStats", "Tick"]
 
@@ -135,14 +143,18 @@ class Ticker:
     Call :meth:`done` at the end of each tick's work to record its compute time.
     """
 
-    def __init__(self, rate_hz: float, *, precise: bool = True, spin_s: float = 0.0):
+    def __init__(self, rate_hz: float, *, precise: bool = True, spin_s: float = 0.0,
+                 clock: FlightClock | None = None):
         if not 0.0 < rate_hz <= 1000.0:
             raise ValueError(f"rate_hz: expected 0 < rate <= 1000, got {rate_hz!r}")
         self.rate_hz = float(rate_hz)
         self.period_s = 1.0 / self.rate_hz
         self.precise = precise
-        if not 0.0 <= spin_s < 0.5 / self.rate_hz:
-            raise ValueError(f"spin_s: expected 0 <= spin < half a period, got {spin_s!r}")
+        self.flight_clock = clock if clock is not None else FlightClock(1.0)
+        speed = self.flight_clock.speed
+        if not 0.0 <= spin_s < 0.5 / (self.rate_hz * speed):
+            raise ValueError(f"spin_s: expected 0 <= spin < half a period (wall), got "
+                             f"{spin_s!r}")
         self.spin_s = float(spin_s)
         self.stats = TickStats(self.period_s)
         self._tick = Tick()
@@ -150,7 +162,8 @@ class Ticker:
         self._k = 0
         self._alarm: _Alarm | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
-        self.clock = time.monotonic     # the event loop's clock (asyncio uses monotonic)
+        # the flight's clock (time.monotonic = the event loop's clock at speed 1)
+        self.clock = self.flight_clock
         self._cpu0 = 0
 
     def close(self) -> None:
@@ -159,16 +172,18 @@ class Ticker:
             self._alarm = None
 
     async def _sleep_until(self, when_s: float) -> None:
+        """Until the flight clock reads ``when_s`` (the waits themselves are on the wall)."""
         loop = self._loop
+        wall = self.flight_clock.wall_at(when_s)
         if not self.precise:
-            await asyncio.sleep(max(0.0, when_s - loop.time()))
+            await asyncio.sleep(max(0.0, wall - loop.time()))
             return
         if self._alarm is None:
             self._alarm = _Alarm(loop)
             self._alarm.start()
         fut = loop.create_future()
         spin = self.spin_s
-        self._alarm.request(when_s - spin, fut)
+        self._alarm.request(wall - spin, fut)
         await fut
         if spin > 0.0:
             # the last stretch on the loop's own thread, so the tick does not also wait for
@@ -182,16 +197,17 @@ class Ticker:
         return self
 
     async def __anext__(self) -> Tick:
+        clock = self.clock
         if self._loop is None:
             self._loop = asyncio.get_running_loop()
-            self._t0 = self._loop.time()
+            self._t0 = clock()
             self._k = 0
         else:
             self._k += 1
         deadline = self._t0 + self._k * self.period_s
-        if self._loop.time() < deadline:
+        if clock() < deadline:
             await self._sleep_until(deadline)
-        now = self._loop.time()
+        now = clock()
         missed = 0
         if now - deadline >= self.period_s:   # overran: the missed deadlines are dropped
             missed = int((now - deadline) / self.period_s)
@@ -216,10 +232,10 @@ class Ticker:
         return t
 
     def done(self) -> float:
-        """End of the current tick's work: returns and records its compute time [s] (wall,
-        from the tick's start) and the loop thread's CPU time of it (``thread_time``: what
+        """End of the current tick's work: returns and records its compute time [s] (on
+        the flight clock - the wall at speed 1 - from the tick's start) and the loop thread's CPU time of it (``thread_time``: what
         the work cost, whatever else the machine was running)."""
-        c = self._loop.time() - self._tick.start_s
+        c = self.clock() - self._tick.start_s
         st = self.stats
         i = (st.ticks - 1) % st.capacity
         st.compute_s[i] = c

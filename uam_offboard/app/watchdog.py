@@ -13,6 +13,11 @@ the thread wakes every ``timeout_s / 5`` and, if armed and the last kick is olde
 ``offboard.stop()`` on the same plugin object, which stops MAVSDK's re-sending first and then
 asks for Hold, without any help from the blocked loop.
 
+Time: ``timeout_s`` and the gaps are on ``clock``, the flight's clock (``app/clock.py``: at
+``fly --sim --speed X`` sim seconds, so the deadman allows the same sim-time stall at every
+speed); the thread's own wake-ups are wall time, ``check_period_s`` converted by the clock's
+``wall_span`` when it has one.
+
 Limits: the thread needs the GIL. A loop blocked in Python code or in a call that releases
 the GIL (sleeping, I/O, most C extensions) lets it run within the interpreter's switch
 interval (5 ms); a C extension that holds the GIL for seconds would block it too.
@@ -45,7 +50,9 @@ class LoopWatchdog(threading.Thread):
         if not timeout_s > 0.0:
             raise ValueError(f"watchdog timeout_s: expected > 0, got {timeout_s!r}")
         self.timeout_s = float(timeout_s)
-        self.check_period_s = float(check_period_s or timeout_s / 5.0)
+        self.check_period_s = float(check_period_s or timeout_s / 5.0)   # on ``clock``
+        span = getattr(clock, "wall_span", None)
+        self._wait_wall_s = span(self.check_period_s) if span else self.check_period_s
         self._on_trip = on_trip
         self._on_tripped = on_tripped
         self._clock = clock
@@ -78,7 +85,7 @@ class LoopWatchdog(threading.Thread):
         self._quit.set()
 
     def run(self) -> None:
-        while not self._quit.wait(self.check_period_s):
+        while not self._quit.wait(self._wait_wall_s):
             if not self._armed or self.tripped:
                 continue
             gap = self._clock() - self._last_kick

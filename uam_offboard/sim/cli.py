@@ -26,7 +26,7 @@ _FLAG_TO_FIELD = {
     "gcs_local_port": "gcs_local_port", "bind": "bind", "physics_hz": "physics_hz",
     "telemetry_hz": "telemetry_hz", "duration": "duration_s", "sensors": "sensors",
     "wind_schedule": "wind_schedule", "wind_from": "wind_schedule_from",
-    "wind_direction": "wind_to_azimuth_deg",
+    "wind_direction": "wind_to_azimuth_deg", "config": "settings_file",
 }
 
 
@@ -80,6 +80,11 @@ def register(subparsers) -> None:
                    help="rate of the fast offboard streams (default 50)")
     p.add_argument("--home", metavar="LAT,LON,ALT",
                    help="home latitude, longitude (deg) and AMSL altitude (m)")
+    p.add_argument("--config", metavar="FILE",
+                   help="settings file: what the flags cannot say (the simulated vehicle's "
+                   "model and propulsion where they differ from --vehicle, wind speeds, "
+                   "gusts and Dryden intensity, PX4's attitude gains, the arm servo, the "
+                   "reported MPC_THR_HOVER, no joint telemetry); see docs/simulator.md")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S s of sim time")
     p.add_argument("--quiet", action="store_true", help="no live status line")
     p.add_argument("--exit-with-parent", type=int, metavar="PID",

@@ -38,7 +38,8 @@ from pathlib import Path
 
 from uam_offboard.errors import LinkError
 
-__all__ = ["free_udp_port", "run_sim_process", "SimProcess", "parse_ready_line", "ScriptClient"]
+__all__ = ["free_udp_port", "run_sim_process", "SimProcess", "parse_ready_line", "ScriptClient",
+           "sim_settings_args"]
 
 _PACKAGE_ROOT = str(Path(__file__).resolve().parents[2])
 
@@ -48,6 +49,16 @@ def free_udp_port(host: str = "127.0.0.1") -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind((host, 0))
         return s.getsockname()[1]
+
+
+def sim_settings_args(path: str | Path) -> list[str]:
+    """``--config FILE`` for the child sim, after reading and checking ``FILE`` here (a
+    :class:`~uam_offboard.errors.ConfigError` naming the file, the key and its line), so a
+    bad settings file stops ``fly --sim --sim-config`` before any process starts."""
+    from uam_offboard.sim.server import load_sim_settings
+
+    load_sim_settings(path)
+    return ["--config", str(Path(path).resolve())]
 
 
 def parse_ready_line(line: str) -> dict[str, list[int] | str]:

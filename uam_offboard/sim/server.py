@@ -41,12 +41,13 @@ import struct
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from uam_offboard.config import from_mapping, param
+from uam_offboard.config import from_mapping, load_yaml, param
 from uam_offboard.errors import ConfigError
 from uam_offboard.model.params import UamParams, load_vehicle_file
+from uam_offboard.sim.attitude_control import AttitudeControlParams
 from uam_offboard.sim.commander import Commander, Outgoing, mavlink
 from uam_offboard.sim.endpoint import (
     GCS_STREAMS_HZ,
@@ -57,11 +58,11 @@ from uam_offboard.sim.endpoint import (
     Telemetry,
 )
 from uam_offboard.sim.estimator import DEFAULT_SENSOR_PROFILE, SENSOR_PROFILES
-from uam_offboard.sim.vehicle import PropulsionParams, SimVehicle
+from uam_offboard.sim.vehicle import ArmServoParams, PropulsionParams, SimVehicle
 from uam_offboard.sim.wind import WIND_SCHEDULE_ORIGINS, WindParams, WindSchedule
 
 __all__ = ["SimConfig", "SimServer", "SimInstance", "MAX_LAG_WALL_S", "LOCKSTEP_MAX_RELEASE_S",
-           "config_from_mapping"]
+           "config_from_mapping", "SimSettings", "load_sim_settings", "SETTINGS_SECTIONS"]
 
 _log = logging.getLogger("uam_offboard.sim")
 _REFUSED = (ValueError, TypeError, OverflowError, ArithmeticError, IndexError, struct.error)
@@ -71,6 +72,71 @@ MAX_CHUNK_SIM_S = 0.05      # physics advanced per loop iteration at most [s]
 MAX_IDLE_SIM_S = 0.02       # the loop wakes at least this often (timed rules) [s]
 HEARTBEAT_WALL_S = 1.0      # HEARTBEAT at least once a wall second (and at 1 Hz sim time) [s]
 LOCKSTEP_MAX_RELEASE_S = 10.0  # a lockstep release further ahead than this is refused [s]
+
+
+#: the parameter sections of a settings file, each laid over the sim's own value
+SETTINGS_SECTIONS = ("model", "propulsion", "wind", "attitude_gains", "arm_servo")
+
+
+@dataclass(frozen=True)
+class SimSettings:
+    """A settings file of the simulator (``sim --config FILE``, ``fly --sim --sim-config
+    FILE``): what its flags cannot say. Every key is optional; a section's keys are laid
+    over the value the sim would use without the file, key by key (``model`` and
+    ``propulsion`` over the vehicle file's or the paper's, ``wind`` over the defaults with
+    the flags' direction, the others over their defaults), so a file names only what differs.
+    ``uam-offboard campaign --run K --write-mission`` writes one per run (the truth of the
+    draw: model error, motor and servo dynamics, wind, PX4's gains, the app's hover-thrust
+    belief, no joint telemetry)."""
+
+    model: UamParams | None = param(None, unit="-", doc="the simulated vehicle's rigid body "
+                                    "(vehicle file model: keys), the truth the controller "
+                                    "does not know")
+    propulsion: PropulsionParams | None = param(None, unit="-", doc="its propulsion "
+                                                "(vehicle file propulsion: keys)")
+    wind: WindParams | None = param(None, unit="-", doc="fan wind, gusts, Dryden intensity, "
+                                    "drag (sim/wind.py WindParams)")
+    attitude_gains: AttitudeControlParams | None = param(
+        None, unit="-", doc="PX4-like attitude and rate loop gains (MC_* equivalents)")
+    arm_servo: ArmServoParams | None = param(None, unit="-", doc="the arm's joint servos")
+    mpc_thr_hover: float | None = param(None, unit="-", doc="MPC_THR_HOVER the sim reports "
+                                        "(and its own position control uses); default: the "
+                                        "propulsion's true hover thrust", lo=0.05, hi=0.95)
+    arm_telemetry: bool = param(True, unit="-", doc="send the joint angles and rates "
+                                "(NAMED_VALUE_FLOAT ARM_*); false: a vehicle without joint "
+                                "encoders")
+    file: str = field(default="<none>", init=False, compare=False)
+    given: dict = field(default_factory=dict, init=False, compare=False)
+
+    def over(self, section: str, base):
+        """``base`` with the keys this file gives in ``section`` (``base`` if none)."""
+        keys = self.given.get(section, ())
+        if not keys:
+            return base
+        mine = getattr(self, section)
+        try:
+            return replace(base, **{k: getattr(mine, k) for k in keys})
+        except (TypeError, ValueError) as exc:      # a cross-key rule of the section
+            raise ConfigError(self.file, section, str(exc), has_got=False) from None
+
+
+def load_sim_settings(path: str | Path) -> SimSettings:
+    """Read and check a settings file (one :class:`ConfigError` naming the file, the dotted
+    key, its line and what was expected)."""
+    if not Path(path).is_file():
+        raise ConfigError(str(path), None, "settings file not found", has_got=False)
+    data, lines = load_yaml(path)
+    out = from_mapping(SimSettings, data, file=str(path), lines=lines)
+    given = {sec: tuple(data[sec]) for sec in SETTINGS_SECTIONS
+             if isinstance(data, dict) and isinstance(data.get(sec), dict)}
+    object.__setattr__(out, "file", str(path))
+    object.__setattr__(out, "given", given)
+    # the cross-key rules against the defaults now (a full check needs the vehicle file)
+    base = {"model": UamParams.paper(), "propulsion": PropulsionParams(), "wind": WindParams(),
+            "attitude_gains": AttitudeControlParams(), "arm_servo": ArmServoParams()}
+    for sec in given:
+        out.over(sec, base[sec])
+    return out
 
 
 @dataclass(frozen=True)
@@ -126,6 +192,9 @@ class SimConfig:
                                     choices=WIND_SCHEDULE_ORIGINS)
     wind_to_azimuth_deg: float = param(90.0, unit="deg", doc="direction the wind blows "
                                        "towards (0 north, 90 east)", lo=-360.0, hi=360.0)
+    settings_file: str | None = param(None, unit="-", doc="settings file (SimSettings: the "
+                                      "truth's model and propulsion, wind, PX4 gains, servo, "
+                                      "MPC_THR_HOVER, joint telemetry)")
 
     def __post_init__(self):
         if self.lockstep and self.speed != 1.0:
@@ -143,12 +212,18 @@ class SimConfig:
         if self.wind_schedule is not None:
             WindSchedule.parse(self.wind_schedule, self.wind_schedule_from)  # ValueError
 
-    def vehicle_options(self) -> dict:
-        """The SimVehicle keywords of the estimator and the wind (sensors, schedule, direction)."""
+    def vehicle_options(self, settings: SimSettings | None = None) -> dict:
+        """The SimVehicle keywords of the estimator and the wind (sensors, schedule,
+        direction), and those of a settings file (wind, PX4 gains, servo)."""
         sched = None if self.wind_schedule is None else WindSchedule.parse(
             self.wind_schedule, self.wind_schedule_from)
-        return {"sensors": self.sensors, "wind_schedule": sched,
-                "wind": WindParams(wind_to_azimuth_deg=self.wind_to_azimuth_deg)}
+        wind = WindParams(wind_to_azimuth_deg=self.wind_to_azimuth_deg)
+        out = {"sensors": self.sensors, "wind_schedule": sched, "wind": wind}
+        if settings is not None:
+            out["wind"] = settings.over("wind", wind)
+            out["attitude_gains"] = settings.over("attitude_gains", AttitudeControlParams())
+            out["arm_servo"] = settings.over("arm_servo", ArmServoParams())
+        return out
 
 
 def config_from_mapping(values: dict, *, file: str = "<command line>") -> SimConfig:
@@ -156,7 +231,8 @@ def config_from_mapping(values: dict, *, file: str = "<command line>") -> SimCon
     return from_mapping(SimConfig, values, file=file)
 
 
-def warm_kernels(cfg: SimConfig, model: UamParams, prop: PropulsionParams) -> None:
+def warm_kernels(cfg: SimConfig, model: UamParams, prop: PropulsionParams,
+                 settings: SimSettings | None = None) -> None:
     """Compile (or load from numba's on-disk cache) every physics path before READY.
 
     On a fresh install the first physics step compiles for ~10 s; done inside the loop it
@@ -168,7 +244,7 @@ def warm_kernels(cfg: SimConfig, model: UamParams, prop: PropulsionParams) -> No
                    wind_gear=cfg.wind_gear, disturbance=cfg.disturbance,
                    turbulence=cfg.turbulence, home_alt_m=cfg.home_alt_m, arm_mode=cfg.arm_mode,
                    attitude_controller=_attitude_loop(cfg.attitude, model),
-                   **cfg.vehicle_options())
+                   **cfg.vehicle_options(settings))
     v.command_idle()
     v.step(2)
     v.command_attitude((1.0, 0.0, 0.0, 0.0), prop.hover_thrust_norm)
@@ -187,7 +263,8 @@ def warm_kernels(cfg: SimConfig, model: UamParams, prop: PropulsionParams) -> No
 class SimInstance:
     """One vehicle with its commander, its two links and its telemetry."""
 
-    def __init__(self, index: int, cfg: SimConfig, model: UamParams, prop: PropulsionParams):
+    def __init__(self, index: int, cfg: SimConfig, model: UamParams, prop: PropulsionParams,
+                 settings: SimSettings | None = None):
         self.index = index
         self.sysid = 1 + index
         self.dt_s = 1.0 / cfg.physics_hz
@@ -197,9 +274,15 @@ class SimInstance:
                                   turbulence=cfg.turbulence, home_alt_m=cfg.home_alt_m,
                                   arm_mode=cfg.arm_mode,
                                   attitude_controller=_attitude_loop(cfg.attitude, model),
-                                  **cfg.vehicle_options())
+                                  **cfg.vehicle_options(settings))
+        hover = prop.hover_thrust_norm
+        if settings is not None and settings.mpc_thr_hover is not None:
+            hover = settings.mpc_thr_hover      # what the app is told, not the truth
+        # streams a settings file switched off (no joint encoders: no ARM_* values)
+        self.suppressed: frozenset[int] = frozenset() if settings is None or \
+            settings.arm_telemetry else frozenset({mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT})
         self.commander = Commander(self.vehicle, sysid=self.sysid,
-                                   hover_thrust_norm=prop.hover_thrust_norm,
+                                   hover_thrust_norm=hover,
                                    thr_mdl_fac=prop.thr_mdl_fac, home_alt_amsl_m=cfg.home_alt_m,
                                    home=self.home)
         local = lambda base: base + index if base else 0  # noqa: E731
@@ -331,7 +414,7 @@ class SimInstance:
             else:
                 result = mavlink.MAV_RESULT_DENIED
         elif cmd == mavlink.MAV_CMD_REQUEST_MESSAGE:
-            if msg_id in STREAMABLE:
+            if msg_id in STREAMABLE and msg_id not in self.suppressed:
                 follow.extend(self.telemetry.build(msg_id, t_s))
             else:
                 result = mavlink.MAV_RESULT_DENIED
@@ -369,7 +452,7 @@ class SimInstance:
         tel = self.telemetry
         for link in self.links:
             for msg_id in link.streams.due(t_s):
-                if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+                if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT or msg_id in self.suppressed:
                     continue
                 try:
                     msgs = tel.build(msg_id, t_s)
@@ -487,10 +570,16 @@ class SimServer:
             raise ConfigError(self.cfg.vehicle_file, None, "vehicle file not found",
                               has_got=False)
         model, prop = load_vehicle(self.cfg.vehicle_file)
-        warm_kernels(self.cfg, model, prop)
+        settings = None
+        if self.cfg.settings_file is not None:
+            settings = load_sim_settings(self.cfg.settings_file)
+            model = settings.over("model", model)
+            prop = settings.over("propulsion", prop)
+        self.settings = settings
+        warm_kernels(self.cfg, model, prop, settings)
         try:
             for i in range(self.cfg.instances):
-                self.instances.append(SimInstance(i, self.cfg, model, prop))
+                self.instances.append(SimInstance(i, self.cfg, model, prop, settings))
         except OSError as exc:
             self.close()
             self.instances = []
