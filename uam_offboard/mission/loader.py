@@ -233,7 +233,7 @@ class _Builder:
                 seg_starts.append(t0)
         arm_profile, arm_text = self.arm_profile(spec, path.duration_s)
         controller = self.controller(spec)
-        start = np.array((0.0, 0.0, spec.takeoff.altitude_m))
+        start = np.array((*spec.takeoff.start_offset_m, spec.takeoff.altitude_m))
         samples = sample_path(path)
         self.check_finite(segments, path, samples)
         self.check_reference(spec, segments, path, samples, start)

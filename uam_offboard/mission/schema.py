@@ -116,10 +116,15 @@ class SafetySpec:
 
 @dataclass(frozen=True)
 class TakeoffSpec:
-    """How the start point ``(0, 0, altitude_m)`` (from home) is reached."""
+    """How the start point ``(x, y, altitude_m)`` (from home; ``start_offset_m`` = (x, y),
+    default (0, 0)) is reached."""
 
     altitude_m: float = param(2.0, unit="m", doc="height of the start point above home",
                               lo=0.3, hi=1000.0)
+    start_offset_m: tuple[float, float] = param((0.0, 0.0), unit="m", doc="horizontal offset "
+                                                "(x north, y west) of the start point from "
+                                                "home: the approach flies it after the takeoff",
+                                                lo=-_BIG_M, hi=_BIG_M, length=2)
     method: str = param("action", unit="-", doc="'action': PX4's own takeoff to altitude_m, "
                         "then offboard; 'offboard': climb in offboard along a minimum-jerk "
                         "vertical reference (see Mission.approach)",
