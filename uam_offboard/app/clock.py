@@ -33,8 +33,9 @@ from collections.abc import Callable
 
 __all__ = ["FlightClock", "MAX_SPEED", "SANE_SPEED"]
 
-MAX_SPEED = 16.0      # fly --sim --speed above this is refused [x real time]
-SANE_SPEED = 4.0      # above this fly warns: measured limit on 2 cores (docs/flying.md) [x]
+MAX_SPEED = 8.0       # fly --sim --speed above this is refused: the loop cannot keep up [x]
+SANE_SPEED = 2.0      # above this fly warns: the polygon flies as in real time up to here on
+                      # a loaded 2-core host, not at 4 (docs/flying.md) [x]
 
 
 class FlightClock:

@@ -44,8 +44,13 @@ from uam_offboard.sim.vehicle import ArmServoParams, SimVehicle
 from uam_offboard.sim.wind import WindParams
 
 __all__ = ["fly_run", "fly_batch", "vehicle_kwargs", "truth_factory", "controller_view",
-           "twin_factors",
-           "LOOP_DESCRIPTION"]
+           "twin_factors", "sim_settings", "start_offset_m", "app_hover_thrust_norm",
+           "LINK_MODEL_FACTORS", "LOOP_DESCRIPTION"]
+
+#: the factors of the in-process link model: over MAVLink the transport is the real one
+#: (loopback UDP, MAVSDK, the event loop), which no file can set (docs/campaigns.md)
+LINK_MODEL_FACTORS = ("setpoint_delay_s", "telemetry_delay_s", "setpoint_jitter_s",
+                      "setpoint_loss_frac", "telemetry_jitter_s", "telemetry_loss_frac")
 
 #: What the loop models today (labels the campaign tables).
 LOOP_DESCRIPTION = ("app/offline.fly_offline (the flight core in process: the app's "
@@ -88,9 +93,58 @@ def _mission_for(path: str, law: str, gains_json: str, disturbance: str | None,
         sim = _with_schedule(sim, wind_schedule)
     start = m.start_pos_m
     if offset_m:
-        az = math.radians(offset_dir_deg)      # NED azimuth -> z-up (x north, y west)
-        start = start + np.array([offset_m * math.cos(az), -offset_m * math.sin(az), 0.0])
+        start = start + np.array([*start_offset_m(offset_m, offset_dir_deg), 0.0])
     return dataclasses.replace(m, controller=ctl, sim=sim, start_pos_m=start, _plan=None)
+
+
+def start_offset_m(offset_m: float, direction_deg: float) -> tuple[float, float]:
+    """The initial offset as the mission's ``takeoff.start_offset_m`` (x north, y west, z-up)
+    from its size and NED azimuth."""
+    az = math.radians(direction_deg)
+    return (offset_m * math.cos(az), -offset_m * math.sin(az))
+
+
+def app_hover_thrust_norm(f: dict) -> float:
+    """The hover thrust the app believes (the truth's is the nominal one)."""
+    return controller_view()[1].hover_thrust_norm * (1.0 + float(f["hover_thrust_error_frac"]))
+
+
+def sim_settings(f: dict) -> dict:
+    """The simulator settings file (``sim --config``, ``fly --sim --sim-config``;
+    ``sim/server.py`` SimSettings) that makes the simulator fly the truth of the draw ``f``
+    as :func:`_fly` does in process: each section holds the keys of :func:`vehicle_kwargs`
+    that differ from the sim's own defaults (the paper's vehicle, the default wind, gains
+    and servo), which SimSettings lays over those defaults key by key - for the wind over
+    the mission's direction, exactly as :func:`_merge_option` does in process;
+    ``mpc_thr_hover`` is the app's belief (the in-process Commander is given it too);
+    ``arm_telemetry`` false: no joint values are sent."""
+    kw = vehicle_kwargs(f)
+    nom, prop = controller_view()
+    defaults = {"params": nom, "propulsion": prop, "wind": WindParams(),
+                "attitude_gains": AttitudeControlParams(), "arm_servo": ArmServoParams()}
+    out: dict = {}
+    for key, section in (("params", "model"), ("propulsion", "propulsion"), ("wind", "wind"),
+                         ("attitude_gains", "attitude_gains"), ("arm_servo", "arm_servo")):
+        mine, base = kw[key], defaults[key]
+        moved = {fl.name: _plain(getattr(mine, fl.name)) for fl in dataclasses.fields(mine)
+                 if getattr(mine, fl.name) != getattr(base, fl.name)}
+        if moved:
+            out[section] = moved
+    hover = app_hover_thrust_norm(f)
+    if hover != prop.hover_thrust_norm:
+        out["mpc_thr_hover"] = hover
+    if not f["arm_telemetry"]:
+        out["arm_telemetry"] = False
+    return out
+
+
+def _plain(v):
+    """YAML-safe: tuples -> lists, numpy scalars -> float (repr round-trips exactly)."""
+    if isinstance(v, tuple | list):
+        return [_plain(x) for x in v]
+    if isinstance(v, bool | int | str) or v is None:
+        return v
+    return float(v)
 
 
 def _with_schedule(sim, text: str):
@@ -212,8 +266,7 @@ def _fly(mission_path: str, law: str, gains_json: str, f: dict, sim_seed: int,
         gear = 2        # a constant wind at that speed (with a wind_schedule factor: the
                         # schedule's gear 2 blows at that speed)
     params, prop = controller_view()
-    prop_app = dataclasses.replace(prop, hover_thrust_norm=prop.hover_thrust_norm * (
-        1.0 + float(f["hover_thrust_error_frac"])))
+    prop_app = dataclasses.replace(prop, hover_thrust_norm=app_hover_thrust_norm(f))
     opts = OfflineOptions(rate_hz=rate, setpoint_delay_s=float(f["setpoint_delay_s"]),
                           telemetry_delay_s=float(f["telemetry_delay_s"]), seed=sim_seed,
                           wind_gear=gear, attitude_lead_s=f["attitude_lead_s"],

@@ -15,43 +15,39 @@ from pathlib import Path
 
 import yaml
 
+from uam_offboard.campaign.adapter import LINK_MODEL_FACTORS
 from uam_offboard.campaign.spec import FACTORS, CampaignSpecError, RunSpec, load_spec
 
-#: factors ``fly --sim`` can be told through the mission file it flies
-EXPRESSIBLE = {"wind_gear": "sim.wind_gear", "turbulence": "sim.turbulence",
-               "disturbance": "sim.disturbance", "rate_hz": "loop_rate_hz",
-               "attitude_lead_s": "controller.attitude_lead_s",
-               "estimator_profile": "sim.sensors", "wind_schedule": "sim.wind_schedule"}
-#: why the others cannot be, yet
-_WHY = {
-    "setpoint_delay_s": "real transport over MAVLink (measure it in the flight summary)",
-    "telemetry_delay_s": "real transport over MAVLink",
-    "body_mass_scale": "`fly --vehicle` gives the app and the sim the same vehicle file",
-    "link_mass_scale": "`fly --vehicle` gives the app and the sim the same vehicle file",
-    "link_length_scale": "`fly --vehicle` gives the app and the sim the same vehicle file",
-    "inertia_scale": "`fly --vehicle` gives the app and the sim the same vehicle file",
-    "hover_thrust_error_frac": "the app's thrust model and the sim share the vehicle file",
-    "motor_time_constant_s": "no sim flag (a vehicle file's propulsion section would also "
-                             "change the app's view)",
-    "arm_servo_lag_s": "no sim flag for the servo",
-    "arm_servo_rate_max_rad_s": "no sim flag for the servo",
-    "wind_speed_m_s": "no sim flag for the wind speed (gears only)",
-    "wind_direction_deg": "no sim flag for the wind direction",
-    "gust_sigma_scale": "no sim flag for the gust intensity",
-    "turbulence_w20_m_s": "no sim flag for the Dryden intensity",
-    "att_p_scale": "no sim flag for PX4's attitude gains",
-    "rate_p_scale": "no sim flag for PX4's rate gains",
-    "rate_i_scale": "no sim flag for PX4's rate gains",
-    "rate_d_scale": "no sim flag for PX4's rate gains",
-    "setpoint_jitter_s": "real transport over MAVLink (the sim has no jitter or loss flag)",
-    "setpoint_loss_frac": "real transport over MAVLink (the sim has no jitter or loss flag)",
-    "telemetry_jitter_s": "real transport over MAVLink (the sim has no jitter or loss flag)",
-    "telemetry_loss_frac": "real transport over MAVLink (the sim has no jitter or loss flag)",
-    "arm_telemetry": "the sim always reports the joints (NAMED_VALUE_FLOAT side channel)",
-    "initial_offset_m": "a mission's start point is (0, 0, takeoff.altitude_m) from home",
-    "initial_offset_direction_deg": "a mission's start point is (0, 0, takeoff.altitude_m) "
-                                    "from home",
+#: where each factor goes in the written run: a key of the mission file, or (``sim-config``)
+#: a key of the simulator settings file (SimSettings, ``fly --sim --sim-config``)
+EXPRESSIBLE = {
+    "wind_gear": "sim.wind_gear", "turbulence": "sim.turbulence",
+    "disturbance": "sim.disturbance", "rate_hz": "loop_rate_hz",
+    "attitude_lead_s": "controller.attitude_lead_s",
+    "estimator_profile": "sim.sensors", "wind_schedule": "sim.wind_schedule",
+    "initial_offset_m": "takeoff.start_offset_m",
+    "initial_offset_direction_deg": "takeoff.start_offset_m",
+    "body_mass_scale": "sim-config model.body_mass_kg",
+    "link_mass_scale": "sim-config model.link1/2_mass_kg, link1/2_inertia_kg_m2",
+    "link_length_scale": "sim-config model.link1/2_length_m, link1/2_inertia_kg_m2",
+    "inertia_scale": "sim-config model.body_inertia_kg_m2",
+    "hover_thrust_error_frac": "sim-config mpc_thr_hover (what the app is told; the truth's is "
+                               "propulsion.hover_thrust_norm)",
+    "motor_time_constant_s": "sim-config propulsion.motor_time_constant_s",
+    "arm_servo_lag_s": "sim-config arm_servo.wn_rad_s", "arm_servo_rate_max_rad_s":
+        "sim-config arm_servo.rate_max_rad_s",
+    "arm_telemetry": "sim-config arm_telemetry",
+    "wind_speed_m_s": "sim-config wind.gear_speeds_m_s (gear 2) + sim.wind_gear 2",
+    "wind_direction_deg": "sim-config wind.wind_to_azimuth_deg",
+    "gust_sigma_scale": "sim-config wind.gust_sigma_frac",
+    "turbulence_w20_m_s": "sim-config wind.turbulence_w20_m_s",
+    "att_p_scale": "sim-config attitude_gains.att_p", "rate_p_scale": "sim-config attitude_gains.rate_p",
+    "rate_i_scale": "sim-config attitude_gains.rate_i", "rate_d_scale": "sim-config attitude_gains.rate_d",
 }
+#: why the others cannot be: the in-process link model has no MAVLink counterpart
+_WHY = {n: "the in-process link model: over MAVLink the transport is the real one (UDP "
+           "loopback, MAVSDK, the event loop; its latencies are in the flight summary)"
+        for n in LINK_MODEL_FACTORS}
 
 
 def register(subparsers) -> None:
@@ -157,7 +153,8 @@ def _rerun(spec, args, out: Path) -> int:
                                     "error")}}))
         if args.write_mission:
             path = write_mission(r, Path(args.write_mission))
-            print(f"wrote {path} (fly it: uam-offboard fly {path} --sim)")
+            print(f"wrote {path} (fly it: uam-offboard fly {path} --sim --sim-config "
+                  f"{path.with_suffix('.sim.yaml')})")
     return status
 
 
@@ -174,10 +171,14 @@ def _eq(a, b) -> bool:
 
 
 def write_mission(run: RunSpec, out_dir: Path) -> Path:
-    """Write ``run`` as a mission file (+ ``.settings.json``) for ``fly --sim``; the
-    settings say which factors the file expresses and which it cannot yet."""
-    from uam_offboard.campaign.adapter import _gains_json, _mission
+    """Write ``run`` as a mission file, a simulator settings file (``NAME.sim.yaml``) and
+    ``NAME.settings.json`` for ``fly NAME.yaml --sim --sim-config NAME.sim.yaml``: every
+    factor of the draw that the mission or the simulator can carry (:data:`EXPRESSIBLE`);
+    the in-process link model's delays, jitter and loss cannot be, and are named in both
+    files' headers and in ``not_expressed`` when the draw moved them."""
+    from uam_offboard.campaign.adapter import _gains_json, _mission, sim_settings, start_offset_m
     from uam_offboard.mission import load_mission
+    from uam_offboard.sim.server import load_sim_settings
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -196,6 +197,10 @@ def write_mission(run: RunSpec, out_dir: Path) -> Path:
         ctl["attitude_lead_s"] = float(f["attitude_lead_s"])
     if f["rate_hz"] is not None:
         raw["loop_rate_hz"] = float(f["rate_hz"])
+    if float(f["initial_offset_m"]):
+        off = start_offset_m(float(f["initial_offset_m"]),
+                             float(f["initial_offset_direction_deg"]))
+        raw.setdefault("takeoff", {})["start_offset_m"] = [float(x) for x in off]
     sim = raw.setdefault("sim", {})
     sim["seed"] = int(run.sim_seed)
     gear = 2 if f["wind_speed_m_s"] is not None else f["wind_gear"]
@@ -216,29 +221,34 @@ def write_mission(run: RunSpec, out_dir: Path) -> Path:
         sim["wind_schedule"] = [{"at_s": float(at), "gear": int(g), "turbulence": bool(tb)}
                                 for at, g, tb in steps]
         sim["wind_gear"] = int(steps[-1][1])
+    missing = _not_expressed(f)
     path = out_dir / f"{raw['name']}.yaml"
-    path.write_text(f"# written by: uam-offboard campaign --run {run.k} --write-mission\n"
-                    f"# not expressed (see {path.stem}.settings.json): "
-                    + (", ".join(_not_expressed(f)) or "none") + "\n"
-                    + yaml.safe_dump(raw, sort_keys=False), encoding="utf-8")
+    sim_path = out_dir / f"{raw['name']}.sim.yaml"
+    fly = f"uam-offboard fly {path} --sim --sim-config {sim_path}"
+    header = (f"# written by: uam-offboard campaign --run {run.k} --write-mission ({run.key})\n"
+              f"# fly it: {fly} [--speed X]\n"
+              "# not expressed (the in-process link model; over MAVLink the transport is the "
+              "real one): " + (", ".join(f"{n}={f[n]!r}" for n in missing) or "none") + "\n")
+    path.write_text(header + yaml.safe_dump(raw, sort_keys=False), encoding="utf-8")
     load_mission(path)          # what we wrote must be a valid mission
+    sim_doc = sim_settings(f)
+    sim_path.write_text(header + "# the simulator's settings of the draw (the truth the "
+                        "controller does not know): sim/server.py SimSettings\n"
+                        + (yaml.safe_dump(sim_doc, sort_keys=False) if sim_doc else "{}\n"),
+                        encoding="utf-8")
+    load_sim_settings(sim_path)  # and a valid settings file
     settings = {"run": run.key, "k": run.k, "sim_seed": run.sim_seed, "factors": f,
-                "expressed": {n: EXPRESSIBLE[n] for n in EXPRESSIBLE if f[n] is not None},
-                "not_expressed": {n: _WHY.get(n, "no flag yet") for n in _not_expressed(f)},
-                "fly": f"uam-offboard fly {path} --sim"}
+                "expressed": {n: EXPRESSIBLE[n] for n in EXPRESSIBLE
+                              if f[n] != FACTORS[n].default},
+                "not_expressed": {n: _WHY[n] for n in missing},
+                "sim_config": str(sim_path), "fly": fly}
     (out_dir / f"{raw['name']}.settings.json").write_text(json.dumps(settings, indent=1))
     return path
 
 
 def _not_expressed(f: dict) -> list[str]:
-    """Factors away from their default that the mission file cannot carry."""
-    out = []
-    for n, fac in FACTORS.items():
-        if n in EXPRESSIBLE or n == "wind_speed_m_s" and f[n] is None:
-            continue
-        if f[n] != fac.default:
-            out.append(n)
-    return out
+    """Factors away from their default that neither file can carry (the link model's)."""
+    return [n for n in FACTORS if n not in EXPRESSIBLE and f[n] != FACTORS[n].default]
 
 
 def _safe(s: str) -> str:
