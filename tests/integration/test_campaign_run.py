@@ -127,9 +127,9 @@ def test_run_k_reflies_exactly_and_writes_a_mission_for_fly_sim(tmp_path):
     assert m.controller.name == run.controller.name
     assert m.sim.seed == run.sim_seed and m.sim.wind_gear == run.factors["wind_gear"]
     settings = json.loads(path.with_suffix(".settings.json").read_text())
-    assert "arm_servo_lag_s" in settings["not_expressed"]
+    assert settings["expressed"]["arm_servo_lag_s"] == "sim-config arm_servo.wn_rad_s"
     assert "wind_gear" in settings["expressed"]
-    assert settings["fly"].endswith("--sim")
+    assert settings["fly"].endswith(f"--sim --sim-config {path.with_suffix('.sim.yaml')}")
 
 
 def test_bad_flags_and_specs_exit_2_with_one_line(tmp_path):

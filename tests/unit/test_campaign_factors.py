@@ -188,7 +188,8 @@ def test_the_mission_writer_carries_the_profile_and_the_schedule(tmp_path):
     assert m.sim.wind_schedule_text() == "0:0,2:1+turb,4:2" and m.sim.wind_gear == 2
     import json
     st = json.loads(path.with_suffix(".settings.json").read_text())
-    assert "initial_offset_m" in st["not_expressed"]
+    assert st["expressed"]["initial_offset_m"] == "takeoff.start_offset_m"
+    assert np.allclose(m.start_pos_m[:2], (0.3, 0.0))
     assert st["expressed"]["wind_schedule"] == "sim.wind_schedule"
 
 

@@ -23,8 +23,8 @@ from uam_offboard.campaign.spec import FACTORS, spec_from_mapping
 from uam_offboard.errors import ConfigError
 from uam_offboard.mission import load_mission
 from uam_offboard.sim import cli as sim_cli
-from uam_offboard.sim.launch import sim_settings_args
 from uam_offboard.sim.commander import mavlink
+from uam_offboard.sim.launch import sim_settings_args
 from uam_offboard.sim.server import SimServer, load_sim_settings
 
 ROOT = Path(__file__).resolve().parents[2]
