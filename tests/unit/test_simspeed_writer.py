@@ -200,3 +200,33 @@ def test_a_bad_settings_file_names_the_file_and_the_key(tmp_path):
         load_sim_settings(bad)
     with pytest.raises(ConfigError, match=r"nowhere\.yaml: settings file not found"):
         load_sim_settings(tmp_path / "nowhere.yaml")
+
+
+def test_the_written_sim_starts_the_paper_disturbance_at_the_arming(tmp_path):
+    """In process the flight arms at its time 0, the origin of Eq. (39)-(40); the sim
+    process runs for seconds before the app arms, so the written settings move the origin
+    to the arming (else the profile's phase over the tracking window would differ)."""
+    from uam_offboard.sim.vehicle import C_DIST_T0
+    path = write_mission(one_run(disturbance="paper"), tmp_path)
+    assert load_sim_settings(path.with_suffix(".sim.yaml")).disturbance_from == "arming"
+    m = load_mission(path)
+    args = [*m.sim.sim_args(), *sim_settings_args(path.with_suffix(".sim.yaml")),
+            "--offboard-local-port", "0", "--gcs-local-port", "0"]
+    parser = argparse.ArgumentParser()
+    sim_cli.register(parser.add_subparsers())
+    server = SimServer(sim_cli.build_config(parser.parse_args(["sim", *args])))
+    server.open()
+    try:
+        inst = server.instances[0]
+        inst.vehicle.step(2500)
+        assert inst.vehicle._cfg[C_DIST_T0] == 0.0
+        arm = mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+                                                  0, 1.0, 0, 0, 0, 0, 0, 0)
+        inst.dispatch(inst.gcs, arm, inst.t_s)
+        assert inst.commander.armed
+        assert inst.vehicle._cfg[C_DIST_T0] == pytest.approx(2.5)
+        inst.vehicle.step(500)                       # a second arming changes nothing
+        inst.dispatch(inst.gcs, arm, inst.t_s)
+        assert inst.vehicle._cfg[C_DIST_T0] == pytest.approx(2.5)
+    finally:
+        server.close()

@@ -117,7 +117,8 @@ def sim_settings(f: dict) -> dict:
     and servo), which SimSettings lays over those defaults key by key - for the wind over
     the mission's direction, exactly as :func:`_merge_option` does in process;
     ``mpc_thr_hover`` is the app's belief (the in-process Commander is given it too);
-    ``arm_telemetry`` false: no joint values are sent."""
+    ``arm_telemetry`` false: no joint values are sent; ``disturbance_from: arming``: the
+    Eq. (39)-(40) profile's time origin where the in-process flight has it."""
     kw = vehicle_kwargs(f)
     nom, prop = controller_view()
     defaults = {"params": nom, "propulsion": prop, "wind": WindParams(),
@@ -135,6 +136,9 @@ def sim_settings(f: dict) -> dict:
         out["mpc_thr_hover"] = hover
     if not f["arm_telemetry"]:
         out["arm_telemetry"] = False
+    # the in-process flight arms at its time 0, where the Eq. (39)-(40) profile starts;
+    # the sim process runs for seconds before the app arms
+    out["disturbance_from"] = "arming"
     return out
 
 

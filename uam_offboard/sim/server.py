@@ -105,6 +105,10 @@ class SimSettings:
     arm_telemetry: bool = param(True, unit="-", doc="send the joint angles and rates "
                                 "(NAMED_VALUE_FLOAT ARM_*); false: a vehicle without joint "
                                 "encoders")
+    disturbance_from: str = param("start", unit="-", doc="time origin of the Eq. (39)-(40) "
+                                  "profile: sim time 0, or the first arming (as a flight in "
+                                  "process, which arms at its time 0)",
+                                  choices=("start", "arming"))
     file: str = field(default="<none>", init=False, compare=False)
     given: dict = field(default_factory=dict, init=False, compare=False)
 
@@ -281,6 +285,9 @@ class SimInstance:
         # streams a settings file switched off (no joint encoders: no ARM_* values)
         self.suppressed: frozenset[int] = frozenset() if settings is None or \
             settings.arm_telemetry else frozenset({mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT})
+        # Eq. (39)-(40) from the first arming (a settings file's disturbance_from)
+        self._disturbance_at_arming = (settings is not None and cfg.disturbance == "paper"
+                                       and settings.disturbance_from == "arming")
         self.commander = Commander(self.vehicle, sysid=self.sysid,
                                    hover_thrust_norm=hover,
                                    thr_mdl_fac=prop.thr_mdl_fac, home_alt_amsl_m=cfg.home_alt_m,
@@ -339,6 +346,9 @@ class SimInstance:
         link it came on. Only KeyboardInterrupt/SystemExit pass."""
         try:
             self._dispatch(link, msg, t_s)
+            if self._disturbance_at_arming and self.commander.armed:
+                self._disturbance_at_arming = False
+                self.vehicle.start_disturbance(t_s)
         except _REFUSED as exc:
             c = link.counters
             c.rx_rejected += 1
