@@ -112,6 +112,15 @@ def test_one_seeded_run_in_process_and_over_mavlink_at_speed(tmp_path):
     assert proc.returncode == 0, proc.stderr
     online = json.loads(out.read_text())
     assert online["clock"]["speed"] == SPEED
+    # the same flight in sim time: the sequencer's phase lengths, the loop's rate and the
+    # sim's own time all on the flight clock, while the wall took about 1 / SPEED of it
+    ph = online["phases"]
+    steps = [p["step"] for p in ph]
+    for step, want in (("settle", 1.0), ("tracking", 6.0)):
+        i = steps.index(step)
+        assert ph[i + 1]["t_s"] - ph[i]["t_s"] == pytest.approx(want, abs=0.05), step
+    assert online["loop"]["rate_hz"] == pytest.approx(m.loop_rate_hz, rel=0.05)
+    assert abs(online["clock"]["sim_lag_s"]) < 0.1
     e_on, e_off = np.array(online["mean_abs_error_m"]), np.array(rec["mean_abs_error_m"])
     s, d, spread = _in_process_bound(load_run(spec))
     tol = d + 4.0 * math.sqrt(2.0) * s
