@@ -192,7 +192,10 @@ def _fly_with_sim(args, mission, params, log_dir: Path) -> int:
     if args.vehicle:
         sim_args += ["--vehicle", args.vehicle]
     if getattr(args, "speed", None) is not None:
-        sim_args += ["--speed", f"{args.speed:g}"]
+        from uam_offboard.sim.server import CATCH_UP_WALL_S
+        # the app's clock runs free at X x wall: a sim that fell behind must catch up, not
+        # re-anchor and stay behind it (app/clock.py)
+        sim_args += ["--speed", f"{args.speed:g}", "--max-lag", f"{CATCH_UP_WALL_S:g}"]
     sim_args += getattr(args, "sim_settings_args", [])
     port, gcs = free_udp_port(), free_udp_port()
     if not args.quiet:

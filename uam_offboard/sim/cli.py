@@ -27,6 +27,7 @@ _FLAG_TO_FIELD = {
     "telemetry_hz": "telemetry_hz", "duration": "duration_s", "sensors": "sensors",
     "wind_schedule": "wind_schedule", "wind_from": "wind_schedule_from",
     "wind_direction": "wind_to_azimuth_deg", "config": "settings_file",
+    "max_lag": "max_lag_wall_s",
 }
 
 
@@ -59,6 +60,9 @@ def register(subparsers) -> None:
                    help="inner attitude loop: PX4-like (default) or the paper's Eq. (24)-(25)")
     p.add_argument("--speed", type=float, metavar="X",
                    help="sim time runs X times wall time (default 1)")
+    p.add_argument("--max-lag", type=float, metavar="S",
+                   help="behind its schedule by more than S wall seconds the sim re-anchors "
+                   "and runs late; less, it catches up (default 0.1; fly --sim --speed: 1)")
     p.add_argument("--lockstep", action="store_true", default=None,
                    help="deterministic: advance only as far as the client releases with "
                    "SYSTEM_TIME (see docs/simulator.md)")

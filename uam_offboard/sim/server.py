@@ -6,8 +6,12 @@ the start, on absolute deadlines. The loop sleeps in ``select()`` on the sockets
 telemetry deadline; on every wake it first advances physics (whole ``dt_s`` steps) to the
 sim time that corresponds to *now*, then applies the messages that arrived (so they act at
 their arrival time, to within one physics step), runs the commander's timed rules and sends
-what is due. If the loop falls more than ``MAX_LAG_WALL_S`` behind its schedule it counts an
-overrun and re-anchors (the sim then runs slower than asked instead of bursting to catch up).
+what is due. If the loop falls more than ``max_lag_wall_s`` (default ``MAX_LAG_WALL_S``)
+behind its schedule it counts an overrun and re-anchors (the sim then runs slower than asked
+instead of bursting to catch up); less far behind, it catches up (physics in
+``MAX_CHUNK_SIM_S`` chunks, reading and sending between them). ``fly --sim --speed X`` sets
+it to ``CATCH_UP_WALL_S``: its app runs on a free-running X x wall clock, and a sim that
+re-anchored would stay behind that clock for good (its telemetry older and older).
 
 Lockstep (``lockstep=True``; deterministic): sim time is decoupled from the wall clock and
 advances only in quanta of ``lockstep_quantum_ms`` and only as far as the client on the
@@ -61,13 +65,15 @@ from uam_offboard.sim.estimator import DEFAULT_SENSOR_PROFILE, SENSOR_PROFILES
 from uam_offboard.sim.vehicle import ArmServoParams, PropulsionParams, SimVehicle
 from uam_offboard.sim.wind import WIND_SCHEDULE_ORIGINS, WindParams, WindSchedule
 
-__all__ = ["SimConfig", "SimServer", "SimInstance", "MAX_LAG_WALL_S", "LOCKSTEP_MAX_RELEASE_S",
+__all__ = ["SimConfig", "SimServer", "SimInstance", "MAX_LAG_WALL_S", "CATCH_UP_WALL_S",
+           "LOCKSTEP_MAX_RELEASE_S",
            "config_from_mapping", "SimSettings", "load_sim_settings", "SETTINGS_SECTIONS"]
 
 _log = logging.getLogger("uam_offboard.sim")
 _REFUSED = (ValueError, TypeError, OverflowError, ArithmeticError, IndexError, struct.error)
 
 MAX_LAG_WALL_S = 0.1        # behind schedule by more than this -> overrun, re-anchor [s]
+CATCH_UP_WALL_S = 1.0       # fly --sim --speed: catch up from this far behind [s, wall]
 MAX_CHUNK_SIM_S = 0.05      # physics advanced per loop iteration at most [s]
 MAX_IDLE_SIM_S = 0.02       # the loop wakes at least this often (timed rules) [s]
 HEARTBEAT_WALL_S = 1.0      # HEARTBEAT at least once a wall second (and at 1 Hz sim time) [s]
@@ -162,6 +168,9 @@ class SimConfig:
     lockstep: bool = param(False, unit="-", doc="advance only as far as the client releases "
                            "(SYSTEM_TIME); deterministic")
     lockstep_quantum_ms: int = param(4, unit="ms", doc="lockstep time quantum", lo=1, hi=100)
+    max_lag_wall_s: float = param(MAX_LAG_WALL_S, unit="s", doc="paced: behind schedule by "
+                                  "more than this (wall) the sim re-anchors and runs late; "
+                                  "less, it catches up", lo=0.01, hi=10.0)
     instances: int = param(1, unit="-", doc="number of vehicles (sysid 1+i, ports +i)",
                            lo=1, hi=10)
     seed: int = param(0, unit="-", doc="seed of all randomness (instance i uses seed + i)",
@@ -685,6 +694,7 @@ class SimServer:
         insts = self.instances
         dt = insts[0].dt_s
         speed = cfg.speed
+        max_lag = cfg.max_lag_wall_s
         clock = time.monotonic
         readers = self._readers()
         k = 0                                    # physics steps done (all instances)
@@ -698,7 +708,7 @@ class SimServer:
         while not self._stop.is_set():
             now = clock()
             target_k = int((now - wall0) * speed / dt + 1e-6)
-            if (target_k - k) * dt / speed > MAX_LAG_WALL_S:
+            if (target_k - k) * dt / speed > max_lag:
                 self.overruns += 1               # fell behind: re-anchor, keep running
                 wall0 = now - k * dt / speed
                 target_k = k
