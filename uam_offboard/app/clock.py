@@ -12,10 +12,11 @@ Why free running (``X x monotonic``) and not the vehicle's own time (SYSTEM_TIME
 or the telemetry's ``time_boot_ms``): a clock read from the vehicle's messages stops when
 the messages stop, so a silent vehicle would never look silent - the stale-telemetry and
 lost-link rules need a clock that keeps running without the vehicle. The sim's paced loop
-follows the same X x monotonic schedule from its own start; it falls behind only when it
-overruns by more than ``MAX_LAG_WALL_S`` (counted in its ``overruns``), and then the app's
-clock runs ahead of sim time: telemetry looks older and the ticks come more often per sim
-second. That is the limit of ``--speed`` (docs/flying.md, "Faster than real time").
+follows the same X x monotonic schedule from its own start, and ``fly --sim --speed`` starts
+it with ``--max-lag 1`` so that after a stall it catches up rather than re-anchoring behind
+this clock for good (then telemetry would look older and older). What is left is the
+host's CPU: the summary's ``clock.sim_lag_s`` says how far the sim fell behind, and the loop
+rate how well the app kept up (docs/flying.md, "Faster than real time").
 
 What does not follow this clock: MAVSDK's own timeouts and retries (command resends 0.5 s
 apart, 2 s to TIMEOUT, heartbeat loss after 3 s, the 20 Hz setpoint re-send) are wall-clock
