@@ -112,6 +112,8 @@ def test_one_seeded_run_in_process_and_over_mavlink_at_speed(tmp_path):
     assert proc.returncode == 0, proc.stderr
     online = json.loads(out.read_text())
     assert online["clock"]["speed"] == SPEED
+    # the settings file reached the sim: the app read the draw's hover-thrust belief there
+    assert online["preflight"]["hover_thrust_norm"] == pytest.approx(0.52, abs=1e-6)
     # the same flight in sim time: the sequencer's phase lengths, the loop's rate and the
     # sim's own time all on the flight clock, while the wall took about 1 / SPEED of it
     ph = online["phases"]
