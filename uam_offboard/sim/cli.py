@@ -26,7 +26,8 @@ _FLAG_TO_FIELD = {
     "gcs_local_port": "gcs_local_port", "bind": "bind", "physics_hz": "physics_hz",
     "telemetry_hz": "telemetry_hz", "duration": "duration_s", "sensors": "sensors",
     "wind_schedule": "wind_schedule", "wind_from": "wind_schedule_from",
-    "wind_direction": "wind_to_azimuth_deg",
+    "wind_direction": "wind_to_azimuth_deg", "config": "settings_file",
+    "max_lag": "max_lag_wall_s",
 }
 
 
@@ -59,6 +60,9 @@ def register(subparsers) -> None:
                    help="inner attitude loop: PX4-like (default) or the paper's Eq. (24)-(25)")
     p.add_argument("--speed", type=float, metavar="X",
                    help="sim time runs X times wall time (default 1)")
+    p.add_argument("--max-lag", type=float, metavar="S",
+                   help="behind its schedule by more than S wall seconds the sim re-anchors "
+                   "and runs late; less, it catches up (default 0.1; fly --sim --speed: 1)")
     p.add_argument("--lockstep", action="store_true", default=None,
                    help="deterministic: advance only as far as the client releases with "
                    "SYSTEM_TIME (see docs/simulator.md)")
@@ -80,6 +84,11 @@ def register(subparsers) -> None:
                    help="rate of the fast offboard streams (default 50)")
     p.add_argument("--home", metavar="LAT,LON,ALT",
                    help="home latitude, longitude (deg) and AMSL altitude (m)")
+    p.add_argument("--config", metavar="FILE",
+                   help="settings file: what the flags cannot say (the simulated vehicle's "
+                   "model and propulsion where they differ from --vehicle, wind speeds, "
+                   "gusts and Dryden intensity, PX4's attitude gains, the arm servo, the "
+                   "reported MPC_THR_HOVER, no joint telemetry); see docs/simulator.md")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S s of sim time")
     p.add_argument("--quiet", action="store_true", help="no live status line")
     p.add_argument("--exit-with-parent", type=int, metavar="PID",
