@@ -325,9 +325,13 @@ def test_approach_shaping_is_c1_and_brakes_at_its_acceleration(name):
 def test_underactuated_defaults_shape_the_position_loop_only():
     for name in ("cngftsm", "ngftsm", "sm", "smpid"):
         und, full = default_config(name, "underactuated"), default_config(name, "full")
-        assert und.position.approach_accel == 5.5 and und.attitude.approach_accel == 0.0
+        # the rule of config.approach_accel_rule (g tan 35 deg - Eq. 39's 5 N / 2.8 kg,
+        # rounded down to 0.5): tests/unit/test_ss2_approach_rule.py derives it
+        assert und.position.approach_accel == 5.0 and und.attitude.approach_accel == 0.0
         assert full.position.approach_accel == 0.0
-    # the missions' alpha = 3: the edge a / alpha^2 = 0.61 m lies beyond the 0.5 m clamp,
-    # so the app's flights (mm errors, clamp for large ones) fly exactly as before
-    m = gains_from_mapping("cngftsm", {"position": {"alpha": [3.0] * 3, "lam": [3.0] * 3}})
-    assert m.position.approach_accel / 9.0 > m.position_error_limit_m
+    # the missions' alpha (2.5 for hover, square, spiral; 2 for the polygon; 3 before): the
+    # edge a / alpha^2 (0.8, 1.25, 0.56 m) lies beyond the 0.5 m clamp, so the app's flights
+    # (mm errors, clamp for large ones) never reach the shaped part
+    for alpha in (2.0, 2.5, 3.0):
+        m = gains_from_mapping("cngftsm", {"position": {"alpha": [alpha] * 3, "lam": [1.75] * 3}})
+        assert m.position.approach_accel / alpha ** 2 > m.position_error_limit_m
