@@ -98,3 +98,35 @@ def test_braking_against_the_worst_disturbance_stays_inside_the_extractions_tilt
     assert not _extraction_limits(m * APPROACH_ACCEL_M_S2 + EQ39_FORCE_BOUND_N)
     assert _extraction_limits(m * 5.5 + EQ39_FORCE_BOUND_N)
     assert _extraction_limits(m * (APPROACH_ACCEL_M_S2 + 0.5) + EQ39_FORCE_BOUND_N)
+
+
+def _run(scenario, a=None, disturbed=True):
+    import dataclasses
+
+    from uam_offboard.study.runner import Run, run_one
+    cfg = default_config("cngftsm", "underactuated")
+    if a is not None:
+        cfg = dataclasses.replace(cfg, position=dataclasses.replace(cfg.position, approach_accel=a))
+    return run_one(Run("cngftsm", scenario, "underactuated", disturbed), config=cfg)
+
+
+def test_underactuated_square_meets_1e_3_under_arrival_with_the_rule_not_with_5_5():
+    """Issue 15 item 5 under the default `arrival` window: 9.83e-4 m with the rule's 5.0
+    (a 1.7 % margin), 1.18e-3 m with the old 5.5; `settle` stays above 1e-3 m for both
+    (its floor for a tilt-limited vehicle is 1.57e-3 m, test_study.py)."""
+    from uam_offboard.study.metrics import run_metrics
+    from uam_offboard.study.runner import setpoint_changes
+    segs = setpoint_changes("square", 30.0)
+    m = run_metrics(_run("square").err[:, 0:3], 1e-3, segs)["steady_state_error_by_window_m"]
+    assert m["arrival"] <= 1e-3 and m["settle"] > 1e-3, m
+    m55 = run_metrics(_run("square", a=5.5).err[:, 0:3], 1e-3, segs)["steady_state_error_by_window_m"]
+    assert m55["arrival"] > 1e-3, m55
+
+
+def test_hover_never_reaches_the_shaped_part_so_the_braking_does_not_move_it():
+    """Hover's peak error (~10 mm) stays inside the edge a / alpha^2 = 0.05 m: the braking
+    acceleration, old or new, leaves the run bit-identical."""
+    r, r55 = _run("hover"), _run("hover", a=5.5)
+    edge = APPROACH_ACCEL_M_S2 / default_config("cngftsm", "underactuated").position.alpha[0] ** 2
+    assert np.abs(r.err[:, 0:3]).max() < edge
+    np.testing.assert_array_equal(r.err, r55.err)
