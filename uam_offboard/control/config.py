@@ -135,38 +135,58 @@ class ControllerConfig:
             raise ValueError("thrust_min_n must be below thrust_max_n")
 
 
-# Eq. (39)'s force disturbance tau_p-ext, horizontal bound per axis: 5 N in x and y on every
-# segment (the constant [5 5 5] of [0, 10] s, amplitude-5 sinusoids on (10, 30] s); pinned
-# against model/disturbances.py by tests/unit/test_ss2_approach_rule.py
+# Eq. (39)'s force disturbance tau_p-ext, bound per axis: 5 N in x, y and z on every segment
+# (the constant [5 5 5] of [0, 10] s, amplitude-5 sinusoids on (10, 30] s); pinned against
+# model/disturbances.py by tests/unit/test_ss2_approach_rule.py
 EQ39_FORCE_BOUND_N = 5.0
 
 
 def approach_accel_rule(max_tilt_deg: float, force_bound_n: float, total_mass_kg: float,
                         gravity_m_s2: float, step_m_s2: float = 0.5) -> float:
     """Braking acceleration of the shaped approach that stays feasible with the worst
-    disturbance acting against it: g tan(max_tilt) - |d_max| / m, rounded DOWN to
-    ``step_m_s2`` (conservative). g tan(max_tilt) is the horizontal acceleration the
-    extraction's tilt limit |F_h| <= F_z tan(max_tilt) (Eq. 20-22, kernels.py
-    ``desired_attitude_kernel``) leaves at F_z = m g; |d_max| / m is what a force disturbance
-    bounded by d_max per axis (Eq. 39) takes of it along the braking axis."""
+    disturbance bounded by ``force_bound_n`` = d on each axis (Eq. 39) acting against the
+    vehicle, rounded DOWN to ``step_m_s2``.
+
+    The extraction's tilt limit (Eq. 20-22, kernels.py ``desired_attitude_kernel``) is a cone
+    on the force vector: |F_h| <= F_z tan(max_tilt). Paper frame z-up, the disturbance adds
+    to the thrust (m pddot = F + d - m g e_z), so the worst case is:
+    - d_z = +d: the law lowers the vertical force to F_z = m g - d, shrinking the cone;
+    - braking along one horizontal axis with d against it (F_1 = m a + d) while holding the
+      other against d (F_2 = d): |(m a + d, d)| <= F_z tan(max_tilt), i.e.
+      a = (sqrt((F_z tan(max_tilt))^2 - d^2) - d) / m.
+    Raises ValueError on bad input or when that a is below one step (infeasible)."""
     if not (0.0 < max_tilt_deg < 90.0 and force_bound_n >= 0.0 and total_mass_kg > 0.0
-            and gravity_m_s2 > 0.0 and step_m_s2 > 0.0):
-        raise ValueError("approach_accel_rule: need 0 < max_tilt_deg < 90, force_bound_n >= 0, "
+            and gravity_m_s2 > 0.0 and step_m_s2 > 0.0
+            and all(math.isfinite(v) for v in (max_tilt_deg, force_bound_n, total_mass_kg,
+                                               gravity_m_s2, step_m_s2))):
+        raise ValueError("approach_accel_rule: need finite 0 < max_tilt_deg < 90, force_bound_n >= 0, "
                          "total_mass_kg > 0, gravity_m_s2 > 0, step_m_s2 > 0; got "
                          f"{max_tilt_deg}, {force_bound_n}, {total_mass_kg}, {gravity_m_s2}, {step_m_s2}")
-    a = gravity_m_s2 * math.tan(math.radians(max_tilt_deg)) - force_bound_n / total_mass_kg
+    d, m = force_bound_n, total_mass_kg
+    fz_n = m * gravity_m_s2 - d
+    if fz_n <= 0.0:
+        raise ValueError(f"approach_accel_rule: the disturbance's {d} N along z lifts the "
+                         f"{m} kg vehicle (m g = {m * gravity_m_s2:.3f} N): no vertical thrust left "
+                         "for the tilt limit to act on")
+    fh_cap_n = fz_n * math.tan(math.radians(max_tilt_deg))
+    if fh_cap_n <= d:
+        raise ValueError(f"approach_accel_rule: the tilt limit's F_z tan({max_tilt_deg} deg) = "
+                         f"{fh_cap_n:.3f} N at F_z = m g - d = {fz_n:.3f} N does not cover the "
+                         f"disturbance's {d} N on the held axis")
+    a = (math.sqrt(fh_cap_n * fh_cap_n - d * d) - d) / m
     steps = math.floor(a / step_m_s2 + 1e-9)   # 1e-9: an exact multiple stays itself
     if steps < 1:
-        raise ValueError(f"approach_accel_rule: the tilt limit's g tan({max_tilt_deg} deg) does not "
-                         f"cover the disturbance's {force_bound_n} N / {total_mass_kg} kg plus "
-                         f"{step_m_s2} m/s^2 of braking (a = {a:.3f} m/s^2)")
+        raise ValueError(f"approach_accel_rule: the tilt limit at F_z = {fz_n:.3f} N does not "
+                         f"cover the disturbance's {d} N per axis plus {step_m_s2} m/s^2 of "
+                         f"braking (a = {a:.3f} m/s^2)")
     return steps * step_m_s2
 
 
 # braking acceleration of the shaped approach (SurfaceGains.approach_accel), from the paper's
 # vehicle (Table 1: m = 1.8 + 0.5 + 0.5 = 2.8 kg, g = 9.81 m/s^2), the default 35 deg tilt limit
-# and Eq. (39)'s 5 N: 9.81 tan 35 deg - 5 / 2.8 = 6.87 - 1.79 = 5.08 -> 5.0 m/s^2
-# (docs/reproduce.md, "Underactuated square"; was 5.5, 80 % of 6.87 by an arbitrary margin)
+# and Eq. (39)'s 5 N per axis: F_z = 27.47 - 5 = 22.47 N, F_z tan 35 deg = 15.73 N,
+# (sqrt(15.73^2 - 5^2) - 5) / 2.8 = 3.54 -> 3.5 m/s^2 (docs/reproduce.md, "Underactuated square";
+# was 5.5 by an arbitrary 80 % margin, then 5.0 by the one-axis reading at F_z = m g)
 _PAPER = UamParams.paper()
 APPROACH_ACCEL_M_S2 = approach_accel_rule(ControllerConfig().max_tilt_deg, EQ39_FORCE_BOUND_N,
                                           _PAPER.total_mass_kg, _PAPER.gravity_m_s2)
@@ -180,10 +200,11 @@ def _underactuated_defaults(name: str) -> dict:
     delta_p = 0.05 (Table 2: 0.01) gives the RBF an adaptation gain sum(h^2)/delta ~ 92 s^-2,
     which keeps every closed-loop pole damped (zeta >= 0.45, tools/linear_analysis.py).
     Large errors: the 0.5 m clamp bounds the approach speed and, beyond |e| = a / alpha^2
-    (0.05 m here; 0.8 m with the missions' alpha = 2.5, 1.25 m with the polygon's 2, i.e.
-    never below the clamp), the position surface is shaped so that every law brakes at
-    a = APPROACH_ACCEL_M_S2 = 5.0 m/s^2: the tilt limit's g tan(35 deg) less Eq. (39)'s
-    5 N / 2.8 kg acting against the braking, rounded down to 0.5 m/s^2
+    (0.035 m here; 0.56 m with the missions' alpha = 2.5, 0.875 m with the polygon's 2, i.e.
+    never below the clamp; an alpha above sqrt(a / 0.5 m) = 2.65 would bring it inside), the position surface is shaped so that every law brakes at
+    a = APPROACH_ACCEL_M_S2 = 3.5 m/s^2: what the 35 deg tilt cone leaves with Eq. (39)'s
+    5 N on every axis against the vehicle (vertical thrust m g - 5 N, 5 N held on the other
+    horizontal axis, 5 N against the braking), rounded down to 0.5 m/s^2
     (``approach_accel_rule``)."""
     pos = SurfaceGains(alpha=(10.0,) * 3, beta=(400.0,) * 3, lam=(10.0,) * 3, eta=(0.01,) * 3,
                        boundary_layer=0.05, approach_accel=APPROACH_ACCEL_M_S2)
