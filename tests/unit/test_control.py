@@ -325,13 +325,25 @@ def test_approach_shaping_is_c1_and_brakes_at_its_acceleration(name):
 def test_underactuated_defaults_shape_the_position_loop_only():
     for name in ("cngftsm", "ngftsm", "sm", "smpid"):
         und, full = default_config(name, "underactuated"), default_config(name, "full")
-        # the rule of config.approach_accel_rule (g tan 35 deg - Eq. 39's 5 N / 2.8 kg,
-        # rounded down to 0.5): tests/unit/test_ss2_approach_rule.py derives it
-        assert und.position.approach_accel == 5.0 and und.attitude.approach_accel == 0.0
+        # the worst-case rule of config.approach_accel_rule (the 35 deg cone at m g - 5 N,
+        # braking against Eq. 39's 5 N with 5 N held on the other axis: 3.54, rounded down to
+        # 0.5): tests/unit/test_ss2_approach_rule.py derives it
+        assert und.position.approach_accel == 3.5 and und.attitude.approach_accel == 0.0
         assert full.position.approach_accel == 0.0
-    # the missions' alpha (2.5 for hover, square, spiral; 2 for the polygon; 3 before): the
-    # edge a / alpha^2 (0.8, 1.25, 0.56 m) lies beyond the 0.5 m clamp, so the app's flights
-    # (mm errors, clamp for large ones) never reach the shaped part
-    for alpha in (2.0, 2.5, 3.0):
+    # the missions' alpha (read from missions/*.yaml: 2.5 for hover, square, spiral; 2 for the
+    # polygon): the edge a / alpha^2 (0.56, 0.875 m) lies beyond the 0.5 m clamp, so the app's
+    # flights (mm errors, clamp for large ones) never reach the shaped part; the old alpha 3
+    # would not (0.39 m): a mission above sqrt(3.5 / 0.5) = 2.65 brakes inside the clamp
+    import pathlib
+
+    import yaml
+    alphas = set()
+    for path in sorted((pathlib.Path(__file__).resolve().parents[2] / "missions").glob("*.yaml")):
+        gains = (yaml.safe_load(path.read_text()).get("controller") or {}).get("gains") or {}
+        alphas |= set((gains.get("position") or {}).get("alpha", ()))
+    assert alphas, "no mission sets a position alpha"
+    for alpha in sorted(alphas):
         m = gains_from_mapping("cngftsm", {"position": {"alpha": [alpha] * 3, "lam": [1.75] * 3}})
         assert m.position.approach_accel / alpha ** 2 > m.position_error_limit_m
+    m3 = gains_from_mapping("cngftsm", {"position": {"alpha": [3.0] * 3, "lam": [1.75] * 3}})
+    assert m3.position.approach_accel / 3.0 ** 2 < m3.position_error_limit_m

@@ -1,12 +1,16 @@
 """Issue 15 item 5: the shaped approach's braking acceleration is a physical rule, not a margin.
 
-APPROACH_ACCEL_M_S2 must equal g tan(max_tilt) - |d_max| / m rounded down to 0.5 m/s^2, with
-g and m from Table 1 (UamParams.paper()), the default tilt limit, and d_max the horizontal
-per-axis bound of Eq. (39) as the model's disturbance produces it. Every expectation here is
-computed from those sources, not copied from control/config.py."""
+APPROACH_ACCEL_M_S2 must be the worst case with Eq. (39)'s force bound d on every axis against
+the vehicle: the extraction's tilt cone |F_h| <= F_z tan(max_tilt) at F_z = m g - d, braking
+along one horizontal axis against d while holding the other against d,
+a = (sqrt((F_z tan(max_tilt))^2 - d^2) - d) / m rounded down to 0.5 m/s^2, with g and m from
+Table 1 (UamParams.paper()), the default tilt limit, and d as the model's disturbance
+produces it. Every expectation here is computed from those sources, not copied from
+control/config.py, and the worst case is checked against every corner of the disturbance box."""
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -25,26 +29,56 @@ from uam_offboard.model.disturbances import paper_disturbance
 from uam_offboard.model.params import UamParams
 
 
-def _eq39_horizontal_bound_per_axis_n() -> float:
-    """max over t in [0, 30] s of |tau_p-ext,x| and |tau_p-ext,y|, from the model's Eq. (39):
-    a 1 ms grid plus the sinusoids' peaks t = pi/2 + k pi and the segment ends."""
-    ts = list(np.arange(0.0, 30.0 + 1e-12, 1e-3))
-    ts += [math.pi / 2 + k * math.pi for k in range(10)] + [10.0, 20.0, 30.0]
-    return max(max(abs(paper_disturbance(t)[0]), abs(paper_disturbance(t)[1])) for t in ts)
+def _eq39_ts():
+    """a 1 ms grid of [0, 30] s plus the sinusoids' peaks t = k pi / 2 and the segment ends"""
+    return list(np.arange(0.0, 30.0 + 1e-12, 1e-3)) + [k * math.pi / 2 for k in range(20)] + [10.0, 20.0, 30.0]
 
 
-def test_eq39_bound_is_the_models_disturbance():
-    assert EQ39_FORCE_BOUND_N == pytest.approx(_eq39_horizontal_bound_per_axis_n(), abs=1e-9)
+def _eq39_bound_per_axis_n() -> float:
+    """max over t in [0, 30] s and the three axes of |tau_p-ext|, from the model's Eq. (39)."""
+    return max(float(np.abs(paper_disturbance(t)[0:3]).max()) for t in _eq39_ts())
 
 
-def test_constant_is_the_rule_from_table_1_the_tilt_limit_and_eq39():
+def _worst_case_a(tilt_deg, d, m, g):
+    """unrounded: the cone at F_z = m g - d, (m a + d, d) on its rim"""
+    cap = (m * g - d) * math.tan(math.radians(tilt_deg))
+    return (math.sqrt(cap * cap - d * d) - d) / m
+
+
+def test_eq39_bound_is_the_models_disturbance_on_every_axis():
+    assert EQ39_FORCE_BOUND_N == pytest.approx(_eq39_bound_per_axis_n(), abs=1e-9)
+    # each axis reaches the bound (x and y at the braking and held axes, z on the vertical)
+    for axis in range(3):
+        assert max(abs(paper_disturbance(t)[axis]) for t in _eq39_ts()) == pytest.approx(EQ39_FORCE_BOUND_N)
+
+
+def test_upward_disturbance_is_the_sign_that_lowers_the_thrust():
+    """Paper z-up: the plant adds tau_p-ext to the thrust's generalised force (plant._gen_force),
+    so Eq. (39)'s z = +5 N of [0, 10] s holds the vehicle up and the law lowers F_z to m g - d,
+    the smaller cone; and the model does produce +d on z (not only -d)."""
+    from uam_offboard.model.plant import _gen_force
+    x, u, tau = np.zeros(8), np.zeros(6), np.zeros(8)
+    u[0] = 20.0
+    tau_ext = np.zeros(8)
+    tau_ext[2] = EQ39_FORCE_BOUND_N
+    _gen_force(x, u, tau_ext, 0, tau)
+    assert tau[2] == pytest.approx(20.0 + EQ39_FORCE_BOUND_N)
+    assert paper_disturbance(5.0)[2] == pytest.approx(+EQ39_FORCE_BOUND_N)
+
+
+def test_constant_is_the_worst_case_rule_from_table_1_the_tilt_limit_and_eq39():
     p = UamParams.paper()
     tilt = ControllerConfig().max_tilt_deg
-    a_raw = p.gravity_m_s2 * math.tan(math.radians(tilt)) - _eq39_horizontal_bound_per_axis_n() / p.total_mass_kg
+    d, m, g = _eq39_bound_per_axis_n(), p.total_mass_kg, p.gravity_m_s2
+    fz = m * g - d
+    cap = fz * math.tan(math.radians(tilt))
+    a_raw = (math.sqrt(cap ** 2 - d ** 2) - d) / m
     expected = 0.5 * math.floor(a_raw / 0.5)
-    assert (p.total_mass_kg, p.gravity_m_s2, tilt) == (2.8, 9.81, 35.0)
-    assert a_raw == pytest.approx(5.0833, abs=1e-4)
-    assert APPROACH_ACCEL_M_S2 == expected == 5.0          # 5.5 (the old 80 % margin) fails here
+    assert (m, g, tilt) == (2.8, 9.81, 35.0)
+    assert (fz, cap) == (pytest.approx(22.468), pytest.approx(15.7323, abs=1e-4))
+    assert a_raw == pytest.approx(3.5416, abs=1e-4)
+    # 5.5 (the old 80 % margin) and 5.0 (one axis at F_z = m g) fail here
+    assert APPROACH_ACCEL_M_S2 == expected == 3.5
     for name in CONTROLLERS:
         cfg = default_config(name, "underactuated")
         assert cfg.position.approach_accel == APPROACH_ACCEL_M_S2
@@ -52,21 +86,46 @@ def test_constant_is_the_rule_from_table_1_the_tilt_limit_and_eq39():
         assert default_config(name, "full").position.approach_accel == 0.0
 
 
-def test_rule_rounds_down_and_stays_feasible():
-    g, m = 9.81, 2.8
-    for tilt, d, step in ((35.0, 5.0, 0.5), (45.0, 5.0, 0.5), (35.0, 0.0, 0.5), (30.0, 7.07, 0.25),
-                          (60.0, 12.0, 1.0)):
-        a = approach_accel_rule(tilt, d, m, g, step)
-        cap = g * math.tan(math.radians(tilt)) - d / m
-        assert a <= cap + 1e-12 and a + step > cap       # the largest multiple of step inside
-        assert a / step == pytest.approx(round(a / step), abs=1e-12)
-    assert approach_accel_rule(45.0, 0.0, 1.0, 10.0) == 10.0    # an exact multiple keeps itself
-    assert approach_accel_rule(35.0, 5.0 * math.sqrt(2.0), m, g) == 4.0   # Eq. 39's |[5 5]|: 4.34
+def _cone_ok(a, tilt_deg, d, m, g, signs, brake_axis=0):
+    """braking at a along +brake_axis (the other horizontal axis held) with the disturbance
+    d * signs: does the thrust the law must ask, m (a + g e_z) - d_vec, lie in the tilt cone?"""
+    acc = np.zeros(3)
+    acc[brake_axis] = a
+    F = m * (acc + np.array([0.0, 0.0, g])) - d * np.asarray(signs, dtype=float)
+    return math.hypot(F[0], F[1]) <= F[2] * math.tan(math.radians(tilt_deg)) + 1e-12
+
+
+CORNERS = list(itertools.product((-1.0, 1.0), repeat=3))
+
+
+@pytest.mark.parametrize("tilt, d, m, g, step", [(35.0, 5.0, 2.8, 9.81, 0.5), (45.0, 5.0, 2.8, 9.81, 0.5),
+                                                  (35.0, 0.0, 2.8, 9.81, 0.5), (30.0, 7.07, 2.8, 9.81, 0.25),
+                                                  (60.0, 12.0, 2.8, 9.81, 1.0), (25.0, 3.0, 1.5, 9.81, 0.1)])
+def test_rule_is_the_worst_corner_of_the_disturbance_box(tilt, d, m, g, step):
+    """The cone is convex, so the box |d_i| <= d is feasible iff its 8 corners are: at the
+    unrounded a every corner passes (one sits on the rim), a hair above one fails; the
+    rounded rule is the largest multiple of step below it, on either braking axis."""
+    a_raw = _worst_case_a(tilt, d, m, g)
+    for axis in (0, 1):
+        assert all(_cone_ok(a_raw - 1e-9, tilt, d, m, g, c, axis) for c in CORNERS)
+        assert not all(_cone_ok(a_raw + 1e-6, tilt, d, m, g, c, axis) for c in CORNERS)
+    a = approach_accel_rule(tilt, d, m, g, step)
+    assert a <= a_raw and a + step > a_raw
+    assert a / step == pytest.approx(round(a / step), abs=1e-12)
+    assert all(_cone_ok(a, tilt, d, m, g, c) for c in CORNERS)
+    assert not all(_cone_ok(a + step, tilt, d, m, g, c) for c in CORNERS)
+
+
+def test_rule_edge_values():
+    assert approach_accel_rule(45.0, 0.0, 1.0, 10.0) == 10.0    # no disturbance: g tan 45 exactly
+    # the lenient one-axis reading at F_z = m g gave 5.0 here; the full worst case is 3.5
+    assert approach_accel_rule(35.0, 5.0, 2.8, 9.81) == 3.5
 
 
 @pytest.mark.parametrize("bad", [dict(max_tilt_deg=0.0), dict(max_tilt_deg=90.0),
                                  dict(force_bound_n=-1.0), dict(total_mass_kg=0.0),
-                                 dict(gravity_m_s2=0.0), dict(step_m_s2=0.0)])
+                                 dict(gravity_m_s2=0.0), dict(step_m_s2=0.0),
+                                 dict(force_bound_n=math.nan), dict(total_mass_kg=math.inf)])
 def test_rule_rejects_bad_input(bad):
     kw = dict(max_tilt_deg=35.0, force_bound_n=5.0, total_mass_kg=2.8, gravity_m_s2=9.81,
               step_m_s2=0.5) | bad
@@ -74,30 +133,44 @@ def test_rule_rejects_bad_input(bad):
         approach_accel_rule(**kw)
 
 
-def test_rule_refuses_a_tilt_limit_the_disturbance_exhausts():
-    # g tan 10 deg = 1.73 m/s^2 < 5 N / 2.8 kg + 0.5
-    with pytest.raises(ValueError, match="does not cover"):
+def test_rule_refuses_infeasible_cases_with_the_reason():
+    # 30 N up on a 2.8 kg vehicle (m g = 27.5 N): no vertical thrust left
+    with pytest.raises(ValueError, match="lifts"):
+        approach_accel_rule(35.0, 30.0, 2.8, 9.81)
+    # 10 deg: F_z tan 10 deg = 22.47 * 0.176 = 3.96 N < the 5 N on the held axis
+    with pytest.raises(ValueError, match="held axis"):
         approach_accel_rule(10.0, 5.0, 2.8, 9.81)
+    # 18 deg: 7.30 N covers the held axis, but leaves (sqrt(7.30^2 - 25) - 5) / 2.8 = 0.11 m/s^2
+    with pytest.raises(ValueError, match="of braking"):
+        approach_accel_rule(18.0, 5.0, 2.8, 9.81)
 
 
-def _extraction_limits(horizontal_n: float) -> bool:
-    """The extraction of Eq. (20)-(22) (kernels.desired_attitude_kernel) at hover's vertical
-    force m g with ``horizontal_n`` along y: does its tilt limit cut the force?"""
-    p, cfg = UamParams.paper(), default_config("cngftsm", "underactuated")
-    F = np.array([0.0, horizontal_n, p.total_mass_kg * p.gravity_m_s2])
+def _extraction_limits(force_n) -> bool:
+    """The extraction of Eq. (20)-(22) (kernels.desired_attitude_kernel) with the default
+    underactuated limits: does its tilt limit (or a thrust limit) cut the force?"""
+    cfg = default_config("cngftsm", "underactuated")
     R, Flim = np.zeros((3, 3)), np.zeros(3)
-    _, lim = K.desired_attitude_kernel(F, 0.0, math.radians(cfg.max_tilt_deg), cfg.thrust_min_n,
-                                       cfg.thrust_max_n, R, Flim)
+    _, lim = K.desired_attitude_kernel(np.asarray(force_n, dtype=float), 0.0, math.radians(cfg.max_tilt_deg),
+                                       cfg.thrust_min_n, cfg.thrust_max_n, R, Flim)
     return lim > 0.5
 
 
-def test_braking_against_the_worst_disturbance_stays_inside_the_extractions_tilt_limit():
-    """m a + |d_max| is the horizontal force braking at a needs with Eq. (39)'s bound against
-    it: the extraction passes it at the rule's a and cuts it at the old 5.5 m/s^2."""
-    m = UamParams.paper().total_mass_kg
-    assert not _extraction_limits(m * APPROACH_ACCEL_M_S2 + EQ39_FORCE_BOUND_N)
-    assert _extraction_limits(m * 5.5 + EQ39_FORCE_BOUND_N)
-    assert _extraction_limits(m * (APPROACH_ACCEL_M_S2 + 0.5) + EQ39_FORCE_BOUND_N)
+def _worst_force_n(a):
+    p, d = UamParams.paper(), EQ39_FORCE_BOUND_N
+    return [p.total_mass_kg * a + d, d, p.total_mass_kg * p.gravity_m_s2 - d]
+
+
+def test_the_extractions_tilt_limit_passes_the_worst_case_force_at_the_rule_and_cuts_it_above():
+    """(m a + d, d, m g - d) is the force braking at a asks with Eq. (39)'s bound against it on
+    every axis: the extraction passes it at the rule's a, and at every corner of the box; it
+    cuts it one step above and at the lenient 5.0 / old 5.5."""
+    p, d = UamParams.paper(), EQ39_FORCE_BOUND_N
+    assert not _extraction_limits(_worst_force_n(APPROACH_ACCEL_M_S2))
+    for c in CORNERS:
+        F = p.total_mass_kg * np.array([APPROACH_ACCEL_M_S2, 0.0, p.gravity_m_s2]) - d * np.array(c)
+        assert not _extraction_limits(F), c
+    for a in (APPROACH_ACCEL_M_S2 + 0.5, 5.0, 5.5):
+        assert _extraction_limits(_worst_force_n(a)), a
 
 
 def _run(scenario, a=None, disturbed=True):
@@ -111,9 +184,9 @@ def _run(scenario, a=None, disturbed=True):
 
 
 def test_underactuated_square_meets_1e_3_under_arrival_with_the_rule_not_with_5_5():
-    """Issue 15 item 5 under the default `arrival` window: 9.83e-4 m with the rule's 5.0
-    (a 1.7 % margin), 1.18e-3 m with the old 5.5; `settle` stays above 1e-3 m for both
-    (its floor for a tilt-limited vehicle is 1.57e-3 m, test_study.py)."""
+    """Issue 15 item 5 under the default `arrival` window: 4.88e-4 m with the rule's 3.5
+    (51 % inside 1e-3 m), 1.18e-3 m with the old 5.5; `settle` stays above 1e-3 m (4.90e-3 m
+    at 3.5; its floor for a tilt-limited vehicle is 1.57e-3 m, test_study.py)."""
     from uam_offboard.study.metrics import run_metrics
     from uam_offboard.study.runner import setpoint_changes
     segs = setpoint_changes("square", 30.0)
@@ -124,8 +197,8 @@ def test_underactuated_square_meets_1e_3_under_arrival_with_the_rule_not_with_5_
 
 
 def test_hover_never_reaches_the_shaped_part_so_the_braking_does_not_move_it():
-    """Hover's peak error (~10 mm) stays inside the edge a / alpha^2 = 0.05 m: the braking
-    acceleration, old or new, leaves the run bit-identical."""
+    """Hover's peak error (~10.5 mm) stays inside the edge a / alpha^2 = 0.035 m: the braking
+    acceleration, the rule's or the old 5.5, leaves the run bit-identical."""
     r, r55 = _run("hover"), _run("hover", a=5.5)
     edge = APPROACH_ACCEL_M_S2 / default_config("cngftsm", "underactuated").position.alpha[0] ** 2
     assert np.abs(r.err[:, 0:3]).max() < edge
