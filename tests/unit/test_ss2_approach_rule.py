@@ -203,3 +203,18 @@ def test_hover_never_reaches_the_shaped_part_so_the_braking_does_not_move_it():
     edge = APPROACH_ACCEL_M_S2 / default_config("cngftsm", "underactuated").position.alpha[0] ** 2
     assert np.abs(r.err[:, 0:3]).max() < edge
     np.testing.assert_array_equal(r.err, r55.err)
+
+
+def test_study_report_states_the_shipped_braking_and_its_rule(tmp_path, monkeypatch):
+    """report.md's braking sentence is formatted from APPROACH_ACCEL_M_S2 and the rule (was a
+    hard-coded "5.5 m/s^2 (80 % of the 35 deg tilt limit)")."""
+    from uam_offboard.study import report
+    settings = dict(duration_s=30.0, dt_s=1e-3, integrator="RK4, fixed step", quick=False,
+                    disturbance="Eq. (39)-(40)", arm="swing", options={})
+    data = dict(variants={}, settings=settings, timing=dict(wall_s=1.0, jobs=1, runs=0, cpu_s=1.0))
+    md = report.write_report(data, [], tmp_path).read_text()
+    assert f"brakes at a = {APPROACH_ACCEL_M_S2:g} m/s^2 (`approach_accel_rule`" in md
+    assert "leaves 3.54 m/s^2, rounded down to 0.5)" in md and "5.5 m/s^2" not in md
+    monkeypatch.setattr(report, "APPROACH_ACCEL_M_S2", 3.0)
+    md = report.write_report(data, [], tmp_path).read_text()
+    assert "brakes at a = 3 m/s^2" in md and "the rule gives 3.5, the constant differs" in md

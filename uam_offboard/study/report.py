@@ -3,14 +3,36 @@ figures, and an honest account of where and why the results differ."""
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
-from uam_offboard.control.config import CONTROLLERS
+from uam_offboard.control.config import (
+    APPROACH_ACCEL_M_S2,
+    CONTROLLERS,
+    EQ39_FORCE_BOUND_N,
+    ControllerConfig,
+    approach_accel_rule,
+)
+from uam_offboard.model.params import UamParams
 from uam_offboard.study.study import PAPER_TABLES
 
 KEYS = (("convergence_time_s", "Table 3 - average convergence time (s)", "{:.3f}"),
         ("steady_state_error_m", "Table 4 - average steady-state error (m)", "{:.2e}"),
         ("robustness_error_m", "Table 5 - average robustness error (m)", "{:.2e}"))
+
+
+def _braking_text() -> str:
+    """The shaped approach's braking, formatted from the shipped constant and its rule."""
+    p, tilt_deg, d = UamParams.paper(), ControllerConfig().max_tilt_deg, EQ39_FORCE_BOUND_N
+    fz_n = p.total_mass_kg * p.gravity_m_s2 - d
+    cap_n = fz_n * math.tan(math.radians(tilt_deg))
+    raw = (math.sqrt(cap_n * cap_n - d * d) - d) / p.total_mass_kg
+    rule = approach_accel_rule(tilt_deg, d, p.total_mass_kg, p.gravity_m_s2)
+    note = "" if rule == APPROACH_ACCEL_M_S2 else f"; the rule gives {rule:g}, the constant differs"
+    return (f"a = {APPROACH_ACCEL_M_S2:g} m/s^2 (`approach_accel_rule`, the worst case of Eq. (39)'s "
+            f"{d:g} N on every axis against the vehicle: the {tilt_deg:g} deg tilt cone at "
+            f"F_z = m g - {d:g} N = {fz_n:.1f} N, braking against {d:g} N with {d:g} N held on the "
+            f"other axis leaves {raw:.2f} m/s^2, rounded down to 0.5{note})")
 
 
 def _fmt(v, fmt):
@@ -157,8 +179,8 @@ def write_report(data: dict, figures: list[Path], out: Path) -> Path:
               "large transients (and why the paper's Fig. 5 clips them). In the underactuated variant "
               "the tilt and thrust limits bound the response: convergence to a 5 m step takes seconds, "
               "not 0.45 s, for every controller. The position surface is shaped beyond "
-              "|e| = a / alpha^2 so that the approach brakes at a = 5.5 m/s^2 (80 % of the 35 deg tilt "
-              "limit) instead of overshooting against it. Where a step's steady-state window opens is a "
+              "|e| = a / alpha^2 so that the approach brakes at " + _braking_text() + " instead of "
+              "overshooting against the tilt limit. Where a step's steady-state window opens is a "
               "reading (`--ss-window`): `arrival` (default) opens it when the error has reached its "
               "steady level, as Table 4 reads (the square scores the hover's numbers); `settle` at the "
               "last exit from the 5 % band (0.25 m of a 5 m step), which keeps the last 0.25 m of "
