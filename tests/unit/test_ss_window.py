@@ -108,9 +108,10 @@ def test_floor_of_the_square_under_each_reading():
 
 
 def test_underactuated_square_under_each_reading():
-    """CNGFTSM, underactuated square: in calm air the arrival window holds ~6e-5 m (the
-    shaped approach arrives without overshoot) where settle holds the braking, 2.7e-3 m;
-    with Eq. 39-40 arrival keeps the overshoots the disturbance causes (~1.2e-3 m)."""
+    """CNGFTSM, underactuated square (braking at the rule's 3.5 m/s^2): in calm air the
+    arrival window holds 5.0e-5 m (the shaped approach arrives without overshoot) where
+    settle holds the braking, 3.4e-3 m; with Eq. 39-40 arrival keeps the overshoots the
+    disturbance causes, 4.9e-4 m (inside issue 15's 1e-3 m), settle 4.9e-3 m."""
     from uam_offboard.study.runner import Run, run_one, setpoint_changes
 
     segs = setpoint_changes("square", 30.0)
@@ -119,7 +120,7 @@ def test_underactuated_square_under_each_reading():
     assert m["arrival"] < 2e-4 and m["settle"] > 2e-3, m
     dist = run_one(Run("cngftsm", "square", "underactuated", True))
     m = run_metrics(dist.err[:, 0:3], DT, segs)["steady_state_error_by_window_m"]
-    assert 5e-4 < m["arrival"] < 2e-3 and m["settle"] > 3e-3, m
+    assert 2e-4 < m["arrival"] <= 1e-3 and m["settle"] > 3e-3, m
 
 
 def test_reproduce_ss_window_flag_and_json(tmp_path):
