@@ -201,7 +201,8 @@ def _underactuated_defaults(name: str) -> dict:
     which keeps every closed-loop pole damped (zeta >= 0.45, tools/linear_analysis.py).
     Large errors: the 0.5 m clamp bounds the approach speed and, beyond |e| = a / alpha^2
     (0.035 m here; 0.56 m with the missions' alpha = 2.5, 0.875 m with the polygon's 2, i.e.
-    never below the clamp; an alpha above sqrt(a / 0.5 m) = 2.65 would bring it inside), the position surface is shaped so that every law brakes at
+    never below the clamp; an alpha above sqrt(a / 0.5 m) = 2.65 would bring it inside),
+    the position surface is shaped so that every law brakes at
     a = APPROACH_ACCEL_M_S2 = 3.5 m/s^2: what the 35 deg tilt cone leaves with Eq. (39)'s
     5 N on every axis against the vehicle (vertical thrust m g - 5 N, 5 N held on the other
     horizontal axis, 5 N against the braking), rounded down to 0.5 m/s^2
