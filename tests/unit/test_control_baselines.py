@@ -65,8 +65,13 @@ def test_baseline_law_is_the_surface_linear_part(name):
     base = K.GLOBAL.pos
     kind = int(g[K.GLOBAL.kind])
     rng = np.random.default_rng(3)
+    # the linear part only: beyond |e| = approach_accel / slope^2 the surface is shaped
+    # (kernels.approach_term; tested in test_control.py and test_mutants_approach.py)
+    e_lin = min(0.4, 0.95 * cfg.position.approach_accel / 3.0 ** 2)
+    assert e_lin > 0.3                    # still a wide range of errors, not a vacuous test
     for _ in range(200):
-        e, ed, ie = rng.uniform(-0.4, 0.4, 3)
+        ed, ie = rng.uniform(-0.4, 0.4, 2)
+        e = rng.uniform(-e_lin, e_lin)
         s, u = K.channel_law(kind, g, base, 0, e, ed, ie)
         a, lam = 3.0, 3.0
         if name == "sm":
