@@ -44,8 +44,19 @@ from uam_offboard.link.vehicle import arm_rad_to_actuator
 from uam_offboard.mission import Mission
 from uam_offboard.model.params import UamParams
 from uam_offboard.sim.commander import Commander
-from uam_offboard.sim.estimator import E_OM, E_POS, E_Q, E_VEL
-from uam_offboard.sim.vehicle import PropulsionParams, SimVehicle, sim_vehicle_options
+from uam_offboard.sim.vehicle import (
+    R_ARM,
+    R_ARM_RATE,
+    R_LANDED,
+    R_OM,
+    R_POS,
+    R_Q,
+    R_VEL,
+    READOUT_LEN,
+    PropulsionParams,
+    SimVehicle,
+    sim_vehicle_options,
+)
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
@@ -53,8 +64,6 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 __all__ = ["OfflineOptions", "fly_offline"]
 
 _GCS_SYS, _GCS_COMP = 245, 190   # the ids MAVSDK uses as a ground station
-_SV = np.array([1.0, -1.0, -1.0])         # frames.S: z-up <-> NED, FLU <-> FRD
-_SQ = np.array([1.0, 1.0, -1.0, -1.0])    # frames.quat_zup_to_ned
 
 
 @dataclass(frozen=True)
@@ -91,6 +100,7 @@ class _InProcessVehicle:
     def __init__(self, vehicle: SimVehicle, commander: Commander):
         self.v, self.cmd = vehicle, commander
         self.texts: list[str] = []
+        self._readout = np.zeros(READOUT_LEN)
 
     def _take(self, outs) -> int | None:
         """Collect the STATUSTEXTs of ``outs``; return the COMMAND_ACK result if any."""
@@ -156,27 +166,32 @@ class _InProcessVehicle:
         snap.in_air = not bool(v.landed)
         snap.connected = True
 
-    def snapshot(self, snap: TelemetrySnapshot, t_sample_s: float) -> None:
-        """What the link's telemetry would hold: the simulator's estimate in NED/FRD (the
-        read-outs of :class:`SimVehicle`, converted in place from its z-up estimate: the
-        sign changes of frames.S are exact, so the numbers are those of ``v.pos_ned_m``
-        etc. without the temporaries of seven property calls per tick)."""
+    def snapshot(self, snap: TelemetrySnapshot, t_sample_s: float,
+                 readout: np.ndarray | None = None) -> None:
+        """What the link's telemetry would hold: the simulator's read-outs (its estimate in
+        NED/FRD, the arm joints, the land detector) taken by ``SimVehicle.step(...,
+        sample=readout)`` at ``t_sample_s`` (None: read them now), with the commander's
+        arming and mode."""
         v, c = self.v, self.cmd
-        es = v._es
-        np.multiply(es[E_POS:E_POS + 3], _SV, out=snap.pos_ned_m)
-        np.multiply(es[E_VEL:E_VEL + 3], _SV, out=snap.vel_ned_m_s)
-        np.multiply(es[E_Q:E_Q + 4], _SQ, out=snap.q_ned)
-        np.multiply(es[E_OM:E_OM + 3], _SV, out=snap.omega_frd_rad_s)
-        x = v._x
-        snap.arm_rad[:] = x[6:8]
-        snap.arm_rate_rad_s[:] = x[14:16]
+        r = self._readout
+        if readout is None:
+            v.step(0, sample_after=0, sample=r)
+        else:
+            r = readout
+        snap.pos_ned_m[:] = r[R_POS:R_POS + 3]
+        snap.vel_ned_m_s[:] = r[R_VEL:R_VEL + 3]
+        snap.q_ned[:] = r[R_Q:R_Q + 4]
+        snap.omega_frd_rad_s[:] = r[R_OM:R_OM + 3]
+        snap.arm_rad[:] = r[R_ARM:R_ARM + 2]
+        snap.arm_rate_rad_s[:] = r[R_ARM_RATE:R_ARM_RATE + 2]
         snap.posvel_seq += 1
         snap.attitude_seq += 1
         snap.posvel_rx_s = t_sample_s
+        landed = r[R_LANDED] != 0.0
         snap.armed = bool(c.armed)
         snap.flight_mode = px4_mode_name(c.mode.custom_mode)
-        snap.landed_state = landed_state_name(c.landed_state)
-        snap.in_air = not bool(v.landed)
+        snap.landed_state = landed_state_name(c.landed_state_of(landed))
+        snap.in_air = not landed
         snap.connected = True
 
 
@@ -264,16 +279,16 @@ def fly_offline(mission: Mission, params: UamParams | None = None,
                 results.append((a.token, ok, msg, name))
         return False
 
+    readout = np.zeros(READOUT_LEN)
     done = perform(actions)
     while not done:
         for token, ok, msg, name in results:
             mach.command_done(token, ok, msg, result_name=name)
         results.clear()
         if not lossy:
-            # sample (telemetry_delay_s before the tick), then the rest of the way to it
-            v.step(n_tick - n_tel)
-            sim.snapshot(snap, t + period - o.telemetry_delay_s)
-            v.step(n_tel)
+            # to the tick, sampling the telemetry telemetry_delay_s before it on the way
+            v.step(n_tick, sample_after=n_tick - n_tel, sample=readout)
+            sim.snapshot(snap, t + period - o.telemetry_delay_s, readout)
             k_now += n_tick
             t = k_now * dt_phys
             snap.t_s = t
@@ -291,9 +306,8 @@ def fly_offline(mission: Mission, params: UamParams | None = None,
                 sim.status(snap)
                 tel_lost += 1
             else:
-                v.step(n_tick - n_age)
-                sim.snapshot(snap, (k_now + n_tick - n_age) * dt_phys)
-                v.step(n_age)
+                v.step(n_tick, sample_after=n_tick - n_age, sample=readout)
+                sim.snapshot(snap, (k_now + n_tick - n_age) * dt_phys, readout)
             k_now += n_tick
             t = k_now * dt_phys
             snap.t_s = t

@@ -714,7 +714,12 @@ class Commander(_MissionMixin):
     @property
     def landed_state(self) -> int:
         """EXTENDED_SYS_STATE.landed_state (MAV_LANDED_STATE)."""
-        if self.vehicle.landed:
+        return self.landed_state_of(bool(self.vehicle.landed))
+
+    def landed_state_of(self, landed: bool) -> int:
+        """:attr:`landed_state` with the land detector's verdict given (a read-out taken
+        earlier, e.g. ``SimVehicle.step(..., sample=)``)."""
+        if landed:
             if self.armed and self.mode is TAKEOFF:
                 return mavlink.MAV_LANDED_STATE_TAKEOFF
             return mavlink.MAV_LANDED_STATE_ON_GROUND

@@ -116,6 +116,10 @@ K_RATE, K_POS, K_RATESP, K_QSP, K_USP, K_THR, K_TAU, K_ACC, K_TE = 0, 12, 21, 24
     33, 36
 K_CONTACT, K_LAND, K_ARM, K_VELSP, K_DRAG, K_TAUCMD = 44, 45, 51, 53, 56, 59
 CTL_LEN = 62
+# read-out layout (SimVehicle.step(..., sample=)): what the telemetry of that step carries
+R_POS, R_VEL, R_Q, R_OM, R_ARM, R_ARM_RATE, R_LANDED = 0, 3, 6, 10, 13, 15, 17
+READOUT_LEN = 18
+_NO_SAMPLE = np.zeros(READOUT_LEN)
 
 
 @dataclass(frozen=True)
@@ -170,10 +174,13 @@ class SimTruth:
 # --------------------------------------------------------------------------- kernel
 @njit(cache=True, nogil=True)
 def _advance(n, k, dt, x, ctl, sp, mode, cfg, attg, posg, wc, ws, noise, ni, wind_div,
-             att_div, pos_div, prm, arm_mode, arm_prm, land_st, es, hist, ep, enoise, eni):
+             att_div, pos_div, prm, arm_mode, arm_prm, land_st, es, hist, ep, enoise, eni,
+             i_sample, sample):
     """Advance n physics steps from global step k; returns (k, wind noise index, estimator
     noise index). The controllers and the land detector read the estimate ``es``
-    (sim/estimator.py), the physics (wind, drag, plant, ground) the truth ``x``."""
+    (sim/estimator.py), the physics (wind, drag, plant, ground) the truth ``x``.
+    After step ``i_sample`` (0-based; -1: none) the read-outs go into ``sample``
+    (:func:`_read_out`), so a telemetry sample inside the call costs no second call."""
     xp = np.empty(16)
     out = np.empty(16)
     u = np.zeros(8)
@@ -199,7 +206,7 @@ def _advance(n, k, dt, x, ctl, sp, mode, cfg, attg, posg, wc, ws, noise, ni, win
     fac = cfg[C_FAC]
     hover_rel = cfg[C_HOVER]
     hover_u = thrust_norm_from_rel(hover_rel, fac)
-    for _ in range(n):
+    for i_step in range(n):
         t = k * dt
         for i in range(3):
             vel[i] = x[8 + i]      # truth: wind, drag
@@ -311,8 +318,31 @@ def _advance(n, k, dt, x, ctl, sp, mode, cfg, attg, posg, wc, ws, noise, ni, win
         vsz = ctl[K_VELSP + 2] if mode == _POS else np.nan
         land_detector_nb(mode == _IDLE, ctl[K_CONTACT], vel_e, ctl[K_USP], vsz, hover_u,
                          cfg[C_UMIN], cfg[C_ZVEL], cfg[C_XYVEL], cfg[C_TRIG], dt, land_st)
+        if i_step == i_sample:
+            _read_out(es, x, land_st, sample)
         k += 1
     return k, ni, eni
+
+
+@njit(cache=True, nogil=True)
+def _read_out(es, x, land_st, out):
+    """The vehicle's read-outs (layout ``R_*``) at this step: the estimate in NED/FRD (the
+    sign changes of frames.S, exact), the arm joints from the servos, the land detector's
+    verdict. The same numbers as the ``pos_ned_m`` ... ``landed`` properties."""
+    for i in range(3):
+        sv = 1.0 if i == 0 else -1.0
+        out[R_POS + i] = es[E_POS + i] * sv
+        out[R_VEL + i] = es[E_VEL + i] * sv
+        out[R_OM + i] = es[E_OM + i] * sv
+    out[R_Q] = es[E_Q] * 1.0
+    out[R_Q + 1] = es[E_Q + 1] * 1.0
+    out[R_Q + 2] = es[E_Q + 2] * -1.0
+    out[R_Q + 3] = es[E_Q + 3] * -1.0
+    out[R_ARM] = x[6]
+    out[R_ARM + 1] = x[7]
+    out[R_ARM_RATE] = x[14]
+    out[R_ARM_RATE + 1] = x[15]
+    out[R_LANDED] = 1.0 if land_st[2] != 0.0 else 0.0
 
 
 # --------------------------------------------------------------------------- vehicle
@@ -489,6 +519,7 @@ class SimVehicle:
         self._noise = NoiseStream(self._seed)
         self._wind_t0_s = None
         self._sched_next = None
+        self._sched_applied = None
         if self.wind_schedule is not None:
             if self.wind_schedule.origin == "start" or not on_ground:
                 self._wind_t0_s = 0.0
@@ -628,11 +659,22 @@ class SimVehicle:
         return self._wind_t0_s
 
     def _apply_schedule(self) -> None:
-        gear, turb = self.wind_schedule.at(self.t_s - self._wind_t0_s) \
-            if self._wind_t0_s is not None else (0, False)
+        sched, t0 = self.wind_schedule, self._wind_t0_s
+        t_rel = self.t_s - t0 if t0 is not None else 0.0
+        done = self._sched_applied
+        # WindSchedule.at is constant from where it was last applied up to its next change
+        # (at() takes a step when t + 1e-12 >= at, next_change_s is the first at beyond
+        # that): nothing to do there unless someone changed the gear meanwhile
+        if (done is not None and done[0] is sched and done[1] == t0
+                and done[3] == self._gear and done[4] == self.turbulence
+                and (t0 is None or t_rel + 1e-12 < done[2])):
+            return
+        gear, turb = sched.at(t_rel) if t0 is not None else (0, False)
         if gear != self._gear or turb != self.turbulence:
             self.turbulence = turb
             self.set_wind_gear(gear)
+        self._sched_applied = (sched, t0, sched.next_change_s(t_rel) if t0 is not None
+                               else math.inf, self._gear, self.turbulence)
 
     def _steps_to_schedule_change(self) -> int | None:
         """Physics steps until the wind schedule's next change (None: none known yet)."""
@@ -656,15 +698,35 @@ class SimVehicle:
         self._cfg[C_DIST_T0] = self.t_s if t_s is None else float(t_s)
 
     # ------------------------------------------------------------------ stepping
-    def step(self, n: int = 1) -> None:
-        """Advance n physics steps of dt_s."""
+    def step(self, n: int = 1, *, sample_after: int = -1,
+             sample: np.ndarray | None = None) -> None:
+        """Advance n physics steps of dt_s.
+
+        With ``sample`` (a float array of ``READOUT_LEN``) and 0 <= ``sample_after`` <= n,
+        the read-outs after the first ``sample_after`` steps (the telemetry a link would
+        carry at that instant, layout ``R_*``: the estimate in NED/FRD, the arm joints, the
+        land detector) are written into it on the way, in the same compiled call: the
+        offline loop's telemetry sample a few steps before its tick costs no second call."""
         n = int(n)
         if n < 0:
             raise ValueError(f"step: expected n >= 0, got {n}")
+        s_left = -1
+        if sample is not None:
+            s_left = int(sample_after)
+            if not 0 <= s_left <= n:
+                raise ValueError(f"step: expected 0 <= sample_after <= {n}, got {s_left}")
+            if sample.shape != (READOUT_LEN,) or sample.dtype != np.float64:
+                raise ValueError(f"step: sample must be a float64 array of {READOUT_LEN}")
+            if s_left == 0:
+                _read_out(self._es, self._x, self._land, sample)
+                s_left = -1
         chunk_max = 1000
         ext = self.attitude_controller is not None and self._mode in (_ATT, _POS)
         sched = self.wind_schedule
         est_on = not self.sensors.ideal
+        noise = self._noise
+        en = self._enoise
+        wind_div = self._wind_div
         while n > 0:
             m = min(n, chunk_max)
             if ext:
@@ -675,18 +737,27 @@ class SimVehicle:
                 to_change = self._steps_to_schedule_change()
                 if to_change is not None:
                     m = min(m, to_change)
-            noise = self._noise
-            noise.ensure(m // self._wind_div + 2)
-            en = self._enoise
-            en.ensure(m + 1 if est_on else 1)
+            rows = m // wind_div + 2
+            if noise.buf.shape[0] - noise.i < rows:
+                noise.ensure(rows)
+            rows = m + 1 if est_on else 1
+            if en.buf.shape[0] - en.i < rows:
+                en.ensure(rows)
+            if 0 < s_left <= m:
+                i_sample, buf = s_left - 1, sample
+            else:
+                i_sample, buf = -1, _NO_SAMPLE
             self._k, ni, eni = _advance(
                 m, self._k, self.dt_s, self._x, self._ctl, self._sp, self._mode, self._cfg,
-                self._attg, self._posg, self._wc, self._ws, noise.buf, noise.i, self._wind_div,
+                self._attg, self._posg, self._wc, self._ws, noise.buf, noise.i, wind_div,
                 self._att_div, self._pos_div, self.plant.prm, self.plant._arm_mode,
-                self.plant.arm_prm, self._land, self._es, self._hist, self._ep, en.buf, en.i)
+                self.plant.arm_prm, self._land, self._es, self._hist, self._ep, en.buf, en.i,
+                i_sample, buf)
             noise.i = ni
             en.i = eni
             n -= m
+            if s_left > 0:
+                s_left = s_left - m if s_left > m else -1
             if sched is not None:
                 if self._wind_t0_s is None and self._ctl[K_CONTACT] == 0.0:
                     self._wind_t0_s = self.t_s   # lift-off (to within this chunk)
