@@ -40,7 +40,8 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from uam_offboard.rotations import quat_to_R  # noqa: E402
 
-__all__ = ["Setpoint", "Refused", "parse_attitude_target", "parse_position_target_local",
+__all__ = ["Setpoint", "Refused", "parse_attitude_target", "attitude_target",
+           "parse_position_target_local",
            "parse_position_target_global", "THRUST_BODY_SET"]
 
 THRUST_BODY_SET = 32            # ATTITUDE_TARGET_TYPEMASK_THRUST_BODY_SET (bit 6)
@@ -89,31 +90,39 @@ def _finite_or_none(x: float):
 
 
 def parse_attitude_target(msg) -> Setpoint | Refused:
-    m = int(msg.type_mask)
+    return attitude_target(msg.type_mask, msg.q, msg.body_roll_rate, msg.body_pitch_rate,
+                           msg.body_yaw_rate, msg.thrust, getattr(msg, "thrust_body", None))
+
+
+def attitude_target(type_mask: int, q, body_roll_rate: float, body_pitch_rate: float,
+                    body_yaw_rate: float, thrust: float, thrust_body=None) -> Setpoint | Refused:
+    """:func:`parse_attitude_target` of a SET_ATTITUDE_TARGET given as its fields (the
+    offline loop hands the commander the numbers MAVSDK would put in the message)."""
+    m = int(type_mask)
     use_att = not m & _ATT_IGNORE
     use_rates = not (m & _ROLL_RATE_IGNORE) and not (m & _PITCH_RATE_IGNORE)
+    thrust_field = thrust
     if m & THRUST_BODY_SET:
-        tb = getattr(msg, "thrust_body", None) or (0.0, 0.0, 0.0)
+        tb = thrust_body or (0.0, 0.0, 0.0)
         thrust = -float(tb[2])          # multicopter: thrust along -z (FRD)
     elif m & _THR_IGNORE:
         return Refused("")              # PX4 v1.16.2+: no thrust, no offboard signal
     else:
-        thrust = float(msg.thrust)
+        thrust = float(thrust)
     if not math.isfinite(thrust):
         return Refused("SET_ATTITUDE_TARGET: thrust not finite")
     thrust = min(max(thrust, 0.0), 1.0)
-    key = ("att", m, tuple(msg.q), msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate,
-           msg.thrust)
+    key = ("att", m, tuple(q), body_roll_rate, body_pitch_rate, body_yaw_rate, thrust_field)
     if use_att:
-        q = np.asarray(msg.q, dtype=float)
+        q = np.asarray(q, dtype=float)
         n = float(np.linalg.norm(q))
         if not (math.isfinite(n) and n > 0.5):
             return Refused("SET_ATTITUDE_TARGET: invalid quaternion")
-        yaw_rate = None if m & _YAW_RATE_IGNORE else _finite_or_none(msg.body_yaw_rate)
+        yaw_rate = None if m & _YAW_RATE_IGNORE else _finite_or_none(body_yaw_rate)
         return Setpoint("attitude", q=tuple(q / n), thrust=thrust, yaw_rate=yaw_rate, key=key)
     if use_rates:
-        r = [float(msg.body_roll_rate), float(msg.body_pitch_rate),
-             0.0 if m & _YAW_RATE_IGNORE else float(msg.body_yaw_rate)]
+        r = [float(body_roll_rate), float(body_pitch_rate),
+             0.0 if m & _YAW_RATE_IGNORE else float(body_yaw_rate)]
         if not all(math.isfinite(x) for x in r):
             return Refused("SET_ATTITUDE_TARGET: rates not finite")
         return Setpoint("rates", rates=tuple(r), thrust=thrust, key=key)
