@@ -92,13 +92,18 @@ class OfflineOptions:
     # keywords); None: SimVehicle itself. Campaigns pass one to fly a vehicle that differs
     # from the model the controller is given (model error, motor lag, servo, PX4 gains)
     vehicle_factory: Callable[..., SimVehicle] | None = None
+    # True: hand the commander each setpoint as a pymavlink SET_ATTITUDE_TARGET (as over
+    # MAVLink) instead of its fields; the same rules either way (tests compare the two)
+    setpoint_messages: bool = False
 
 
 class _InProcessVehicle:
     """SimVehicle + Commander, spoken to as MAVSDK would (commands, setpoints, telemetry)."""
 
-    def __init__(self, vehicle: SimVehicle, commander: Commander):
+    def __init__(self, vehicle: SimVehicle, commander: Commander, *,
+                 as_message: bool = False):
         self.v, self.cmd = vehicle, commander
+        self.as_message = as_message
         self.texts: list[str] = []
         self._readout = np.zeros(READOUT_LEN)
 
@@ -145,10 +150,17 @@ class _InProcessVehicle:
         return False, f"{kind.value}: the vehicle refused ({name})", name
 
     def setpoint(self, q_ned, thrust_norm: float, t_s: float) -> None:
-        msg = mavlink.MAVLink_set_attitude_target_message(
-            int(t_s * 1e3) & 0xFFFFFFFF, 1, 1, 7, [float(x) for x in q_ned], 0.0, 0.0, 0.0,
-            float(thrust_norm))
-        self._take(self.cmd.handle_message(msg, t_s))
+        """The SET_ATTITUDE_TARGET MAVSDK's ``set_attitude`` sends (type_mask 7: body rates
+        ignored), handed to the commander as its fields; with ``as_message`` as the
+        pymavlink message itself (the same rules: ``sim/setpoints.attitude_target``)."""
+        q = [float(x) for x in q_ned]
+        if self.as_message:
+            msg = mavlink.MAVLink_set_attitude_target_message(
+                int(t_s * 1e3) & 0xFFFFFFFF, 1, 1, 7, q, 0.0, 0.0, 0.0, float(thrust_norm))
+            self._take(self.cmd.handle_message(msg, t_s))
+        else:
+            self._take(self.cmd.handle_attitude_target(7, q, 0.0, 0.0, 0.0, float(thrust_norm),
+                                                       t_s))
 
     def arm_joints(self, q_rad, t_s: float) -> None:
         p = (arm_rad_to_actuator(float(q_rad[0])), arm_rad_to_actuator(float(q_rad[1])),
@@ -236,7 +248,7 @@ def fly_offline(mission: Mission, params: UamParams | None = None,
     v.reset(home, yaw_rad=-m.yaw_rad, arm_rad=q0)
     cmd = Commander(v, hover_thrust_norm=propulsion.hover_thrust_norm,
                     thr_mdl_fac=propulsion.thr_mdl_fac)
-    sim = _InProcessVehicle(v, cmd)
+    sim = _InProcessVehicle(v, cmd, as_message=o.setpoint_messages)
     flight = Flight(m, params, period_s=period, t0_s=0.0, attitude_lead_s=o.attitude_lead_s,
                     options=SequencerOptions(prestream_follow=o.prestream_follow,
                                              approach_from_velocity=o.approach_from_velocity))

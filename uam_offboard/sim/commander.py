@@ -52,6 +52,7 @@ from uam_offboard.sim.mission import MissionProtocol  # noqa: E402
 from uam_offboard.sim.setpoints import (  # noqa: E402
     Refused,
     Setpoint,
+    attitude_target,
     parse_attitude_target,
     parse_position_target_global,
     parse_position_target_local,
@@ -109,8 +110,9 @@ STABILIZED = FlightMode(MAIN_STABILIZED, 0, "STABILIZED")
 ORBIT = FlightMode(MAIN_POSCTL, 1, "ORBIT")     # PX4 NAVIGATION_STATE_ORBIT (POSCTL sub 1)
 MODES_BY_NAME = {m.name: m for m in (MANUAL, ALTCTL, POSCTL, HOLD, TAKEOFF, MISSION, RTL, LAND,
                                      ACRO, OFFBOARD, STABILIZED, ORBIT)}
-_MANUAL_MODES = (MANUAL, ALTCTL, POSCTL, ACRO, STABILIZED)   # mode_req_manual_control
-_AUTO_MODES = (HOLD, TAKEOFF, MISSION, RTL, LAND, ORBIT)
+# sets: `mode in` hashes once instead of comparing the dataclass with each member
+_MANUAL_MODES = frozenset((MANUAL, ALTCTL, POSCTL, ACRO, STABILIZED))   # mode_req_manual_control
+_AUTO_MODES = frozenset((HOLD, TAKEOFF, MISSION, RTL, LAND, ORBIT))
 _BY_MAIN = {MAIN_MANUAL: MANUAL, MAIN_ALTCTL: ALTCTL, MAIN_POSCTL: POSCTL, MAIN_ACRO: ACRO,
             MAIN_STABILIZED: STABILIZED}
 _BY_AUTO_SUB = {SUB_LOITER: HOLD, SUB_RTL: RTL, SUB_LAND: LAND, SUB_MISSION: MISSION}
@@ -838,6 +840,15 @@ class Commander(_MissionMixin):
                                         0.0, 0.0), t_s, msg.get_srcSystem(),
                                        msg.get_srcComponent())
         return []
+
+    def handle_attitude_target(self, type_mask: int, q, body_roll_rate: float,
+                               body_pitch_rate: float, body_yaw_rate: float, thrust: float,
+                               t_s: float, thrust_body=None) -> list[Outgoing]:
+        """:meth:`handle_message` of a SET_ATTITUDE_TARGET given as its fields (in process:
+        the same rules, ``sim/setpoints.attitude_target``, without a pymavlink object)."""
+        self._t = t_s
+        return self._on_setpoint(attitude_target(type_mask, q, body_roll_rate, body_pitch_rate,
+                                                 body_yaw_rate, thrust, thrust_body), t_s)
 
     def handles(self, msg_type: str) -> bool:
         return msg_type in _HANDLED

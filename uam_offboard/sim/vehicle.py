@@ -43,7 +43,6 @@ from uam_offboard.frames import (
     flu_to_frd,
     frd_to_flu,
     ned_to_zup,
-    quat_ned_to_zup,
     quat_zup_to_ned,
     zup_to_ned,
 )
@@ -101,6 +100,7 @@ MODES = {"idle": 0, "attitude": 1, "rates": 2, "position": 3}
 _IDLE, _ATT, _RATES, _POS = 0, 1, 2, 3
 _SERVO = ARM_MODES["servo"]
 _S6 = np.array([1.0, -1.0, -1.0, 1.0, -1.0, -1.0])  # frames.S on (p, Phi): z-up <-> NED
+_SQ = np.array([1.0, 1.0, -1.0, -1.0])   # frames.quat_ned_to_zup as a product (exact)
 
 # cfg layout
 C_MTOT, C_G, C_I, C_TMAX, C_FAC, C_HOVER, C_TAU_M, C_TAUMAX, C_TILT = 0, 1, 2, 5, 6, 7, 8, 9, 12
@@ -580,9 +580,13 @@ class SimVehicle:
                 rates is not None and (rates.shape != (3,) or not np.all(np.isfinite(rates)))):
             self._reject()
             return
-        self._sp[S_Q:S_Q + 4] = quat_ned_to_zup(q / nq)
-        self._sp[S_U] = min(max(float(thrust_norm), 0.0), 1.0)
-        self._sp[S_RATES:S_RATES + 3] = np.nan if rates is None else frd_to_flu(rates)
+        sp = self._sp
+        np.multiply(np.divide(q, nq), _SQ, out=sp[S_Q:S_Q + 4])   # quat_ned_to_zup(q / nq)
+        sp[S_U] = min(max(float(thrust_norm), 0.0), 1.0)
+        if rates is None:
+            sp[S_RATES:S_RATES + 3] = np.nan
+        else:
+            sp[S_RATES:S_RATES + 3] = frd_to_flu(rates)
         self._mode = _ATT
 
     def command_rates(self, body_rates_frd_rad_s, thrust_norm: float) -> None:
