@@ -34,8 +34,9 @@ from uam_offboard.rotations import euler_from_R_into
 
 _numba_cache.install()
 
-__all__ = ["pack_step", "led_attitude_into", "quat_to_euler_zyx_into", "STEP_OK", "STEP_SINGULAR", "STEP_INVALID",
-           "STEP_BAD_STATE", "STEP_BAD_REF"]
+__all__ = ["pack_step", "led_attitude_into", "quat_to_euler_zyx_into",
+           "euler_zyx_to_quat_into", "state_from_ned_into", "STEP_OK", "STEP_SINGULAR",
+           "STEP_INVALID", "STEP_BAD_STATE", "STEP_BAD_REF"]
 
 STEP_OK, STEP_SINGULAR, STEP_INVALID, STEP_BAD_STATE, STEP_BAD_REF = 0, 1, 2, 3, 4
 
@@ -141,3 +142,43 @@ def quat_to_euler_zyx_into(q, eul):
     R[2, 1] = s * (y * z + w * x)
     R[2, 2] = 1.0 - s * (x * x + y * y)
     euler_from_R_into(R, eul)
+
+
+@njit(cache=True, nogil=True)
+def euler_zyx_to_quat_into(roll, pitch, yaw, q):
+    """``rotations.euler_zyx_to_quat`` compiled (the same expressions, in the same order),
+    into ``q`` (4,): the setpoint path's NED quaternion without a temporary array."""
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    q[0] = cr * cp * cy + sr * sp * sy
+    q[1] = sr * cp * cy - cr * sp * sy
+    q[2] = cr * sp * cy + sr * cp * sy
+    q[3] = cr * cp * sy - sr * sp * cy
+
+
+@njit(cache=True, nogil=True)
+def state_from_ned_into(pos_ned, vel_ned, q_ned, omega_frd, home_ned, predict_s, pos, vel,
+                        eul, omega):
+    """The numeric part of ``flight.setpoint.state_from_telemetry`` in one call: position
+    ``S ((p_ned - home) + v_ned predict_s)`` (no prediction when ``predict_s`` is 0),
+    velocity ``S v_ned``, the ZYX angles of ``q_ned`` changed to z-up (roll, -pitch, -yaw),
+    rates ``S omega_frd``; frames.S = diag(1, -1, -1) as products by +-1 (exact), the same
+    operations in the same order as the numpy expressions it replaces. Returns False (and
+    writes nothing) when a size is wrong."""
+    if (pos_ned.shape[0] != 3 or vel_ned.shape[0] != 3 or q_ned.shape[0] != 4
+            or omega_frd.shape[0] != 3 or home_ned.shape[0] != 3 or pos.shape[0] != 3
+            or vel.shape[0] != 3 or eul.shape[0] != 3 or omega.shape[0] != 3):
+        return False
+    for i in range(3):
+        p = pos_ned[i] - home_ned[i]
+        if predict_s != 0.0:
+            p += vel_ned[i] * predict_s
+        sv = 1.0 if i == 0 else -1.0
+        pos[i] = p * sv
+        vel[i] = vel_ned[i] * sv
+        omega[i] = omega_frd[i] * sv
+    quat_to_euler_zyx_into(q_ned, eul)
+    eul[1] = -eul[1]
+    eul[2] = -eul[2]
+    return True

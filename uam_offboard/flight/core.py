@@ -266,8 +266,8 @@ class Flight:
         """One new position sample against r at its receive time (summary.py)."""
         self._last_pv_seq = snap.posvel_seq
         t_rx = snap.posvel_rx_s - self.t0_s
-        r_rx = src.at(t_rx, self.state) if src.needs_state else src.at(t_rx)
-        e = r_rx.pos_m - ned_to_zup(snap.pos_ned_m - self.home_ned_m)
+        r_pos = src.pos_at(t_rx, self.state) if src.needs_state else src.pos_at(t_rx)
+        e = r_pos - ned_to_zup(snap.pos_ned_m - self.home_ned_m)
         m = self.machine
         if m.step_ is Step.TRACKING:
             self.tracking.add(t_rx, float(e[0]), float(e[1]), float(e[2]))

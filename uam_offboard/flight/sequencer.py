@@ -180,6 +180,10 @@ class FollowVehicle:
         return Reference(pos_m=state.pos_m.copy(), vel_m_s=state.vel_m_s.copy(),
                          yaw_rad=self.yaw_rad, arm_rad=self.arm_rad.copy())
 
+    def pos_at(self, t_s: float, state=None) -> np.ndarray:
+        """``at(t_s, state).pos_m`` (the error sample reads the position alone)."""
+        return self.at(t_s, state).pos_m
+
 
 class HoldAt:
     """Pre-stream without following: hold a fixed point (the point where takeoff ended)."""
@@ -196,6 +200,9 @@ class HoldAt:
     def at(self, _t_s: float, state=None) -> Reference:
         return self._ref
 
+    def pos_at(self, t_s: float, state=None) -> np.ndarray:
+        return self._ref.pos_m
+
 
 class ApproachRef:
     """The mission's approach to the start point, started at ``t0_s``."""
@@ -211,6 +218,9 @@ class ApproachRef:
     def at(self, t_s: float, state=None) -> Reference:
         return self.approach.reference(t_s - self.t0_s)
 
+    def pos_at(self, t_s: float, state=None) -> np.ndarray:
+        return self.at(t_s).pos_m
+
 
 class TrackRef:
     """The mission's reference r(t), mission time 0 at ``t0_s``."""
@@ -225,6 +235,18 @@ class TrackRef:
 
     def at(self, t_s: float, state=None) -> Reference:
         return self.mission.reference(t_s - self.t0_s)
+
+    def pos_at(self, t_s: float, state=None) -> np.ndarray:
+        """``at(t_s).pos_m`` without the rest of r(t) (velocity, acceleration, the arm's
+        profile, the Reference): ``Mission.reference``'s position, path + start point, by
+        the same operations (tests/unit/test_speed_core.py pins it to the last bit)."""
+        tau = t_s - self.t0_s
+        m = self.mission
+        if tau != tau:
+            return m.reference(tau).pos_m
+        p = m.path.at(tau)[0]
+        p += m.start_pos_m
+        return p
 
 
 # ------------------------------------------------------------------ the machine

@@ -31,7 +31,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from uam_offboard.control import ControlOutput, Reference, UamController, VehicleState
-from uam_offboard.control.fused import quat_to_euler_zyx_into
+from uam_offboard.control.fused import (
+    euler_zyx_to_quat_into,
+    quat_to_euler_zyx_into,
+    state_from_ned_into,
+)
 from uam_offboard.control.layout import OUT, OUT_LAYOUT
 from uam_offboard.control.thrust import ThrustModel
 from uam_offboard.frames import (
@@ -113,16 +117,18 @@ def state_from_telemetry(snap, home_ned_m: np.ndarray, out: VehicleState,
     (the commanded joint trajectory). Returns True when the arm telemetry was used.
     """
     age = snap.age_posvel_s
-    pos = snap.pos_ned_m - home_ned_m
-    if predict and 0.0 < age < math.inf:
-        pos += snap.vel_ned_m_s * min(age, MAX_PREDICT_S)
+    predict_s = min(age, MAX_PREDICT_S) if predict and 0.0 < age < math.inf else 0.0
     out.t_s = snap.t_s
-    out.pos_m = ned_to_zup(pos)
-    out.vel_m_s = ned_to_zup(snap.vel_ned_m_s)
-    eul = np.empty(3)        # the ZYX angles of q_ned (NED), then the one frame change
-    quat_to_euler_zyx_into(snap.q_ned, eul)
-    out.euler_rad = np.array(euler_ned_to_zup(float(eul[0]), float(eul[1]), float(eul[2])))
-    out.omega_b_rad_s = frd_to_flu(snap.omega_frd_rad_s)
+    # one compiled call, into out's own arrays (frames.S and euler_ned_to_zup as exact
+    # sign changes: the numbers of ned_to_zup(...) etc., pinned by tests/unit/test_speed_*)
+    try:
+        ok = state_from_ned_into(snap.pos_ned_m, snap.vel_ned_m_s, snap.q_ned,
+                                 snap.omega_frd_rad_s, home_ned_m, predict_s, out.pos_m,
+                                 out.vel_m_s, out.euler_rad, out.omega_b_rad_s)
+    except Exception:  # noqa: BLE001 - numba refused the types (lists...): the slow way
+        ok = False
+    if not ok:
+        _state_from_ned(snap, home_ned_m, predict_s, out)
     arm_ok = snap.age_arm_s < ARM_STALE_S
     if arm_ok:
         out.arm_rad = snap.arm_rad.copy()
@@ -132,6 +138,19 @@ def state_from_telemetry(snap, home_ned_m: np.ndarray, out: VehicleState,
         out.arm_rate_rad_s = (np.zeros(2) if arm_rate_fallback_rad_s is None
                               else np.array(arm_rate_fallback_rad_s, dtype=float))
     return arm_ok
+
+
+def _state_from_ned(snap, home_ned_m, predict_s: float, out: VehicleState) -> None:
+    """:func:`state_from_ned_into` for inputs it does not take: fresh arrays in ``out``."""
+    pos = np.asarray(snap.pos_ned_m, dtype=float) - home_ned_m
+    if predict_s != 0.0:
+        pos += np.asarray(snap.vel_ned_m_s, dtype=float) * predict_s
+    out.pos_m = ned_to_zup(pos)
+    out.vel_m_s = ned_to_zup(snap.vel_ned_m_s)
+    eul = np.empty(3)        # the ZYX angles of q_ned (NED), then the one frame change
+    quat_to_euler_zyx_into(np.ascontiguousarray(snap.q_ned, dtype=float), eul)
+    out.euler_rad = np.array(euler_ned_to_zup(float(eul[0]), float(eul[1]), float(eul[2])))
+    out.omega_b_rad_s = frd_to_flu(snap.omega_frd_rad_s)
 
 
 class HandoverEstimate:
@@ -239,6 +258,7 @@ class OffboardControl:
         self.setpoint = Setpoint()
         self._cos_max_tilt = math.cos(math.radians(self.max_tilt_deg))
         self._led = np.empty(3)
+        self._q = np.empty(4)
         self._output: ControlOutput | None = None
         self._stepped = False
         self._valid = False
@@ -280,7 +300,8 @@ class OffboardControl:
             led = self._led
             ctl.led_attitude_into(self.attitude_lead_s, self._cos_max_tilt, led)
             roll, pitch, yaw = euler_zup_to_ned(float(led[0]), float(led[1]), float(led[2]))
-            q = euler_zyx_to_quat(roll, pitch, yaw)
+            q = self._q
+            euler_zyx_to_quat_into(roll, pitch, yaw, q)   # rotations.euler_zyx_to_quat
         tilt = math.degrees(math.acos(max(-1.0, min(1.0, math.cos(roll) * math.cos(pitch)))))
         u = thrust_setpoint_norm(self.thrust_model, float(o[_THRUST]), self.thrust_min_norm,
                                  self.thrust_max_norm)
