@@ -89,6 +89,30 @@ def test_one_call_with_a_sample_equals_two_calls_and_the_readouts(n, after):
         assert _same(a._x, b._x) and _same(a._es, b._es) and a.wind_gear == b.wind_gear
 
 
+@pytest.mark.parametrize("after", [1, 3, 7, 9])
+def test_the_lift_off_origin_of_a_schedule_is_the_one_of_two_calls(after):
+    """Lift-off is seen at the end of a chunk: a sample inside a tick ends one there too,
+    so a takeoff-origin schedule starts where the loop's two calls started it."""
+    sched = WindSchedule.parse("0:0,0.05:2+turb", "takeoff")
+    vs = []
+    for _ in range(2):
+        v = SimVehicle(UamParams.paper(), PropulsionParams(), sensors="indoor_mocap", seed=2,
+                       wind_schedule=sched)
+        v.reset((0.0, 0.0, 0.0))
+        v.command_position(np.array([0.0, 0.0, -1.0]))
+        vs.append(v)
+    a, b = vs
+    got = np.empty(READOUT_LEN)
+    for _ in range(300):
+        a.step(after)
+        want = _readouts(a)
+        a.step(10 - after)
+        b.step(10, sample_after=after, sample=got)
+        assert _same(got, want) and a.wind_schedule_t0_s == b.wind_schedule_t0_s
+    assert a.wind_schedule_t0_s is not None and a.wind_gear == b.wind_gear == 2
+    assert _same(a._x, b._x)
+
+
 def test_the_sample_is_checked():
     v = _vehicle()
     with pytest.raises(ValueError, match="sample_after"):

@@ -738,9 +738,15 @@ class SimVehicle:
                     self._call_attitude_controller()
                 m = min(m, self._att_div - self._k % self._att_div)
             if sched is not None:
-                to_change = self._steps_to_schedule_change()
-                if to_change is not None:
-                    m = min(m, to_change)
+                if self._wind_t0_s is None:
+                    # waiting for lift-off, which is seen at the end of a chunk: end one at
+                    # the sample too, so the origin is the one of two calls (sample, rest)
+                    if 0 < s_left < m:
+                        m = s_left
+                else:
+                    to_change = self._steps_to_schedule_change()
+                    if to_change is not None:
+                        m = min(m, to_change)
             rows = m // wind_div + 2
             if noise.buf.shape[0] - noise.i < rows:
                 noise.ensure(rows)
