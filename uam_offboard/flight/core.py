@@ -59,6 +59,8 @@ _ARMED, _CONTROL_INVALID, _OFFBOARD, _SEND_FAILED, _LINK_LOST, _TELEMETRY_STALE,
                                         Flag.SEND_FAILED, Flag.LINK_LOST,
                                         Flag.TELEMETRY_STALE, Flag.PILOT_TAKEOVER))
 
+_SV = np.array([1.0, -1.0, -1.0])   # frames.S's diagonal: ned_to_zup as a product
+
 ARM_CMD_HZ = 25.0            # arm joint commands at most this often [Hz]
 ARM_KEEPALIVE_S = 1.0        # ... and at least this often while streaming [s]
 ARM_CMD_EPS_RAD = 1e-3       # ... or when the commanded joint moved more than this [rad]
@@ -72,9 +74,16 @@ def observe(snap, home_ned_m: np.ndarray, link_lost_s: float, texts=(),
     o.flight_mode = snap.flight_mode
     o.landed_state = snap.landed_state
     o.in_air = bool(snap.in_air)
-    o.pos_m = ned_to_zup(snap.pos_ned_m - home_ned_m)
-    o.vel_m_s = ned_to_zup(snap.vel_ned_m_s)
-    o.height_m = float(o.pos_m[2])
+    p, v = o.pos_m, o.vel_m_s
+    if (type(p) is np.ndarray and type(v) is np.ndarray and p.shape == v.shape == (3,)
+            and p.dtype == v.dtype == np.float64):
+        # in place (the machine copies what it keeps): frames.S as an exact product
+        np.multiply(np.subtract(snap.pos_ned_m, home_ned_m, out=p), _SV, out=p)
+        np.multiply(snap.vel_ned_m_s, _SV, out=v)
+    else:
+        o.pos_m = p = ned_to_zup(snap.pos_ned_m - home_ned_m)
+        o.vel_m_s = ned_to_zup(snap.vel_ned_m_s)
+    o.height_m = float(p[2])
     o.link_ok = bool(snap.age_any_s <= link_lost_s)
     o.texts = tuple(texts)
     return o
@@ -267,16 +276,20 @@ class Flight:
         self._last_pv_seq = snap.posvel_seq
         t_rx = snap.posvel_rx_s - self.t0_s
         r_pos = src.pos_at(t_rx, self.state) if src.needs_state else src.pos_at(t_rx)
-        e = r_pos - ned_to_zup(snap.pos_ned_m - self.home_ned_m)
+        # r - ned_to_zup(p_ned - home), one float at a time (the same IEEE operations)
+        r0, r1, r2 = np.asarray(r_pos, dtype=float).tolist()
+        p0, p1, p2 = np.asarray(snap.pos_ned_m, dtype=float).tolist()
+        h0, h1, h2 = self.home_ned_m.tolist()
+        e = (r0 - (p0 - h0), r1 - (p1 - h1) * -1.0, r2 - (p2 - h2) * -1.0)
         m = self.machine
         if m.step_ is Step.TRACKING:
-            self.tracking.add(t_rx, float(e[0]), float(e[1]), float(e[2]))
+            self.tracking.add(t_rx, *e)
         elif m.step_ in (Step.APPROACH, Step.SETTLE) and t_rx >= m.t_settle0_s:
-            self.settling.add(t_rx, float(e[0]), float(e[1]), float(e[2]))
+            self.settling.add(t_rx, *e)
         elif m.step_ is Step.APPROACH:
             np.maximum(self.approach_max_abs_error_m, np.abs(e),
                        out=self.approach_max_abs_error_m)
-        self.out.pos_error_m = (float(e[0]), float(e[1]), float(e[2]))
+        self.out.pos_error_m = e
 
     # ------------------------------------------------------------------ the end
     def end_kind(self, *, log_fault: str | None = None) -> End:
