@@ -193,6 +193,17 @@ def test_track_ref_position_equals_the_reference_position():
     assert _same(src.pos_at(math.nan), src.at(math.nan).pos_m)
 
 
+def test_the_norm_shortcut_is_numpys_norm():
+    """command_attitude and attitude_target take sqrt(q.dot(q)) for np.linalg.norm(q): the
+    same BLAS dot (whatever kernel it picks on this machine) and an IEEE square root."""
+    rng = np.random.default_rng(9)
+    qs = list(rng.standard_normal((20000, 4)) * rng.uniform(0.01, 5.0, (20000, 1)))
+    qs += [np.array(v) for v in ([0.0] * 4, [np.nan, 0.0, 0.0, 1.0], [np.inf, 0.0, 0.0, 0.0],
+                                 [1e-200, 0.0, 0.0, 0.0], [1e150, 1.0, 0.0, 0.0])]
+    for q in qs:
+        assert _same(math.sqrt(float(q.dot(q))), np.linalg.norm(q))
+
+
 # ----------------------------------------------------------------------- the commander
 @pytest.mark.parametrize("mask, q, thrust", [
     (7, [0.0, 0.0, 0.0, 0.0], 0.5),            # invalid quaternion

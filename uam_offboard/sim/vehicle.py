@@ -574,7 +574,8 @@ class SimVehicle:
         """Attitude setpoint (quaternion NED <- FRD, w x y z) and normalised thrust 0..1;
         optional body rates (FRD) are added to the attitude loop's output as feed-forward."""
         q = np.asarray(q_ned_frd, dtype=float)
-        nq = float(np.linalg.norm(q)) if q.shape == (4,) else float("nan")
+        # np.linalg.norm of a float vector is sqrt(q.dot(q)): the same dot, without its checks
+        nq = math.sqrt(float(q.dot(q))) if q.shape == (4,) else float("nan")
         rates = None if body_rates_frd_rad_s is None else np.asarray(body_rates_frd_rad_s, float)
         if not (math.isfinite(nq) and nq > 0.5 and math.isfinite(thrust_norm)) or (
                 rates is not None and (rates.shape != (3,) or not np.all(np.isfinite(rates)))):
