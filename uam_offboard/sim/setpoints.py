@@ -115,7 +115,8 @@ def attitude_target(type_mask: int, q, body_roll_rate: float, body_pitch_rate: f
     key = ("att", m, tuple(q), body_roll_rate, body_pitch_rate, body_yaw_rate, thrust_field)
     if use_att:
         q = np.asarray(q, dtype=float)
-        n = float(np.linalg.norm(q))
+        qf = q.ravel()      # np.linalg.norm(q) is sqrt(qf.dot(qf)): the same, without its checks
+        n = math.sqrt(float(qf.dot(qf)))
         if not (math.isfinite(n) and n > 0.5):
             return Refused("SET_ATTITUDE_TARGET: invalid quaternion")
         yaw_rate = None if m & _YAW_RATE_IGNORE else _finite_or_none(body_yaw_rate)
