@@ -32,7 +32,7 @@ __all__ = ["run_campaign", "local_results", "ray_results", "batches", "read_resu
 
 RESULTS = "runs.jsonl"
 META = "campaign.json"
-EST_RUN_S = 0.5          # CPU of one 40 s run today (tools/bench.py --only campaign)
+EST_RUN_S = 0.35         # CPU of one 40 s run today (tools/bench.py --only campaign_run)
 
 
 def batches(runs: list[RunSpec], batch_s: float, est_run_s: float = EST_RUN_S

@@ -59,8 +59,6 @@ _ARMED, _CONTROL_INVALID, _OFFBOARD, _SEND_FAILED, _LINK_LOST, _TELEMETRY_STALE,
                                         Flag.SEND_FAILED, Flag.LINK_LOST,
                                         Flag.TELEMETRY_STALE, Flag.PILOT_TAKEOVER))
 
-_SV = np.array([1.0, -1.0, -1.0])   # frames.S's diagonal: ned_to_zup as a product
-
 ARM_CMD_HZ = 25.0            # arm joint commands at most this often [Hz]
 ARM_KEEPALIVE_S = 1.0        # ... and at least this often while streaming [s]
 ARM_CMD_EPS_RAD = 1e-3       # ... or when the commanded joint moved more than this [rad]
@@ -74,16 +72,9 @@ def observe(snap, home_ned_m: np.ndarray, link_lost_s: float, texts=(),
     o.flight_mode = snap.flight_mode
     o.landed_state = snap.landed_state
     o.in_air = bool(snap.in_air)
-    p, v = o.pos_m, o.vel_m_s
-    if (type(p) is np.ndarray and type(v) is np.ndarray and p.shape == v.shape == (3,)
-            and p.dtype == v.dtype == np.float64):
-        # in place (the machine copies what it keeps): frames.S as an exact product
-        np.multiply(np.subtract(snap.pos_ned_m, home_ned_m, out=p), _SV, out=p)
-        np.multiply(snap.vel_ned_m_s, _SV, out=v)
-    else:
-        o.pos_m = p = ned_to_zup(snap.pos_ned_m - home_ned_m)
-        o.vel_m_s = ned_to_zup(snap.vel_ned_m_s)
-    o.height_m = float(p[2])
+    o.pos_m = ned_to_zup(snap.pos_ned_m - home_ned_m)
+    o.vel_m_s = ned_to_zup(snap.vel_ned_m_s)
+    o.height_m = float(o.pos_m[2])
     o.link_ok = bool(snap.age_any_s <= link_lost_s)
     o.texts = tuple(texts)
     return o
