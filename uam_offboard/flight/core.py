@@ -223,9 +223,9 @@ class Flight:
             if m.streaming and self.arm_limiter.due(t, ref.arm_rad):
                 out.arm_rad = ref.arm_rad
             if m.engaged and not m.aborting:
-                qn = snap.q_ned
+                _, qx, qy, _ = np.asarray(snap.q_ned, dtype=float).tolist()
                 tilt = math.degrees(math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (
-                    qn[1] * qn[1] + qn[2] * qn[2])))))
+                    qx * qx + qy * qy)))))
                 trip = self.safety.check(t, age_any_s=snap.age_any_s,
                                          state_age_s=state_age, pos_m=state.pos_m,
                                          vel_m_s=state.vel_m_s, tilt_deg=tilt,
