@@ -106,6 +106,7 @@ class _InProcessVehicle:
         self.as_message = as_message
         self.texts: list[str] = []
         self._readout = np.zeros(READOUT_LEN)
+        self._mode_seen, self._mode_name = None, "UNKNOWN"
 
     def _take(self, outs) -> int | None:
         """Collect the STATUSTEXTs of ``outs``; return the COMMAND_ACK result if any."""
@@ -201,7 +202,10 @@ class _InProcessVehicle:
         snap.posvel_rx_s = t_sample_s
         landed = r[R_LANDED] != 0.0
         snap.armed = bool(c.armed)
-        snap.flight_mode = px4_mode_name(c.mode.custom_mode)
+        mode = c.mode
+        if mode is not self._mode_seen:      # a pure function of the (frozen) mode
+            self._mode_seen, self._mode_name = mode, px4_mode_name(mode.custom_mode)
+        snap.flight_mode = self._mode_name
         snap.landed_state = landed_state_name(c.landed_state_of(landed))
         snap.in_air = not landed
         snap.connected = True
