@@ -223,9 +223,9 @@ class Flight:
             if m.streaming and self.arm_limiter.due(t, ref.arm_rad):
                 out.arm_rad = ref.arm_rad
             if m.engaged and not m.aborting:
-                qn = snap.q_ned
+                _, qx, qy, _ = np.asarray(snap.q_ned, dtype=float).tolist()
                 tilt = math.degrees(math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (
-                    qn[1] * qn[1] + qn[2] * qn[2])))))
+                    qx * qx + qy * qy)))))
                 trip = self.safety.check(t, age_any_s=snap.age_any_s,
                                          state_age_s=state_age, pos_m=state.pos_m,
                                          vel_m_s=state.vel_m_s, tilt_deg=tilt,
@@ -266,17 +266,21 @@ class Flight:
         """One new position sample against r at its receive time (summary.py)."""
         self._last_pv_seq = snap.posvel_seq
         t_rx = snap.posvel_rx_s - self.t0_s
-        r_rx = src.at(t_rx, self.state) if src.needs_state else src.at(t_rx)
-        e = r_rx.pos_m - ned_to_zup(snap.pos_ned_m - self.home_ned_m)
+        r_pos = src.pos_at(t_rx, self.state) if src.needs_state else src.pos_at(t_rx)
+        # r - ned_to_zup(p_ned - home), one float at a time (the same IEEE operations)
+        r0, r1, r2 = np.asarray(r_pos, dtype=float).tolist()
+        p0, p1, p2 = np.asarray(snap.pos_ned_m, dtype=float).tolist()
+        h0, h1, h2 = self.home_ned_m.tolist()
+        e = (r0 - (p0 - h0), r1 - (p1 - h1) * -1.0, r2 - (p2 - h2) * -1.0)
         m = self.machine
         if m.step_ is Step.TRACKING:
-            self.tracking.add(t_rx, float(e[0]), float(e[1]), float(e[2]))
+            self.tracking.add(t_rx, *e)
         elif m.step_ in (Step.APPROACH, Step.SETTLE) and t_rx >= m.t_settle0_s:
-            self.settling.add(t_rx, float(e[0]), float(e[1]), float(e[2]))
+            self.settling.add(t_rx, *e)
         elif m.step_ is Step.APPROACH:
             np.maximum(self.approach_max_abs_error_m, np.abs(e),
                        out=self.approach_max_abs_error_m)
-        self.out.pos_error_m = (float(e[0]), float(e[1]), float(e[2]))
+        self.out.pos_error_m = e
 
     # ------------------------------------------------------------------ the end
     def end_kind(self, *, log_fault: str | None = None) -> End:
