@@ -24,6 +24,7 @@ was attempted, what MAVSDK answered and what to check.
 from __future__ import annotations
 
 import asyncio
+import json
 import logging
 import math
 import threading
@@ -33,6 +34,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 from uam_offboard.errors import LinkError
 from uam_offboard.link.log import route_mavsdk_log
+from uam_offboard.link.streams import stream_requests
 from uam_offboard.link.telemetry import TelemetryCache
 
 __all__ = ["VehicleLink", "DEFAULT_URL", "ARM_RAD_PER_UNIT", "arm_rad_to_actuator"]
@@ -45,6 +47,9 @@ DEFAULT_URL = "udpin://0.0.0.0:14540"
 ARM_RAD_PER_UNIT = math.pi / 2.0
 ARM_ACTUATOR_INDEX = (1, 2)   # Action.set_actuator index of joint 1, 2 (actuator set 0)
 COMMAND_TIMEOUT_S = 10.0      # MAVSDK retries a command for ~2-3 s; this is our outer bound
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
+_MAV_RESULT = {1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED",
+               5: "IN_PROGRESS", 6: "CANCELLED"}
 
 
 def arm_rad_to_actuator(angle_rad: float) -> float:
@@ -86,6 +91,7 @@ class VehicleLink:
         self.actuator_failed = 0
         self.actuator_last_error = ""
         self._mavsdk_error = Exception
+        self.stream_results: dict[str, str] = {}   # set_rates: stream -> "accepted" / why not
 
     # ------------------------------------------------------------------ connect
     async def connect(self, timeout_s: float = 10.0) -> None:
@@ -155,8 +161,16 @@ class VehicleLink:
         t.subscribe_in_air(c.on_in_air)
         t.subscribe_health(c.on_health)
         t.subscribe_status_text(c.on_status_text)
-        self._direct.subscribe_message("NAMED_VALUE_FLOAT", c.on_named_value_float, None)
-        self._direct.subscribe_message("DEBUG_VECT", c.on_debug_vect, None)
+        # the side channels only when expected, the arm from one message kind only
+        # (mavlink_direct builds a JSON document per message: docs/flying.md "Telemetry")
+        sc = c.side_channels
+        arm_msg = sc.arm_message
+        if arm_msg == "DEBUG_FLOAT_ARRAY":
+            self._direct.subscribe_message(arm_msg, c.on_debug_float_array, None)
+        elif arm_msg == "NAMED_VALUE_FLOAT":
+            self._direct.subscribe_message(arm_msg, c.on_named_value_float, None)
+        if sc.truth:
+            self._direct.subscribe_message("DEBUG_VECT", c.on_debug_vect, None)
 
     @property
     def is_open(self) -> bool:
@@ -263,19 +277,54 @@ class VehicleLink:
         log.warning("parameter %s not read: %s", name, why)
         return None, why
 
-    async def set_rates(self, rate_hz: float) -> None:
-        """Ask for position/velocity and attitude at ``rate_hz`` (SET_MESSAGE_INTERVAL).
-        A refusal is logged, not fatal: the loop copes with slower telemetry."""
-        from mavsdk import MavsdkError
+    async def set_rates(self, rate_hz: float) -> list[str]:
+        """Ask the vehicle for the streams the loop needs at the rates it needs them
+        (:func:`stream_requests`: SET_MESSAGE_INTERVAL on this link only). A refusal or no
+        answer is not fatal (the loop copes with slower telemetry and the staleness rules
+        still hold): it is logged and returned as one warning line per stream."""
+        warnings = []
+        for req in stream_requests(rate_hz, self.cache.side_channels):
+            ok, why = await self.request_message_rate(req.msg_id, req.rate_hz)
+            self.stream_results[req.name] = why or "accepted"
+            if not ok:
+                text = (f"telemetry: {req.name} at {req.rate_hz:g} Hz not set ({why}); "
+                        f"flying with the vehicle's own rate ({req.why})")
+                log.warning("%s", text)
+                warnings.append(text)
+        return warnings
 
-        t = self._telemetry
-        for fn, name in ((t.set_rate_position_velocity_ned, "position/velocity"),
-                         (t.set_rate_attitude_quaternion, "attitude quaternion")):
-            try:
-                await self._blocking(fn, float(rate_hz), timeout_s=5.0,
-                                     what=f"setting the {name} rate")
-            except (MavsdkError, LinkError) as exc:
-                log.warning("telemetry rate %s %.0f Hz not set: %s", name, rate_hz, exc)
+    async def request_message_rate(self, msg_id: int, rate_hz: float, *,
+                                   timeout_s: float = 5.0) -> tuple[bool, str]:
+        """MAV_CMD_SET_MESSAGE_INTERVAL (511) for ``msg_id`` at ``rate_hz`` (0: off) through
+        MAVSDK's ``mavlink_direct`` (MAVSDK's own ``Telemetry.set_rate_*`` send the same
+        command, for the messages it knows). Returns ``(True, "")`` on MAV_RESULT_ACCEPTED,
+        else ``(False, why)``; never raises."""
+        if self._direct is None or self._system is None:
+            return False, "no link"
+        from mavsdk import MavsdkError
+        from mavsdk.plugins.mavlink_direct import MavlinkMessage
+
+        interval_us = 1e6 / rate_hz if rate_hz > 0 else -1.0
+        fields = {"target_system": self.system_id, "target_component": 1,
+                  "command": MAV_CMD_SET_MESSAGE_INTERVAL, "confirmation": 0,
+                  "param1": float(msg_id), "param2": float(interval_us), "param3": 0.0,
+                  "param4": 0.0, "param5": 0.0, "param6": 0.0, "param7": 0.0}
+        cmd = MavlinkMessage(message_name="COMMAND_LONG", system_id=0, component_id=0,
+                             target_system_id=self.system_id, target_component_id=1,
+                             fields_json=json.dumps(fields))
+        try:
+            ack = await self._blocking(self._direct.send_command, cmd, timeout_s=timeout_s,
+                                       what=f"setting message {msg_id}'s rate")
+        except (MavsdkError, LinkError) as exc:
+            return False, _enum_name(getattr(exc, "result", None)) if hasattr(
+                exc, "result") else str(exc)
+        try:
+            result = int(json.loads(ack.fields_json)["result"])
+        except (ValueError, KeyError, TypeError):
+            return False, "unreadable COMMAND_ACK"
+        if result != 0:
+            return False, _MAV_RESULT.get(result, f"MAV_RESULT {result}")
+        return True, ""
 
     # ------------------------------------------------------------------ commands
     async def arm(self) -> None:
