@@ -12,8 +12,10 @@ Streams (MAVLink message -> MAVSDK subscription -> field here):
 - LOCAL_POSITION_NED -> ``position_velocity_ned`` -> ``pos_ned_m``, ``vel_ned_m_s``
 - ATTITUDE_QUATERNION -> ``attitude_quaternion`` -> ``q_ned`` (NED <- FRD, w first)
 - ATTITUDE / ATTITUDE_QUATERNION -> ``attitude_angular_velocity_body`` -> ``omega_frd_rad_s``
-- NAMED_VALUE_FLOAT of the names in :attr:`SideChannels.arm` (joint 1, joint 2 angles,
-  their rates; MAVSDK's ``mavlink_direct``) -> ``arm_rad``, ``arm_rate_rad_s``
+- DEBUG_FLOAT_ARRAY named :attr:`SideChannels.arm_array` (``data[0:4]``: joint 1, joint 2
+  angles, their rates, one sample per message; MAVSDK's ``mavlink_direct``) or, when no
+  array is named, NAMED_VALUE_FLOAT of the names in :attr:`SideChannels.arm` (one value
+  per message) -> ``arm_rad``, ``arm_rate_rad_s``
 - DEBUG_VECT of the names in :attr:`SideChannels.truth` (a simulator's truth side channel:
   disturbance force, torque, arm reaction force, torque, wind) -> :meth:`TelemetryCache.truth`
 
@@ -40,12 +42,21 @@ __all__ = ["TelemetryCache", "TelemetrySnapshot", "TruthSample", "SideChannels"]
 @dataclass(frozen=True)
 class SideChannels:
     """Names of the non-standard streams: ``arm`` = NAMED_VALUE_FLOAT names of (q1, q2, dq1,
-    dq2) [rad, rad/s]; ``truth`` = DEBUG_VECT names of (disturbance force NED [N],
+    dq2) [rad, rad/s]; ``arm_array`` = the name of a DEBUG_FLOAT_ARRAY carrying the same
+    four in ``data[0:4]`` (read instead of ``arm`` when given: one message and one callback
+    per sample, not four); ``truth`` = DEBUG_VECT names of (disturbance force NED [N],
     disturbance torque FRD [N m], arm force NED [N], arm generalised torque NED [N m], wind
     NED [m/s]). Empty: not expected."""
 
     arm: tuple[str, ...] = ()
     truth: tuple[str, ...] = ()
+    arm_array: str = ""
+
+    @property
+    def arm_message(self) -> str:
+        """The MAVLink message the arm joints are read from ("" : none expected)."""
+        return "DEBUG_FLOAT_ARRAY" if self.arm_array else (
+            "NAMED_VALUE_FLOAT" if self.arm else "")
 
     def __post_init__(self):
         if self.arm and len(self.arm) != 4:
@@ -212,6 +223,23 @@ class TelemetryCache:
         self._arm[i] = (t, value)
         if i == 1:
             self.arm_seq += 1
+
+    def on_debug_float_array(self, msg, _ud=None) -> None:
+        """MAVSDK ``mavlink_direct`` callback for DEBUG_FLOAT_ARRAY: the arm's four values
+        of one sample in ``data[0:4]`` when the name is :attr:`SideChannels.arm_array`."""
+        t = self._touch()
+        try:
+            d = json.loads(msg.fields_json)
+            name, data = d["name"], d["data"]
+            vals = (float(data[0]), float(data[1]), float(data[2]), float(data[3]))
+        except (ValueError, KeyError, TypeError, IndexError):
+            self.bad_messages += 1
+            return
+        if not name or name != self.side_channels.arm_array:
+            return
+        # one new list (a single reference assignment): a snapshot sees all four of one sample
+        self._arm = [(t, vals[0]), (t, vals[1]), (t, vals[2]), (t, vals[3])]
+        self.arm_seq += 1
 
     def on_debug_vect(self, msg, _ud=None) -> None:
         """MAVSDK ``mavlink_direct`` callback for DEBUG_VECT: the sim's truth, one vector

@@ -24,9 +24,15 @@ raise out of :meth:`MavlinkLink.receive`.
 :class:`Telemetry` builds the messages PX4 would send from the vehicle's read-outs (NED/FRD,
 SI) and the commander's state. Side channels (documented in docs/simulator.md):
 
+- DEBUG_FLOAT_ARRAY ``ARM`` (:data:`ARM_ARRAY_NAME`): ``data[0:4]`` = joint 1, joint 2
+  angles (rad), their rates (rad/s), one consistent sample per message, at the fast
+  telemetry rate (what the flying app reads: one message where the four names below take
+  four, and PX4's own NAMED_VALUE_FLOAT stream sends one name per interval);
 - NAMED_VALUE_FLOAT ``ARM_Q1``, ``ARM_Q2`` (joint angles, rad), ``ARM_DQ1``, ``ARM_DQ2``
-  (joint rates, rad/s), all four at the fast telemetry rate;
-- DEBUG_VECT (truth from ``SimVehicle.truth``): ``DIST_F`` external force on the body
+  (joint rates, rad/s), all four per interval, at most 10 Hz (PX4's ``onboard`` default
+  for the stream) on the offboard link, for clients that read the names;
+- DEBUG_VECT (truth from ``SimVehicle.truth``, at most 10 Hz, PX4's ``onboard`` default
+  for the stream: the truth is logged, not flown on): ``DIST_F`` external force on the body
   (Eq. 39 profile + wind drag; NED, N), ``DIST_T`` external torque (Eq. 40) as a body torque
   (FRD, N m), ``ARM_RF`` the arm's reaction force on the body (NED, N), ``ARM_RT`` its
   generalised torque on the NED Euler angles (N m), ``WIND`` wind velocity (NED, m/s).
@@ -52,7 +58,7 @@ from uam_offboard.rotations import quat_to_R  # noqa: E402
 __all__ = [
     "MavlinkLink", "LinkCounters", "StreamTable", "Telemetry", "Home", "split_frames",
     "OFFBOARD_STREAMS_HZ", "GCS_STREAMS_HZ", "STREAMABLE", "ARM_VALUE_NAMES", "TRUTH_NAMES",
-    "PEER_SILENCE_S",
+    "ARM_ARRAY_NAME", "ARM_ARRAY_ID", "SIDE_CHANNEL_MAX_HZ", "PEER_SILENCE_S",
 ]
 
 EARTH_RADIUS_M = 6378137.0            # WGS-84 equatorial radius (flat-earth offsets) [m]
@@ -77,10 +83,15 @@ STREAMABLE = {
     ID.MAVLINK_MSG_ID_ODOMETRY: "ODOMETRY",
     ID.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: "NAMED_VALUE_FLOAT",
     ID.MAVLINK_MSG_ID_DEBUG_VECT: "DEBUG_VECT",
+    ID.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY: "DEBUG_FLOAT_ARRAY",
     ID.MAVLINK_MSG_ID_MISSION_CURRENT: "MISSION_CURRENT",
 }
 ARM_VALUE_NAMES = ("ARM_Q1", "ARM_Q2", "ARM_DQ1", "ARM_DQ2")
+ARM_ARRAY_NAME = "ARM"        # DEBUG_FLOAT_ARRAY name: data[0:4] = q1, q2, dq1, dq2
+ARM_ARRAY_ID = 1              # its array_id
 TRUTH_NAMES = ("DIST_F", "DIST_T", "ARM_RF", "ARM_RT", "WIND")
+SIDE_CHANNEL_MAX_HZ = 10.0    # NAMED_VALUE_FLOAT, DEBUG_VECT on the offboard link: PX4's
+                              # `onboard` mode default (mavlink_main.cpp) [Hz]
 
 
 def OFFBOARD_STREAMS_HZ(telemetry_hz: float) -> dict[int, float]:
@@ -94,9 +105,10 @@ def OFFBOARD_STREAMS_HZ(telemetry_hz: float) -> dict[int, float]:
         ID.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: h,
         ID.MAVLINK_MSG_ID_LOCAL_POSITION_NED: h,
         ID.MAVLINK_MSG_ID_ODOMETRY: h,
-        ID.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: h,
+        ID.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY: h,
+        ID.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: min(h, SIDE_CHANNEL_MAX_HZ),
         ID.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: min(h, 20.0),
-        ID.MAVLINK_MSG_ID_DEBUG_VECT: min(h, 20.0),
+        ID.MAVLINK_MSG_ID_DEBUG_VECT: min(h, SIDE_CHANNEL_MAX_HZ),
         ID.MAVLINK_MSG_ID_GPS_RAW_INT: 5.0,
         ID.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
         ID.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
@@ -558,6 +570,11 @@ class Telemetry:
             vals = (q[0], q[1], dq[0], dq[1])
             return [mavlink.MAVLink_named_value_float_message(t_ms, n.encode(), float(x))
                     for n, x in zip(ARM_VALUE_NAMES, vals, strict=True)]
+        if msg_id == ID.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY:
+            q, dq = v.arm_rad, v.arm_rate_rad_s
+            data = [float(q[0]), float(q[1]), float(dq[0]), float(dq[1])] + [0.0] * 54
+            return [mavlink.MAVLink_debug_float_array_message(
+                t_us, ARM_ARRAY_NAME.encode(), ARM_ARRAY_ID, data)]
         if msg_id == ID.MAVLINK_MSG_ID_DEBUG_VECT:
             return [mavlink.MAVLink_debug_vect_message(name.encode(), t_us, *_vec3(vec))
                     for name, vec in truth_vectors(v.truth)]
