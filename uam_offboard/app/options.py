@@ -15,9 +15,10 @@ __all__ = ["FlyOptions", "SIM_SIDE_CHANNELS"]
 
 
 def _sim_side_channels() -> SideChannels:
-    from uam_offboard.sim.endpoint import ARM_VALUE_NAMES, TRUTH_NAMES
+    from uam_offboard.sim.endpoint import ARM_ARRAY_NAME, ARM_VALUE_NAMES, TRUTH_NAMES
 
-    return SideChannels(arm=tuple(ARM_VALUE_NAMES), truth=tuple(TRUTH_NAMES))
+    return SideChannels(arm=tuple(ARM_VALUE_NAMES), truth=tuple(TRUTH_NAMES),
+                        arm_array=ARM_ARRAY_NAME)
 
 
 SIM_SIDE_CHANNELS = _sim_side_channels()
