@@ -162,7 +162,9 @@ class FlightRunner:
         self.flight_log.event(rep.start_line(), "notice")
         for text in rep.assessment.warnings:
             self.flight_log.event(f"pre-flight: {text}", "warning")
-        await link.set_rates(self.rate_hz)
+        for text in await link.set_rates(self.rate_hz):   # a refusal: fly on, say so
+            self.flight_log.event(text, "warning")
+            self.dash.note(text, "warning")
 
     async def _after_preflight(self, pre: asyncio.Task) -> None:
         now = asyncio.get_running_loop().time()
