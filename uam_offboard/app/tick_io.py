@@ -40,6 +40,11 @@ DASH_EVERY_S = 0.1          # dashboard view refresh (rendering: Dashboard.refre
 _SL = FlightRecord.schema.slices
 _IX = {k: sl.start for k, sl in _SL.items()}
 _NAN3 = (math.nan, math.nan, math.nan)
+# the scalar columns TickRecorder.record writes straight into the row (the record's
+# properties cost ~0.5 us a set; six of them every tick)
+_I_CTRL_VALID, _I_PHASE, _I_FLAGS = _IX["ctrl_valid"], _IX["phase"], _IX["flags"]
+_I_NAV_STATE, _I_ARMING, _I_COMPUTE_MS = (_IX["nav_state"], _IX["arming_state"],
+                                          _IX["compute_ms"])
 
 
 def fill_record(rec, *, t_s: float, now_s: float, snap, tick, out, home_ned_m,
@@ -198,12 +203,13 @@ class TickRecorder:
                               else None)
         if out.setpoint is not None and flight.control.output_ready:
             fill_control_terms(rec, flight.control)
-        rec.ctrl_valid = 1 if out.valid else 0
-        rec.phase = int(flight.machine.phase)
-        rec.flags = int(flags)
-        rec.nav_state = nav_state_of(snap.flight_mode)     # PX4 vehicle_status codes
-        rec.arming_state = ARMING_STATE_ARMED if snap.armed else ARMING_STATE_DISARMED
-        rec.compute_ms = (ticker.clock() - now) * 1e3
+        v = rec.values
+        v[_I_CTRL_VALID] = 1 if out.valid else 0
+        v[_I_PHASE] = int(flight.machine.phase)
+        v[_I_FLAGS] = int(flags)
+        v[_I_NAV_STATE] = nav_state_of(snap.flight_mode)     # PX4 vehicle_status codes
+        v[_I_ARMING] = ARMING_STATE_ARMED if snap.armed else ARMING_STATE_DISARMED
+        v[_I_COMPUTE_MS] = (ticker.clock() - now) * 1e3
         self.flight_log.record(rec)
         fault = self.flight_log.fault    # set by the log's disk thread the moment it happens
         if fault and not self.fault_seen:
