@@ -208,21 +208,26 @@ def bench_tick_stages(ticks: int = 4000) -> dict:
     per stage the median over the ticks of its time in that tick and its share of the
     median tick. ``the rest`` = the tick minus its top-level stages."""
     import importlib
+    import resource
 
     sums: dict[str, np.ndarray] = {}
+    cpus: dict[str, np.ndarray] = {}
     k_now = [0]
     patched = []
 
     def wrap(label, fn):
         acc = sums.setdefault(label, np.zeros(ticks))
-        pc = time.perf_counter_ns
+        acc_cpu = cpus.setdefault(label, np.zeros(ticks))
+        pc, tt = time.perf_counter_ns, time.thread_time_ns
 
         def timed(*a, **kw):
-            t0 = pc()
+            c0, t0 = tt(), pc()
             try:
                 return fn(*a, **kw)
             finally:
-                acc[k_now[0]] += pc() - t0
+                t1, c1 = pc(), tt()
+                acc[k_now[0]] += t1 - t0
+                acc_cpu[k_now[0]] += c1 - c0
         return timed
 
     for label, _parent, modname, attr in TICK_STAGES:
@@ -235,16 +240,21 @@ def bench_tick_stages(ticks: int = 4000) -> dict:
         patched.append((owner, name, orig))
         setattr(owner, name, wrap(label, orig))
     total = np.zeros(ticks)
+    rows = []
     try:
         with tempfile.TemporaryDirectory() as tmp:
             rig = _RunnerRig(tmp)
             try:
-                pc = time.perf_counter_ns
+                pc, tt = time.perf_counter_ns, time.thread_time_ns
+                ru, who = resource.getrusage, resource.RUSAGE_THREAD
                 for i in range(ticks):
                     k_now[0] = i
-                    a = pc()
+                    r0, c0, a = ru(who), tt(), pc()
                     rig.tick(i)
-                    total[i] = pc() - a
+                    b, c1, r1 = pc(), tt(), ru(who)
+                    total[i] = b - a
+                    rows.append((b - a, c1 - c0, r1.ru_nvcsw - r0.ru_nvcsw,
+                                 r1.ru_nivcsw - r0.ru_nivcsw))
             finally:
                 rig.close()
     finally:
@@ -254,22 +264,24 @@ def bench_tick_stages(ticks: int = 4000) -> dict:
     tick_med = float(np.median(total[k:])) / 1e3
     top = sum(v for lab, v in sums.items()
               if any(lab == s[0] and s[1] is None for s in TICK_STAGES))
-    rows = {}
+    table = {}
     for label, parent, _m, _a in TICK_STAGES:
         if label in sums and sums[label][k:].any():     # (a stage never called: no row)
             med = float(np.median(sums[label][k:])) / 1e3
-            rows[label] = {"median_us": round(med, 1),
+            table[label] = {"median_us": round(med, 1),
                            "mean_us": round(float(sums[label][k:].mean()) / 1e3, 1),
+                           "cpu_mean_us": round(float(cpus[label][k:].mean()) / 1e3, 1),
                            "share_pct": round(100 * med / tick_med, 1),
                            "in": parent or "FlightRunner._tick"}
     rest = float(np.median((total - top)[k:])) / 1e3
-    rows["the rest (runner glue)"] = {"median_us": round(rest, 1),
-                                      "mean_us": round(float((total - top)[k:].mean()) / 1e3,
-                                                       1),
-                                      "share_pct": round(100 * rest / tick_med, 1),
-                                      "in": "FlightRunner._tick"}
+    table["the rest (runner glue)"] = {"median_us": round(rest, 1),
+                                       "mean_us": round(float((total - top)[k:].mean()) / 1e3,
+                                                        1),
+                                       "cpu_mean_us": math.nan,
+                                       "share_pct": round(100 * rest / tick_med, 1),
+                                       "in": "FlightRunner._tick"}
     return {"tick_median_us": round(tick_med, 1), "ticks": ticks, "load_avg": _load(),
-            "stages": rows}
+            "tick_off_cpu": _off_cpu(rows[k:]), "stages": table}
 
 
 def bench_flight_tick(ticks: int = 5000) -> dict:
@@ -335,9 +347,110 @@ def bench_flight_tick(ticks: int = 5000) -> dict:
     return out
 
 
+# the telemetry variants of ``--variant`` (one stream changed at a time; docs/flying.md
+# "Telemetry streams"): "unsubscribe" = MAVSDK subscriptions not made (Telemetry method
+# suffixes, or mavlink_direct message names); "rates" = SET_MESSAGE_INTERVAL asked after the
+# app's own requests ({message id: Hz}, 0 = off); "switch_interval_ms" = sys.setswitchinterval
+_MAIN = {"main_requests": True, "arm_from": "NAMED_VALUE_FLOAT",
+         "rates": {251: 50.0, 250: 20.0, 350: 0.0}}   # NVF 4 x 50 Hz, DEBUG_VECT 5 x 20 Hz
+
+
+def _with(base: dict, **kw) -> dict:
+    out = {**base, **kw}
+    out["rates"] = {**base.get("rates", {}), **kw.get("rates", {})}
+    out["unsubscribe"] = set(base.get("unsubscribe", ())) | set(kw.get("unsubscribe", ()))
+    return out
+
+
+VARIANTS: dict[str, dict] = {
+    "app": {},                                   # this tree as it flies
+    "main": _MAIN,                               # the streams and requests of main (8bfafa1)
+    # main with one thing changed:
+    "main+attitude-5hz": _with(_MAIN, main_requests=False),   # ATTITUDE asked at 5 Hz
+    "main+truth-10hz": _with(_MAIN, rates={250: 10.0}),
+    "main+truth-off": _with(_MAIN, rates={250: 0.0}, unsubscribe={"DEBUG_VECT"}),
+    "main+arm-25hz": _with(_MAIN, rates={251: 25.0}),
+    "main+arm-10hz": _with(_MAIN, rates={251: 10.0}),
+    "main+arm-array": _with(_MAIN, arm_from="DEBUG_FLOAT_ARRAY",
+                            rates={350: 50.0, 251: 10.0}),
+    "main+no-arm": _with(_MAIN, rates={251: 0.0}, unsubscribe={"NAMED_VALUE_FLOAT"}),
+    "main+no-rates-sub": _with(_MAIN, unsubscribe={"attitude_angular_velocity_body"}),
+    "main+odometry-off": _with(_MAIN, rates={331: 0.0}),     # ODOMETRY: sent, unused
+    "main+gpi-off": _with(_MAIN, rates={33: 0.0}),           # GLOBAL_POSITION_INT: unused
+    "app+switch-0.5ms": {"switch_interval_ms": 0.5},
+}
+
+
+_VARIED_IDS = (30, 31, 32, 33, 250, 251, 331, 350)   # every id a variant may change
+
+
+def _side_channels(var: dict):
+    """The side channels a variant reads (``arm_from``: the arm's message kind)."""
+    from dataclasses import replace
+
+    from uam_offboard.app.options import SIM_SIDE_CHANNELS
+
+    if var.get("arm_from") == "NAMED_VALUE_FLOAT":
+        return replace(SIM_SIDE_CHANNELS, arm_array="")
+    return SIM_SIDE_CHANNELS
+
+
+def _no_subscriptions(names: set[str]):
+    """Patch MAVSDK's subscribe calls named in ``names`` into no-ops (returns an undo)."""
+    from mavsdk.plugins.mavlink_direct import MavlinkDirect
+    from mavsdk.plugins.telemetry import Telemetry
+
+    undo = []
+    for n in names:
+        attr = f"subscribe_{n}"
+        if hasattr(Telemetry, attr):
+            undo.append((Telemetry, attr, getattr(Telemetry, attr)))
+            setattr(Telemetry, attr, lambda self, *a, **k: None)
+    direct = {n for n in names if n.isupper()}
+    if direct:
+        orig = MavlinkDirect.subscribe_message
+        undo.append((MavlinkDirect, "subscribe_message", orig))
+
+        def sub(self, name, cb, ud=None, _orig=orig):
+            return None if name in direct else _orig(self, name, cb, ud)
+        MavlinkDirect.subscribe_message = sub
+
+    def restore():
+        for owner, attr, fn in reversed(undo):
+            setattr(owner, attr, fn)
+    return restore
+
+
 def bench_app_loop(rate_hz: float = 250.0, seconds: float = 20.0, *,
-                   precise: bool = True, spin_s: float | None = None) -> dict:
-    """A real flight against the sim; figures over the tracking phase."""
+                   precise: bool = True, spin_s: float | None = None,
+                   variant: str = "app") -> dict:
+    """A real flight against the sim; figures over the tracking phase. ``variant``: one of
+    :data:`VARIANTS` (the app as it is, or one telemetry stream changed)."""
+    var = VARIANTS[variant]
+    restore = _no_subscriptions(set(var.get("unsubscribe", ())))
+    if var.get("main_requests"):
+        import uam_offboard.link.vehicle as lv
+
+        real_requests = lv.stream_requests
+        lv.stream_requests = lambda hz, sc=None: [r for r in real_requests(hz, sc)
+                                                 if r.name != "ATTITUDE"]
+        undo_sub = restore
+
+        def restore():
+            lv.stream_requests = real_requests
+            undo_sub()
+    old_si = sys.getswitchinterval()
+    if "switch_interval_ms" in var:
+        sys.setswitchinterval(var["switch_interval_ms"] * 1e-3)
+    try:
+        return _bench_app_loop(rate_hz, seconds, precise=precise, spin_s=spin_s, var=var,
+                               variant=variant)
+    finally:
+        restore()
+        sys.setswitchinterval(old_si)
+
+
+def _bench_app_loop(rate_hz, seconds, *, precise, spin_s, var, variant) -> dict:
     from uam_offboard.app.runner import FlightRunner, FlyOptions
     from uam_offboard.mission import load_mission
     from uam_offboard.model.params import UamParams
@@ -378,6 +491,36 @@ def bench_app_loop(rate_hz: float = 250.0, seconds: float = 20.0, *,
                 return ok
 
             runner.link.send_attitude = timed_send
+            runner.cache.set_side_channels(_side_channels(var))
+            extra_rates = var.get("rates", {})
+            real_set_rates = runner.link.set_rates
+
+            async def set_rates(hz, _real=real_set_rates):
+                out = await _real(hz)
+                for msg_id, r in extra_rates.items():
+                    ok, why = await runner.link.request_message_rate(msg_id, r)
+                    assert ok, f"variant {variant}: message {msg_id} at {r} Hz: {why}"
+                return out
+
+            runner.link.set_rates = set_rates
+            # each tick's wall time, thread CPU time and context switches (getrusage of the
+            # loop thread): off-CPU time with a voluntary switch = it waited (the GIL, a
+            # lock); with an involuntary one = preempted (other processes, the host)
+            import resource
+
+            tick_rows = []
+            real_tick = runner._tick
+
+            def timed_tick(tk, _pc=time.perf_counter_ns, _tt=time.thread_time_ns,
+                           _ru=resource.getrusage, _who=resource.RUSAGE_THREAD):
+                r0, c0, w0 = _ru(_who), _tt(), _pc()
+                real_tick(tk)
+                w1, c1, r1 = _pc(), _tt(), _ru(_who)
+                if runner.phase == Phase.TRACKING:
+                    tick_rows.append((w1 - w0, c1 - c0, r1.ru_nvcsw - r0.ru_nvcsw,
+                                      r1.ru_nivcsw - r0.ru_nivcsw))
+
+            runner._tick = timed_tick
             import gc
 
             gc_pauses: dict[int, list] = {0: [], 1: [], 2: []}
@@ -431,6 +574,7 @@ def bench_app_loop(rate_hz: float = 250.0, seconds: float = 20.0, *,
         threads = {n: round(100.0 * v / wall_t, 1) for n, v in
                    sorted(by_thread.items(), key=lambda kv: -kv[1]) if wall_t > 0 and v > 0}
         return {
+            "variant": variant,
             "rate_target_hz": rate_hz,
             "rate_hz": round((k1 - k0 - 1) / wall, 2) if wall > 0 else math.nan,
             "p50_lateness_ms": round(float(np.percentile(lat, 50)), 3),
@@ -452,6 +596,8 @@ def bench_app_loop(rate_hz: float = 250.0, seconds: float = 20.0, *,
                                           sorted(cb_calls.items()) if v[0]},
             "telemetry_callbacks_cpu_pct": round(100.0 * sum(v[1] for v in cb_calls.values())
                                                  / 1e9 / cb_wall, 2),
+            "tick_off_cpu": _off_cpu(tick_rows),
+            "streams_asked": dict(runner.link.stream_results),
             "cpu_pct_one_core": round(100.0 * (marks["cpu1"] - marks["cpu0"]) / wall, 1),
             "cpu_pct_by_thread": threads,
             "tracking_s": round(wall, 1),
@@ -459,6 +605,169 @@ def bench_app_loop(rate_hz: float = 250.0, seconds: float = 20.0, *,
             "completed": summary["completed"],
             "mean_abs_error_mm": [round(1e3 * e, 2) for e in summary["mean_abs_error_m"]],
         }
+
+
+def bench_telemetry_cost(variants=("app",), seconds: float = 8.0, rate_hz: float = 250.0,
+                         repeats: int = 2) -> dict:
+    """What receiving the telemetry costs, stream by stream, with no control loop: the app's
+    link connected to the sim (on the ground, the streams asked as for a ``rate_hz``
+    flight), then ``seconds`` of listening; per variant (:data:`VARIANTS`, interleaved over
+    ``repeats``) the process's CPU as % of one core, by thread, and the callbacks a second.
+    The sim runs in its own process and is not counted."""
+    from uam_offboard.link import VehicleLink
+    from uam_offboard.sim.launch import free_udp_port, run_sim_process
+
+    async def listen(port: int, var: dict) -> dict:
+        link = VehicleLink(f"udpin://127.0.0.1:{port}")
+        link.cache.set_side_channels(_side_channels(var))
+        calls: dict[str, int] = {}
+
+        def counted(name, fn):
+            def cb(*a):
+                calls[name] = calls.get(name, 0) + 1
+                return fn(*a)
+            return cb
+
+        c = link.cache
+        for name in [n for n in dir(c) if n.startswith("on_")]:
+            setattr(c, name, counted(name[3:], getattr(c, name)))
+        await link.connect(10.0)
+        for msg_id in _VARIED_IDS:     # the sim keeps a link's rates: back to its defaults
+            await link.request_message_rate(msg_id, -1.0)
+        if not var.get("main_requests"):
+            await link.set_rates(rate_hz)
+        else:
+            for msg_id in (32, 31):
+                await link.request_message_rate(msg_id, rate_hz)
+        for msg_id, r in var.get("rates", {}).items():
+            ok, why = await link.request_message_rate(msg_id, r)
+            assert ok, why
+        await asyncio.sleep(1.0)
+        calls.clear()
+        th0, c0, w0 = _thread_cpu(), time.process_time(), time.monotonic()
+        await asyncio.sleep(seconds)
+        th1, c1, w1 = _thread_cpu(), time.process_time(), time.monotonic()
+        await link.close()
+        wall = w1 - w0
+        by: dict[str, float] = {}
+        for tid, (name, cpu) in th1.items():
+            by[name] = by.get(name, 0.0) + cpu - th0.get(tid, (name, 0.0))[1]
+        return {"cpu_pct": 100.0 * (c1 - c0) / wall,
+                "threads": {n: 100.0 * v / wall for n, v in by.items() if v > 0},
+                "callbacks_per_s": {n: v / wall for n, v in sorted(calls.items())}}
+
+    runs: dict[str, list] = {v: [] for v in variants}
+    port, gcs = free_udp_port(), free_udp_port()
+    with run_sim_process(offboard_port=port, gcs_port=gcs):
+        for _ in range(repeats):
+            for v in variants:
+                var = VARIANTS[v]
+                restore = _no_subscriptions(set(var.get("unsubscribe", ())))
+                try:
+                    runs[v].append(asyncio.run(listen(port, var)))
+                finally:
+                    restore()
+    out = {}
+    for v, rs in runs.items():
+        cbs = {k: round(float(np.mean([r["callbacks_per_s"].get(k, 0.0) for r in rs])))
+               for k in rs[0]["callbacks_per_s"]}
+        out[v] = {"cpu_pct_runs": [round(r["cpu_pct"], 1) for r in rs],
+                  "cpu_pct_median": round(float(np.median([r["cpu_pct"] for r in rs])), 1),
+                  "callbacks_per_s": {k: n for k, n in cbs.items() if n},
+                  "callbacks_total_per_s": sum(cbs.values())}
+    return {"seconds": seconds, "rate_hz": rate_hz, "load_avg": _load(), "variants": out}
+
+
+def bench_callback_python_cost(n: int = 20000) -> dict:
+    """The Python share of one telemetry callback, per stream, without sockets: MAVSDK's
+    ctypes trampoline builds the Python object from the C struct (``from_c_struct``; the
+    ``mavlink_direct`` ones also decode the JSON text), then the cache's callback runs. CPU
+    time of this thread, median of ``n`` calls, us. (MAVSDK's C++ part, parsing and the
+    JSON it writes for mavlink_direct, is not in it: see ``app_telemetry_cost``.)"""
+    import ctypes
+    import json as _json
+
+    from mavsdk.plugins.mavlink_direct.mavlink_direct import (
+        MavlinkMessage,
+        MavlinkMessageCStruct,
+    )
+    from mavsdk.plugins.telemetry import telemetry as T
+
+    from uam_offboard.app.options import SIM_SIDE_CHANNELS
+    from uam_offboard.link.telemetry import TelemetryCache
+
+    c = TelemetryCache(side_channels=SIM_SIDE_CHANNELS)
+
+    def direct(fields: dict) -> MavlinkMessageCStruct:
+        cs = MavlinkMessageCStruct()
+        cs.message_name = b"X"
+        cs.fields_json = _json.dumps(fields).encode()
+        return cs
+
+    pv = T.PositionVelocityNedCStruct()
+    q = T.QuaternionCStruct(1.0, 0.0, 0.0, 0.0, 0)
+    w = T.AngularVelocityBodyCStruct()
+    od = T.OdometryCStruct()
+    od.pose_covariance.covariance_matrix_size = 21
+    od.velocity_covariance.covariance_matrix_size = 21
+    cov = (ctypes.c_float * 21)(*([float("nan")] + [0.0] * 20))
+    od.pose_covariance.covariance_matrix = cov
+    od.velocity_covariance.covariance_matrix = cov
+    arm = direct({"message_id": 350, "message_name": "DEBUG_FLOAT_ARRAY", "array_id": 1,
+                  "data": [0.5, -0.25, 0.1, 0.0] + [0.0] * 54, "name": "ARM",
+                  "time_usec": 123456789})
+    nvf = direct({"message_id": 251, "message_name": "NAMED_VALUE_FLOAT",
+                  "name": "ARM_Q2", "time_boot_ms": 123456, "value": 0.5})
+    dv = direct({"message_id": 250, "message_name": "DEBUG_VECT", "name": "DIST_F",
+                 "time_usec": 123456789, "x": 0.1, "y": 0.2, "z": 0.3})
+    cases = {
+        "position_velocity_ned": lambda: c.on_position_velocity_ned(
+            T.PositionVelocityNed.from_c_struct(pv)),
+        "attitude_quaternion": lambda: c.on_attitude_quaternion(T.Quaternion.from_c_struct(q)),
+        "attitude_angular_velocity_body": lambda: c.on_angular_velocity_body(
+            T.AngularVelocityBody.from_c_struct(w)),
+        "odometry (not subscribed; for comparison)": lambda: T.Odometry.from_c_struct(od),
+        "DEBUG_FLOAT_ARRAY arm (mavlink_direct)": lambda: c.on_debug_float_array(
+            MavlinkMessage.from_c_struct(arm)),
+        "NAMED_VALUE_FLOAT, one name (mavlink_direct)": lambda: c.on_named_value_float(
+            MavlinkMessage.from_c_struct(nvf)),
+        "DEBUG_VECT, one vector (mavlink_direct)": lambda: c.on_debug_vect(
+            MavlinkMessage.from_c_struct(dv)),
+    }
+    out = {}
+    tt = time.thread_time_ns
+    for name, fn in cases.items():
+        x = np.empty(n)
+        for i in range(n):
+            a = tt()
+            fn()
+            x[i] = tt() - a
+        out[name] = round(float(np.median(x[n // 5:])) / 1e3, 2)
+    return {"python_us_per_callback": out, "load_avg": _load()}
+
+
+def _off_cpu(rows) -> dict:
+    """Where a tick's wall time beyond its CPU time went (``rows``: wall ns, CPU ns,
+    voluntary, involuntary switches per tick): the share of ticks that waited (a voluntary
+    switch: the GIL or a lock) or were preempted (involuntary only), and the mean us each
+    kind adds to the tick's mean."""
+    if not rows:
+        return {}
+    a = np.array(rows, dtype=float)
+    wall, cpu, vol, inv = a[:, 0] / 1e3, a[:, 1] / 1e3, a[:, 2], a[:, 3]
+    off = np.maximum(wall - cpu, 0.0)
+    waited, pre = vol > 0, (vol == 0) & (inv > 0)
+    n = len(a)
+    return {"ticks": n, "wall_median_us": round(float(np.median(wall)), 1),
+            "wall_mean_us": round(float(wall.mean()), 1),
+            "cpu_median_us": round(float(np.median(cpu)), 1),
+            "cpu_mean_us": round(float(cpu.mean()), 1),
+            "waited_pct_of_ticks": round(100.0 * waited.sum() / n, 2),
+            "waited_adds_to_mean_us": round(float(off[waited].sum()) / n, 1),
+            "waited_median_us": round(float(np.median(off[waited])), 1) if waited.any() else 0.0,
+            "preempted_pct_of_ticks": round(100.0 * pre.sum() / n, 2),
+            "preempted_adds_to_mean_us": round(float(off[pre].sum()) / n, 1),
+            "other_off_cpu_adds_to_mean_us": round(float(off[~waited & ~pre].sum()) / n, 1)}
 
 
 def _thread_cpu() -> dict[int, tuple[str, float]]:
@@ -550,19 +859,39 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--spin-ms", type=float, default=None,
                     help="busy-wait this long before each tick on the loop thread (default: "
                          "the app's, 0.1 ms at >= 200 Hz)")
+    ap.add_argument("--variant", default="app", choices=sorted(VARIANTS),
+                    help="the flight with one telemetry stream changed (VARIANTS)")
+    ap.add_argument("--flight-only", action="store_true", help="only the flight")
+    ap.add_argument("--telemetry", nargs="*", metavar="VARIANT",
+                    help="only the telemetry cost with no loop (bench_telemetry_cost), for "
+                         "these variants (none given: all)")
+    ap.add_argument("--repeats", type=int, default=2, help="repeats of --telemetry")
+    ap.add_argument("--callbacks", action="store_true",
+                    help="only the Python cost of one callback per stream")
     ap.add_argument("--coarse-timer", action="store_true",
                     help="wait with asyncio.sleep only (no microsecond alarm thread)")
     args = ap.parse_args(argv)
+    if args.callbacks:
+        print(json.dumps({"app_callback_python_cost": bench_callback_python_cost()},
+                         indent=2))
+        return 0
+    if args.telemetry is not None:
+        names = args.telemetry or [v for v in VARIANTS if "switch" not in v]
+        res = {"app_telemetry_cost": bench_telemetry_cost(names, args.seconds, args.rate,
+                                                          args.repeats)}
+        print(json.dumps(res, indent=2))
+        return 0
     res = {"app_machine_gaps": bench_machine_gaps(),
-           "app_machine_ticks": bench_machine_ticks(args.rate),
-           "app_flight_tick": bench_flight_tick(args.ticks),
-           "app_tick": bench_app_tick(args.ticks),
-           "app_tick_stages": bench_tick_stages(min(args.ticks, 4000)),
-           }
+           "app_machine_ticks": bench_machine_ticks(args.rate)}
+    if not args.flight_only:
+        res.update(app_flight_tick=bench_flight_tick(args.ticks),
+                   app_tick=bench_app_tick(args.ticks),
+                   app_tick_stages=bench_tick_stages(min(args.ticks, 4000)))
     if not args.no_flight:
         res[f"app_loop_{args.rate:g}hz"] = bench_app_loop(
             args.rate, args.seconds, precise=not args.coarse_timer,
-            spin_s=None if args.spin_ms is None else args.spin_ms * 1e-3)
+            spin_s=None if args.spin_ms is None else args.spin_ms * 1e-3,
+            variant=args.variant)
     if args.json:
         print(json.dumps(res, indent=2))
     else:
@@ -571,10 +900,11 @@ def main(argv: list[str] | None = None) -> int:
             for k, v in figs.items():
                 if k == "stages":
                     print(f"  {'stage':<30} {'in':<22} {'median_us':>9} {'mean_us':>8} "
-                          f"{'share_%':>7}")
+                          f"{'cpu_mean':>8} {'share_%':>7}")
                     for lab, row in v.items():
                         print(f"  {lab:<30} {row['in']:<22} {row['median_us']:>9} "
-                              f"{row['mean_us']:>8} {row['share_pct']:>7}")
+                              f"{row['mean_us']:>8} {row['cpu_mean_us']:>8} "
+                              f"{row['share_pct']:>7}")
                 else:
                     print(f"  {k:<24} {v}")
     return 0
