@@ -51,7 +51,8 @@ __all__ = ["FlyOptions", "FlightRunner", "PreflightRefusal", "TickHook", "EVENT_
 
 log = logging.getLogger(__name__)
 
-SPIN_S = 1e-4               # at >= 200 Hz, busy-wait the last 0.1 ms before a tick [s] (flying.md)
+SPIN_S = 0.0                # at >= 200 Hz, busy-wait this long before a tick [s]: off, the p99
+                            # is the machine's with or without it (flying.md, "The control loop")
 EVENT_PRELOAD = "hand-over: preload f_hat_pos_zup_m_s2"
 ABNORMAL_CMD_TIMEOUT_S = 5.0  # command timeout once the flight is ending abnormally [s]
 TICK_ERRORS_MAX = 25        # consecutive failing ticks before the emergency end [-]
