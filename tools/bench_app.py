@@ -26,7 +26,9 @@ MAVSDK's callbacks into the telemetry cache (count and their CPU) and the send's
   sim runs in its own process and is not counted.
 
     python tools/bench_app.py [--json] [--seconds 20] [--rate 250] [--ticks 5000] [--spin-ms 0.1]
-                              [--no-flight]
+                              [--no-flight] [--flight-only] [--variant app|main|main+...]
+    python tools/bench_app.py --telemetry [VARIANT ...] [--seconds 6 --repeats 4]
+    python tools/bench_app.py --callbacks
     python tools/bench.py --only app
 """
 
@@ -351,8 +353,9 @@ def bench_flight_tick(ticks: int = 5000) -> dict:
 # "Telemetry streams"): "unsubscribe" = MAVSDK subscriptions not made (Telemetry method
 # suffixes, or mavlink_direct message names); "rates" = SET_MESSAGE_INTERVAL asked after the
 # app's own requests ({message id: Hz}, 0 = off); "switch_interval_ms" = sys.setswitchinterval
-_MAIN = {"main_requests": True, "arm_from": "NAMED_VALUE_FLOAT",
-         "rates": {251: 50.0, 250: 20.0, 350: 0.0}}   # NVF 4 x 50 Hz, DEBUG_VECT 5 x 20 Hz
+_MAIN = {"main_requests": True, "arm_from": "NAMED_VALUE_FLOAT", "spin_s": 1e-4,
+         "rates": {251: 50.0, 250: 20.0, 350: 0.0}}   # NVF 4 x 50 Hz, DEBUG_VECT 5 x 20 Hz,
+                                                      # main's 0.1 ms spin
 
 
 def _with(base: dict, **kw) -> dict:
@@ -443,6 +446,8 @@ def bench_app_loop(rate_hz: float = 250.0, seconds: float = 20.0, *,
     if "switch_interval_ms" in var:
         sys.setswitchinterval(var["switch_interval_ms"] * 1e-3)
     try:
+        if spin_s is None:
+            spin_s = var.get("spin_s")
         return _bench_app_loop(rate_hz, seconds, precise=precise, spin_s=spin_s, var=var,
                                variant=variant)
     finally:
