@@ -10,7 +10,6 @@ from __future__ import annotations
 import asyncio
 import os
 import socket
-import sys
 import threading
 import time
 
@@ -22,7 +21,6 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 from uam_offboard.app.options import SIM_SIDE_CHANNELS  # noqa: E402
 from uam_offboard.link import VehicleLink  # noqa: E402
 from uam_offboard.link.streams import ATTITUDE_EULER_HZ  # noqa: E402
-from uam_offboard.link.vehicle import GIL_SWITCH_S  # noqa: E402
 from uam_offboard.sim.endpoint import SIDE_CHANNEL_MAX_HZ  # noqa: E402
 from uam_offboard.sim.launch import free_udp_port, run_sim_process  # noqa: E402
 
@@ -47,10 +45,8 @@ def test_the_app_gets_the_rates_it_asks_and_the_side_channels_at_theirs():
         link = VehicleLink(f"udpin://127.0.0.1:{port}")
         link.cache.set_side_channels(SIM_SIDE_CHANNELS)
         calls = _counting(link)
-        before = sys.getswitchinterval()
         try:
             await link.connect(10.0)
-            assert abs(sys.getswitchinterval() - min(before, GIL_SWITCH_S)) < 2e-6
             warnings = await link.set_rates(200.0)
             await asyncio.sleep(1.0)
             calls.clear()
@@ -63,7 +59,6 @@ def test_the_app_gets_the_rates_it_asks_and_the_side_channels_at_theirs():
                 (link.cache.truth_seq - truth0) / wall
         finally:
             await link.close()
-            assert abs(sys.getswitchinterval() - before) < 2e-6
 
     port = free_udp_port()
     with run_sim_process(offboard_port=port, gcs_port=free_udp_port()):

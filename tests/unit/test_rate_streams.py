@@ -106,28 +106,3 @@ def test_cache_without_an_array_name_ignores_arrays():
     c = TelemetryCache(Clock(), side_channels=SideChannels(arm=ep.ARM_VALUE_NAMES))
     c.on_debug_float_array(direct(name="", array_id=1, time_usec=1, data=[1.0] * 58))
     assert c.arm_seq == 0 and math.isinf(c.snapshot().age_arm_s)
-
-
-def test_open_links_bound_the_gil_switch_interval_and_the_last_close_restores_it():
-    import sys
-
-    from uam_offboard.link import vehicle as lv
-
-    saved = sys.getswitchinterval()
-    try:
-        sys.setswitchinterval(0.005)
-        lv._bound_gil_handover(True)
-        assert sys.getswitchinterval() == pytest.approx(lv.GIL_SWITCH_S, abs=2e-6)
-        lv._bound_gil_handover(True)                    # a second link
-        lv._bound_gil_handover(False)
-        assert sys.getswitchinterval() == pytest.approx(lv.GIL_SWITCH_S, abs=2e-6)   # one still open
-        lv._bound_gil_handover(False)
-        assert sys.getswitchinterval() == pytest.approx(0.005, abs=2e-6)
-        lv._bound_gil_handover(False)                   # an extra close: harmless
-        assert sys.getswitchinterval() == pytest.approx(0.005, abs=2e-6)
-        sys.setswitchinterval(1e-4)                     # never raised above the caller's
-        lv._bound_gil_handover(True)
-        assert sys.getswitchinterval() == pytest.approx(1e-4, abs=2e-6)
-        lv._bound_gil_handover(False)
-    finally:
-        sys.setswitchinterval(saved)

@@ -27,7 +27,6 @@ import asyncio
 import json
 import logging
 import math
-import sys
 import threading
 import time
 from collections.abc import Callable
@@ -38,8 +37,7 @@ from uam_offboard.link.log import route_mavsdk_log
 from uam_offboard.link.streams import stream_requests
 from uam_offboard.link.telemetry import TelemetryCache
 
-__all__ = ["VehicleLink", "DEFAULT_URL", "ARM_RAD_PER_UNIT", "arm_rad_to_actuator",
-           "GIL_SWITCH_S"]
+__all__ = ["VehicleLink", "DEFAULT_URL", "ARM_RAD_PER_UNIT", "arm_rad_to_actuator"]
 
 log = logging.getLogger(__name__)
 
@@ -52,33 +50,6 @@ COMMAND_TIMEOUT_S = 10.0      # MAVSDK retries a command for ~2-3 s; this is our
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 _MAV_RESULT = {1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED",
                5: "IN_PROGRESS", 6: "CANCELLED"}
-
-
-GIL_SWITCH_S = 5e-4           # sys.setswitchinterval while a link is open [s] (see below)
-_switch_lock = threading.Lock()
-_switch_users = 0
-_switch_saved = 0.0
-
-
-def _bound_gil_handover(open_: bool) -> None:
-    """While a link is open, CPython's GIL switch interval is :data:`GIL_SWITCH_S` (default
-    5 ms). MAVSDK calls the telemetry callbacks on its own threads, often several in a row
-    after a wake-up; a thread that releases the GIL and takes it straight back keeps it until
-    a waiter's switch interval runs out, so the control loop waking for its tick could wait
-    up to 5 ms. Measured (docs/flying.md, "Telemetry streams"): the 250 Hz flight's p99
-    lateness 1.6-2.1 ms with 0.5 ms against 2.7-3.9 ms with 5 ms on the same host. Counted
-    per open link; the last close restores the previous value."""
-    global _switch_users, _switch_saved
-    with _switch_lock:
-        if open_:
-            if _switch_users == 0:
-                _switch_saved = sys.getswitchinterval()
-                sys.setswitchinterval(min(_switch_saved, GIL_SWITCH_S))
-            _switch_users += 1
-        elif _switch_users > 0:
-            _switch_users -= 1
-            if _switch_users == 0:
-                sys.setswitchinterval(_switch_saved)
 
 
 def arm_rad_to_actuator(angle_rad: float) -> float:
@@ -121,7 +92,6 @@ class VehicleLink:
         self.actuator_last_error = ""
         self._mavsdk_error = Exception
         self.stream_results: dict[str, str] = {}   # set_rates: stream -> "accepted" / why not
-        self._gil_bounded = False                  # this link holds _bound_gil_handover
 
     # ------------------------------------------------------------------ connect
     async def connect(self, timeout_s: float = 10.0) -> None:
@@ -131,9 +101,6 @@ class VehicleLink:
 
         cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
         self._mavsdk = Mavsdk(cfg)
-        if not self._gil_bounded:
-            self._gil_bounded = True
-            _bound_gil_handover(True)
         result = await self._blocking(self._mavsdk.add_any_connection, self.url, timeout_s=5.0,
                                       what=f"opening {self.url}")
         if result != ConnectionResult.SUCCESS:
@@ -222,9 +189,6 @@ class VehicleLink:
         if m is not None:
             await asyncio.get_running_loop().run_in_executor(self._pool, m.destroy)
         self._pool.shutdown(wait=False, cancel_futures=True)
-        if self._gil_bounded:
-            self._gil_bounded = False
-            _bound_gil_handover(False)
 
     # ------------------------------------------------------------------ helpers
     async def _blocking(self, fn, *args, timeout_s: float = COMMAND_TIMEOUT_S, what: str):
