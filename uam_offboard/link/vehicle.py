@@ -296,10 +296,9 @@ class VehicleLink:
     async def request_message_rate(self, msg_id: int, rate_hz: float, *,
                                    timeout_s: float = 5.0) -> tuple[bool, str]:
         """MAV_CMD_SET_MESSAGE_INTERVAL (511) for ``msg_id`` at ``rate_hz`` (0: off, < 0: the
-        vehicle's default rate) through
-        MAVSDK's ``mavlink_direct`` (MAVSDK's own ``Telemetry.set_rate_*`` send the same
-        command, for the messages it knows). Returns ``(True, "")`` on MAV_RESULT_ACCEPTED,
-        else ``(False, why)``; never raises."""
+        vehicle's default rate) through MAVSDK's ``mavlink_direct`` (MAVSDK's own
+        ``Telemetry.set_rate_*`` send the same command, for the messages it knows). Returns
+        ``(True, "")`` on MAV_RESULT_ACCEPTED, else ``(False, why)``; never raises."""
         if self._direct is None or self._system is None:
             return False, "no link"
         from mavsdk import MavsdkError
