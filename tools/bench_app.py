@@ -352,9 +352,9 @@ def bench_flight_tick(ticks: int = 5000) -> dict:
 # the telemetry variants of ``--variant`` (one stream changed at a time; docs/flying.md
 # "Telemetry streams"): "unsubscribe" = MAVSDK subscriptions not made (Telemetry method
 # suffixes, or mavlink_direct message names); "rates" = SET_MESSAGE_INTERVAL asked after the
-# app's own requests ({message id: Hz}, 0 = off); "switch_interval_ms" = sys.setswitchinterval
+# app's own requests ({message id: Hz}, -1 = off); "switch_interval_ms" = sys.setswitchinterval
 _MAIN = {"main_requests": True, "arm_from": "NAMED_VALUE_FLOAT", "spin_s": 1e-4,
-         "rates": {251: 50.0, 250: 20.0, 350: 0.0}}   # NVF 4 x 50 Hz, DEBUG_VECT 5 x 20 Hz,
+         "rates": {251: 50.0, 250: 20.0, 350: -1.0}}   # NVF 4 x 50 Hz, DEBUG_VECT 5 x 20 Hz,
                                                       # main's 0.1 ms spin
 
 
@@ -371,15 +371,15 @@ VARIANTS: dict[str, dict] = {
     # main with one thing changed:
     "main+attitude-5hz": _with(_MAIN, main_requests=False),   # ATTITUDE asked at 5 Hz
     "main+truth-10hz": _with(_MAIN, rates={250: 10.0}),
-    "main+truth-off": _with(_MAIN, rates={250: 0.0}, unsubscribe={"DEBUG_VECT"}),
+    "main+truth-off": _with(_MAIN, rates={250: -1.0}, unsubscribe={"DEBUG_VECT"}),
     "main+arm-25hz": _with(_MAIN, rates={251: 25.0}),
     "main+arm-10hz": _with(_MAIN, rates={251: 10.0}),
     "main+arm-array": _with(_MAIN, arm_from="DEBUG_FLOAT_ARRAY",
                             rates={350: 50.0, 251: 10.0}),
-    "main+no-arm": _with(_MAIN, rates={251: 0.0}, unsubscribe={"NAMED_VALUE_FLOAT"}),
+    "main+no-arm": _with(_MAIN, rates={251: -1.0}, unsubscribe={"NAMED_VALUE_FLOAT"}),
     "main+no-rates-sub": _with(_MAIN, unsubscribe={"attitude_angular_velocity_body"}),
-    "main+odometry-off": _with(_MAIN, rates={331: 0.0}),     # ODOMETRY: sent, unused
-    "main+gpi-off": _with(_MAIN, rates={33: 0.0}),           # GLOBAL_POSITION_INT: unused
+    "main+odometry-off": _with(_MAIN, rates={331: -1.0}),     # ODOMETRY: sent, unused
+    "main+gpi-off": _with(_MAIN, rates={33: -1.0}),           # GLOBAL_POSITION_INT: unused
     "app+switch-0.5ms": {"switch_interval_ms": 0.5},
 }
 
@@ -638,7 +638,7 @@ def bench_telemetry_cost(variants=("app",), seconds: float = 8.0, rate_hz: float
             setattr(c, name, counted(name[3:], getattr(c, name)))
         await link.connect(10.0)
         for msg_id in _VARIED_IDS:     # the sim keeps a link's rates: back to its defaults
-            await link.request_message_rate(msg_id, -1.0)
+            await link.request_message_rate(msg_id, 0.0)
         if not var.get("main_requests"):
             await link.set_rates(rate_hz)
         else:

@@ -295,17 +295,18 @@ class VehicleLink:
 
     async def request_message_rate(self, msg_id: int, rate_hz: float, *,
                                    timeout_s: float = 5.0) -> tuple[bool, str]:
-        """MAV_CMD_SET_MESSAGE_INTERVAL (511) for ``msg_id`` at ``rate_hz`` (0: off, < 0: the
-        vehicle's default rate) through MAVSDK's ``mavlink_direct`` (MAVSDK's own
-        ``Telemetry.set_rate_*`` send the same command, for the messages it knows). Returns
-        ``(True, "")`` on MAV_RESULT_ACCEPTED, else ``(False, why)``; never raises."""
+        """MAV_CMD_SET_MESSAGE_INTERVAL (511) for ``msg_id`` at ``rate_hz`` (0: the vehicle's
+        default rate, < 0: off; MAVSDK's convention) through MAVSDK's ``mavlink_direct``
+        (MAVSDK's own ``Telemetry.set_rate_*`` send the same command, for the messages it
+        knows). Returns ``(True, "")`` on MAV_RESULT_ACCEPTED, else ``(False, why)``; never
+        raises."""
         if self._direct is None or self._system is None:
             return False, "no link"
         from mavsdk import MavsdkError
         from mavsdk.plugins.mavlink_direct import MavlinkMessage
 
         # MAVLink: interval -1 disables the stream, 0 restores its default
-        interval_us = 1e6 / rate_hz if rate_hz > 0 else (-1.0 if rate_hz == 0 else 0.0)
+        interval_us = 1e6 / rate_hz if rate_hz > 0 else (0.0 if rate_hz == 0 else -1.0)
         fields = {"target_system": self.system_id, "target_component": 1,
                   "command": MAV_CMD_SET_MESSAGE_INTERVAL, "confirmation": 0,
                   "param1": float(msg_id), "param2": float(interval_us), "param3": 0.0,
