@@ -58,7 +58,8 @@ __all__ = ["FlyOptions", "FlightRunner", "PreflightRefusal", "TickHook", "EVENT_
 
 log = logging.getLogger(__name__)
 
-SPIN_S = 1e-4               # at >= 200 Hz, busy-wait the last 0.1 ms before a tick [s] (flying.md)
+SPIN_S = 0.0                # at >= 200 Hz, busy-wait this long before a tick [s]: off, the p99
+                            # is the machine's with or without it (flying.md, "The control loop")
 EVENT_PRELOAD = "hand-over: preload f_hat_pos_zup_m_s2"
 ABNORMAL_CMD_TIMEOUT_S = 5.0  # command timeout once the flight is ending abnormally [s, wall]
 TICK_ERRORS_MAX = 25        # consecutive failing ticks before the emergency end [-]
@@ -171,7 +172,9 @@ class FlightRunner:
         self.flight_log.event(rep.start_line(), "notice")
         for text in rep.assessment.warnings:
             self.flight_log.event(f"pre-flight: {text}", "warning")
-        await link.set_rates(self.rate_hz)
+        for text in await link.set_rates(self.rate_hz):   # a refusal: fly on, say so
+            self.flight_log.event(text, "warning")
+            self.dash.note(text, "warning")
 
     async def _after_preflight(self, pre: asyncio.Task) -> None:
         now = self.clock()
