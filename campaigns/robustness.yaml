@@ -1,23 +1,23 @@
-# A field-realistic spread for the polygon flight test (paper Sec. 6) and the paper's three
-# simulated missions (Sec. 5: hover, square, spiral), CNGFTSM against the three baselines,
-# each flying every draw (a paired comparison). Every number is sourced in docs/campaigns.md
-# ("The robustness spread"). Run:
-#   nice -n 10 uam-offboard campaign campaigns/robustness.yaml --out campaign_out/robustness
-# (campaigns/robustness_cngftsm.yaml: the same draws, CNGFTSM on the polygon alone, 1,000.)
+# A field-realistic spread for the polygon flight test (paper Sec. 6), CNGFTSM against the
+# three baselines, each flying every draw (a paired comparison). Every number is sourced in
+# docs/campaigns.md ("The robustness spread"). The paper's three missions fly the same draws
+# in robustness_missions.yaml, the polygon outdoors (gps_outdoor) in robustness_gps.yaml,
+# CNGFTSM alone on the polygon 1,000 times in robustness_cngftsm.yaml. Run:
+#   nice -n 10 uam-offboard campaign campaigns/robustness.yaml --jobs 2 --out campaign_out/robustness
 name: robustness
 seed: 20261216
-runs: 200                      # x 4 missions x 4 controllers = 3,200 flights (+ the twins)
-missions: [../missions/polygon_1m8.yaml, ../missions/hover.yaml, ../missions/square.yaml,
-           ../missions/spiral.yaml]
+runs: 200                      # x 4 controllers = 800 flights
+robustness: false              # the paper's twin metric doubles the CPU: section 3 of the docs has it on 48 draws
+missions: [../missions/polygon_1m8.yaml]
 controllers:
   - cngftsm                    # the mission's gains, as fly --controller cngftsm
-  # the baselines with the position surface they were tuned with (alpha = lam = 3: the laws
-  # branch's rule maps it onto SM's c, k and SMPID's kp, ki, k; NGFTSM uses it directly).
-  # The polygon's own surface (alpha 2, lam 1.5, tuned for CNGFTSM + RBF) leaves them, with
-  # no disturbance estimate, outside the start point's 0.1 m in wind: they never start.
-  - {name: ngftsm, gains: &surface3 {position: {alpha: [3.0, 3.0, 3.0], lam: [3.0, 3.0, 3.0], boundary_layer: 0.02}}}
-  - {name: sm, gains: *surface3}
-  - {name: smpid, gains: *surface3}
+  # each baseline at its best of the 6 position surfaces of campaigns/gains_baselines*.yaml
+  # (the polygon, the first 30 draws; the best: the fewest diverged draws, then the lowest
+  # p95 of the completed ones; docs/campaigns.md "Results" 3). The surface reaches SM's c, k
+  # and SMPID's kp, k, ki through control/config.baselines_follow_surface.
+  - {name: ngftsm, gains: {position: {alpha: [3.0, 3.0, 3.0], lam: [4.0, 4.0, 4.0], boundary_layer: 0.02}}}
+  - {name: sm, gains: {position: {alpha: [4.0, 4.0, 4.0], lam: [3.0, 3.0, 3.0], boundary_layer: 0.02}}}
+  - {name: smpid, gains: {position: {alpha: [3.0, 3.0, 3.0], lam: [2.0, 2.0, 2.0], boundary_layer: 0.02}}}
 divergence: {max_error_m: 2.0}
 factors:
   # transport between the app and PX4 (companion computer, MAVLink over UDP)

@@ -46,7 +46,12 @@ loop_rate_hz: 100
 
 safety:
   geofence: {shape: cylinder, radius_m: 10.0, max_altitude_m: 20.0}
-  max_speed_m_s: 1.5         # the reference peaks at 0.71 m/s; Eq. (39)'s 5 N steps kick it
+  # 2.0 (was 1.5): the reference peaks at 0.71 m/s (climbing 0.5 m/s) and Eq. (39)'s force
+  # step at t = 10 s (12 N) kicks the vehicle by up to 1.06 m/s (the hover's response to the
+  # same step, at rest), mostly upwards, along the climb: 1.5 tripped in 3 of 40 draws at
+  # 1.50-1.67 m/s, every one at 11.0-11.2 s (docs/campaigns.md "Results" 1b). The limit is
+  # the reference's peak + that response, rounded up to 0.25 m/s (0.71 + 1.06 -> 2.0)
+  max_speed_m_s: 2.0
   max_tilt_deg: 35.0
 
 sim:
