@@ -33,13 +33,30 @@ def test_shipped_specs_load():
 
 
 def test_the_robustness_files_share_their_draws():
-    """robustness_cngftsm.yaml and gains_cngftsm.yaml fly robustness.yaml's draws, k for k
-    (the paired comparisons in docs/campaigns.md rest on it)."""
+    """The campaigns of docs/campaigns.md's Results fly robustness.yaml's draws, k for k
+    (the paired comparisons rest on it); the gps cell differs in the sensor profile only."""
     rob = load_spec(ROOT / "campaigns" / "robustness.yaml")
-    for name in ("robustness_cngftsm.yaml", "gains_cngftsm.yaml"):
+    for name in ("robustness_cngftsm.yaml", "gains_cngftsm.yaml", "robustness_missions.yaml",
+                 "gains_baselines.yaml", "gains_baselines_b.yaml", "spiral_speed.yaml"):
         other = load_spec(ROOT / "campaigns" / name)
-        assert other.seed == rob.seed and other.factors == rob.factors
+        assert other.seed == rob.seed and other.factors == rob.factors, name
         assert other.draw(7) == rob.draw(7) and other.sim_seed(7) == rob.sim_seed(7)
+    gps = load_spec(ROOT / "campaigns" / "robustness_gps.yaml")
+    assert {k: v for k, v in gps.factors.items() if k != "estimator_profile"} == rob.factors
+    assert gps.draw(7) == {**rob.draw(7), "estimator_profile": "gps_outdoor"}
+    assert gps.sim_seed(7) == rob.sim_seed(7)
+
+
+def test_the_four_controller_files_fly_the_same_controllers():
+    """The polygon and the paper's three missions compare the same four columns (the
+    baselines at the gains the baselines' campaign picked), and the gps cell's baseline is
+    one of them."""
+    rob = load_spec(ROOT / "campaigns" / "robustness.yaml")
+    mis = load_spec(ROOT / "campaigns" / "robustness_missions.yaml")
+    gps = load_spec(ROOT / "campaigns" / "robustness_gps.yaml")
+    assert [c.label for c in rob.controllers] == ["cngftsm", "ngftsm", "sm", "smpid"]
+    assert rob.controllers == mis.controllers
+    assert all(c in rob.controllers for c in gps.controllers) and len(gps.controllers) == 2
 
 
 def test_draw_is_a_pure_function_of_seed_and_k():

@@ -18,6 +18,17 @@ Definitions (docs/campaigns.md):
   quantity of ``DERIVED`` built from them, e.g. the total lag) and
   ``mean_error_m`` over one controller's runs, with a two-sided p-value from Fisher's z
   (z = atanh(rho) sqrt((n - 3) / 1.06), Fieller, Hartley & Pearson 1957; no SciPy needed).
+- p95 with a confidence interval: the percentile bootstrap (Efron & Tibshirani 1993,
+  ch. 13) over the runs, ``BOOT_N`` resamples, seeded from the campaign seed so a report is
+  reproducible. ``p95`` and ``p95_ci_m`` are over the completed runs (as the table's other
+  statistics); ``p95_all_m`` counts a diverged run as infinitely bad (a controller that
+  diverges in more than 5 % of the draws has no finite p95), the fair basis to rank
+  controllers by.
+- paired comparison (``summary["paired"]``): every controller against the spec's first
+  one on the same draws k (the campaign flies every controller on every draw): the
+  difference of ``p95_all`` and its bootstrap interval, resampling the draws (both
+  controllers' runs of a draw together), and the fraction of resamples in which the first
+  controller's p95 is the lower (ties, e.g. both infinite, count half).
 """
 
 from __future__ import annotations
@@ -30,7 +41,14 @@ import numpy as np
 
 from uam_offboard.campaign.spec import FACTORS, CampaignSpec
 
-__all__ = ["summarize", "spearman", "factor_ranking", "write_report", "figures"]
+__all__ = ["summarize", "spearman", "factor_ranking", "write_report", "figures",
+           "quantile", "bootstrap_quantile_ci", "paired_quantile_difference",
+           "comparison_table", "BOOT_N"]
+
+#: bootstrap resamples of the p95 intervals
+BOOT_N = 2000
+#: two-sided level of the bootstrap intervals
+BOOT_LEVEL = 0.95
 
 
 def _stats(x) -> dict:
@@ -39,6 +57,101 @@ def _stats(x) -> dict:
         return {"n": 0, "mean": None, "median": None, "p95": None, "max": None}
     return {"n": int(a.size), "mean": float(a.mean()), "median": float(np.median(a)),
             "p95": float(np.percentile(a, 95)), "max": float(a.max())}
+
+
+def _quantile_sorted(v: np.ndarray, q: float) -> np.ndarray:
+    """Quantile q of each row of the row-sorted ``v`` (numpy's default 'linear' method),
+    where +-inf may occur: between a finite and an infinite neighbour the quantile is the
+    infinite one (a linear interpolation towards infinity)."""
+    n = v.shape[-1]
+    pos = q * (n - 1)
+    i = int(math.floor(pos))
+    frac = pos - i
+    a = v[..., i]
+    b = v[..., min(i + 1, n - 1)]
+    if frac == 0.0:
+        return a
+    with np.errstate(invalid="ignore"):
+        lerp = a + frac * (b - a)
+    return np.where(a == b, a, np.where(~np.isfinite(a), a, np.where(~np.isfinite(b), b,
+                                                                     lerp)))
+
+
+def quantile(x, q: float = 0.95) -> float:
+    """Quantile q of ``x`` (numpy's 'linear' definition) that accepts +inf for a diverged
+    run; nan when ``x`` is empty."""
+    a = np.sort(np.asarray(x, dtype=float))
+    if a.size == 0:
+        return math.nan
+    if np.isnan(a).any():
+        raise ValueError("quantile: nan in the values (a diverged run is +inf, not nan)")
+    return float(_quantile_sorted(a, q))
+
+
+def bootstrap_quantile_ci(x, q: float = 0.95, *, n_boot: int = BOOT_N,
+                          level: float = BOOT_LEVEL, seed: int = 0) -> tuple[float, float]:
+    """Percentile-bootstrap interval of the quantile q of ``x`` (+inf allowed): resample the
+    values with replacement ``n_boot`` times, take each resample's quantile, and return the
+    (1 - level) / 2 and (1 + level) / 2 quantiles of those. (nan, nan) for fewer than 2
+    values."""
+    a = np.asarray(x, dtype=float)
+    if a.size < 2:
+        return math.nan, math.nan
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, a.size, size=(n_boot, a.size))
+    qs = np.sort(_quantile_sorted(np.sort(a[idx], axis=1), q))
+    lo = (1.0 - level) / 2.0
+    return float(_quantile_sorted(qs, lo)), float(_quantile_sorted(qs, 1.0 - lo))
+
+
+def paired_quantile_difference(a, b, q: float = 0.95, *, n_boot: int = BOOT_N,
+                               level: float = BOOT_LEVEL, seed: int = 0) -> dict:
+    """Paired comparison of two controllers flown on the same draws: ``a[i]`` and ``b[i]``
+    are the errors of draw i (+inf: diverged). Returns the quantiles, their difference
+    ``a - b``, its percentile-bootstrap interval (the draws resampled, a pair kept
+    together) and ``p_a_lower``, the fraction of resamples whose quantile of a is below b's
+    (equal, e.g. both infinite: half)."""
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    if a.shape != b.shape:
+        raise ValueError("paired_quantile_difference: a and b must pair up draw for draw")
+    out = {"n": int(a.size), "q_a": quantile(a, q), "q_b": quantile(b, q)}
+    with np.errstate(invalid="ignore"):
+        out["diff"] = out["q_a"] - out["q_b"]
+    if a.size < 2:
+        out.update(ci=(math.nan, math.nan), p_a_lower=math.nan)
+        return out
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, a.size, size=(n_boot, a.size))
+    qa = _quantile_sorted(np.sort(a[idx], axis=1), q)
+    qb = _quantile_sorted(np.sort(b[idx], axis=1), q)
+    with np.errstate(invalid="ignore"):
+        d = qa - qb
+    both_inf = np.isinf(qa) & np.isinf(qb) & (qa == qb)
+    d = np.where(both_inf, 0.0, d)
+    lo = (1.0 - level) / 2.0
+    ds = np.sort(d)
+    out["ci"] = (float(_quantile_sorted(ds, lo)), float(_quantile_sorted(ds, 1.0 - lo)))
+    out["p_a_lower"] = float(np.mean(np.where(qa < qb, 1.0, np.where(qa == qb, 0.5, 0.0))))
+    return out
+
+
+def _err_or_inf(r: dict) -> float:
+    """A run's worst-axis mean error for ranking: +inf when it diverged."""
+    v = r.get("mean_error_m")
+    if r.get("diverged") or r.get("error") is not None or v is None or not math.isfinite(v):
+        return math.inf
+    return float(v)
+
+
+def _jf(x: float):
+    """A number for JSON (which has no infinity): a float, "inf" / "-inf" for an infinite
+    one (a p95 with more than 5 % of the runs diverged), None for nan (no data)."""
+    if x is None or math.isnan(x):
+        return None
+    if math.isinf(x):
+        return "inf" if x > 0 else "-inf"
+    return float(x)
 
 
 def _rank(a: np.ndarray) -> np.ndarray:
@@ -135,19 +248,29 @@ def _groups(recs: list[dict]) -> dict[tuple[str, str], list[dict]]:
 def summarize(spec: CampaignSpec, recs: list[dict]) -> dict:
     """Per (mission, controller): statistics and the factor ranking."""
     rand = ranked_factors(spec)
-    out = {"name": spec.name, "seed": spec.seed, "runs": len(recs), "groups": []}
-    for (mission, ctl), rs in sorted(_groups(recs).items(),
+    out = {"name": spec.name, "seed": spec.seed, "runs": len(recs), "groups": [],
+           "paired": [], "bootstrap": {"n": BOOT_N, "level": BOOT_LEVEL}}
+    groups = _groups(recs)
+    for (mission, ctl), rs in sorted(groups.items(),
                                      key=lambda kv: (kv[0][0], _order(spec, kv[0][1]))):
         ok = [r for r in rs if r.get("error") is None]
         axes = {a: _stats([r["mean_abs_error_m"][i] for r in ok])
                 for i, a in enumerate("xyz")}
         rob = [r.get("robustness_error_m") for r in ok]
         rob_ok = [v for v in rob if v is not None and math.isfinite(v)]
+        me = _stats([r["mean_error_m"] for r in ok])
+        done = [r["mean_error_m"] for r in ok if r.get("mean_error_m") is not None
+                and math.isfinite(r["mean_error_m"])]
+        seed = _boot_seed(spec, mission, ctl)
+        me["p95_ci"] = [_jf(v) for v in bootstrap_quantile_ci(done, seed=seed)]
+        every = [_err_or_inf(r) for r in rs]
         out["groups"].append({
             "mission": mission, "controller": ctl, "runs": len(rs),
             "errors": len(rs) - len(ok),
             "mean_error_axes_m": axes,
-            "mean_error_m": _stats([r["mean_error_m"] for r in ok]),
+            "mean_error_m": me,
+            "p95_all_m": _jf(quantile(every)) if every else None,
+            "p95_all_ci_m": [_jf(v) for v in bootstrap_quantile_ci(every, seed=seed)],
             "max_error_m": _stats([r["max_error_m"] for r in ok]),
             "convergence_time_s": _stats([r["convergence_time_s"] for r in ok]),
             "failsafes": int(sum(r.get("failsafes", 0) for r in ok)),
@@ -161,6 +284,37 @@ def summarize(spec: CampaignSpec, recs: list[dict]) -> dict:
             "cpu_s": _stats([r.get("cpu_s") for r in rs]),
             "factors": factor_ranking(ok, rand),
         })
+    out["paired"] = _paired(spec, groups)
+    return out
+
+
+def _boot_seed(spec: CampaignSpec, *parts: str) -> list[int]:
+    import zlib
+    return [int(spec.seed) & 0xFFFFFFFF] + [zlib.crc32(p.encode()) for p in parts]
+
+
+def _paired(spec: CampaignSpec, groups: dict) -> list[dict]:
+    """Each controller against the spec's first on the draws both flew (see the module doc)."""
+    labels = [c.label for c in spec.controllers]
+    if not labels:
+        return []
+    ref = labels[0]
+    out = []
+    for mission in sorted({m for m, _ in groups}):
+        if (mission, ref) not in groups:
+            continue
+        a_by_k = {r["k"]: _err_or_inf(r) for r in groups[(mission, ref)]}
+        for lab in labels[1:]:
+            if (mission, lab) not in groups:
+                continue
+            b_by_k = {r["k"]: _err_or_inf(r) for r in groups[(mission, lab)]}
+            ks = sorted(set(a_by_k) & set(b_by_k))
+            d = paired_quantile_difference([a_by_k[k] for k in ks], [b_by_k[k] for k in ks],
+                                           seed=_boot_seed(spec, mission, ref, lab))
+            out.append({"mission": mission, "a": ref, "b": lab, "n_pairs": d["n"],
+                        "p95_a_m": _jf(d["q_a"]), "p95_b_m": _jf(d["q_b"]),
+                        "diff_m": _jf(d["diff"]), "diff_ci_m": [_jf(v) for v in d["ci"]],
+                        "p_a_lower": _jf(d["p_a_lower"])})
     return out
 
 
@@ -259,6 +413,39 @@ def table(summary: dict) -> str:
     return "\n".join(rows)
 
 
+def _mmv(v) -> str:
+    """mm of a summary number that may be "inf"/"-inf" (see _jf) or None."""
+    if isinstance(v, str):
+        return "inf" if v == "inf" else "-inf"
+    return _mm(v)
+
+
+def _ci(pair) -> str:
+    return "-" if not pair or pair[0] is None else f"[{_mmv(pair[0])}, {_mmv(pair[1])}]"
+
+
+def comparison_table(summary: dict) -> str:
+    """p95 of the worst-axis mean error with its bootstrap interval, per mission and
+    controller, and each controller against the first on the same draws (see the module
+    doc)."""
+    lv = 100 * summary.get("bootstrap", {}).get("level", BOOT_LEVEL)
+    pairs = {(p["mission"], p["b"]): p for p in summary.get("paired", [])}
+    rows = [f"| mission | controller | runs | diverged | p95, completed runs [{lv:.0f} % CI] "
+            f"(mm) | p95, diverged = inf [{lv:.0f} % CI] (mm) | first controller's p95 "
+            f"minus this one's [{lv:.0f} % CI] (mm), P(first lower) |",
+            "|---|---|---|---|---|---|---|"]
+    for g in summary["groups"]:
+        me = g["mean_error_m"]
+        p = pairs.get((g["mission"], g["controller"]))
+        vs = "-" if p is None else (f"{_mmv(p['diff_m'])} {_ci(p['diff_ci_m'])}, "
+                                    f"{p['p_a_lower']:.2f}" if p["p_a_lower"] is not None
+                                    else f"{_mmv(p['diff_m'])}")
+        rows.append(f"| {g['mission']} | {g['controller']} | {g['runs']} | {g['diverged']} | "
+                    f"{_mm(me['p95'])} {_ci(me.get('p95_ci'))} | "
+                    f"{_mmv(g.get('p95_all_m'))} {_ci(g.get('p95_all_ci_m'))} | {vs} |")
+    return "\n".join(rows)
+
+
 def factor_table(summary: dict, top: int = 5) -> str:
     rows = ["| mission | controller | top factors: Spearman rho (p) |", "|---|---|---|"]
     for g in summary["groups"]:
@@ -295,6 +482,10 @@ def write_report(spec: CampaignSpec, recs: list[dict], out_dir: str | Path,
              "Diverged: tracking not completed, a non-finite error, |e_i| > "
              f"{spec.divergence_max_error_m:g} m, or the flight raised. Robustness: the "
              "paper's Section 5 metric against each draw's undisturbed twin.", "",
+             "## p95 with bootstrap intervals, paired against the first controller", "",
+             comparison_table(summary), "",
+             f"Percentile bootstrap, {BOOT_N} resamples; pairs are the same draw k "
+             "flown by both controllers.", "",
              "## Which factors drive the error", "", factor_table(summary), ""]
     for f in figs:
         lines += [f"![{f}]({f})", ""]
