@@ -140,3 +140,19 @@ def test_summary_carries_intervals_and_the_paired_comparison_and_is_strict_json(
     t = comparison_table(s)
     assert "| hover_short | sm | 60 | 6 |" in t and "inf" in t
     assert f"{1e3 * np.percentile(c_err, 95):.2f}" in t
+
+
+def test_the_error_cdf_counts_the_diverged_runs_in_its_denominator():
+    from uam_offboard.campaign.analysis import cdf_points
+    spec = spec_from_mapping({"seed": 2, "missions": [HOVER], "controllers": ["cngftsm", "sm"],
+                              "factors": {"setpoint_delay_s": {"dist": "uniform", "low": 0.0,
+                                                               "high": 0.05}}}, file="c.yaml")
+    recs = _records(spec, n=40)
+    v, frac, n, n_div = cdf_points(recs, "hover_short", "sm")
+    assert (n, n_div, v.size) == (40, 4, 36)
+    assert frac[-1] == pytest.approx(0.9)           # tops out at 1 - the divergence rate
+    assert np.all(np.diff(v) >= 0) and v[0] == pytest.approx(
+        1e3 * min(r["mean_error_m"] for r in recs if r["controller"] == "sm"
+                  and r["mean_error_m"] is not None))
+    _, frac_c, n_c, n_div_c = cdf_points(recs, "hover_short", "cngftsm")
+    assert (n_c, n_div_c) == (40, 0) and frac_c[-1] == 1.0

@@ -43,7 +43,7 @@ from uam_offboard.campaign.spec import FACTORS, CampaignSpec
 
 __all__ = ["summarize", "spearman", "factor_ranking", "write_report", "figures",
            "quantile", "bootstrap_quantile_ci", "paired_quantile_difference",
-           "comparison_table", "BOOT_N"]
+           "comparison_table", "cdf_points", "BOOT_N"]
 
 #: bootstrap resamples of the p95 intervals
 BOOT_N = 2000
@@ -324,6 +324,21 @@ def _order(spec: CampaignSpec, label: str) -> int:
 
 
 # --------------------------------------------------------------------------- figures
+def cdf_points(recs: list[dict], mission: str, label: str):
+    """The error CDF of one cell over *all* its runs: (sorted errors of the completed runs
+    in mm, fraction of all runs at or below each, runs, diverged runs). A diverged run has
+    no error and never arrives, so the curve tops out at 1 - the divergence rate (a CDF of
+    the completed runs alone would hide the divergences)."""
+    rs = [r for r in recs if r["mission"] == mission and r["controller"] == label]
+    v = np.sort([1e3 * r["mean_error_m"] for r in rs if not r.get("diverged")
+                 and r.get("error") is None and r.get("mean_error_m") is not None
+                 and math.isfinite(r["mean_error_m"])])
+    n = len(rs)
+    n_div = sum(1 for r in rs if r.get("diverged") or r.get("error") is not None
+                or r.get("mean_error_m") is None)
+    return v, (np.arange(1, v.size + 1) / n if n else np.zeros(0)), n, n_div
+
+
 def figures(spec: CampaignSpec, recs: list[dict], summary: dict, out_dir: Path) -> list[str]:
     import matplotlib
     matplotlib.use("Agg")
@@ -337,13 +352,13 @@ def figures(spec: CampaignSpec, recs: list[dict], summary: dict, out_dir: Path) 
             continue
         fig, ax = plt.subplots(figsize=(7, 4.2))
         for lab in labels:
-            v = np.sort([1e3 * r["mean_error_m"] for r in rs if r["controller"] == lab])
+            v, frac, n, n_div = cdf_points(recs, mission, lab)
             if v.size:
-                ax.step(v, np.arange(1, v.size + 1) / v.size, where="post",
-                        label=f"{lab} (n={v.size})")
+                ax.step(v, frac, where="post",
+                        label=f"{lab} (n={n}" + (f", {n_div} diverged)" if n_div else ")"))
         ax.set_xscale("log")
         ax.set_xlabel("per-run mean error, worst axis (mm)")
-        ax.set_ylabel("fraction of runs")
+        ax.set_ylabel("fraction of all runs (a diverged run never arrives)")
         ax.set_title(f"{spec.name}: error CDF, {mission}")
         ax.axhline(0.95, color="0.6", lw=0.8, ls="--")
         ax.grid(True, which="both", alpha=0.3)
