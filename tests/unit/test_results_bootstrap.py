@@ -156,3 +156,17 @@ def test_the_error_cdf_counts_the_diverged_runs_in_its_denominator():
                   and r["mean_error_m"] is not None))
     _, frac_c, n_c, n_div_c = cdf_points(recs, "hover_short", "cngftsm")
     assert (n_c, n_div_c) == (40, 0) and frac_c[-1] == 1.0
+
+
+def test_two_controllers_that_both_diverge_too_often_are_shown_as_such():
+    spec = spec_from_mapping({"seed": 2, "missions": [HOVER], "controllers": ["cngftsm", "sm"],
+                              "factors": {"setpoint_delay_s": {"dist": "uniform", "low": 0.0,
+                                                               "high": 0.05}}}, file="d.yaml")
+    recs = _records(spec, n=40)
+    for r in recs:
+        if r["controller"] == "cngftsm" and r["k"] % 10 == 5:
+            r.update(diverged=True, mean_error_m=None)
+    s = summarize(spec, recs)
+    assert s["paired"][0]["p95_a_m"] == s["paired"][0]["p95_b_m"] == "inf"
+    assert "| hover_short | sm | 40 | 4 |" in comparison_table(s)
+    assert "both inf" in comparison_table(s)

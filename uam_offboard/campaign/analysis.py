@@ -452,9 +452,14 @@ def comparison_table(summary: dict) -> str:
     for g in summary["groups"]:
         me = g["mean_error_m"]
         p = pairs.get((g["mission"], g["controller"]))
-        vs = "-" if p is None else (f"{_mmv(p['diff_m'])} {_ci(p['diff_ci_m'])}, "
-                                    f"{p['p_a_lower']:.2f}" if p["p_a_lower"] is not None
-                                    else f"{_mmv(p['diff_m'])}")
+        if p is None:
+            vs = "-"
+        elif p["p95_a_m"] == "inf" and p["p95_b_m"] == "inf":
+            vs = "both inf"          # both diverge in more than 5 % of the draws
+        elif p["p_a_lower"] is None:
+            vs = _mmv(p["diff_m"])
+        else:
+            vs = f"{_mmv(p['diff_m'])} {_ci(p['diff_ci_m'])}, {p['p_a_lower']:.2f}"
         rows.append(f"| {g['mission']} | {g['controller']} | {g['runs']} | {g['diverged']} | "
                     f"{_mm(me['p95'])} {_ci(me.get('p95_ci'))} | "
                     f"{_mmv(g.get('p95_all_m'))} {_ci(g.get('p95_all_ci_m'))} | {vs} |")
