@@ -37,7 +37,8 @@ def test_the_robustness_files_share_their_draws():
     (the paired comparisons rest on it); the gps cell differs in the sensor profile only."""
     rob = load_spec(ROOT / "campaigns" / "robustness.yaml")
     for name in ("robustness_cngftsm.yaml", "gains_cngftsm.yaml", "robustness_missions.yaml",
-                 "gains_baselines.yaml", "gains_baselines_b.yaml", "spiral_speed.yaml"):
+                 "gains_baselines.yaml", "gains_baselines_b.yaml", "gains_baselines_missions.yaml",
+                 "spiral_speed.yaml"):
         other = load_spec(ROOT / "campaigns" / name)
         assert other.seed == rob.seed and other.factors == rob.factors, name
         assert other.draw(7) == rob.draw(7) and other.sim_seed(7) == rob.sim_seed(7)
