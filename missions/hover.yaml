@@ -37,7 +37,7 @@ safety:
   geofence: {shape: cylinder, radius_m: 10.0, max_altitude_m: 10.0}
   # 1.25 (was 1.0): the reference is at rest, but Eq. (39)'s force steps (12 N at t = 10 s,
   # 11 N at 20 s on the 2.8 kg vehicle) kick it to 1.06 m/s at most (0.86 median; 100
-  # field-spread draws, docs/campaigns.md "Results" 1b), and 1.0 sat inside that: the limit
+  # field-spread draws, docs/campaigns.md "Results" 6), and 1.0 sat inside that: the limit
   # is the reference's peak + that response, rounded up to 0.25 m/s, as in square/spiral
   max_speed_m_s: 1.25
   max_tilt_deg: 35.0

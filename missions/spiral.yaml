@@ -48,8 +48,8 @@ safety:
   geofence: {shape: cylinder, radius_m: 10.0, max_altitude_m: 20.0}
   # 2.0 (was 1.5): the reference peaks at 0.71 m/s (climbing 0.5 m/s) and Eq. (39)'s force
   # step at t = 10 s (12 N) kicks the vehicle by up to 1.06 m/s (the hover's response to the
-  # same step, at rest), mostly upwards, along the climb: 1.5 tripped in 3 of 40 draws at
-  # 1.50-1.67 m/s, every one at 11.0-11.2 s (docs/campaigns.md "Results" 1b). The limit is
+  # same step, at rest), mostly upwards, along the climb: 1.5 tripped in 5 of 100 draws at
+  # 1.50-1.64 m/s, every one at 11.1-11.2 s (docs/campaigns.md "Results" 6). The limit is
   # the reference's peak + that response, rounded up to 0.25 m/s (0.71 + 1.06 -> 2.0)
   max_speed_m_s: 2.0
   max_tilt_deg: 35.0

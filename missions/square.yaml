@@ -50,7 +50,7 @@ safety:
   geofence: {shape: cylinder, radius_m: 15.0, max_altitude_m: 12.0}
   # 3.5 (was 3.0): the reference peaks at 2.34 m/s and Eq. (39)'s force steps kick the vehicle
   # by up to 1.06 m/s (the hover's response, at rest): the reference's peak + that response,
-  # rounded up to 0.25 m/s, as in hover and spiral (docs/campaigns.md "Results" 1b)
+  # rounded up to 0.25 m/s, as in hover and spiral (docs/campaigns.md "Results" 6)
   max_speed_m_s: 3.5
   max_tilt_deg: 35.0
 
