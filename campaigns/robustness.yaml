@@ -6,7 +6,7 @@
 #   nice -n 10 uam-offboard campaign campaigns/robustness.yaml --jobs 2 --out campaign_out/robustness
 name: robustness
 seed: 20261216
-runs: 200                      # x 4 controllers = 800 flights
+runs: 400                      # x 4 controllers = 1,600 flights
 robustness: false              # the paper's twin metric doubles the CPU: section 3 of the docs has it on 48 draws
 missions: [../missions/polygon_1m8.yaml]
 controllers:
