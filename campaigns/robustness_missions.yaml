@@ -4,7 +4,7 @@
 #   nice -n 10 uam-offboard campaign campaigns/robustness_missions.yaml --jobs 2 --out campaign_out/robustness_missions
 name: robustness_missions
 seed: 20261216
-runs: 100                      # x 3 missions x 4 controllers = 1,200 flights
+runs: 150                      # x 3 missions x 4 controllers = 1,800 flights
 robustness: false
 missions: [../missions/hover.yaml, ../missions/square.yaml, ../missions/spiral.yaml]
 controllers:
