@@ -12,8 +12,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from uam_offboard.campaign.analysis import (bootstrap_quantile_ci, comparison_table,
-                                            paired_quantile_difference, quantile, summarize)
+from uam_offboard.campaign.analysis import (
+    bootstrap_quantile_ci,
+    comparison_table,
+    paired_quantile_difference,
+    quantile,
+    summarize,
+)
 from uam_offboard.campaign.spec import spec_from_mapping
 
 ROOT = Path(__file__).resolve().parents[2]
