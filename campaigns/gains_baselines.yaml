@@ -14,49 +14,53 @@ seed: 20261216                 # the robustness campaign's draws
 runs: 30
 robustness: false              # the error is the criterion here; the twin would double the CPU
 missions: [../missions/polygon_1m8.yaml]
+# approach_accel 5.5: these surfaces were flown (and the baselines tuned) with the shaped
+# approach braking at 5.5 m/s^2, the default until 2026-12-16; the default is now the
+# worst-case rule's 3.5 m/s^2 (docs/control.md), which shapes alpha >= 2.65 inside the 0.5 m
+# clamp. Pinned so that each command here flies what docs/campaigns.md reports.
 gains_grid:
   - name: ngftsm
-    base: {position: {boundary_layer: 0.02}}
+    base: {position: {boundary_layer: 0.02, approach_accel: 5.5}}
     grid:
       position.alpha: [[3.0, 3.0, 3.0]]
       position.lam: [[3.0, 3.0, 3.0], [2.0, 2.0, 2.0]]
   - name: ngftsm
-    base: {position: {boundary_layer: 0.02}}
+    base: {position: {boundary_layer: 0.02, approach_accel: 5.5}}
     grid:
       position.alpha: [[2.0, 2.0, 2.0]]
       position.lam: [[1.5, 1.5, 1.5]]
   - name: ngftsm
-    base: {position: {boundary_layer: 0.02}}
+    base: {position: {boundary_layer: 0.02, approach_accel: 5.5}}
     grid:
       position.alpha: [[4.0, 4.0, 4.0]]
       position.lam: [[4.0, 4.0, 4.0]]
   - name: sm
-    base: {position: {boundary_layer: 0.02}}
+    base: {position: {boundary_layer: 0.02, approach_accel: 5.5}}
     grid:
       position.alpha: [[3.0, 3.0, 3.0]]
       position.lam: [[3.0, 3.0, 3.0], [2.0, 2.0, 2.0]]
   - name: sm
-    base: {position: {boundary_layer: 0.02}}
+    base: {position: {boundary_layer: 0.02, approach_accel: 5.5}}
     grid:
       position.alpha: [[2.0, 2.0, 2.0]]
       position.lam: [[1.5, 1.5, 1.5]]
   - name: sm
-    base: {position: {boundary_layer: 0.02}}
+    base: {position: {boundary_layer: 0.02, approach_accel: 5.5}}
     grid:
       position.alpha: [[4.0, 4.0, 4.0]]
       position.lam: [[4.0, 4.0, 4.0]]
   - name: smpid
-    base: {position: {boundary_layer: 0.02}}
+    base: {position: {boundary_layer: 0.02, approach_accel: 5.5}}
     grid:
       position.alpha: [[3.0, 3.0, 3.0]]
       position.lam: [[3.0, 3.0, 3.0], [2.0, 2.0, 2.0]]
   - name: smpid
-    base: {position: {boundary_layer: 0.02}}
+    base: {position: {boundary_layer: 0.02, approach_accel: 5.5}}
     grid:
       position.alpha: [[2.0, 2.0, 2.0]]
       position.lam: [[1.5, 1.5, 1.5]]
   - name: smpid
-    base: {position: {boundary_layer: 0.02}}
+    base: {position: {boundary_layer: 0.02, approach_accel: 5.5}}
     grid:
       position.alpha: [[4.0, 4.0, 4.0]]
       position.lam: [[4.0, 4.0, 4.0]]

@@ -8,8 +8,13 @@ seed: 20261216                 # the robustness campaign's draws
 runs: 30
 robustness: false              # the error is the criterion here; the twin would double the CPU
 missions: [../missions/polygon_1m8.yaml]
+# approach_accel 5.5: these surfaces were flown (and the baselines tuned) with the shaped
+# approach braking at 5.5 m/s^2, the default until 2026-12-16; the default is now the
+# worst-case rule's 3.5 m/s^2 (docs/control.md), which shapes alpha >= 2.65 inside the 0.5 m
+# clamp. Pinned so that each command here flies what docs/campaigns.md reports.
 gains_grid:                    # layered over the mission's gains (alpha 2, lam 1.5 shipped)
   - name: cngftsm
+    base: {position: {approach_accel: 5.5}}
     grid:
       position.alpha: [[3.0, 3.0, 3.0]]
       position.lam: [[3.0, 3.0, 3.0], [2.0, 2.0, 2.0]]

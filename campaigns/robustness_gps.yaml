@@ -10,9 +10,13 @@ seed: 20261216
 runs: 200
 robustness: false
 missions: [../missions/polygon_1m8.yaml]
+# approach_accel 5.5: these surfaces were flown (and the baselines tuned) with the shaped
+# approach braking at 5.5 m/s^2, the default until 2026-12-16; the default is now the
+# worst-case rule's 3.5 m/s^2 (docs/control.md), which shapes alpha >= 2.65 inside the 0.5 m
+# clamp. Pinned so that each command here flies what docs/campaigns.md reports.
 controllers:
   - cngftsm
-  - {name: smpid, gains: {position: {alpha: [3.0, 3.0, 3.0], lam: [2.0, 2.0, 2.0], boundary_layer: 0.02}}}
+  - {name: smpid, gains: {position: {alpha: [3.0, 3.0, 3.0], lam: [2.0, 2.0, 2.0], boundary_layer: 0.02, approach_accel: 5.5}}}
 divergence: {max_error_m: 2.0}
 factors:
   # transport between the app and PX4 (companion computer, MAVLink over UDP)

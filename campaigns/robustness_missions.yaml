@@ -7,15 +7,19 @@ seed: 20261216
 runs: 150                      # x 3 missions x 4 controllers = 1,800 flights
 robustness: false
 missions: [../missions/hover.yaml, ../missions/square.yaml, ../missions/spiral.yaml]
+# approach_accel 5.5: these surfaces were flown (and the baselines tuned) with the shaped
+# approach braking at 5.5 m/s^2, the default until 2026-12-16; the default is now the
+# worst-case rule's 3.5 m/s^2 (docs/control.md), which shapes alpha >= 2.65 inside the 0.5 m
+# clamp. Pinned so that each command here flies what docs/campaigns.md reports.
 controllers:
   - cngftsm                    # the mission's gains, as fly --controller cngftsm
   # each baseline at its best of the 6 position surfaces of campaigns/gains_baselines*.yaml
   # (the polygon, the first 30 draws; the best: the fewest diverged draws, then the lowest
   # p95 of the completed ones; docs/campaigns.md "Results" 3). The surface reaches SM's c, k
   # and SMPID's kp, k, ki through control/config.baselines_follow_surface.
-  - {name: ngftsm, gains: {position: {alpha: [3.0, 3.0, 3.0], lam: [4.0, 4.0, 4.0], boundary_layer: 0.02}}}
-  - {name: sm, gains: {position: {alpha: [4.0, 4.0, 4.0], lam: [3.0, 3.0, 3.0], boundary_layer: 0.02}}}
-  - {name: smpid, gains: {position: {alpha: [3.0, 3.0, 3.0], lam: [2.0, 2.0, 2.0], boundary_layer: 0.02}}}
+  - {name: ngftsm, gains: {position: {alpha: [3.0, 3.0, 3.0], lam: [4.0, 4.0, 4.0], boundary_layer: 0.02, approach_accel: 5.5}}}
+  - {name: sm, gains: {position: {alpha: [4.0, 4.0, 4.0], lam: [3.0, 3.0, 3.0], boundary_layer: 0.02, approach_accel: 5.5}}}
+  - {name: smpid, gains: {position: {alpha: [3.0, 3.0, 3.0], lam: [2.0, 2.0, 2.0], boundary_layer: 0.02, approach_accel: 5.5}}}
 divergence: {max_error_m: 2.0}
 factors:
   # transport between the app and PX4 (companion computer, MAVLink over UDP)

@@ -11,8 +11,13 @@ seed: 20261216
 runs: 40
 robustness: false
 missions: [../missions/hover.yaml, ../missions/square.yaml, ../missions/spiral.yaml]
+# approach_accel 5.5: these surfaces were flown (and the baselines tuned) with the shaped
+# approach braking at 5.5 m/s^2, the default until 2026-12-16; the default is now the
+# worst-case rule's 3.5 m/s^2 (docs/control.md), which shapes alpha >= 2.65 inside the 0.5 m
+# clamp. Pinned so that each command here flies what docs/campaigns.md reports.
 gains_grid:
   - name: cngftsm
+    base: {position: {approach_accel: 5.5}}
     grid:
       position.alpha: [[3.0, 3.0, 3.0]]
       position.lam: [[3.0, 3.0, 3.0]]
