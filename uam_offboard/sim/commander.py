@@ -974,6 +974,7 @@ class Commander(_MissionMixin):
         if why is not None:
             return mavlink.MAV_RESULT_DENIED, [_statustext(4, why)]
         self.armed = True
+        self._set_home_here()
         self._arm_t = t_s
         self._taken_off = False
         self._landed_since = None
@@ -983,6 +984,16 @@ class Commander(_MissionMixin):
         self._drive()
         return mavlink.MAV_RESULT_ACCEPTED, [Outgoing(_statustext(6, "Armed by external command"),
                                                       "all")]
+
+    def _set_home_here(self) -> None:
+        """Home = the estimate now, as PX4's Commander::arm calls HomePosition::setHomePosition
+        (COM_HOME_EN = 1): home x/y/z is the *estimated* local position (fillLocalHomePos from
+        vehicle_local_position) and its altitude the estimated global altitude, so with a
+        biased estimate home is the biased point, not the local origin. HOME_POSITION
+        (endpoint.Telemetry) reports ``home_ned_m`` and its global form about the local
+        origin; takeoff, RTL, mission and fence altitudes above home follow it."""
+        self.home_ned_m = np.array(self.vehicle.pos_ned_m, dtype=float)
+        self.home_alt_amsl_m = float(self.home.alt_m) - float(self.home_ned_m[2])
 
     def _disarm(self, t_s, why: str, *, force: bool = False):
         if not self.armed:
