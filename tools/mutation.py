@@ -74,6 +74,24 @@ TESTS = [
 ]
 _STUDY_DIST = ["tests/unit/test_study.py::test_disturbance_reading_of_eq_39_40",
                "tests/unit/test_study.py::test_disturbances_live_with_the_model_and_the_old_path_reexports_them"]
+# the fast tests of the braking rule (control/config.py, approach_accel_rule) and of the
+# compiled flight-core helpers (control/fused.py); their study and whole-flight tests take
+# minutes under NUMBA_DISABLE_JIT and are left to the suite
+_SS2 = "tests/unit/test_ss2_approach_rule.py::"
+_SS2_RULE = [_SS2 + n for n in (
+    "test_eq39_bound_is_the_models_disturbance_on_every_axis",
+    "test_upward_disturbance_is_the_sign_that_lowers_the_thrust",
+    "test_constant_is_the_worst_case_rule_from_table_1_the_tilt_limit_and_eq39",
+    "test_rule_is_the_worst_corner_of_the_disturbance_box", "test_rule_edge_values",
+    "test_rule_rejects_bad_input", "test_rule_takes_inputs_just_inside_its_bounds",
+    "test_rule_refuses_infeasible_cases_with_the_reason",
+    "test_the_extractions_tilt_limit_passes_the_worst_case_force_at_the_rule_and_cuts_it_above")]
+_SC = "tests/unit/test_speed_core.py::"
+_SPEED_CORE = [_SC + n for n in (
+    "test_state_from_telemetry_equals_the_numpy_conversion",
+    "test_state_from_telemetry_takes_lists_and_odd_states",
+    "test_the_compiled_state_path_itself_is_taken_and_equals_numpy",
+    "test_the_compiled_quaternion_equals_rotations")]
 # the tests that can see a mutant of each module (a module not listed gets all of TESTS)
 TESTS_FOR = {
     "uam_offboard/model/disturbances.py": [_EQ, _MUT, *_STUDY_DIST],
@@ -83,7 +101,8 @@ TESTS_FOR = {
     "uam_offboard/model/propulsion.py": [_EQ, _MUT, "tests/unit/test_control_attitude.py"],
     "uam_offboard/control/config.py": [_EQ, _MUT, "tests/unit/test_control_docs_tables.py",
                                        "tests/unit/test_control_kernels_layout.py",
-                                       "tests/unit/test_control.py"],
+                                       "tests/unit/test_control.py", *_SS2_RULE],
+    "uam_offboard/control/fused.py": [*TESTS, *_SPEED_CORE],
     "uam_offboard/control/thrust.py": [_EQ, _MUT, "tests/unit/test_control.py"],
     "uam_offboard/control/attitude.py": [_EQ, _MUT, "tests/unit/test_control_attitude.py"],
     "uam_offboard/control/kernels.py": [_EQ, _MUT, "tests/unit/test_control_kernels_layout.py",

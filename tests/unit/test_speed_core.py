@@ -10,6 +10,7 @@ both ways gives equal error traces and summaries."""
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 from pathlib import Path
 
@@ -18,7 +19,7 @@ import pytest
 
 from uam_offboard.app.offline import OfflineOptions, fly_offline
 from uam_offboard.control import VehicleState
-from uam_offboard.control.fused import euler_zyx_to_quat_into
+from uam_offboard.control.fused import euler_zyx_to_quat_into, state_from_ned_into
 from uam_offboard.flight import setpoint as setpoint_mod
 from uam_offboard.flight.sequencer import TrackRef
 from uam_offboard.flight.setpoint import _state_from_ned, state_from_telemetry
@@ -162,6 +163,34 @@ def test_state_from_telemetry_equals_the_numpy_conversion(age):
         _state_from_ned(s, home, predict_s, old)
         for f in ("pos_m", "vel_m_s", "euler_rad", "omega_b_rad_s"):
             assert _same(getattr(new, f), getattr(old, f)), f
+
+
+def test_the_compiled_state_path_itself_is_taken_and_equals_numpy():
+    """state_from_ned_into called directly, not through state_from_telemetry (which falls
+    back to the numpy path on False or an exception, so a broken fast path would only cost
+    speed there): True and the numpy numbers for right sizes, with and without the
+    prediction; False and nothing written for any wrong size."""
+    rng = np.random.default_rng(12)
+    home = np.array([0.3, -0.2, -0.05])
+    for i in range(100):
+        s = _snap(rng, zeros=i % 7 == 0)
+        predict_s = (0.0, 0.004, 0.02)[i % 3]
+        st, ref = VehicleState(), VehicleState()
+        for f in ("pos_m", "vel_m_s", "euler_rad", "omega_b_rad_s"):
+            setattr(st, f, np.full(3, np.nan))
+        assert state_from_ned_into(s.pos_ned_m, s.vel_ned_m_s, s.q_ned, s.omega_frd_rad_s,
+                                   home, predict_s, st.pos_m, st.vel_m_s, st.euler_rad,
+                                   st.omega_b_rad_s) is True
+        _state_from_ned(s, home, predict_s, ref)
+        for f in ("pos_m", "vel_m_s", "euler_rad", "omega_b_rad_s"):
+            assert _same(getattr(st, f), getattr(ref, f)), (f, i)
+    sizes = [3, 3, 4, 3, 3, 3, 3, 3, 3]
+    for bad, delta in itertools.product(range(len(sizes)), (1, -1)):
+        ins = [np.ones(n + (delta if k == bad else 0)) for k, n in enumerate(sizes)]
+        outs = ins[5:]
+        before = [o.copy() for o in outs]
+        assert state_from_ned_into(*ins[:5], 0.01, *outs) is False, bad
+        assert all(_same(o, b) for o, b in zip(outs, before)), bad
 
 
 def test_state_from_telemetry_takes_lists_and_odd_states():

@@ -129,14 +129,27 @@ def test_rule_edge_values():
 def test_rule_rejects_bad_input(bad):
     kw = dict(max_tilt_deg=35.0, force_bound_n=5.0, total_mass_kg=2.8, gravity_m_s2=9.81,
               step_m_s2=0.5) | bad
-    with pytest.raises(ValueError, match="approach_accel_rule"):
+    with pytest.raises(ValueError, match="approach_accel_rule: need finite"):
         approach_accel_rule(**kw)
+
+
+def test_rule_takes_inputs_just_inside_its_bounds():
+    """The input check's bounds are open where the docstring says so, and no tighter: small
+    but valid numbers pass (a bound moved to 1 would refuse them)."""
+    # 0.5 deg, 0.5 kg, 0.5 m/s^2 of gravity, 1 mm/s^2 steps, no disturbance
+    assert approach_accel_rule(0.5, 0.0, 0.5, 0.5, step_m_s2=0.001) == pytest.approx(0.004)
+    assert approach_accel_rule(89.0, 0.5, 0.5, 9.81) > 0.0        # tilt just below 90, d < 1
+    # exactly one step of braking is enough (0.5 tan 45 deg = 0.49999999999999994 rounds to 1)
+    assert approach_accel_rule(45.0, 0.0, 1.0, 0.5, step_m_s2=0.5) == 0.5
 
 
 def test_rule_refuses_infeasible_cases_with_the_reason():
     # 30 N up on a 2.8 kg vehicle (m g = 27.5 N): no vertical thrust left
-    with pytest.raises(ValueError, match="lifts"):
+    with pytest.raises(ValueError, match=r"lifts the 2.8 kg vehicle \(m g = 27.468 N\)"):
         approach_accel_rule(35.0, 30.0, 2.8, 9.81)
+    # exactly m g up: no thrust left either (the check is <= 0, not < 0)
+    with pytest.raises(ValueError, match="lifts"):
+        approach_accel_rule(35.0, 10.0, 1.0, 10.0)
     # 10 deg: F_z tan 10 deg = 22.47 * 0.176 = 3.96 N < the 5 N on the held axis
     with pytest.raises(ValueError, match="held axis"):
         approach_accel_rule(10.0, 5.0, 2.8, 9.81)
