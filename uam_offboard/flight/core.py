@@ -40,6 +40,7 @@ from uam_offboard.flight.sequencer import (
     Step,
 )
 from uam_offboard.flight.setpoint import (
+    ARM_STALE_S,
     OffboardControl,
     Setpoint,
     build_offboard_control,
@@ -199,7 +200,10 @@ class Flight:
         if src is not None and ctl is not None:
             state = self.state
             if src.needs_state:
-                state_from_telemetry(snap, self.home_ned_m, state, src.arm_at(t), None)
+                # the commanded joints only when the arm's telemetry is stale (ApproachRef's
+                # arm_at evaluates the whole reference, which src.at below does again)
+                arm_fb = None if snap.age_arm_s < ARM_STALE_S else src.arm_at(t)
+                state_from_telemetry(snap, self.home_ned_m, state, arm_fb, None)
                 ref = src.at(t, state)
             else:
                 ref = src.at(t)
