@@ -101,6 +101,7 @@ _IDLE, _ATT, _RATES, _POS = 0, 1, 2, 3
 _SERVO = ARM_MODES["servo"]
 _S6 = np.array([1.0, -1.0, -1.0, 1.0, -1.0, -1.0])  # frames.S on (p, Phi): z-up <-> NED
 _SQ = np.array([1.0, 1.0, -1.0, -1.0])   # frames.quat_ned_to_zup as a product (exact)
+_SQ0, _SQ1, _SQ2, _SQ3 = _SQ.tolist()
 
 # cfg layout
 C_MTOT, C_G, C_I, C_TMAX, C_FAC, C_HOVER, C_TAU_M, C_TAUMAX, C_TILT = 0, 1, 2, 5, 6, 7, 8, 9, 12
@@ -588,6 +589,25 @@ class SimVehicle:
             sp[S_RATES:S_RATES + 3] = np.nan
         else:
             sp[S_RATES:S_RATES + 3] = frd_to_flu(rates)
+        self._mode = _ATT
+
+    def command_attitude_unchecked(self, q_ned_frd: np.ndarray, thrust_norm: float) -> None:
+        """:meth:`command_attitude` without feed-forward rates, for a caller that has made
+        the checks: ``q_ned_frd`` a float64 array (4,) whose norm is finite and > 0.5,
+        ``thrust_norm`` a finite float (the commander's SET_ATTITUDE_TARGET rules, which
+        refuse anything else). The same numbers to the last bit: q / |q| (numpy's dot),
+        times the NED -> z-up signs, and the thrust clipped to 0..1."""
+        nq = math.sqrt(float(q_ned_frd.dot(q_ned_frd)))
+        w, x, y, z = q_ned_frd.tolist()
+        sp = self._sp
+        sp[S_Q] = (w / nq) * _SQ0
+        sp[S_Q + 1] = (x / nq) * _SQ1
+        sp[S_Q + 2] = (y / nq) * _SQ2
+        sp[S_Q + 3] = (z / nq) * _SQ3
+        u = float(thrust_norm)
+        u = 0.0 if 0.0 > u else u                 # min(max(u, 0.0), 1.0)
+        sp[S_U] = 1.0 if 1.0 < u else u
+        sp[S_RATES:S_RATES + 3] = np.nan
         self._mode = _ATT
 
     def command_rates(self, body_rates_frd_rad_s, thrust_norm: float) -> None:
