@@ -12,7 +12,7 @@ per cell, minus the sag ``current * BAT1_R_INTERNAL``. PX4's warning levels
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
@@ -34,30 +34,60 @@ class Battery:
     current_a: float = 0.0
     warning: int = WARNING_NONE
     _t: float | None = None
+    # (ParamStore.version, the numbers update() derives from the parameters)
+    _k: tuple = field(default=(None,), init=False, repr=False, compare=False)
 
     def update(self, t_s: float, armed: bool, thrust_norm: float, p) -> int | None:
-        """Advance to ``t_s``; returns the new warning level when it rose, else None."""
-        dt = 0.0 if self._t is None else min(max(t_s - self._t, 0.0), 1.0)
+        """Advance to ``t_s``; returns the new warning level when it rose, else None.
+
+        ``p``: the parameters (``ParamStore``, or a mapping); the numbers derived from them
+        are kept until ``p.version`` changes (a mapping without one: every call)."""
+        t0 = self._t
         self._t = t_s
-        hover = max(p["MPC_THR_HOVER"], 0.05)
-        cap_mah = p["BAT1_CAPACITY"]
-        hover_a = cap_mah * 3.6 / max(p["UAM_BAT_FLIGHT_S"], 1.0)   # mAh -> A over the time
-        self.current_a = hover_a * max(thrust_norm, 0.0) / hover if armed else 0.3
-        if armed and dt > 0.0:
-            used = self.current_a * dt / 3.6                        # mAh
-            self.consumed_mah += used
-            self.remaining = max(self.remaining - used / cap_mah, 0.0)
+        if t0 is None:
+            dt = 0.0
+        else:                           # min(max(t_s - t0, 0.0), 1.0)
+            dt = t_s - t0
+            dt = 0.0 if 0.0 > dt else dt
+            dt = 1.0 if 1.0 < dt else dt
+        k = self._k
+        version = getattr(p, "version", None)
+        if version is None or k[0] != version:
+            k = self._constants(p, version)
+        _, hover, cap_mah, hover_a, emerg, crit, low, worst = k
+        if armed:
+            u = 0.0 if 0.0 > thrust_norm else thrust_norm          # max(thrust_norm, 0.0)
+            self.current_a = hover_a * u / hover
+            if dt > 0.0:
+                used = self.current_a * dt / 3.6                    # mAh
+                self.consumed_mah += used
+                r = self.remaining - used / cap_mah
+                self.remaining = 0.0 if 0.0 > r else r              # max(r, 0.0)
+        else:
+            self.current_a = 0.3
+        rem = self.remaining
+        if not rem < worst and self.warning >= WARNING_NONE:
+            return None                 # above every threshold: level NONE, nothing rose
         level = WARNING_NONE
-        if self.remaining < p["BAT_EMERGEN_THR"]:
+        if rem < emerg:
             level = WARNING_EMERGENCY
-        elif self.remaining < p["BAT_CRIT_THR"]:
+        elif rem < crit:
             level = WARNING_CRITICAL
-        elif self.remaining < p["BAT_LOW_THR"]:
+        elif rem < low:
             level = WARNING_LOW
         if level > self.warning:
             self.warning = level
             return level
         return None
+
+    def _constants(self, p, version) -> tuple:
+        cap_mah = p["BAT1_CAPACITY"]
+        emerg, crit, low = p["BAT_EMERGEN_THR"], p["BAT_CRIT_THR"], p["BAT_LOW_THR"]
+        k = (version, max(p["MPC_THR_HOVER"], 0.05), cap_mah,
+             cap_mah * 3.6 / max(p["UAM_BAT_FLIGHT_S"], 1.0),       # mAh -> A over the time
+             emerg, crit, low, max(emerg, crit, low))
+        self._k = k
+        return k
 
     def voltage_v(self, p) -> float:
         cells = int(p["BAT1_N_CELLS"])

@@ -33,6 +33,7 @@ PX4 behaviour it mirrors (docs/simulator.md has the table with the PX4 source of
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
 import struct
@@ -252,10 +253,19 @@ def _float_bits_to_int(f: float) -> int:
     return struct.unpack("<i", struct.pack("<f", f))[0]
 
 
+#: every ParamStore's version is drawn from here: unique across stores, so a cache keyed on
+#: it notices a changed value and a swapped store alike
+_PARAM_VERSIONS = itertools.count(1)
+
+
 class ParamStore:
-    """The parameter table with PX4's byte-wise encoding of int params over MAVLink."""
+    """The parameter table with PX4's byte-wise encoding of int params over MAVLink.
+
+    ``version`` changes with every value set (the commander keeps the numbers its per-tick
+    rules read in a view refreshed when it changes)."""
 
     def __init__(self, specs: tuple[ParamSpec, ...] = PARAM_SPECS, **initial: float):
+        self.version = next(_PARAM_VERSIONS)
         self.specs = tuple(specs)
         self._index = {s.name: i for i, s in enumerate(self.specs)}
         self._values = {s.name: (int(s.default) if s.kind == "i" else float(s.default))
@@ -291,6 +301,7 @@ class ParamStore:
         if not spec.lo <= value <= spec.hi:
             return f"{name}: expected {spec.lo:g}..{spec.hi:g} [{spec.unit}], got {value:g}"
         self._values[name] = int(value) if spec.kind == "i" else float(value)
+        self.version = next(_PARAM_VERSIONS)
         return None
 
     def decode_wire(self, name: str, wire_value: float, wire_type: int) -> float:
@@ -710,6 +721,14 @@ class Commander(_MissionMixin):
         self._stick_ref = None                 # sticks when an auto mode began (override)
         self._texts_t: dict[str, float] = {}
         self._last_cmd: dict[tuple[int, int], tuple[tuple, float, tuple]] = {}
+        # the attitude command after SET_ATTITUDE_TARGET's checks (SimVehicle's; a vehicle
+        # without it gets the checked command_attitude)
+        self._att_unchecked = getattr(vehicle, "command_attitude_unchecked", None)
+        # the parameters update() reads every tick, as of ParamStore.version _pv_version
+        self._pv_version = -1
+        self._of_loss_t = self._of_stale_t = 0.0
+        self._fence_off = False               # no GF_MAX_* cylinder and no fence items
+        self._fence_seen: Fence | None = None
         self.vehicle.command_idle()
 
     # ------------------------------------------------------------------ read-outs
@@ -1366,8 +1385,13 @@ class Commander(_MissionMixin):
         if sp is None:
             v.command_idle()
         elif sp.kind == "attitude":
-            v.command_attitude(np.array(sp.q), sp.thrust,
-                               None if sp.yaw_rate is None else np.array([0.0, 0.0, sp.yaw_rate]))
+            if sp.yaw_rate is None and self._att_unchecked is not None:
+                # an attitude Setpoint comes from sim/setpoints.attitude_target only, whose
+                # checks are the vehicle's: a finite unit q, a finite thrust in 0..1
+                self._att_unchecked(np.array(sp.q), sp.thrust)
+            else:
+                v.command_attitude(np.array(sp.q), sp.thrust, None if sp.yaw_rate is None
+                                   else np.array([0.0, 0.0, sp.yaw_rate]))
         elif sp.kind == "rates":
             v.command_rates(np.array(sp.rates), sp.thrust)
         else:
@@ -1413,46 +1437,79 @@ class Commander(_MissionMixin):
 
     # ------------------------------------------------------------------ time
     def update(self, t_s: float) -> list[Outgoing]:
-        """Run the timed rules at sim time ``t_s`` (failsafes, mode progress, auto-disarm)."""
+        """Run the timed rules at sim time ``t_s`` (failsafes, mode progress, auto-disarm).
+
+        Every tick, in this order: the mission protocol's retries, the battery and its
+        warnings, manual-control loss, offboard loss and staleness, the manual modes, the
+        progress of TAKEOFF/RTL/ORBIT/MISSION, the geofence, auto-disarm. The parameters
+        these rules read are taken from a view refreshed when the store's version changes;
+        a rule that cannot fire (no sticks seen since arming, no fence) is one test."""
         self._t = t_s
-        out: list[Outgoing] = _wrap(self.missions.update(t_s))
+        outs = self.missions.update(t_s)
+        out: list[Outgoing] = _wrap(outs) if outs else []
         v = self.vehicle
-        landed = bool(v.landed)
-        if self.armed and not landed:
+        landed = bool(v.landed)       # the land detector moves only when the vehicle steps
+        if self._pv_version != self.params.version or self.fence is not self._fence_seen:
+            self._refresh_param_view()
+        armed = self.armed
+        if armed and not landed:
             self._taken_off = True
-        level = self.battery.update(t_s, self.armed, float(getattr(v, "thrust_norm", 0.0)),
-                                    self.params)
+        # disarmed, the battery's drain does not depend on the thrust (Battery.update)
+        level = self.battery.update(t_s, armed, float(getattr(v, "thrust_norm", 0.0))
+                                    if armed else 0.0, self.params)
         if level is not None:
             out += self._battery_warning(level, t_s)
-        if self.armed:
+        if self.armed and self._rc_required:
             out += self._rc_loss(t_s)
         if self.armed and self.mode is OFFBOARD:
-            lost = not t_s < self._sp_last_t + self.params["COM_OF_LOSS_T"]
-            stale = not lost and self._stale(t_s)
+            lost = not t_s < self._sp_last_t + self._of_loss_t
+            stale_t = self._of_stale_t
+            # _stale(t_s), with the view's UAM_OF_STALE_T
+            stale = not lost and stale_t > 0.0 and t_s - self._sp_content_since_t > stale_t
             if lost or stale:
                 out += self._offboard_failsafe(t_s, "stale" if stale else "lost")
-            elif self._sp is not None and self._sp.kind == "trajectory" and \
-                    self._sp.yaw is None and self._sp.yaw_rate is not None:
-                self._apply_setpoint(t_s)          # the yaw keeps turning between messages
+            else:
+                sp = self._sp
+                if sp is not None and sp.kind == "trajectory" and sp.yaw is None and \
+                        sp.yaw_rate is not None:
+                    self._apply_setpoint(t_s)      # the yaw keeps turning between messages
         if self.armed and self.mode in _MANUAL_MODES:
             self._fly_manual(t_s)
         if self.armed:
-            if self.mode is TAKEOFF and abs(v.pos_ned_m[2] - self._takeoff_target[2]) < \
+            mode = self.mode
+            if mode is TAKEOFF and abs(v.pos_ned_m[2] - self._takeoff_target[2]) < \
                     TAKEOFF_REACHED_M:
                 self._hold_target = (self._takeoff_target.copy(), float(v.euler_ned_rad[2]))
                 self.mode = HOLD
                 self.heartbeat_due = True
                 self._drive()
                 out.append(Outgoing(_statustext(6, "Takeoff done: Mode: HOLD"), "all"))
-            elif self.mode is RTL:
+            elif mode is RTL:
                 out += self._rtl_progress()
-            elif self.mode is ORBIT:
+            elif mode is ORBIT:
                 self._fly_orbit(t_s)
-            elif self.mode is MISSION:
+            elif mode is MISSION:
                 out += self._mission_step(t_s)
-            out += self._geofence_check(t_s)
-            out += self._auto_disarm(t_s, landed)
+            if self.armed and not landed and self._fence_off:
+                self._fence_breached = False     # _geofence_check: always inside
+            else:
+                out += self._geofence_check(t_s)
+            if landed and self.armed:
+                out += self._auto_disarm(t_s, landed)
+            else:
+                self._landed_since = None        # _auto_disarm in the air
         return out
+
+    def _refresh_param_view(self) -> None:
+        """The numbers update() reads every tick, from the parameters as they are now."""
+        p = self.params
+        self._pv_version = p.version
+        self._of_loss_t = p["COM_OF_LOSS_T"]
+        self._of_stale_t = p["UAM_OF_STALE_T"]
+        fence = self.fence
+        self._fence_seen = fence
+        self._fence_off = (not p["GF_MAX_HOR_DIST"] > 0 and not p["GF_MAX_VER_DIST"] > 0
+                           and fence.empty)
 
     def _auto_disarm(self, t_s: float, landed: bool) -> list[Outgoing]:
         if not landed or not self.armed:

@@ -32,6 +32,7 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -55,14 +56,16 @@ _YAW_IGNORE = mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE
 _YAWRATE_IGNORE = mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
 
 
-@dataclass(frozen=True)
-class Setpoint:
+class Setpoint(NamedTuple):
     """One offboard setpoint (NED/FRD, SI). ``kind``: "attitude", "rates" or "trajectory".
 
     trajectory: ``pos``/``vel``/``acc`` are 3-tuples with NaN for axes not set (or None when
     no axis is set); ``yaw``/``yaw_rate`` None when not set. attitude: ``q`` (NED <- FRD,
     w x y z, unit), ``thrust`` 0..1, ``yaw_rate`` feed-forward or None. rates: ``rates``
     (roll, pitch, yaw; yaw 0 when ignored), ``thrust``.
+
+    An immutable record built for every accepted message (a named tuple: a tenth of a
+    frozen dataclass's construction cost, the same fields, equality and hash).
     """
 
     kind: str
@@ -94,40 +97,73 @@ def parse_attitude_target(msg) -> Setpoint | Refused:
                            msg.body_yaw_rate, msg.thrust, getattr(msg, "thrust_body", None))
 
 
+def _attitude_rule(m: int) -> tuple[bool, bool, int, bool]:
+    """What a SET_ATTITUDE_TARGET type_mask asks for: (use the attitude, use the roll and
+    pitch rates, where the thrust is (_THRUST_FIELD / _THRUST_BODY / _THRUST_NONE), the yaw
+    rate ignored)."""
+    thr = _THRUST_BODY if m & THRUST_BODY_SET else _THRUST_NONE if m & _THR_IGNORE \
+        else _THRUST_FIELD
+    return (not m & _ATT_IGNORE, not (m & _ROLL_RATE_IGNORE) and not (m & _PITCH_RATE_IGNORE),
+            thr, bool(m & _YAW_RATE_IGNORE))
+
+
+_THRUST_FIELD, _THRUST_BODY, _THRUST_NONE = 0, 1, 2
+#: the rule of each 8-bit type_mask, decoded once (a message's mask is a uint8)
+_ATTITUDE_RULES = tuple(_attitude_rule(m) for m in range(256))
+_DROPPED = Refused("")
+_BAD_THRUST = Refused("SET_ATTITUDE_TARGET: thrust not finite")
+_BAD_QUAT = Refused("SET_ATTITUDE_TARGET: invalid quaternion")
+_BAD_RATES = Refused("SET_ATTITUDE_TARGET: rates not finite")
+_INF = math.inf
+_new = tuple.__new__
+
+
 def attitude_target(type_mask: int, q, body_roll_rate: float, body_pitch_rate: float,
                     body_yaw_rate: float, thrust: float, thrust_body=None) -> Setpoint | Refused:
     """:func:`parse_attitude_target` of a SET_ATTITUDE_TARGET given as its fields (the
-    offline loop hands the commander the numbers MAVSDK would put in the message)."""
+    offline loop hands the commander the numbers MAVSDK would put in the message).
+
+    The numbers are PX4's and ours as the module docstring says; the quaternion's norm is
+    numpy's (``sqrt(q.dot(q))``, what ``np.linalg.norm`` computes: the BLAS dot of this
+    machine) and its four quotients IEEE divisions, the same bits as ``q / n``."""
     m = int(type_mask)
-    use_att = not m & _ATT_IGNORE
-    use_rates = not (m & _ROLL_RATE_IGNORE) and not (m & _PITCH_RATE_IGNORE)
+    use_att, use_rates, thr, yaw_ign = (_ATTITUDE_RULES[m] if 0 <= m < 256
+                                        else _attitude_rule(m))
     thrust_field = thrust
-    if m & THRUST_BODY_SET:
+    if thr == _THRUST_FIELD:
+        thrust = float(thrust)
+    elif thr == _THRUST_BODY:
         tb = thrust_body or (0.0, 0.0, 0.0)
         thrust = -float(tb[2])          # multicopter: thrust along -z (FRD)
-    elif m & _THR_IGNORE:
-        return Refused("")              # PX4 v1.16.2+: no thrust, no offboard signal
     else:
-        thrust = float(thrust)
-    if not math.isfinite(thrust):
-        return Refused("SET_ATTITUDE_TARGET: thrust not finite")
-    thrust = min(max(thrust, 0.0), 1.0)
+        return _DROPPED                 # PX4 v1.16.2+: no thrust, no offboard signal
+    if not -_INF < thrust < _INF:
+        return _BAD_THRUST
+    # min(max(thrust, 0.0), 1.0), argument order and signed zeros included
+    thrust = 0.0 if 0.0 > thrust else thrust
+    thrust = 1.0 if 1.0 < thrust else thrust
     key = ("att", m, tuple(q), body_roll_rate, body_pitch_rate, body_yaw_rate, thrust_field)
     if use_att:
-        q = np.asarray(q, dtype=float)
-        qf = q.ravel()      # np.linalg.norm(q) is sqrt(qf.dot(qf)): the same, without its checks
-        n = math.sqrt(float(qf.dot(qf)))
-        if not (math.isfinite(n) and n > 0.5):
-            return Refused("SET_ATTITUDE_TARGET: invalid quaternion")
-        yaw_rate = None if m & _YAW_RATE_IGNORE else _finite_or_none(body_yaw_rate)
-        return Setpoint("attitude", q=tuple(q / n), thrust=thrust, yaw_rate=yaw_rate, key=key)
+        qa = np.asarray(q, dtype=float)
+        qf = qa if qa.ndim == 1 else qa.ravel()
+        n = math.sqrt(float(qf.dot(qf)))   # np.linalg.norm(q), without its checks
+        if not 0.5 < n < _INF:
+            return _BAD_QUAT
+        yaw_rate = None if yaw_ign else _finite_or_none(body_yaw_rate)
+        if qa.shape == (4,):
+            w, x, y, z = qa.tolist()
+            qn = (w / n, x / n, y / n, z / n)
+        else:
+            qn = tuple(qa / n)
+        return _new(Setpoint, ("attitude", None, None, None, None, yaw_rate, qn, None, thrust,
+                               key))
     if use_rates:
         r = [float(body_roll_rate), float(body_pitch_rate),
-             0.0 if m & _YAW_RATE_IGNORE else float(body_yaw_rate)]
+             0.0 if yaw_ign else float(body_yaw_rate)]
         if not all(math.isfinite(x) for x in r):
-            return Refused("SET_ATTITUDE_TARGET: rates not finite")
+            return _BAD_RATES
         return Setpoint("rates", rates=tuple(r), thrust=thrust, key=key)
-    return Refused("")                  # neither attitude nor roll+pitch rates: dropped
+    return _DROPPED                     # neither attitude nor roll+pitch rates: dropped
 
 
 def _axes(values, mask: int, bits: tuple[int, int, int]):
