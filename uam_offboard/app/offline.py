@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -107,6 +108,7 @@ class _InProcessVehicle:
         self.texts: list[str] = []
         self._readout = np.zeros(READOUT_LEN)
         self._mode_seen, self._mode_name = None, "UNKNOWN"
+        self._bound: tuple | None = None       # (snapshot, read-out buffer) of bind()
 
     def _take(self, outs) -> int | None:
         """Collect the STATUSTEXTs of ``outs``; return the COMMAND_ACK result if any."""
@@ -153,15 +155,18 @@ class _InProcessVehicle:
     def setpoint(self, q_ned, thrust_norm: float, t_s: float) -> None:
         """The SET_ATTITUDE_TARGET MAVSDK's ``set_attitude`` sends (type_mask 7: body rates
         ignored), handed to the commander as its fields; with ``as_message`` as the
-        pymavlink message itself (the same rules: ``sim/setpoints.attitude_target``)."""
-        q = [float(x) for x in q_ned]
+        pymavlink message itself (the same rules: ``sim/setpoints.attitude_target``).
+        ``q_ned``: four floats (a list; any sequence of four numbers is taken)."""
+        q = q_ned if type(q_ned) is list else [float(x) for x in q_ned]
         if self.as_message:
             msg = mavlink.MAVLink_set_attitude_target_message(
                 int(t_s * 1e3) & 0xFFFFFFFF, 1, 1, 7, q, 0.0, 0.0, 0.0, float(thrust_norm))
             self._take(self.cmd.handle_message(msg, t_s))
         else:
-            self._take(self.cmd.handle_attitude_target(7, q, 0.0, 0.0, 0.0, float(thrust_norm),
-                                                       t_s))
+            outs = self.cmd.handle_attitude_target(7, q, 0.0, 0.0, 0.0, float(thrust_norm),
+                                                   t_s)
+            if outs:
+                self._take(outs)
 
     def arm_joints(self, q_rad, t_s: float) -> None:
         p = (arm_rad_to_actuator(float(q_rad[0])), arm_rad_to_actuator(float(q_rad[1])),
@@ -179,6 +184,20 @@ class _InProcessVehicle:
         snap.in_air = not bool(v.landed)
         snap.connected = True
 
+    def bind(self, snap: TelemetrySnapshot, readout: np.ndarray) -> None:
+        """Make ``snap``'s position ... arm-rate arrays views of ``readout`` (layout
+        ``R_*``), the buffer ``SimVehicle.step(..., sample=readout)`` writes: a sample is
+        then in the snapshot as the physics call returns, and :meth:`snapshot` of that
+        buffer sets only the scalars. A lost sample (no ``sample=``) leaves the buffer, and
+        so the snapshot, as it was."""
+        snap.pos_ned_m = readout[R_POS:R_POS + 3]
+        snap.vel_ned_m_s = readout[R_VEL:R_VEL + 3]
+        snap.q_ned = readout[R_Q:R_Q + 4]
+        snap.omega_frd_rad_s = readout[R_OM:R_OM + 3]
+        snap.arm_rad = readout[R_ARM:R_ARM + 2]
+        snap.arm_rate_rad_s = readout[R_ARM_RATE:R_ARM_RATE + 2]
+        self._bound = (snap, readout)
+
     def snapshot(self, snap: TelemetrySnapshot, t_sample_s: float,
                  readout: np.ndarray | None = None) -> None:
         """What the link's telemetry would hold: the simulator's read-outs (its estimate in
@@ -191,12 +210,14 @@ class _InProcessVehicle:
             v.step(0, sample_after=0, sample=r)
         else:
             r = readout
-        snap.pos_ned_m[:] = r[R_POS:R_POS + 3]
-        snap.vel_ned_m_s[:] = r[R_VEL:R_VEL + 3]
-        snap.q_ned[:] = r[R_Q:R_Q + 4]
-        snap.omega_frd_rad_s[:] = r[R_OM:R_OM + 3]
-        snap.arm_rad[:] = r[R_ARM:R_ARM + 2]
-        snap.arm_rate_rad_s[:] = r[R_ARM_RATE:R_ARM_RATE + 2]
+        b = self._bound
+        if b is None or b[0] is not snap or b[1] is not r:     # not bind()'s views of r
+            snap.pos_ned_m[:] = r[R_POS:R_POS + 3]
+            snap.vel_ned_m_s[:] = r[R_VEL:R_VEL + 3]
+            snap.q_ned[:] = r[R_Q:R_Q + 4]
+            snap.omega_frd_rad_s[:] = r[R_OM:R_OM + 3]
+            snap.arm_rad[:] = r[R_ARM:R_ARM + 2]
+            snap.arm_rate_rad_s[:] = r[R_ARM_RATE:R_ARM_RATE + 2]
         snap.posvel_seq += 1
         snap.attitude_seq += 1
         snap.posvel_rx_s = t_sample_s
@@ -206,9 +227,13 @@ class _InProcessVehicle:
         if mode is not self._mode_seen:      # a pure function of the (frozen) mode
             self._mode_seen, self._mode_name = mode, px4_mode_name(mode.custom_mode)
         snap.flight_mode = self._mode_name
-        snap.landed_state = landed_state_name(c.landed_state_of(landed))
+        snap.landed_state = _LANDED_NAMES[c.landed_state_of(landed)]
         snap.in_air = not landed
         snap.connected = True
+
+
+#: MAV_LANDED_STATE (a uint8) -> MAVSDK's name: flight/vocabulary.landed_state_name
+_LANDED_NAMES = {k: landed_state_name(k) for k in range(256)}
 
 
 def fly_offline(mission: Mission, params: UamParams | None = None,
@@ -258,15 +283,18 @@ def fly_offline(mission: Mission, params: UamParams | None = None,
                                              approach_from_velocity=o.approach_from_velocity))
     mach = flight.machine
     snap = TelemetrySnapshot()
+    readout = np.zeros(READOUT_LEN)
+    sim.bind(snap, readout)          # the telemetry arrays are views of the sample buffer
     k_now = int(round(v.t_s / dt_phys))
     t = k_now * dt_phys
-    sim.snapshot(snap, t)
+    v.step(0, sample_after=0, sample=readout)
+    sim.snapshot(snap, t, readout)
     snap.t_s = t
     snap.age_posvel_s = snap.age_attitude_s = snap.age_rates_s = snap.age_arm_s = 0.0
     snap.age_any_s = 0.0
     actions = flight.preflight_done(t, snap, hover_thrust_norm=cmd.params["MPC_THR_HOVER"],
                                     thr_mdl_fac=cmd.params["THR_MDL_FAC"])
-    pending: list[tuple[int, np.ndarray, float]] = []    # (physics step, q_ned, thrust)
+    pending: deque[tuple[int, list[float], float]] = deque()  # (physics step, q_ned, thrust)
     k_last_sp = 0            # delivery step of the newest pending setpoint (FIFO)
     sp_lost = tel_lost = sp_sent = 0
     streaming = False
@@ -295,55 +323,69 @@ def fly_offline(mission: Mission, params: UamParams | None = None,
                 results.append((a.token, ok, msg, name))
         return False
 
-    readout = np.zeros(READOUT_LEN)
+    # the loop's own names, bound once (one tick is a few microseconds of Python)
+    v_step, snapshot, status = v.step, sim.snapshot, sim.status
+    tick, cmd_update, send_setpoint = flight.tick, cmd.update, sim.setpoint
+    popleft, push = pending.popleft, pending.append
+    tel_delay = o.telemetry_delay_s
+    arm_telemetry, keep_trace, land = o.arm_telemetry, o.keep_trace, o.land
+    n_sample = n_tick - n_tel
+    inf = math.inf
     done = perform(actions)
     while not done:
-        for token, ok, msg, name in results:
-            mach.command_done(token, ok, msg, result_name=name)
-        results.clear()
+        if results:
+            for token, ok, msg, name in results:
+                mach.command_done(token, ok, msg, result_name=name)
+            results.clear()
         if not lossy:
             # to the tick, sampling the telemetry telemetry_delay_s before it on the way
-            v.step(n_tick, sample_after=n_tick - n_tel, sample=readout)
-            sim.snapshot(snap, t + period - o.telemetry_delay_s, readout)
+            v_step(n_tick, sample_after=n_sample, sample=readout)
+            snapshot(snap, t + period - tel_delay, readout)
             k_now += n_tick
             t = k_now * dt_phys
             snap.t_s = t
             snap.age_posvel_s = snap.age_attitude_s = snap.age_rates_s = snap.age_arm_s = \
-                o.telemetry_delay_s
-            if not o.arm_telemetry:
-                snap.age_arm_s = math.inf
+                tel_delay
+            if not arm_telemetry:
+                snap.age_arm_s = inf
         else:
             n_age = n_tel
             if tel_jit:
                 n_age += int(round(abs(float(link_rng.normal(0.0, tel_jit))) / dt_phys))
             lost = bool(tel_loss) and float(link_rng.random()) < tel_loss
             if lost or n_age >= n_tick:      # lost, or overtaken by the next sample
-                v.step(n_tick)
-                sim.status(snap)
+                v_step(n_tick)
+                status(snap)
                 tel_lost += 1
             else:
-                v.step(n_tick, sample_after=n_tick - n_age, sample=readout)
-                sim.snapshot(snap, (k_now + n_tick - n_age) * dt_phys, readout)
+                v_step(n_tick, sample_after=n_tick - n_age, sample=readout)
+                snapshot(snap, (k_now + n_tick - n_age) * dt_phys, readout)
             k_now += n_tick
             t = k_now * dt_phys
             snap.t_s = t
             snap.age_posvel_s = snap.age_attitude_s = snap.age_rates_s = snap.age_arm_s = \
                 t - snap.posvel_rx_s
-            if not o.arm_telemetry:
-                snap.age_arm_s = math.inf
-        snap.age_any_s = o.telemetry_delay_s
+            if not arm_telemetry:
+                snap.age_arm_s = inf
+        snap.age_any_s = tel_delay
         while pending and pending[0][0] <= k_now:   # setpoints whose time has come
-            _, qsp, u = pending.pop(0)
-            sim.setpoint(qsp, u, t)
-        sim._take(cmd.update(t))
-        texts, sim.texts = tuple(sim.texts), []
-        out = flight.tick(t, snap, texts)
-        done = perform(out.actions)
+            _, qsp, u = popleft()
+            send_setpoint(qsp, u, t)
+        outs = cmd_update(t)
+        if outs:
+            sim._take(outs)
+        if sim.texts:
+            texts, sim.texts = tuple(sim.texts), []
+        else:
+            texts = ()
+        out = tick(t, snap, texts)
+        if out.actions:
+            done = perform(out.actions)
         sp = out.setpoint
         if out.send and streaming:
             sp_sent += 1
             if not lossy:
-                pending.append((k_now + n_sp, sp.q_ned.copy(), sp.thrust_norm))
+                push((k_now + n_sp, sp.q_ned.tolist(), float(sp.thrust_norm)))
             elif sp_loss and float(link_rng.random()) < sp_loss:
                 sp_lost += 1
             else:
@@ -351,13 +393,13 @@ def fly_offline(mission: Mission, params: UamParams | None = None,
                 if sp_jit:
                     k_del += int(round(abs(float(link_rng.normal(0.0, sp_jit))) / dt_phys))
                 k_last_sp = max(k_del, k_last_sp)
-                pending.append((k_last_sp, sp.q_ned.copy(), sp.thrust_norm))
+                push((k_last_sp, sp.q_ned.tolist(), float(sp.thrust_norm)))
         if sp is not None and not sp.valid and mach.engaged:
             invalid += 1
         if out.arm_rad is not None and streaming:
             sim.arm_joints(out.arm_rad, t)
             flight.arm_limiter.sent(t, out.arm_rad)
-        if o.keep_trace and mach.step_ in tr_phase and sp is not None:
+        if keep_trace and mach.step_ in tr_phase and sp is not None:
             qn = snap.q_ned
             e = (np.array(out.pos_error_m) if out.pos_error_m is not None
                  else out.ref.pos_m - flight.obs.pos_m if out.ref is not None
@@ -371,7 +413,7 @@ def fly_offline(mission: Mission, params: UamParams | None = None,
             trace["tilt_deg"].append(math.degrees(math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (
                 qn[1] * qn[1] + qn[2] * qn[2]))))))
             trace["tilt_sp_deg"].append(sp.tilt_deg if sp.valid else math.nan)
-        if not o.land and mach.tracking_done:
+        if not land and mach.tracking_done:
             break
         if t > t_max and not done:
             mach.abort(t, "timeout", f"offline flight longer than {t_max:g} s")
