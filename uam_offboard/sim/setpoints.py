@@ -40,6 +40,8 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from uam_offboard.rotations import quat_to_R  # noqa: E402
+from uam_offboard.sim.blasnorm import EXACT as _EXACT  # noqa: E402
+from uam_offboard.sim.blasnorm import unit_quaternion  # noqa: E402
 
 __all__ = ["Setpoint", "Refused", "parse_attitude_target", "attitude_target",
            "parse_position_target_local",
@@ -118,6 +120,15 @@ _INF = math.inf
 _new = tuple.__new__
 
 
+def _unit_list(q: list):
+    """(|q|, q/|q| as four floats) of a list of four numbers by the compiled norm (numpy's
+    on this machine: ``blasnorm.EXACT``), or None for anything it cannot take."""
+    try:
+        return unit_quaternion(q[0], q[1], q[2], q[3])
+    except (TypeError, ValueError, OverflowError):
+        return None
+
+
 def attitude_target(type_mask: int, q, body_roll_rate: float, body_pitch_rate: float,
                     body_yaw_rate: float, thrust: float, thrust_body=None) -> Setpoint | Refused:
     """:func:`parse_attitude_target` of a SET_ATTITUDE_TARGET given as its fields (the
@@ -144,17 +155,23 @@ def attitude_target(type_mask: int, q, body_roll_rate: float, body_pitch_rate: f
     thrust = 1.0 if 1.0 < thrust else thrust
     key = ("att", m, tuple(q), body_roll_rate, body_pitch_rate, body_yaw_rate, thrust_field)
     if use_att:
-        qa = np.asarray(q, dtype=float)
-        qf = qa if qa.ndim == 1 else qa.ravel()
-        n = math.sqrt(float(qf.dot(qf)))   # np.linalg.norm(q), without its checks
-        if not 0.5 < n < _INF:
+        qn = _unit_list(q) if _EXACT and type(q) is list and len(q) == 4 else None
+        if qn is None:
+            qa = np.asarray(q, dtype=float)
+            qf = qa if qa.ndim == 1 else qa.ravel()
+            n = math.sqrt(float(qf.dot(qf)))   # np.linalg.norm(q), without its checks
+            if not 0.5 < n < _INF:
+                return _BAD_QUAT
+            if qa.shape == (4,):
+                w, x, y, z = qa.tolist()
+                qn = (w / n, x / n, y / n, z / n)
+            else:
+                qn = tuple(qa / n)
+        elif not 0.5 < qn[0] < _INF:
             return _BAD_QUAT
-        yaw_rate = None if yaw_ign else _finite_or_none(body_yaw_rate)
-        if qa.shape == (4,):
-            w, x, y, z = qa.tolist()
-            qn = (w / n, x / n, y / n, z / n)
         else:
-            qn = tuple(qa / n)
+            qn = qn[1:]
+        yaw_rate = None if yaw_ign else _finite_or_none(body_yaw_rate)
         return _new(Setpoint, ("attitude", None, None, None, None, yaw_rate, qn, None, thrust,
                                key))
     if use_rates:
