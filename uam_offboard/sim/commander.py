@@ -1388,7 +1388,8 @@ class Commander(_MissionMixin):
             if sp.yaw_rate is None and self._att_unchecked is not None:
                 # an attitude Setpoint comes from sim/setpoints.attitude_target only, whose
                 # checks are the vehicle's: a finite unit q, a finite thrust in 0..1
-                self._att_unchecked(np.array(sp.q), sp.thrust)
+                q = sp.q
+                self._att_unchecked(q[0], q[1], q[2], q[3], sp.thrust)
             else:
                 v.command_attitude(np.array(sp.q), sp.thrust, None if sp.yaw_rate is None
                                    else np.array([0.0, 0.0, sp.yaw_rate]))

@@ -55,6 +55,8 @@ from uam_offboard.sim.attitude_control import (
     attitude_rate_setpoint,
     rate_control,
 )
+from uam_offboard.sim.blasnorm import EXACT as _EXACT_NORM
+from uam_offboard.sim.blasnorm import quat_norm
 from uam_offboard.sim.estimator import (
     E_BA,
     E_BG,
@@ -121,6 +123,22 @@ CTL_LEN = 62
 R_POS, R_VEL, R_Q, R_OM, R_ARM, R_ARM_RATE, R_LANDED = 0, 3, 6, 10, 13, 15, 17
 READOUT_LEN = 18
 _NO_SAMPLE = np.zeros(READOUT_LEN)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _attitude_setpoint_into(sp, w, x, y, z, u):
+    """command_attitude's write (no feed-forward rates) in one compiled call: q / |q| with
+    the norm of numpy's dot (sim/blasnorm, where EXACT) times the z-up signs, u clipped."""
+    nq = quat_norm(w, x, y, z)
+    sp[S_Q] = (w / nq) * _SQ0
+    sp[S_Q + 1] = (x / nq) * _SQ1
+    sp[S_Q + 2] = (y / nq) * _SQ2
+    sp[S_Q + 3] = (z / nq) * _SQ3
+    u = 0.0 if 0.0 > u else u                   # min(max(u, 0.0), 1.0)
+    sp[S_U] = 1.0 if 1.0 < u else u
+    sp[S_RATES] = np.nan
+    sp[S_RATES + 1] = np.nan
+    sp[S_RATES + 2] = np.nan
 
 
 @dataclass(frozen=True)
@@ -591,23 +609,23 @@ class SimVehicle:
             sp[S_RATES:S_RATES + 3] = frd_to_flu(rates)
         self._mode = _ATT
 
-    def command_attitude_unchecked(self, q_ned_frd: np.ndarray, thrust_norm: float) -> None:
+    def command_attitude_unchecked(self, qw: float, qx: float, qy: float, qz: float,
+                                   thrust_norm: float) -> None:
         """:meth:`command_attitude` without feed-forward rates, for a caller that has made
-        the checks: ``q_ned_frd`` a float64 array (4,) whose norm is finite and > 0.5,
-        ``thrust_norm`` a finite float (the commander's SET_ATTITUDE_TARGET rules, which
-        refuse anything else). The same numbers to the last bit: q / |q| (numpy's dot),
-        times the NED -> z-up signs, and the thrust clipped to 0..1."""
-        nq = math.sqrt(float(q_ned_frd.dot(q_ned_frd)))
-        w, x, y, z = q_ned_frd.tolist()
-        sp = self._sp
-        sp[S_Q] = (w / nq) * _SQ0
-        sp[S_Q + 1] = (x / nq) * _SQ1
-        sp[S_Q + 2] = (y / nq) * _SQ2
-        sp[S_Q + 3] = (z / nq) * _SQ3
-        u = float(thrust_norm)
-        u = 0.0 if 0.0 > u else u                 # min(max(u, 0.0), 1.0)
-        sp[S_U] = 1.0 if 1.0 < u else u
-        sp[S_RATES:S_RATES + 3] = np.nan
+        the checks: the quaternion's norm finite and > 0.5, ``thrust_norm`` finite (the
+        commander's SET_ATTITUDE_TARGET rules, which refuse anything else). The same
+        numbers to the last bit: q / |q| (numpy's dot: ``sim/blasnorm``, compiled where it
+        is numpy's), times the NED -> z-up signs, the thrust clipped to 0..1."""
+        if _EXACT_NORM:
+            _attitude_setpoint_into(self._sp, float(qw), float(qx), float(qy), float(qz),
+                                    float(thrust_norm))
+        else:
+            q = np.array((qw, qx, qy, qz), dtype=float)
+            nq = math.sqrt(float(q.dot(q)))
+            sp = self._sp
+            np.multiply(np.divide(q, nq), _SQ, out=sp[S_Q:S_Q + 4])
+            sp[S_U] = min(max(float(thrust_norm), 0.0), 1.0)
+            sp[S_RATES:S_RATES + 3] = np.nan
         self._mode = _ATT
 
     def command_rates(self, body_rates_frd_rad_s, thrust_norm: float) -> None:
