@@ -9,6 +9,9 @@
   stages and the flight core's parts (the methods wrapped with timers, own time =
   inclusive minus the wrapped calls inside), per run and per call, beside the unwrapped
   run's CPU; and a cProfile of one run by own and by cumulative time.
+- ``campaign_commander``: the commander's side of a tick per call, timed in a tight loop
+  without per-call timers (the setpoint as fields and as the message, its rules, the
+  commander's update, the battery, the snapshot) on a state the polygon flight reached.
 - ``campaign_throughput``: runs/s of the same run on 1 and 2 local processes and on a local
   2-CPU Ray instance (if installed), and the scaling efficiency rate(2) / (2 rate(1)),
   from the first run's start to the last result (worker start-up excluded).
@@ -67,7 +70,10 @@ def bench_run() -> dict:
     }
 
 
-#: (label, module, owner path, attribute): the stages ``campaign_stages`` times
+#: (label, module, owner path, attribute): the stages ``campaign_stages`` times (a stage
+#: whose attribute the tree does not have is left out). Each wrapped call costs about a
+#: microsecond of timers, so the commander's parts (a few microseconds each) are timed
+#: unwrapped by ``campaign_commander`` instead.
 STAGES = (
     ("physics: SimVehicle.step (1 kHz kernel, estimator)", "uam_offboard.sim.vehicle",
      "SimVehicle", "step"),
@@ -75,6 +81,17 @@ STAGES = (
     ("loop: setpoint -> Commander", "uam_offboard.app.offline", "_InProcessVehicle",
      "setpoint"),
     ("Commander.update", "uam_offboard.sim.commander", "Commander", "update"),
+    ("loop: arm joints (DO_SET_ACTUATOR)", "uam_offboard.app.offline", "_InProcessVehicle",
+     "arm_joints"),
+    ("loop: commands (arm, takeoff, modes)", "uam_offboard.app.offline", "_InProcessVehicle",
+     "command"),
+    ("loop: set-up (vehicle, commander, flight)", "uam_offboard.sim.vehicle", "SimVehicle",
+     "__init__"),
+    ("loop: set-up (vehicle, commander, flight)", "uam_offboard.sim.commander", "Commander",
+     "__init__"),
+    ("loop: set-up (vehicle, commander, flight)", "uam_offboard.flight.core", "Flight",
+     "__init__"),
+    ("loop: summary", "uam_offboard.flight.core", "Flight", "summary"),
     ("Flight.tick (own)", "uam_offboard.flight.core", "Flight", "tick"),
     ("  observe", "uam_offboard.flight.core", None, "observe"),
     ("  Sequencer.step", "uam_offboard.flight.sequencer", "Sequencer", "step"),
@@ -85,24 +102,17 @@ STAGES = (
     ("  error sample", "uam_offboard.flight.core", "Flight", "_error_sample"),
     ("  SafetyMonitor.check", "uam_offboard.flight.safety", "SafetyMonitor", "check"),
 )
+REST = "loop: the rest (fly_offline's own lines, the adapter)"
 
 
-def stage_profile(run=None) -> dict:
-    """Own time of each of :data:`STAGES` over one run (ms per run, us per call), the rest
-    of the loop, and the wrapped and unwrapped run's CPU."""
-    import importlib
-
-    from uam_offboard.campaign.adapter import fly_run
-    run = run or _runs(1)[0]
-    fly_run(run)
-    cpu = statistics.median(fly_run(run)["cpu_s"] for _ in range(5))
-    acc: dict[str, list[int]] = {}
-    stack: list[list[int]] = []
+def _timers(acc: dict, stack: list):
+    """The stage wrapper: own time (inclusive minus the wrapped calls inside) into
+    ``acc[label] = [wall_ns, cpu_ns, calls, wrapped calls directly inside]``."""
 
     def wrap(label, fn):
         def timed(*a, **k):
             t0, c0 = time.perf_counter_ns(), time.thread_time_ns()
-            stack.append([0, 0])
+            stack.append([0, 0, 0])
             try:
                 return fn(*a, **k)
             finally:
@@ -111,37 +121,97 @@ def stage_profile(run=None) -> dict:
                 if stack:
                     stack[-1][0] += dt
                     stack[-1][1] += dc
-                e = acc.setdefault(label, [0, 0, 0])
+                    stack[-1][2] += 1
+                e = acc.setdefault(label, [0, 0, 0, 0])
                 e[0] += dt - inner[0]
                 e[1] += dc - inner[1]
                 e[2] += 1
+                e[3] += inner[2]
         return timed
+    return wrap
 
+
+def _timer_cost(n: int = 100_000) -> tuple[float, float]:
+    """What one wrapped call adds (CPU ns): to the stage's own time, and to whatever
+    encloses it (its parent stage, or the rest), measured on an empty function."""
+    def empty():
+        return None
+    costs = []
+    for _ in range(5):
+        acc: dict = {}
+        stack: list = []
+        f = _timers(acc, stack)("x", empty)
+        c0 = time.thread_time_ns()
+        for _ in range(n):
+            f()
+        total = time.thread_time_ns() - c0
+        c0 = time.thread_time_ns()
+        for _ in range(n):
+            empty()
+        bare = time.thread_time_ns() - c0
+        own = acc["x"][1] / n - bare / n
+        costs.append((own, total / n - bare / n - own))
+    own = statistics.median(c[0] for c in costs)
+    outer = statistics.median(c[1] for c in costs)
+    return own, outer
+
+
+def stage_profile(run=None) -> dict:
+    """Own time of each of :data:`STAGES` over one run (ms per run, us per call), the rest
+    of the loop, and the wrapped and unwrapped run's CPU. ``cpu_ms_corrected``: less the
+    timers' own cost (calibrated on an empty function: what a wrapped call adds to its own
+    stage, and to the stage or rest around it)."""
+    import importlib
+
+    from uam_offboard.campaign.adapter import fly_run
+    run = run or _runs(1)[0]
+    fly_run(run)
+    cpu = statistics.median(fly_run(run)["cpu_s"] for _ in range(5))
+    own_ns, outer_ns = _timer_cost()
+    acc: dict[str, list[int]] = {}
+    stack: list[list[int]] = []
+    wrap = _timers(acc, stack)
     saved = []
     for label, mod, owner, attr in STAGES:
         m = importlib.import_module(mod)
         obj = getattr(m, owner) if owner else m
-        saved.append((obj, attr, getattr(obj, attr)))
+        if not hasattr(obj, attr):
+            continue                  # this tree has no such function
+        saved.append((obj, attr, getattr(obj, attr), attr in vars(obj)))
         setattr(obj, attr, wrap(label, getattr(obj, attr)))
     try:
         t0 = time.perf_counter_ns()
         c0 = time.thread_time_ns()
+        stack.append([0, 0, 0])
         fly_run(run)
+        top = stack.pop()
         wall_ns = time.perf_counter_ns() - t0
         cpu_ns = time.thread_time_ns() - c0
     finally:
-        for obj, attr, fn in reversed(saved):
-            setattr(obj, attr, fn)
-    rows = {label: {"cpu_ms_per_run": round(cns / 1e6, 1), "wall_ms_per_run": round(ns / 1e6, 1),
-                    "calls": n, "cpu_us_per_call": round(cns / n / 1e3, 2)}
-            for label, (ns, cns, n) in acc.items()}
-    rest, crest = (wall_ns - sum(v[0] for v in acc.values()),
-                   cpu_ns - sum(v[1] for v in acc.values()))
-    rows["loop: the rest (fly_offline's own lines, the adapter)"] = {
-        "cpu_ms_per_run": round(crest / 1e6, 1), "wall_ms_per_run": round(rest / 1e6, 1),
-        "calls": 1, "cpu_us_per_call": round(crest / 1e3, 1)}
+        for obj, attr, fn, own in reversed(saved):
+            if own:
+                setattr(obj, attr, fn)
+            else:                     # inherited (a mixin's): the class had none of its own
+                delattr(obj, attr)
+    acc[REST] = [wall_ns - sum(v[0] for v in acc.values()),
+                 cpu_ns - sum(v[1] for v in acc.values()), 1, top[2]]
+    rows = {}
+    order = list(dict.fromkeys(label for label, *_ in STAGES)) + [REST]
+    for label in sorted(acc, key=order.index):
+        ns, cns, n, inner = acc[label]
+        calls = n if label != REST else 0
+        corr = cns - calls * own_ns - inner * outer_ns
+        per = n if label != REST else 1
+        rows[label] = {"cpu_ms_per_run": round(cns / 1e6, 1),
+                       "cpu_ms_corrected": round(corr / 1e6, 1),
+                       "wall_ms_per_run": round(ns / 1e6, 1), "calls": n,
+                       "cpu_us_per_call": round(cns / per / 1e3, 2),
+                       "cpu_us_per_call_corrected": round(corr / per / 1e3, 2)}
+    rows[REST]["calls"] = 1
     return {"cpu_per_run_s": round(cpu, 4), "cpu_wrapped_s": round(cpu_ns / 1e9, 4),
-            "wall_wrapped_s": round(wall_ns / 1e9, 4), "load_avg": _load(), "stages": rows}
+            "wall_wrapped_s": round(wall_ns / 1e9, 4),
+            "timer_cost_ns": f"{own_ns:.0f} own + {outer_ns:.0f} outside per wrapped call",
+            "load_avg": _load(), "stages": rows}
 
 
 def _load() -> str:
@@ -154,7 +224,8 @@ def bench_stages() -> dict:
     st = out.pop("stages")
     for label, r in st.items():
         out[label] = (f"CPU {r['cpu_ms_per_run']} ms ({r['calls']} x {r['cpu_us_per_call']} us)"
-                      f", wall {r['wall_ms_per_run']} ms")
+                      f", timers out {r['cpu_ms_corrected']} ms "
+                      f"({r['cpu_us_per_call_corrected']} us), wall {r['wall_ms_per_run']} ms")
     from uam_offboard.campaign.adapter import fly_run
     prof = cProfile.Profile()
     run = _runs(1)[0]
@@ -169,6 +240,88 @@ def bench_stages() -> dict:
                                for fn, v in own]
     out["profile_cumulative"] = [f"{fn[2]} ({Path(fn[0]).name}:{fn[1]}) "
                                  f"{100 * v[3] / total:.0f}%" for fn, v in cum]
+    return out
+
+
+def _offboard_state(n: int = 2000):
+    """A commander armed in OFFBOARD in the air, its vehicle and the last ``n`` setpoints
+    (q_ned as floats, thrust, t) the polygon flight (CNGFTSM) handed it: the flight is cut
+    at 20 s, in tracking (the cut performs no action)."""
+    from uam_offboard.app import offline
+    from uam_offboard.mission import load_mission
+    from uam_offboard.sim.commander import OFFBOARD, Commander
+    seen: dict = {}
+    sent: list = []
+    setpoint, update = offline._InProcessVehicle.setpoint, Commander.update
+
+    def spy_setpoint(self, q, u, t):
+        sent.append(([float(x) for x in q], float(u), t))
+        return setpoint(self, q, u, t)
+
+    def spy_update(self, t):
+        seen["cmd"] = self
+        return update(self, t)
+
+    offline._InProcessVehicle.setpoint = spy_setpoint
+    Commander.update = spy_update
+    try:
+        offline.fly_offline(load_mission(POLYGON), options=offline.OfflineOptions(
+            land=False, seed=3, max_time_s=20.0))
+    finally:
+        offline._InProcessVehicle.setpoint, Commander.update = setpoint, update
+    cmd = seen["cmd"]
+    assert cmd.armed and cmd.mode is OFFBOARD and not cmd.vehicle.landed
+    return cmd, cmd.vehicle, sent[-n:]
+
+
+def _per_call_us(fn, n: int, repeat: int = 7) -> float:
+    """Median over ``repeat`` of the thread CPU of ``fn()`` (n calls inside), per call."""
+    out = []
+    for _ in range(repeat):
+        c0 = time.thread_time_ns()
+        fn()
+        out.append(time.thread_time_ns() - c0)
+    return round(statistics.median(out) / n / 1e3, 3)
+
+
+def bench_commander() -> dict:
+    """The commander's side of an offline tick, per call, without timers around each call
+    (a tight loop over 2,000 setpoints a polygon flight sent, on its commander armed in
+    OFFBOARD in the air): the setpoint as fields and as the MAVLink message, its rules
+    alone, Commander.update, the battery, the telemetry snapshot."""
+    import numpy as np
+
+    from uam_offboard.app.offline import _InProcessVehicle
+    from uam_offboard.link.telemetry import TelemetrySnapshot
+    from uam_offboard.sim.setpoints import attitude_target
+    from uam_offboard.sim.vehicle import READOUT_LEN
+    cmd, v, sent = _offboard_state()
+    n = len(sent)
+    fields, message = _InProcessVehicle(v, cmd), _InProcessVehicle(v, cmd, as_message=True)
+    snap = TelemetrySnapshot()
+    readout = np.zeros(READOUT_LEN)
+    v.step(0, sample_after=0, sample=readout)
+    if hasattr(fields, "bind"):
+        fields.bind(snap, readout)
+    p = cmd.params
+
+    def run(call):
+        def loop():
+            for q, u, t in sent:
+                call(q, u, t)
+        return loop
+
+    out = {"setpoints": n, "load_avg": _load()}
+    for label, call in (
+            ("setpoint_fields_us", fields.setpoint),
+            ("setpoint_message_us", message.setpoint),
+            ("attitude_target_us", lambda q, u, t: attitude_target(7, q, 0.0, 0.0, 0.0, u)),
+            ("commander_update_us", lambda q, u, t: cmd.update(t)),
+            ("battery_update_us", lambda q, u, t: cmd.battery.update(t, True, u, p)),
+            ("snapshot_us", lambda q, u, t: fields.snapshot(snap, t, readout))):
+        out[label] = _per_call_us(run(call), n)
+    out["loop_overhead_us"] = _per_call_us(run(lambda q, u, t: None), n)
+    assert cmd.armed and not cmd.vehicle.landed, "the benchmark's state moved"
     return out
 
 
@@ -214,4 +367,4 @@ def bench_throughput() -> dict:
 
 
 BENCHES = {"campaign_run": bench_run, "campaign_stages": bench_stages,
-           "campaign_throughput": bench_throughput}
+           "campaign_commander": bench_commander, "campaign_throughput": bench_throughput}

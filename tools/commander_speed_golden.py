@@ -225,7 +225,8 @@ def main(argv=None) -> int:
                      f"{[f.get('kind', f) if isinstance(f, dict) else f for f in (doc.get('failsafes') or [])]}"
                      f" exit={doc.get('exit_code')}")
         print(f"{h[:16]} {name}{extra}")
-    print(f"{total.hexdigest()} ALL ({len(res)} flights)")
+    import uam_offboard
+    print(f"{total.hexdigest()} ALL ({len(res)} flights; {Path(uam_offboard.__file__).parent})")
     if a.dump:
         Path(a.dump).write_text(json.dumps({k: v[2] for k, v in res.items()}))
     if a.against:

@@ -70,11 +70,12 @@ def _sample() -> np.ndarray:
 
 def agrees_with_numpy(qs) -> bool:
     """True when :func:`quat_norm` equals ``sqrt(q.dot(q))`` to the last bit for every row."""
-    for q in np.asarray(qs, dtype=np.float64):
-        w, x, y, z = q.tolist()
-        a, b = quat_norm(w, x, y, z), math.sqrt(float(q.dot(q)))
-        if not (a == b or (math.isnan(a) and math.isnan(b))):
-            return False
+    with np.errstate(all="ignore"):            # overflowing squares: inf on both sides
+        for q in np.asarray(qs, dtype=np.float64):
+            w, x, y, z = q.tolist()
+            a, b = quat_norm(w, x, y, z), math.sqrt(float(q.dot(q)))
+            if not (a == b or (math.isnan(a) and math.isnan(b))):
+                return False
     return True
 
 
