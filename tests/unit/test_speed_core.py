@@ -190,7 +190,7 @@ def test_the_compiled_state_path_itself_is_taken_and_equals_numpy():
         outs = ins[5:]
         before = [o.copy() for o in outs]
         assert state_from_ned_into(*ins[:5], 0.01, *outs) is False, bad
-        assert all(_same(o, b) for o, b in zip(outs, before)), bad
+        assert all(_same(o, b) for o, b in zip(outs, before, strict=True)), bad
 
 
 def test_state_from_telemetry_takes_lists_and_odd_states():
