@@ -256,6 +256,12 @@ class UamController:
             code = self._pack_step(float(t_s), float(dt_s), args, adapt)
         except Exception:  # noqa: BLE001 - numba refused the types: normalise, then retry
             code = self._pack_step(float(t_s), float(dt_s), _normalised(args), adapt)
+        return self.step_reason(code)
+
+    def step_reason(self, code: int) -> str:
+        """``pack_step``'s return code -> :meth:`step_packed`'s result ("" when valid, else
+        the reason; a state that could not be converted invalidates :attr:`out`). Also the
+        reading of the flight core's fused tracking call (flight/fast.py)."""
         if code == STEP_OK:
             return ""
         if code == STEP_BAD_REF:

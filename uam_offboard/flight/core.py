@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from uam_offboard.control import Reference, VehicleState
+from uam_offboard.control.layout import REF_LAYOUT
 from uam_offboard.flight.safety import SafetyMonitor
 from uam_offboard.flight.sequencer import (
     Act,
@@ -38,13 +39,16 @@ from uam_offboard.flight.sequencer import (
     Sequencer,
     SequencerOptions,
     Step,
+    TrackRef,
 )
+from uam_offboard.flight.fast import FAST_NOT_APPLICABLE, RES, RES_SIZE, tracking_step
 from uam_offboard.flight.setpoint import (
     ARM_STALE_S,
     OffboardControl,
     Setpoint,
     build_offboard_control,
     clamp_dt,
+    predict_s_of,
     state_from_telemetry,
 )
 from uam_offboard.flight.summary import ErrorSeries, build_summary
@@ -125,6 +129,10 @@ class Flight:
     built by :meth:`preflight_done` from the vehicle's thrust parameters.
     """
 
+    #: the tracking tick's compiled path (flight/fast.py); False: every tick on the Python
+    #: path (the same numbers; tests fly both)
+    fast_tick = True
+
     def __init__(self, mission, params, *, period_s: float, t0_s: float = 0.0,
                  options: SequencerOptions | None = None,
                  attitude_lead_s: float | None = None):
@@ -152,6 +160,9 @@ class Flight:
         self._sticky_flags = 0           # the flags of a trip stay on for the rest
         self._stale_s = mission.safety.stale_telemetry_s
         self._link_lost_s = mission.safety.link_lost_s
+        self._fast = None                # flight/fast.py's tables and buffers (_fast_setup)
+        self._fast_tilt = math.nan
+        self.fast_ticks = 0              # ticks flown by the compiled path (tests read it)
 
     # ------------------------------------------------------------------ set-up
     def preflight_done(self, t_abs_s: float, snap, *, hover_thrust_norm: float,
@@ -199,37 +210,26 @@ class Flight:
         ctl = self.control
         if src is not None and ctl is not None:
             state = self.state
-            if src.needs_state:
-                # the commanded joints only when the arm's telemetry is stale (ApproachRef's
-                # arm_at evaluates the whole reference, which src.at below does again)
-                arm_fb = None if snap.age_arm_s < ARM_STALE_S else src.arm_at(t)
-                state_from_telemetry(snap, self.home_ned_m, state, arm_fb, None)
-                ref = src.at(t, state)
-            else:
-                ref = src.at(t)
-                state_from_telemetry(snap, self.home_ned_m, state, ref.arm_rad,
-                                     ref.arm_rate_rad_s)
-            out.ref = ref
-            ho = m.handover
-            if ho is not None and state_age <= self._stale_s:
-                ho.add(t, state.vel_m_s, state.euler_rad)
             dt = self.period_s if math.isnan(self._last_ctrl) else t - self._last_ctrl
             dt = clamp_dt(dt, self.period_s)
             self._last_ctrl = t
-            sp = ctl.step(t, state, ref, dt, adapt=m.adapt, state_age_s=state_age,
-                          max_state_age_s=self._stale_s)
-            out.setpoint = sp
+            tilt = math.nan
+            fast = (self.fast_tick and src.__class__ is TrackRef and m.handover is None
+                    and state_age <= self._stale_s and self._fast_tick(t, snap, src, dt))
+            if fast:
+                ref, sp, tilt = out.ref, out.setpoint, self._fast_tilt
+            else:
+                ref, sp = self._python_tick(t, snap, src, dt)
             out.valid = sp.valid
             if not sp.valid:
                 flags |= _CONTROL_INVALID
-            if m.engaged and snap.posvel_seq != self._last_pv_seq:
-                self._error_sample(snap, src, t)
             if m.streaming and self.arm_limiter.due(t, ref.arm_rad):
-                out.arm_rad = ref.arm_rad
+                out.arm_rad = ref.arm_rad.copy()
             if m.engaged and not m.aborting:
-                _, qx, qy, _ = np.asarray(snap.q_ned, dtype=float).tolist()
-                tilt = math.degrees(math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (
-                    qx * qx + qy * qy)))))
+                if not fast:
+                    _, qx, qy, _ = np.asarray(snap.q_ned, dtype=float).tolist()
+                    tilt = math.degrees(math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (
+                        qx * qx + qy * qy)))))
                 trip = self.safety.check(t, age_any_s=snap.age_any_s,
                                          state_age_s=state_age, pos_m=state.pos_m,
                                          vel_m_s=state.vel_m_s, tilt_deg=tilt,
@@ -258,6 +258,86 @@ class Flight:
         out.flags = flags | self._sticky_flags
         return out
 
+    def _python_tick(self, t: float, snap, src, dt: float):
+        """The tick's numbers by the Python path (any reference source): the state, r(t),
+        the hand-over sample, the setpoint path, the error sample. Returns (ref, setpoint)."""
+        m, out, state, ctl = self.machine, self.out, self.state, self.control
+        state_age = snap.state_age_s
+        if src.needs_state:
+            # the commanded joints only when the arm's telemetry is stale (ApproachRef's
+            # arm_at evaluates the whole reference, which src.at below does again)
+            arm_fb = None if snap.age_arm_s < ARM_STALE_S else src.arm_at(t)
+            state_from_telemetry(snap, self.home_ned_m, state, arm_fb, None)
+            ref = src.at(t, state)
+        else:
+            ref = src.at(t)
+            state_from_telemetry(snap, self.home_ned_m, state, ref.arm_rad,
+                                 ref.arm_rate_rad_s)
+        out.ref = ref
+        ho = m.handover
+        if ho is not None and state_age <= self._stale_s:
+            ho.add(t, state.vel_m_s, state.euler_rad)
+        sp = ctl.step(t, state, ref, dt, adapt=m.adapt, state_age_s=state_age,
+                      max_state_age_s=self._stale_s)
+        out.setpoint = sp
+        if m.engaged and snap.posvel_seq != self._last_pv_seq:
+            self._error_sample(snap, src, t)
+        return ref, sp
+
+    def _fast_tick(self, t: float, snap, src: TrackRef, dt: float) -> bool:
+        """The tracking tick's numbers in one compiled call (flight/fast.py), the same as
+        :meth:`_python_tick`'s; False (nothing changed) when it does not apply: no reference
+        table, or inputs numba does not take."""
+        fx = self._fast
+        if fx is None or fx[0] is not src.mission:
+            fx = self._fast_setup(src.mission)
+            if fx is None:
+                return False
+        _, hdr, tab, ref, res, scratch = fx
+        m, out, state, ctl = self.machine, self.out, self.state, self.control
+        law = ctl.controller
+        sample = m.engaged and snap.posvel_seq != self._last_pv_seq
+        t_rx = snap.posvel_rx_s - self.t0_s
+        try:
+            code = tracking_step(
+                t - src.t0_s, t_rx - src.t0_s, sample, hdr, tab, snap.pos_ned_m,
+                snap.vel_ned_m_s, snap.q_ned, snap.omega_frd_rad_s, snap.arm_rad,
+                snap.arm_rate_rad_s, self.home_ned_m, predict_s_of(snap.age_posvel_s),
+                snap.age_arm_s < ARM_STALE_S, state.pos_m, state.vel_m_s, state.euler_rad,
+                state.omega_b_rad_s, state.arm_rad, state.arm_rate_rad_s, float(t),
+                float(dt), law.prm, law.g, law.centers, law.W_pos, law.W_att, law.state,
+                bool(m.adapt), law.attitude_loop, law.out, law._q, law._qd, law._ref,
+                ctl.fused_params, ctl.setpoint.q_ned, res, scratch)
+        except Exception:  # noqa: BLE001 - numba refused the types (lists...): Python path
+            return False
+        if code == FAST_NOT_APPLICABLE:
+            return False
+        state.t_s = snap.t_s
+        self.fast_ticks += 1
+        out.ref = ref
+        r = res.tolist()
+        out.setpoint = ctl.fused_done(code, r)
+        self._fast_tilt = r[RES.tilt_meas_deg]
+        if sample:
+            self._last_pv_seq = snap.posvel_seq
+            self._error_record(t_rx, (r[RES.e0], r[RES.e1], r[RES.e2]))
+        return True
+
+    def _fast_setup(self, mission):
+        """The compiled path's tables and buffers for ``mission`` (its reference table, a
+        :class:`Reference` whose arrays are views of the law's reference vector, which the
+        compiled call fills: TickOut.ref holds this tick's r(t) until the next tick)."""
+        table = mission.reference_table()
+        self._fast = None
+        if table is None or self.control is None:
+            return None
+        rv = self.control.controller._ref
+        v = {f: rv[REF_LAYOUT.slice(f)] for f in ("pos_m", "vel_m_s", "acc_m_s2", "arm_rad",
+                                                  "arm_rate_rad_s", "arm_acc_rad_s2")}
+        ref = Reference(yaw_rad=mission.yaw_rad, yaw_rate_rad_s=0.0, **v)
+        self._fast = (mission, table[0], table[1], ref, np.zeros(RES_SIZE), np.zeros(12))
+        return self._fast
+
     def _local(self, a: Action) -> None:
         """The actions the core itself performs (the driver also sees them)."""
         if a.kind is Act.START_STREAM and self.control is not None:
@@ -275,7 +355,12 @@ class Flight:
         r0, r1, r2 = np.asarray(r_pos, dtype=float).tolist()
         p0, p1, p2 = np.asarray(snap.pos_ned_m, dtype=float).tolist()
         h0, h1, h2 = self.home_ned_m.tolist()
-        e = (r0 - (p0 - h0), r1 - (p1 - h1) * -1.0, r2 - (p2 - h2) * -1.0)
+        self._error_record(t_rx, (r0 - (p0 - h0), r1 - (p1 - h1) * -1.0,
+                                  r2 - (p2 - h2) * -1.0))
+
+    def _error_record(self, t_rx: float, e: tuple[float, float, float]) -> None:
+        """The error ``e`` (z-up, r - p) of a sample received at ``t_rx``, into the phase's
+        series (both paths)."""
         m = self.machine
         if m.step_ is Step.TRACKING:
             self.tracking.add(t_rx, *e)

@@ -38,6 +38,7 @@ from uam_offboard.control.fused import (
 )
 from uam_offboard.control.layout import OUT, OUT_LAYOUT
 from uam_offboard.control.thrust import ThrustModel
+from uam_offboard.flight.fast import RES, SPP, SPP_SIZE
 from uam_offboard.frames import (
     euler_ned_to_zup,
     euler_zup_to_ned,
@@ -49,7 +50,7 @@ from uam_offboard.rotations import euler_zyx_to_quat
 
 __all__ = ["Setpoint", "OffboardControl", "HandoverEstimate", "state_from_telemetry",
            "clamp_dt", "build_offboard_control", "attitude_setpoint_ned", "thrust_setpoint_norm",
-           "MAX_PREDICT_S", "ARM_STALE_S", "DT_CLAMP_PERIODS"]
+           "MAX_PREDICT_S", "ARM_STALE_S", "DT_CLAMP_PERIODS", "predict_s_of"]
 
 MAX_PREDICT_S = 0.05     # predict the position forward by at most this sample age [s]
 ARM_STALE_S = 0.5        # arm joint telemetry older than this: use the commanded joints [s]
@@ -116,8 +117,7 @@ def state_from_telemetry(snap, home_ned_m: np.ndarray, out: VehicleState,
     Arm joints come from telemetry when fresh (< ``ARM_STALE_S``), else from the fallback
     (the commanded joint trajectory). Returns True when the arm telemetry was used.
     """
-    age = snap.age_posvel_s
-    predict_s = min(age, MAX_PREDICT_S) if predict and 0.0 < age < math.inf else 0.0
+    predict_s = predict_s_of(snap.age_posvel_s) if predict else 0.0
     out.t_s = snap.t_s
     # one compiled call, into out's own arrays (frames.S and euler_ned_to_zup as exact
     # sign changes: the numbers of ned_to_zup(...) etc., pinned by tests/unit/test_speed_*)
@@ -138,6 +138,12 @@ def state_from_telemetry(snap, home_ned_m: np.ndarray, out: VehicleState,
         out.arm_rate_rad_s = (np.zeros(2) if arm_rate_fallback_rad_s is None
                               else np.array(arm_rate_fallback_rad_s, dtype=float))
     return arm_ok
+
+
+def predict_s_of(age_s: float) -> float:
+    """How far the position is predicted forward: the sample's age, at most MAX_PREDICT_S,
+    0 for an age that is not positive and finite."""
+    return min(age_s, MAX_PREDICT_S) if 0.0 < age_s < math.inf else 0.0
 
 
 def _state_from_ned(snap, home_ned_m, predict_s: float, out: VehicleState) -> None:
@@ -263,6 +269,13 @@ class OffboardControl:
         self._stepped = False
         self._valid = False
         self._reason = ""
+        tm = thrust_model
+        f = tm.thr_mdl_fac
+        self.fused_params = np.empty(SPP_SIZE)   # flight/fast.py's SPP: this path's constants
+        self.fused_params[[SPP.lead_s, SPP.cos_max_tilt, SPP.max_thrust_n, SPP.thr_mdl_fac,
+                           SPP.one_minus_f_sq, SPP.thrust_lo, SPP.thrust_hi]] = (
+            self.attitude_lead_s, self._cos_max_tilt, tm.max_thrust_n, f, (1.0 - f) ** 2,
+            self.thrust_min_norm, self.thrust_max_norm)
 
     @property
     def output(self) -> ControlOutput | None:
@@ -311,6 +324,28 @@ class OffboardControl:
         sp.roll_deg, sp.pitch_deg, sp.yaw_deg = (math.degrees(roll), math.degrees(pitch),
                                                  math.degrees(yaw))
         sp.thrust_norm, sp.tilt_deg = u, tilt
+        return self._validate(sp)
+
+    def fused_done(self, code: int, r: list) -> Setpoint:
+        """:meth:`step`'s bookkeeping and checks after the flight core's fused tracking call
+        (flight/fast.py ``tracking_step``, which ran the law and wrote the NED quaternion
+        into :attr:`setpoint`): ``code`` its return, ``r`` its results (``RES``, a list)."""
+        reason = self.controller.step_reason(code)
+        self._stepped, self._valid, self._reason, self._output = True, not reason, reason, None
+        sp = self.setpoint
+        if reason:
+            sp.valid, sp.reason = False, reason
+            return sp
+        e = sp.euler_ned_rad
+        e[0], e[1], e[2] = r[RES.roll], r[RES.pitch], r[RES.yaw]
+        sp.roll_deg, sp.pitch_deg, sp.yaw_deg = r[RES.roll_deg], r[RES.pitch_deg], \
+            r[RES.yaw_deg]
+        sp.thrust_norm, sp.tilt_deg = r[RES.thrust_norm], r[RES.tilt_deg]
+        return self._validate(sp)
+
+    def _validate(self, sp: Setpoint) -> Setpoint:
+        """The setpoint's checks (both paths): finite, within the tilt limit."""
+        tilt, u = sp.tilt_deg, sp.thrust_norm
         if not (math.isfinite(tilt) and math.isfinite(u) and math.isfinite(sp.yaw_deg)):
             sp.valid, sp.reason = False, "non-finite setpoint"
         elif tilt > self.max_tilt_deg + TILT_MARGIN_DEG:

@@ -14,7 +14,10 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from numba import njit
 
+from uam_offboard import _numba_cache
+from uam_offboard.control.layout import REF
 from uam_offboard.control.types import Reference
 from uam_offboard.mission.schema import ArmSpec, SafetySpec, SimSpec, TakeoffSpec
 from uam_offboard.mission.trajectory import (
@@ -24,9 +27,12 @@ from uam_offboard.mission.trajectory import (
     LinePiece,
     MinJerk,
     PiecewisePath,
+    path_at_into,
+    path_table,
 )
 
-__all__ = ["Mission", "ControllerChoice", "Approach"]
+__all__ = ["Mission", "ControllerChoice", "Approach", "reference_into", "position_at",
+           "RT_YAW", "RT_START", "RT_ARM", "RT_SIZE"]
 
 _NAN3 = (float("nan"),) * 3
 
@@ -84,6 +90,29 @@ class Mission:
         return Reference(pos_m=p, vel_m_s=v, acc_m_s2=a, yaw_rad=self.yaw_rad,
                          yaw_rate_rad_s=0.0, arm_rad=q, arm_rate_rad_s=qd, arm_acc_rad_s2=qdd)
 
+    def reference_table(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """r(t) as numbers for the compiled evaluators :func:`reference_into` and
+        :func:`position_at`: (header (RT_SIZE,), rows), built once; None when the path or
+        the arm profile has a piece the tables do not know (then r(t) is
+        :meth:`reference`'s alone). Both give :meth:`reference`'s numbers to the last bit
+        (tests/unit/test_core_reference.py)."""
+        try:
+            return self.__dict__["_reference_table"]
+        except KeyError:
+            pass
+        tp, ta = path_table(self.path), path_table(self.arm_profile)
+        out = None
+        if tp is not None and ta is not None and ta[0][1] == 2:
+            hdr = np.full(RT_SIZE, np.nan)
+            hdr[:RT_ARM] = tp[0]
+            hdr[RT_ARM:RT_ARM + ta[0].size] = ta[0]
+            hdr[RT_START:RT_START + 3] = self.start_pos_m
+            hdr[RT_YAW] = self.yaw_rad
+            hdr[RT_ARM_ROW0] = tp[1].shape[0]
+            out = (hdr, np.ascontiguousarray(np.vstack((tp[1], ta[1]))))
+        object.__setattr__(self, "_reference_table", out)    # a cache, not a field
+        return out
+
     def segment_at(self, t_s: float) -> int:
         """Index into ``segments`` of the segment active at ``t_s`` (clamped to the ends)."""
         return self.path.pieces[self.path.index_at(t_s)].segment
@@ -103,6 +132,56 @@ class Mission:
         to the start point."""
         v0 = None if from_vel_m_s is None else np.asarray(from_vel_m_s, dtype=float).reshape(3)
         return Approach(self, np.asarray(from_pos_m, dtype=float).reshape(3), v0)
+
+
+# the header of Mission.reference_table: the path's table header, the arm's, the start point,
+# the yaw, the arm's first row
+RT_ARM = 9
+RT_START = 18
+RT_YAW = 21
+RT_ARM_ROW0 = 22
+RT_SIZE = 23
+
+_numba_cache.install()
+
+
+@njit(cache=True, nogil=True)
+def reference_into(tau, hdr, tab, refv):
+    """``Mission.reference(tau)`` into the controller's reference vector ``refv`` (layout
+    control/layout.py REF) from :meth:`Mission.reference_table`: the path + the start
+    point, the arm profile, the yaw, a yaw rate of 0; NaN time: NaN everywhere but the yaw.
+    The same operations as :meth:`Mission.reference`."""
+    refv[REF.yaw_rad] = hdr[RT_YAW]
+    refv[REF.yaw_rate_rad_s] = 0.0
+    if tau != tau:
+        for k in range(3):
+            refv[REF.pos_m + k] = math.nan
+            refv[REF.vel_m_s + k] = math.nan
+            refv[REF.acc_m_s2 + k] = math.nan
+        for k in range(2):
+            refv[REF.arm_rad + k] = math.nan
+            refv[REF.arm_rate_rad_s + k] = math.nan
+            refv[REF.arm_acc_rad_s2 + k] = math.nan
+        return
+    path_at_into(tau, hdr[:RT_ARM], tab, 0, refv[REF.pos_m:REF.pos_m + 3],
+                 refv[REF.vel_m_s:REF.vel_m_s + 3], refv[REF.acc_m_s2:REF.acc_m_s2 + 3])
+    for k in range(3):
+        refv[REF.pos_m + k] += hdr[RT_START + k]
+    path_at_into(tau, hdr[RT_ARM:RT_START], tab, int(hdr[RT_ARM_ROW0]),
+                 refv[REF.arm_rad:REF.arm_rad + 2], refv[REF.arm_rate_rad_s:REF.arm_rate_rad_s + 2],
+                 refv[REF.arm_acc_rad_s2:REF.arm_acc_rad_s2 + 2])
+
+
+@njit(cache=True, nogil=True)
+def position_at(tau, hdr, tab, p, scratch):
+    """``Mission.reference(tau).pos_m`` into ``p`` (3,), ``scratch`` (6,) for the rest."""
+    if tau != tau:
+        for k in range(3):
+            p[k] = math.nan
+        return
+    path_at_into(tau, hdr[:RT_ARM], tab, 0, p, scratch[0:3], scratch[3:6])
+    for k in range(3):
+        p[k] += hdr[RT_START + k]
 
 
 # peak |b''(u)| of the velocity blend b(u) = u - 6u^3 + 8u^4 - 3u^5, at u = (192 - sqrt(10944))/360

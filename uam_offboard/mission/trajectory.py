@@ -24,6 +24,9 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
+from numba import njit
+
+from uam_offboard import _numba_cache
 
 __all__ = [
     "MinJerk",
@@ -36,6 +39,8 @@ __all__ = [
     "MIN_JERK_PEAK_SPEED",
     "MIN_JERK_PEAK_ACC",
     "MIN_JERK_PEAK_JERK",
+    "path_table",
+    "path_at_into",
 ]
 
 # Closed-form peaks of the quintic 10u^3 - 15u^4 + 6u^5 over a distance D in a time T:
@@ -395,3 +400,197 @@ class PaperSwing:
         qd[rest] = 0.0
         qdd[rest] = 0.0
         return q, qd, qdd
+
+
+# --------------------------------------------------------------------------- compiled r(t)
+# A PiecewisePath (and the arm's PaperSwing) as a table of numbers that ``path_at_into``
+# evaluates in compiled code with the same operations, in the same order, as the pieces'
+# scalar ``at`` (tests/unit/test_core_reference.py pins them to the last bit). One row per
+# piece; the columns (PT_*) by kind. Paths whose pieces or profiles are of other types have
+# no table (``path_table`` returns None) and stay on the Python evaluators.
+PK_HOLD, PK_LINE_MINJERK, PK_LINE_TRAPEZOID, PK_SPIRAL, PK_SWING = 0, 1, 2, 3, 4
+PT_KIND, PT_START, PT_DUR = 0, 1, 2       # every row: kind, start time in the path, duration
+PT_P = 3                                  # hold: pos; line: p0; spiral: center (3 columns)
+PT_D = 6                                  # line: d = p1 - p0 (dim columns)
+PT_PROF = 9                               # line: the profile; spiral: radius, omega, ...
+PT_NCOL = 16
+# the header of one table: rows, dim, duration, the start and end points (3 each, NaN-padded)
+PH_ROWS, PH_DIM, PH_DUR, PH_START, PH_END, PH_SIZE = 0, 1, 2, 3, 6, 9
+
+
+def _trapezoid_cols(prof: SmoothTrapezoid) -> list[float]:
+    return [prof.ramp_s, prof.duration_s, prof.rate, prof._inv_ta, prof._t_down]
+
+
+def path_table(path) -> tuple[np.ndarray, np.ndarray] | None:
+    """(header (PH_SIZE,), rows (n, PT_NCOL)) of a :class:`PiecewisePath` of Hold, Line
+    (MinJerk or SmoothTrapezoid) and Spiral pieces, or of a :class:`PaperSwing`; None for
+    anything else. The numbers are the objects' own (no recomputation)."""
+    if isinstance(path, PaperSwing):
+        row = np.zeros(PT_NCOL)
+        row[PT_KIND], row[PT_DUR] = PK_SWING, path.duration_s
+        row[PT_P:PT_P + 5] = (*path.amplitude, path.omega, *path.limits)
+        hdr = np.full(PH_SIZE, np.nan)
+        hdr[PH_ROWS], hdr[PH_DIM], hdr[PH_DUR] = 1, 2, path.duration_s
+        return hdr, row[None, :]
+    if not isinstance(path, PiecewisePath):
+        return None
+    dim = int(path._zero.size)
+    if dim not in (2, 3):
+        return None
+    rows = np.zeros((len(path.pieces), PT_NCOL))
+    for i, (pc, t0) in enumerate(zip(path.pieces, path.starts)):
+        if type(pc) in (HoldPiece, LinePiece) and (pc.start_pos.size != dim
+                                                   or pc.end_pos.size != dim):
+            return None
+        r = rows[i]
+        r[PT_START], r[PT_DUR] = t0, pc.duration_s
+        if type(pc) is HoldPiece:
+            r[PT_KIND] = PK_HOLD
+            r[PT_P:PT_P + dim] = pc.pos
+        elif type(pc) is LinePiece and type(pc.profile) is MinJerk:
+            r[PT_KIND] = PK_LINE_MINJERK
+            r[PT_P:PT_P + dim], r[PT_D:PT_D + dim] = pc.p0, pc.d
+            r[PT_PROF:PT_PROF + 2] = pc.profile._inv_t, pc.profile._inv_t2
+        elif type(pc) is LinePiece and type(pc.profile) is SmoothTrapezoid:
+            r[PT_KIND] = PK_LINE_TRAPEZOID
+            r[PT_P:PT_P + dim], r[PT_D:PT_D + dim] = pc.p0, pc.d
+            r[PT_PROF:PT_PROF + 5] = _trapezoid_cols(pc.profile)
+        elif type(pc) is SpiralPiece and dim == 3:
+            r[PT_KIND] = PK_SPIRAL
+            r[PT_P:PT_P + 3] = pc.center
+            r[PT_D:PT_D + 5] = pc.radius, pc.omega, pc.climb, pc.phase, pc._w_total
+            r[PT_D + 5:PT_D + 10] = _trapezoid_cols(pc._warp)
+        else:
+            return None
+    hdr = np.full(PH_SIZE, np.nan)
+    hdr[PH_ROWS], hdr[PH_DIM], hdr[PH_DUR] = len(path.pieces), dim, path.duration_s
+    hdr[PH_START:PH_START + dim] = path._start
+    hdr[PH_END:PH_END + dim] = path._end
+    return hdr, rows
+
+
+def _py_max(a, b):
+    """Python's ``max(a, b)`` for floats (NaN in ``a`` stays: ``b`` only when b > a)."""
+    return b if b > a else a
+
+
+def _py_min(a, b):
+    """Python's ``min(a, b)`` for floats (``b`` only when b < a)."""
+    return b if b < a else a
+
+
+_numba_cache.install()
+_py_max = njit(cache=True, nogil=True, inline="always")(_py_max)
+_py_min = njit(cache=True, nogil=True, inline="always")(_py_min)
+
+
+@njit(cache=True, nogil=True)
+def _minjerk_at(t, inv_t, inv_t2):
+    """``MinJerk.at``: the same expressions."""
+    u = t * inv_t
+    if u <= 0.0:
+        return 0.0, 0.0, 0.0
+    if u >= 1.0:
+        return 1.0, 0.0, 0.0
+    u2 = u * u
+    s = u2 * u * (10.0 + u * (-15.0 + 6.0 * u))
+    sd = u2 * (30.0 + u * (-60.0 + 30.0 * u)) * inv_t
+    sdd = u * (60.0 + u * (-180.0 + 120.0 * u)) * inv_t2
+    return s, sd, sdd
+
+
+@njit(cache=True, nogil=True)
+def _trapezoid_at(t, row, o):
+    """``SmoothTrapezoid.at`` of the profile in ``row[o:o + 5]`` (_trapezoid_cols)."""
+    Ta, dur, V, inv_ta, t_down = row[o], row[o + 1], row[o + 2], row[o + 3], row[o + 4]
+    if t < 0.0:
+        return 0.0, 0.0, 0.0
+    if t > dur:
+        return 1.0, 0.0, 0.0
+    if t < Ta:
+        u = t * inv_ta
+        return (V * Ta * u * u * u * (1.0 - 0.5 * u), V * u * u * (3.0 - 2.0 * u),
+                6.0 * V * u * (1.0 - u) * inv_ta)
+    if t <= t_down:
+        return V * (t - 0.5 * Ta), V, 0.0
+    u = (dur - t) * inv_ta
+    return (1.0 - V * Ta * u * u * u * (1.0 - 0.5 * u), V * u * u * (3.0 - 2.0 * u),
+            -6.0 * V * u * (1.0 - u) * inv_ta)
+
+
+@njit(cache=True, nogil=True)
+def path_at_into(t, hdr, tab, row0, p, v, a):
+    """``PiecewisePath.at(t)`` (or ``PaperSwing.at(t)``) of the table ``hdr``/``tab``
+    (rows from ``row0``) into ``p``, ``v``, ``a`` (dim each), the same operations as the
+    Python evaluators."""
+    dim = int(hdr[PH_DIM])
+    r0 = tab[row0]
+    if r0[PT_KIND] == PK_SWING:
+        dur = r0[PT_DUR]
+        rest = t < 0.0 or t > dur
+        tc = _py_min(_py_max(t, 0.0), dur)
+        A1, A2, om, L1, L2 = r0[PT_P], r0[PT_P + 1], r0[PT_P + 2], r0[PT_P + 3], r0[PT_P + 4]
+        sn, cs = math.sin(om * tc), math.cos(om * tc)
+        q1, q2 = A1 * sn, A2 * cs
+        qd1, qd2 = A1 * om * cs, -A2 * om * sn
+        qdd1, qdd2 = -A1 * om * om * sn, -A2 * om * om * cs
+        if not abs(q1) < L1:
+            q1, qd1, qdd1 = math.copysign(L1, q1), 0.0, 0.0
+        if not abs(q2) < L2:
+            q2, qd2, qdd2 = math.copysign(L2, q2), 0.0, 0.0
+        if rest:
+            qd1 = qd2 = qdd1 = qdd2 = 0.0
+        p[0], p[1], v[0], v[1], a[0], a[1] = q1, q2, qd1, qd2, qdd1, qdd2
+        return
+    if t < 0.0 or t > hdr[PH_DUR]:
+        o = PH_START if t < 0.0 else PH_END
+        for k in range(dim):
+            p[k] = hdr[o + k]
+            v[k] = 0.0
+            a[k] = 0.0
+        return
+    lo, hi = 0, int(hdr[PH_ROWS])          # bisect.bisect_left(starts, t)
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if tab[row0 + mid, PT_START] < t:
+            lo = mid + 1
+        else:
+            hi = mid
+    i = lo - 1 if lo > 0 else 0
+    r = tab[row0 + i]
+    tau = t - r[PT_START]
+    kind = r[PT_KIND]
+    if kind == PK_HOLD:
+        for k in range(dim):
+            p[k] = r[PT_P + k]
+            v[k] = 0.0
+            a[k] = 0.0
+    elif kind == PK_LINE_MINJERK or kind == PK_LINE_TRAPEZOID:
+        if kind == PK_LINE_MINJERK:
+            s, sd, sdd = _minjerk_at(tau, r[PT_PROF], r[PT_PROF + 1])
+        else:
+            s, sd, sdd = _trapezoid_at(tau, r, PT_PROF)
+        for k in range(dim):
+            d = r[PT_D + k]
+            p[k] = r[PT_P + k] + d * s
+            v[k] = d * sd
+            a[k] = d * sdd
+    else:                                    # PK_SPIRAL
+        s, sd, sdd = _trapezoid_at(tau, r, PT_D + 5)
+        rad, om, climb, phase, W = (r[PT_D], r[PT_D + 1], r[PT_D + 2], r[PT_D + 3],
+                                    r[PT_D + 4])
+        w, wd, wdd = W * s, W * sd, W * sdd
+        th = om * w + phase
+        sn, cs = math.sin(th), math.cos(th)
+        thd = om * wd
+        thdd = om * wdd
+        p[0] = r[PT_P] + rad * sn
+        p[1] = r[PT_P + 1] + rad * cs
+        p[2] = r[PT_P + 2] + climb * w
+        v[0] = rad * cs * thd
+        v[1] = -rad * sn * thd
+        v[2] = climb * wd
+        a[0] = rad * (cs * thdd - sn * thd * thd)
+        a[1] = -rad * (sn * thdd + cs * thd * thd)
+        a[2] = climb * wdd
