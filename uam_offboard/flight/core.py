@@ -77,8 +77,21 @@ def observe(snap, home_ned_m: np.ndarray, link_lost_s: float, texts=(),
     o.flight_mode = snap.flight_mode
     o.landed_state = snap.landed_state
     o.in_air = bool(snap.in_air)
-    o.pos_m = ned_to_zup(snap.pos_ned_m - home_ned_m)
-    o.vel_m_s = ned_to_zup(snap.vel_ned_m_s)
+    # ned_to_zup(p - home) and ned_to_zup(v) into the observation's own arrays, one float
+    # at a time (frames.S as products by -1: the same IEEE operations; no new arrays a tick)
+    p, v, pn, vn = o.pos_m, o.vel_m_s, snap.pos_ned_m, snap.vel_ned_m_s
+    if (p.__class__ is np.ndarray and v.__class__ is np.ndarray and pn.__class__ is np.ndarray
+            and vn.__class__ is np.ndarray and home_ned_m.__class__ is np.ndarray
+            and p.size == 3 and v.size == 3 and pn.size == 3 and vn.size == 3
+            and home_ned_m.size == 3):
+        p0, p1, p2 = pn.tolist()
+        h0, h1, h2 = home_ned_m.tolist()
+        v0, v1, v2 = vn.tolist()
+        p[0], p[1], p[2] = p0 - h0, (p1 - h1) * -1.0, (p2 - h2) * -1.0
+        v[0], v[1], v[2] = v0 * 1.0, v1 * -1.0, v2 * -1.0
+    else:
+        o.pos_m = ned_to_zup(snap.pos_ned_m - home_ned_m)
+        o.vel_m_s = ned_to_zup(snap.vel_ned_m_s)
     o.height_m = float(o.pos_m[2])
     o.link_ok = bool(snap.age_any_s <= link_lost_s)
     o.texts = tuple(texts)

@@ -419,13 +419,21 @@ class Sequencer:
         for text in obs.texts:
             if _FAILSAFE_TEXT.search(text):
                 self._failsafe_text_t = t_s
-        if self.step_ in (Step.PREFLIGHT, Step.DONE):
+        step = self.step_
+        if step is Step.PREFLIGHT or step is Step.DONE:
             return []
-        out = self._check_takeover(t_s, obs)
-        if out is not None:
-            return out
-        fn = getattr(self, "_update_" + self.step_.value[0])
-        return fn(t_s, obs)
+        mode = obs.flight_mode
+        if (obs.armed and obs.link_ok and self._armed_seen and mode in self._allowed
+                and mode != "UNKNOWN" and step is not Step.PILOT
+                and step is not Step.LINK_WAIT):
+            # the common case of _check_takeover (armed, in a commanded mode): no takeover;
+            # a commanded mode showed, so the grace of the previous ones is over
+            self._grace_until = -math.inf
+        else:
+            out = self._check_takeover(t_s, obs)
+            if out is not None:
+                return out
+        return _UPDATE[step](self, t_s, obs)
 
     # ================================================================ takeover
     def _check_takeover(self, t_s: float, obs: Observation) -> list[Action] | None:
@@ -816,3 +824,8 @@ class Sequencer:
                                "phase": self.phase.name})
         level = "warning" if kind == "interrupted" else "critical"
         self._note(level, f"failsafe {kind}: {message}")
+
+
+# the phases' update functions, looked up once (Sequencer.step)
+_UPDATE = {st: getattr(Sequencer, "_update_" + st.value[0]) for st in Step
+           if hasattr(Sequencer, "_update_" + st.value[0])}
