@@ -18,11 +18,13 @@ from uam_offboard.control import kernels as K
 from uam_offboard.control import layout as L
 from uam_offboard.control.config import ControllerConfig, default_config
 from uam_offboard.control.fused import (
+    CB_HEADER,
     STEP_BAD_REF,
     STEP_BAD_STATE,
     STEP_INVALID,
     STEP_OK,
     STEP_SINGULAR,
+    controller_buffer_offsets,
     led_attitude_into,
     pack_step,
 )
@@ -114,23 +116,29 @@ class UamController:
                  *, attitude_loop: bool = True):
         self.config = config or default_config()
         self.params = params or UamParams.paper()
-        self.prm = self.params.as_vector()
-        self.g = pack_gains(self.config)
+        prm = self.params.as_vector()
+        g = pack_gains(self.config)
         rbf = self.config.rbf_position
-        self.centers = np.array([rbf.centers_e, rbf.centers_edot], dtype=np.float64)
+        centers = np.array([rbf.centers_e, rbf.centers_edot], dtype=np.float64)
         ra = self.config.rbf_attitude
         if (ra.centers_e, ra.centers_edot) != (rbf.centers_e, rbf.centers_edot):
             raise ValueError("rbf_position and rbf_attitude must share their centres")
         self.attitude_loop = attitude_loop
-        nc = self.centers.shape[1]
-        self.W_pos = np.zeros((3, nc))
-        self.W_att = np.zeros((3, nc))
-        self.state = np.zeros(K.N_STATE)
-        self.out = np.empty(K.N_OUT)
-        self._ref = np.empty(K.N_REF)
-        self._q = np.empty(8)
-        self._qd = np.empty(8)
-        self._led = np.empty(3)
+        nc = centers.shape[1]
+        # every array a view of one buffer (control/fused.py controller_views: a compiled
+        # caller takes the controller as one argument); the views are C-contiguous, so the
+        # kernels called from Python see the types they always saw
+        o = controller_buffer_offsets(prm.size, g.size, nc)
+        self.buf = np.zeros(o[-1])
+        self.buf[:CB_HEADER] = prm.size, g.size, nc
+        b = self.buf
+        self.prm, self.g = b[o[0]:o[1]], b[o[1]:o[2]]
+        self.centers = b[o[2]:o[3]].reshape(2, nc)
+        self.W_pos = b[o[3]:o[4]].reshape(3, nc)
+        self.W_att = b[o[4]:o[5]].reshape(3, nc)
+        self.state, self.out, self._ref = b[o[5]:o[6]], b[o[6]:o[7]], b[o[7]:o[8]]
+        self._q, self._qd, self._led = b[o[8]:o[9]], b[o[9]:o[10]], b[o[10]:o[11]]
+        self.prm[:], self.g[:], self.centers[:] = prm, g, centers
 
     def reset(self) -> None:
         """Forget everything learned: RBF weights, integrators, command filter."""

@@ -28,13 +28,14 @@ from numba import njit
 
 from uam_offboard import _numba_cache
 from uam_offboard.control.kernels import controller_step
-from uam_offboard.control.layout import OUT, REF, STATE
+from uam_offboard.control.layout import N_OUT, N_REF, N_STATE, OUT, REF, STATE
 from uam_offboard.control.types import Reference
 from uam_offboard.rotations import euler_from_R_into
 
 _numba_cache.install()
 
-__all__ = ["pack_step", "led_attitude_into", "quat_to_euler_zyx_into",
+__all__ = ["pack_step", "led_attitude_into", "controller_buffer_offsets", "controller_views",
+           "CB_HEADER", "quat_to_euler_zyx_into",
            "euler_zyx_to_quat_into", "state_from_ned_into", "STEP_OK", "STEP_SINGULAR",
            "STEP_INVALID", "STEP_BAD_STATE", "STEP_BAD_REF"]
 
@@ -182,3 +183,47 @@ def state_from_ned_into(pos_ned, vel_ned, q_ned, omega_frd, home_ned, predict_s,
     eul[1] = -eul[1]
     eul[2] = -eul[2]
     return True
+
+
+# ---------------------------------------------------------------- one buffer per controller
+# UamController keeps its arrays (parameters, gains, RBF centres and weights, memory,
+# outputs and the step's work arrays) as views of one float64 buffer, so a compiled caller
+# takes the controller as one argument: numba's dispatch costs about 0.1 us per array
+# argument warm and 1 us cold (flight/fast.py). The buffer starts with a header of
+# CB_HEADER numbers: the sizes of the parameter and gain vectors and the number of centres.
+CB_HEADER = 3
+
+
+def _controller_buffer_offsets(n_prm, n_gains, nc):
+    """Start of each region of a controller buffer (and its end): prm, g, centers (2, nc),
+    W_pos (3, nc), W_att (3, nc), state, out, ref, q (8), qd (8), led (3)."""
+    o_prm = CB_HEADER
+    o_g = o_prm + n_prm
+    o_c = o_g + n_gains
+    o_wp = o_c + 2 * nc
+    o_wa = o_wp + 3 * nc
+    o_st = o_wa + 3 * nc
+    o_out = o_st + N_STATE
+    o_ref = o_out + N_OUT
+    o_q = o_ref + N_REF
+    o_qd = o_q + 8
+    o_led = o_qd + 8
+    return o_prm, o_g, o_c, o_wp, o_wa, o_st, o_out, o_ref, o_q, o_qd, o_led, o_led + 3
+
+
+#: the offsets from Python (UamController) and from compiled code (controller_views): the
+#: same function
+controller_buffer_offsets = _controller_buffer_offsets
+_offsets_nb = njit(cache=True, nogil=True)(_controller_buffer_offsets)
+
+
+@njit(cache=True, nogil=True)
+def controller_views(cb):
+    """The controller's arrays as views of its buffer ``cb``: (prm, g, centers, W_pos,
+    W_att, state, out, ref, q, qd)."""
+    n_prm, n_gains, nc = int(cb[0]), int(cb[1]), int(cb[2])
+    o_prm, o_g, o_c, o_wp, o_wa, o_st, o_out, o_ref, o_q, o_qd, o_led, _ = _offsets_nb(
+        n_prm, n_gains, nc)
+    return (cb[o_prm:o_g], cb[o_g:o_c], cb[o_c:o_wp].reshape((2, nc)),
+            cb[o_wp:o_wa].reshape((3, nc)), cb[o_wa:o_st].reshape((3, nc)), cb[o_st:o_out],
+            cb[o_out:o_ref], cb[o_ref:o_q], cb[o_q:o_qd], cb[o_qd:o_led])

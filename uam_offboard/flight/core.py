@@ -41,7 +41,19 @@ from uam_offboard.flight.sequencer import (
     Step,
     TrackRef,
 )
-from uam_offboard.flight.fast import FAST_NOT_APPLICABLE, RES, RES_SIZE, tracking_step
+from uam_offboard.flight.fast import (
+    FAST_NOT_APPLICABLE,
+    FB_HDR,
+    FB_RES,
+    FB_SIZE,
+    FB_SP_Q,
+    FB_SPP,
+    FB_STATE,
+    RES,
+    RES_SIZE,
+    SPP_SIZE,
+    tracking_step,
+)
 from uam_offboard.flight.setpoint import (
     ARM_STALE_S,
     OffboardControl,
@@ -301,26 +313,34 @@ class Flight:
         """The tracking tick's numbers in one compiled call (flight/fast.py), the same as
         :meth:`_python_tick`'s; False (nothing changed) when it does not apply: no reference
         table, or inputs numba does not take."""
+        ctl = self.control
         fx = self._fast
-        if fx is None or fx[0] is not src.mission:
+        if fx is None or fx[0] is not src.mission or fx[1] is not ctl:
             fx = self._fast_setup(src.mission)
             if fx is None:
                 return False
-        _, hdr, tab, ref, res, scratch = fx
-        m, out, state, ctl = self.machine, self.out, self.state, self.control
-        law = ctl.controller
+        _, _, tab, ref, fb, res, views = fx
+        m, out, state = self.machine, self.out, self.state
+        if state.pos_m is not views[0] or state.arm_rad is not views[4] or \
+                state.arm_rate_rad_s is not views[5] or state.vel_m_s is not views[1] or \
+                state.euler_rad is not views[2] or state.omega_b_rad_s is not views[3]:
+            # the Python path (or someone) gave the state new arrays: the buffer's again
+            (state.pos_m, state.vel_m_s, state.euler_rad, state.omega_b_rad_s, state.arm_rad,
+             state.arm_rate_rad_s) = views[:6]
+        sp = ctl.setpoint
+        if sp.q_ned is not views[6]:            # the kernel writes the buffer's quaternion
+            views[6][:] = sp.q_ned
+            sp.q_ned = views[6]
         sample = m.engaged and snap.posvel_seq != self._last_pv_seq
         t_rx = snap.posvel_rx_s - self.t0_s
+        law = ctl.controller
         try:
             code = tracking_step(
-                t - src.t0_s, t_rx - src.t0_s, sample, hdr, tab, snap.pos_ned_m,
-                snap.vel_ned_m_s, snap.q_ned, snap.omega_frd_rad_s, snap.arm_rad,
-                snap.arm_rate_rad_s, self.home_ned_m, predict_s_of(snap.age_posvel_s),
-                snap.age_arm_s < ARM_STALE_S, state.pos_m, state.vel_m_s, state.euler_rad,
-                state.omega_b_rad_s, state.arm_rad, state.arm_rate_rad_s, float(t),
-                float(dt), law.prm, law.g, law.centers, law.W_pos, law.W_att, law.state,
-                bool(m.adapt), law.attitude_loop, law.out, law._q, law._qd, law._ref,
-                ctl.fused_params, ctl.setpoint.q_ned, res, scratch)
+                t - src.t0_s, t_rx - src.t0_s, sample, float(t), float(dt),
+                predict_s_of(snap.age_posvel_s), snap.age_arm_s < ARM_STALE_S,
+                bool(m.adapt), law.attitude_loop, tab, snap.pos_ned_m, snap.vel_ned_m_s,
+                snap.q_ned, snap.omega_frd_rad_s, snap.arm_rad, snap.arm_rate_rad_s,
+                self.home_ned_m, law.buf, fb)
         except Exception:  # noqa: BLE001 - numba refused the types (lists...): Python path
             return False
         if code == FAST_NOT_APPLICABLE:
@@ -337,18 +357,35 @@ class Flight:
         return True
 
     def _fast_setup(self, mission):
-        """The compiled path's tables and buffers for ``mission`` (its reference table, a
-        :class:`Reference` whose arrays are views of the law's reference vector, which the
-        compiled call fills: TickOut.ref holds this tick's r(t) until the next tick)."""
+        """The compiled path's tables and buffers for ``mission`` and this setpoint path: the
+        reference table; the flight's buffer (flight/fast.py FB_*) with the table's header
+        and the setpoint constants; the state's and the setpoint quaternion's arrays as
+        views of it; a :class:`Reference` whose arrays are views of the law's reference
+        vector, which the compiled call fills (TickOut.ref holds this tick's r(t) until the
+        next tick)."""
         table = mission.reference_table()
         self._fast = None
-        if table is None or self.control is None:
+        ctl = self.control
+        if table is None or ctl is None:
             return None
-        rv = self.control.controller._ref
+        law = ctl.controller
+        if not hasattr(law, "buf"):
+            return None
+        fb = np.zeros(FB_SIZE)
+        fb[FB_HDR:FB_HDR + table[0].size] = table[0]
+        fb[FB_SPP:FB_SPP + SPP_SIZE] = ctl.fused_params
+        o = FB_STATE
+        st = self.state
+        views = (fb[o:o + 3], fb[o + 3:o + 6], fb[o + 6:o + 9], fb[o + 9:o + 12],
+                 fb[o + 12:o + 14], fb[o + 14:o + 16], fb[FB_SP_Q:FB_SP_Q + 4])
+        for v, cur in zip(views, (st.pos_m, st.vel_m_s, st.euler_rad, st.omega_b_rad_s,
+                                  st.arm_rad, st.arm_rate_rad_s, ctl.setpoint.q_ned)):
+            v[:] = cur                        # the current values (the kernel overwrites)
+        rv = law._ref
         v = {f: rv[REF_LAYOUT.slice(f)] for f in ("pos_m", "vel_m_s", "acc_m_s2", "arm_rad",
                                                   "arm_rate_rad_s", "arm_acc_rad_s2")}
         ref = Reference(yaw_rad=mission.yaw_rad, yaw_rate_rad_s=0.0, **v)
-        self._fast = (mission, table[0], table[1], ref, np.zeros(RES_SIZE), np.zeros(12))
+        self._fast = (mission, ctl, table[1], ref, fb, fb[FB_RES:FB_RES + RES_SIZE], views)
         return self._fast
 
     def _local(self, a: Action) -> None:

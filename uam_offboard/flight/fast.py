@@ -36,17 +36,19 @@ from numba import njit
 from uam_offboard import _numba_cache
 from uam_offboard.control.fused import (
     STEP_OK,
+    controller_views,
     euler_zyx_to_quat_into,
     led_attitude_into,
     pack_step,
     state_from_ned_into,
 )
 from uam_offboard.control.layout import OUT, REF
-from uam_offboard.mission.mission import position_at, reference_into
+from uam_offboard.mission.mission import RT_SIZE, position_at, reference_into
 
 _numba_cache.install()
 
-__all__ = ["tracking_step", "FAST_NOT_APPLICABLE", "SPP", "RES", "SPP_SIZE", "RES_SIZE"]
+__all__ = ["tracking_step", "FAST_NOT_APPLICABLE", "SPP", "RES", "SPP_SIZE", "RES_SIZE",
+           "FB_HDR", "FB_SPP", "FB_RES", "FB_SCRATCH", "FB_STATE", "FB_SP_Q", "FB_SIZE"]
 
 FAST_NOT_APPLICABLE = -1     # a size is wrong: nothing written, take the Python path
 
@@ -63,6 +65,16 @@ SPP = _SppT(*range(len(_SppT._fields)))
 RES = _ResT(*range(len(_ResT._fields)))
 SPP_SIZE = len(SPP)
 RES_SIZE = len(RES)
+# the flight's buffer (Flight._fast_setup): the reference table's header, the setpoint
+# constants, the results, scratch, the state (pos, vel, euler, omega: 3 each; arm, arm
+# rate: 2 each, VehicleState's order) and the NED quaternion sent (Setpoint.q_ned)
+FB_HDR = 0
+FB_SPP = FB_HDR + RT_SIZE
+FB_RES = FB_SPP + SPP_SIZE
+FB_SCRATCH = FB_RES + RES_SIZE
+FB_STATE = FB_SCRATCH + 12
+FB_SP_Q = FB_STATE + 16
+FB_SIZE = FB_SP_Q + 4
 _RAD2DEG = 180.0 / math.pi      # CPython's math.degrees factor (radToDeg), the same double
 
 
@@ -81,18 +93,27 @@ def _max_min_py(x, lo, hi):
 
 
 @njit(cache=True, nogil=True)
-def tracking_step(tau, tau_rx, sample, hdr, tab,
-                  pos_ned, vel_ned, q_ned, omega_frd, arm_tl, arm_rate_tl, home, predict_s,
-                  arm_fresh, s_pos, s_vel, s_eul, s_omega, s_arm, s_arm_rate,
-                  t, dt, prm, g, centers, Wp, Wa, st, adapt, att_loop, out, q, qd, refv,
-                  spp, sp_q, res, scratch):
+def tracking_step(tau, tau_rx, sample, t, dt, predict_s, arm_fresh, adapt, att_loop, tab,
+                  pos_ned, vel_ned, q_ned, omega_frd, arm_tl, arm_rate_tl, home, cb, fb):
     """One tracking tick's numbers (module docstring). ``tau``: time into the tracking
     phase; ``tau_rx`` the sample's (read when ``sample``); ``t``, ``dt`` the law's time and
-    clamped step. Returns FAST_NOT_APPLICABLE (a size is wrong, nothing written) or
-    ``pack_step``'s code (STEP_OK: the setpoint and ``res`` are written)."""
-    if (arm_tl.shape[0] != 2 or arm_rate_tl.shape[0] != 2 or s_arm.shape[0] != 2
-            or s_arm_rate.shape[0] != 2 or sp_q.shape[0] != 4 or q_ned.shape[0] != 4):
+    clamped step; ``tab`` the mission's reference rows; the snapshot's arrays and home;
+    ``cb`` the controller's buffer (``UamController.buf``), ``fb`` the flight's (layout
+    FB_*: the reference header, the setpoint constants, the results, the state, the NED
+    quaternion). Returns FAST_NOT_APPLICABLE (a size is wrong, nothing written) or
+    ``pack_step``'s code (STEP_OK: the setpoint and the results are written)."""
+    if arm_tl.shape[0] != 2 or arm_rate_tl.shape[0] != 2 or q_ned.shape[0] != 4:
         return FAST_NOT_APPLICABLE
+    prm, g, centers, Wp, Wa, st, out, refv, q, qd = controller_views(cb)
+    hdr = fb[FB_HDR:FB_HDR + RT_SIZE]
+    spp = fb[FB_SPP:FB_SPP + SPP_SIZE]
+    res = fb[FB_RES:FB_RES + RES_SIZE]
+    scratch = fb[FB_SCRATCH:FB_SCRATCH + 12]
+    o = FB_STATE
+    s_pos, s_vel, s_eul, s_omega = fb[o:o + 3], fb[o + 3:o + 6], fb[o + 6:o + 9], \
+        fb[o + 9:o + 12]
+    s_arm, s_arm_rate = fb[o + 12:o + 14], fb[o + 14:o + 16]
+    sp_q = fb[FB_SP_Q:FB_SP_Q + 4]
     if not state_from_ned_into(pos_ned, vel_ned, q_ned, omega_frd, home, predict_s, s_pos,
                                s_vel, s_eul, s_omega):
         return FAST_NOT_APPLICABLE
