@@ -215,3 +215,38 @@ def test_observe_in_place_is_ned_to_zup():
     fresh = observe(s, home, 1.0)
     assert np.array_equal(fresh.pos_m, ned_to_zup(np.array([1.0, 2.0, 3.0]) - home))
     assert np.array_equal(fresh.vel_m_s, [0.0, -1.0, -2.0])
+
+
+def test_the_controller_arrays_are_views_of_its_buffer_and_a_copy_is_not():
+    import copy
+
+    from uam_offboard.control import UamController
+    c = UamController()
+    assert c.buffer_ok()
+    c.W_pos[1, 2] = 0.5                      # written through the view, seen in the buffer
+    assert 0.5 in c.buf
+    d = copy.deepcopy(c)
+    assert not d.buffer_ok()                 # separate arrays: the compiled path must not run
+
+
+def test_a_controller_whose_buffer_is_broken_flies_the_python_path():
+    import copy
+    m = load_mission(POLYGON)
+    a = _tracking_flight(m, fast=True, lead=None, thr_mdl_fac=0.0)
+    b = _tracking_flight(m, fast=False, lead=None, thr_mdl_fac=0.0)
+    a.control.controller = copy.deepcopy(a.control.controller)
+    for i, (t, s) in enumerate(_snapshots(m, 200, seed=3)):
+        _assert_same_tick(a, b, a.tick(t, s), pickle.loads(pickle.dumps(b.tick(t, s))), i)
+    assert a.fast_ticks == 0
+
+
+def test_inputs_numba_does_not_take_fall_back_to_the_python_path_once_for_good():
+    m = load_mission(POLYGON)
+    a = _tracking_flight(m, fast=True, lead=None, thr_mdl_fac=0.0)
+    b = _tracking_flight(m, fast=False, lead=None, thr_mdl_fac=0.0)
+    for i, (t, s) in enumerate(_snapshots(m, 120, seed=5)):
+        if i == 60:
+            s.arm_rad = [0.01, -0.02]            # a list where an array was
+        oa = a.tick(t, s)
+        _assert_same_tick(a, b, oa, pickle.loads(pickle.dumps(b.tick(t, s))), i)
+    assert a.fast_ticks == 60 and a._fast_refused

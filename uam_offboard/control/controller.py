@@ -140,6 +140,15 @@ class UamController:
         self._q, self._qd, self._led = b[o[8]:o[9]], b[o[9]:o[10]], b[o[10]:o[11]]
         self.prm[:], self.g[:], self.centers[:] = prm, g, centers
 
+    def buffer_ok(self) -> bool:
+        """True when every array is still a view of :attr:`buf` (a deep copy or a pickle
+        makes them separate arrays: then the compiled callers that take ``buf`` must not
+        be used)."""
+        b = getattr(self, "buf", None)
+        return b is not None and all(
+            a.base is b for a in (self.prm, self.g, self.centers, self.W_pos, self.W_att,
+                                  self.state, self.out, self._ref, self._q, self._qd))
+
     def reset(self) -> None:
         """Forget everything learned: RBF weights, integrators, command filter."""
         self.W_pos[:] = 0.0

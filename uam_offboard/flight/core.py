@@ -187,6 +187,7 @@ class Flight:
         self._link_lost_s = mission.safety.link_lost_s
         self._fast = None                # flight/fast.py's tables and buffers (_fast_setup)
         self._fast_tilt = math.nan
+        self._fast_refused = False       # the compiled call raised once: Python path
         self.fast_ticks = 0              # ticks flown by the compiled path (tests read it)
 
     # ------------------------------------------------------------------ set-up
@@ -342,6 +343,8 @@ class Flight:
                 snap.q_ned, snap.omega_frd_rad_s, snap.arm_rad, snap.arm_rate_rad_s,
                 self.home_ned_m, law.buf, fb)
         except Exception:  # noqa: BLE001 - numba refused the types (lists...): Python path
+            self._fast_refused = True         # (for the rest of the flight: numba would try
+            self._fast = None                 # to compile for the new types every tick)
             return False
         if code == FAST_NOT_APPLICABLE:
             return False
@@ -369,7 +372,7 @@ class Flight:
         if table is None or ctl is None:
             return None
         law = ctl.controller
-        if not hasattr(law, "buf"):
+        if self._fast_refused or not law.buffer_ok():
             return None
         fb = np.zeros(FB_SIZE)
         fb[FB_HDR:FB_HDR + table[0].size] = table[0]
