@@ -13,8 +13,12 @@ how many objects a tick touches, not with its hot-loop speed. This bench measure
   between ticks; CPU medians of the thread (``time.thread_time_ns``), the first 300 ticks
   dropped; the load average before and after.
 
-    python tools/bench_core.py [--ticks 1500] [--json]
-    python tools/bench.py --only core_cold_tick
+- ``core_campaign_stages``: ``campaign_stages``' per-run stage profile (tools/bench_campaign.py,
+  imported) with this branch's flight-core stages (the compiled tracking tick, the Python
+  path of the other phases).
+
+    python tools/bench_core.py [--ticks 1500] [--json] [--stages]
+    python tools/bench.py --only core_cold_tick --only core_campaign_stages
     BENCH_ROOT=/work/main python tools/bench_core.py      # the same on another tree
 """
 
@@ -136,15 +140,63 @@ def bench_cold_tick(ticks: int = 1500) -> dict:
     return out
 
 
-BENCHES = {"core_cold_tick": bench_cold_tick}
+def _bench_campaign():
+    name = "_bench_campaign_for_core"
+    if name in sys.modules:
+        return sys.modules[name]
+    spec = importlib.util.spec_from_file_location(name, ROOT / "tools" / "bench_campaign.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+#: the flight core's stages of one offline campaign run since this branch (the tracking
+#: ticks' r(t), state, law, setpoint and error sample are one compiled call,
+#: Flight._fast_tick; the other phases keep the Python path, Flight._python_tick)
+CORE_STAGES = (
+    ("Flight.tick (own)", "uam_offboard.flight.core", "Flight", "tick"),
+    ("  observe", "uam_offboard.flight.core", None, "observe"),
+    ("  Sequencer.step", "uam_offboard.flight.sequencer", "Sequencer", "step"),
+    ("  Flight._fast_tick (tracking: state, r(t), law, setpoint, error; one compiled call)",
+     "uam_offboard.flight.core", "Flight", "_fast_tick"),
+    ("  Flight._python_tick (the other phases)", "uam_offboard.flight.core", "Flight",
+     "_python_tick"),
+    ("  SafetyMonitor.check", "uam_offboard.flight.safety", "SafetyMonitor", "check"),
+)
+
+
+def bench_core_stages() -> dict:
+    """``campaign_stages``' stage profile of one polygon run (tools/bench_campaign.py's
+    ``stage_profile``, imported) with the flight core's stages of this branch in place of
+    the ones the compiled tracking tick no longer calls."""
+    bc = _bench_campaign()
+    keep = tuple(s for s in bc.STAGES if not s[2] in ("Flight", "Sequencer", "Mission",
+                                                        "OffboardControl", "SafetyMonitor")
+                 and s[3] not in ("observe", "state_from_telemetry"))
+    saved = bc.STAGES
+    bc.STAGES = keep + CORE_STAGES
+    try:
+        out = bc.stage_profile()
+    finally:
+        bc.STAGES = saved
+    st = out.pop("stages")
+    for label, r in st.items():
+        out[label] = (f"CPU {r['cpu_ms_per_run']} ms ({r['calls']} x {r['cpu_us_per_call']} us)"
+                      f", wall {r['wall_ms_per_run']} ms")
+    return out
+
+
+BENCHES = {"core_cold_tick": bench_cold_tick, "core_campaign_stages": bench_core_stages}
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ticks", type=int, default=1500)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--stages", action="store_true", help="the campaign run's stages instead")
     args = ap.parse_args(argv)
-    res = bench_cold_tick(args.ticks)
+    res = bench_core_stages() if args.stages else bench_cold_tick(args.ticks)
     if args.json:
         print(json.dumps(res, indent=2))
     else:

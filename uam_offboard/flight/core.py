@@ -7,15 +7,24 @@ flight. One tick passes through::
     Flight.tick(t, snap)
       observe(snap)                      -> Observation (z-up, home-relative; modes, armed)
       Sequencer.step(t, obs)             -> actions (commands for the driver, local changes)
-      Sequencer.reference.at(t, state)   -> Reference (follow / approach / mission r(t))
-      state_from_telemetry(snap, ...)    -> VehicleState (z-up, predicted by the sample age)
-      HandoverEstimate.add(...)          (pre-stream only)
       clamp_dt(t - t_last, period)
-      OffboardControl.step(...)          -> Setpoint (NED attitude + normalised thrust)
-      the error sample of a new position -> ErrorSeries (summary.py)
+      tracking (TrackRef, fresh state): Flight._fast_tick -> flight/fast.py tracking_step,
+        one compiled call: the state, r(t) (Mission.reference_table), the law, the lead, the
+        NED setpoint, the thrust model, the error sample, the measured tilt
+      otherwise: Flight._python_tick
+        Sequencer.reference.at(t, state)   -> Reference (follow / approach / mission r(t))
+        state_from_telemetry(snap, ...)    -> VehicleState (z-up, predicted by the sample age)
+        HandoverEstimate.add(...)          (pre-stream only)
+        OffboardControl.step(...)          -> Setpoint (NED attitude + normalised thrust)
+        the error sample of a new position -> ErrorSeries (summary.py)
       ArmCommandLimiter.due(...)         -> joint command or None
       SafetyMonitor.check(...)           -> trip -> Sequencer.abort(...)
     -> TickOut (actions, setpoint, send?, joint command, flags)
+
+Both ways give the same numbers to the last bit (tests/unit/test_core_fast_tick.py);
+``Flight.fast_tick = False`` flies every tick the Python way. The observation, the state,
+``TickOut.ref`` and the setpoint are the tick's: their arrays are reused (written in place)
+from tick to tick.
 
 The driver then performs the actions, sends the setpoint when ``send`` is True, reports the
 send's outcome (:meth:`Flight.send_result`) and commands' outcomes
