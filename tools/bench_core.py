@@ -118,7 +118,7 @@ def bench_cold_tick(ticks: int = 1500) -> dict:
     """The tick warm (back to back) and cold (a 4 ms sleep between ticks), core and runner."""
     out = {"load_avg_start": _load(), "ticks": ticks}
     core = _CoreRig()
-    for k in range(3):                                     # warm-up (numba, the caches)
+    for _ in range(3):                                     # warm-up (numba, the caches)
         _series(core.tick, 400, 0.0)
     out["flight_tick_cpu_us_back_to_back"] = _series(core.tick, ticks, 0.0)
     out["flight_tick_cpu_us_gap_4ms"] = _series(core.tick, ticks, GAP_S)
@@ -171,7 +171,7 @@ def bench_core_stages() -> dict:
     ``stage_profile``, imported) with the flight core's stages of this branch in place of
     the ones the compiled tracking tick no longer calls."""
     bc = _bench_campaign()
-    keep = tuple(s for s in bc.STAGES if not s[2] in ("Flight", "Sequencer", "Mission",
+    keep = tuple(s for s in bc.STAGES if s[2] not in ("Flight", "Sequencer", "Mission",
                                                         "OffboardControl", "SafetyMonitor")
                  and s[3] not in ("observe", "state_from_telemetry"))
     saved = bc.STAGES

@@ -40,16 +40,6 @@ import numpy as np
 
 from uam_offboard.control import Reference, VehicleState
 from uam_offboard.control.layout import REF_LAYOUT
-from uam_offboard.flight.safety import SafetyMonitor
-from uam_offboard.flight.sequencer import (
-    Act,
-    Action,
-    Observation,
-    Sequencer,
-    SequencerOptions,
-    Step,
-    TrackRef,
-)
 from uam_offboard.flight.fast import (
     FAST_NOT_APPLICABLE,
     FB_HDR,
@@ -62,6 +52,16 @@ from uam_offboard.flight.fast import (
     RES_SIZE,
     SPP_SIZE,
     tracking_step,
+)
+from uam_offboard.flight.safety import SafetyMonitor
+from uam_offboard.flight.sequencer import (
+    Act,
+    Action,
+    Observation,
+    Sequencer,
+    SequencerOptions,
+    Step,
+    TrackRef,
 )
 from uam_offboard.flight.setpoint import (
     ARM_STALE_S,
@@ -391,7 +391,7 @@ class Flight:
         views = (fb[o:o + 3], fb[o + 3:o + 6], fb[o + 6:o + 9], fb[o + 9:o + 12],
                  fb[o + 12:o + 14], fb[o + 14:o + 16], fb[FB_SP_Q:FB_SP_Q + 4])
         for v, cur in zip(views, (st.pos_m, st.vel_m_s, st.euler_rad, st.omega_b_rad_s,
-                                  st.arm_rad, st.arm_rate_rad_s, ctl.setpoint.q_ned)):
+                                  st.arm_rad, st.arm_rate_rad_s, ctl.setpoint.q_ned), strict=True):
             v[:] = cur                        # the current values (the kernel overwrites)
         rv = law._ref
         v = {f: rv[REF_LAYOUT.slice(f)] for f in ("pos_m", "vel_m_s", "acc_m_s2", "arm_rad",

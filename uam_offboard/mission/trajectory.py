@@ -439,7 +439,7 @@ def path_table(path) -> tuple[np.ndarray, np.ndarray] | None:
     if dim not in (2, 3):
         return None
     rows = np.zeros((len(path.pieces), PT_NCOL))
-    for i, (pc, t0) in enumerate(zip(path.pieces, path.starts)):
+    for i, (pc, t0) in enumerate(zip(path.pieces, path.starts, strict=True)):
         if type(pc) in (HoldPiece, LinePiece) and (pc.start_pos.size != dim
                                                    or pc.end_pos.size != dim):
             return None
