@@ -18,11 +18,13 @@ from uam_offboard.control import kernels as K
 from uam_offboard.control import layout as L
 from uam_offboard.control.config import ControllerConfig, default_config
 from uam_offboard.control.fused import (
+    CB_HEADER,
     STEP_BAD_REF,
     STEP_BAD_STATE,
     STEP_INVALID,
     STEP_OK,
     STEP_SINGULAR,
+    controller_buffer_offsets,
     led_attitude_into,
     pack_step,
 )
@@ -114,23 +116,38 @@ class UamController:
                  *, attitude_loop: bool = True):
         self.config = config or default_config()
         self.params = params or UamParams.paper()
-        self.prm = self.params.as_vector()
-        self.g = pack_gains(self.config)
+        prm = self.params.as_vector()
+        g = pack_gains(self.config)
         rbf = self.config.rbf_position
-        self.centers = np.array([rbf.centers_e, rbf.centers_edot], dtype=np.float64)
+        centers = np.array([rbf.centers_e, rbf.centers_edot], dtype=np.float64)
         ra = self.config.rbf_attitude
         if (ra.centers_e, ra.centers_edot) != (rbf.centers_e, rbf.centers_edot):
             raise ValueError("rbf_position and rbf_attitude must share their centres")
         self.attitude_loop = attitude_loop
-        nc = self.centers.shape[1]
-        self.W_pos = np.zeros((3, nc))
-        self.W_att = np.zeros((3, nc))
-        self.state = np.zeros(K.N_STATE)
-        self.out = np.empty(K.N_OUT)
-        self._ref = np.empty(K.N_REF)
-        self._q = np.empty(8)
-        self._qd = np.empty(8)
-        self._led = np.empty(3)
+        nc = centers.shape[1]
+        # every array a view of one buffer (control/fused.py controller_views: a compiled
+        # caller takes the controller as one argument); the views are C-contiguous, so the
+        # kernels called from Python see the types they always saw
+        o = controller_buffer_offsets(prm.size, g.size, nc)
+        self.buf = np.zeros(o[-1])
+        self.buf[:CB_HEADER] = prm.size, g.size, nc
+        b = self.buf
+        self.prm, self.g = b[o[0]:o[1]], b[o[1]:o[2]]
+        self.centers = b[o[2]:o[3]].reshape(2, nc)
+        self.W_pos = b[o[3]:o[4]].reshape(3, nc)
+        self.W_att = b[o[4]:o[5]].reshape(3, nc)
+        self.state, self.out, self._ref = b[o[5]:o[6]], b[o[6]:o[7]], b[o[7]:o[8]]
+        self._q, self._qd, self._led = b[o[8]:o[9]], b[o[9]:o[10]], b[o[10]:o[11]]
+        self.prm[:], self.g[:], self.centers[:] = prm, g, centers
+
+    def buffer_ok(self) -> bool:
+        """True when every array is still a view of :attr:`buf` (a deep copy or a pickle
+        makes them separate arrays: then the compiled callers that take ``buf`` must not
+        be used)."""
+        b = getattr(self, "buf", None)
+        return b is not None and all(
+            a.base is b for a in (self.prm, self.g, self.centers, self.W_pos, self.W_att,
+                                  self.state, self.out, self._ref, self._q, self._qd))
 
     def reset(self) -> None:
         """Forget everything learned: RBF weights, integrators, command filter."""
@@ -256,6 +273,12 @@ class UamController:
             code = self._pack_step(float(t_s), float(dt_s), args, adapt)
         except Exception:  # noqa: BLE001 - numba refused the types: normalise, then retry
             code = self._pack_step(float(t_s), float(dt_s), _normalised(args), adapt)
+        return self.step_reason(code)
+
+    def step_reason(self, code: int) -> str:
+        """``pack_step``'s return code -> :meth:`step_packed`'s result ("" when valid, else
+        the reason; a state that could not be converted invalidates :attr:`out`). Also the
+        reading of the flight core's fused tracking call (flight/fast.py)."""
         if code == STEP_OK:
             return ""
         if code == STEP_BAD_REF:
