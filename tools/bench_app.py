@@ -424,11 +424,54 @@ def _no_subscriptions(names: set[str]):
     return restore
 
 
+def _loop_options(timer: str | None, tick_from: str | None):
+    """``--timer`` / ``--tick-from``: the runner's timer (``runner.TIMER``) and how its tick
+    is called (``iterator``: ``Ticker.run`` replaced by ``Ticker.run_iterating``, a future
+    per tick), for comparing the loop's variants in one tree; returns an undo."""
+    undo = []
+    if timer is not None:
+        import uam_offboard.app.runner as rm
+
+        if not hasattr(rm, "TIMER"):
+            raise SystemExit("--timer: this tree's runner has no timer choice (it has the "
+                             "timer thread)")
+        undo.append((rm, "TIMER", rm.TIMER))
+        rm.TIMER = timer
+    if tick_from == "iterator":
+        from uam_offboard.app.ticker import Ticker
+
+        if not hasattr(Ticker, "run_iterating"):
+            raise SystemExit("--tick-from: this tree's runner iterates already")
+
+        async def run(self, on_tick):
+            await self.run_iterating(on_tick)
+        run._bench_iterating = True
+        undo.append((Ticker, "run", Ticker.run))
+        Ticker.run = run
+
+    def restore():
+        for owner, attr, v in reversed(undo):
+            setattr(owner, attr, v)
+    return restore
+
+
 def bench_app_loop(rate_hz: float = 250.0, seconds: float = 20.0, *,
                    precise: bool = True, spin_s: float | None = None,
-                   variant: str = "app") -> dict:
+                   variant: str = "app", timer: str | None = None,
+                   tick_from: str | None = None, census: bool = False) -> dict:
     """A real flight against the sim; figures over the tracking phase. ``variant``: one of
-    :data:`VARIANTS` (the app as it is, or one telemetry stream changed)."""
+    :data:`VARIANTS` (the app as it is, or one telemetry stream changed); ``timer``,
+    ``tick_from``: :func:`_loop_options`; ``census``: count what the loop runs
+    (:class:`_LoopCensus`)."""
+    undo_loop = _loop_options(timer, tick_from)
+    try:
+        return _bench_app_loop_variant(rate_hz, seconds, precise=precise, spin_s=spin_s,
+                                       variant=variant, census=census)
+    finally:
+        undo_loop()
+
+
+def _bench_app_loop_variant(rate_hz, seconds, *, precise, spin_s, variant, census) -> dict:
     var = VARIANTS[variant]
     restore = _no_subscriptions(set(var.get("unsubscribe", ())))
     if var.get("main_requests"):
@@ -449,13 +492,54 @@ def bench_app_loop(rate_hz: float = 250.0, seconds: float = 20.0, *,
         if spin_s is None:
             spin_s = var.get("spin_s")
         return _bench_app_loop(rate_hz, seconds, precise=precise, spin_s=spin_s, var=var,
-                               variant=variant)
+                               variant=variant, census=census)
     finally:
         restore()
         sys.setswitchinterval(old_si)
 
 
-def _bench_app_loop(rate_hz, seconds, *, precise, spin_s, var, variant) -> dict:
+class _LoopCensus:
+    """What the event loop runs, counted (``--loop-census``; it costs the loop ~1 us a
+    callback, so not in the timed runs): ``_run_once`` iterations, selector waits and the
+    callbacks run (``Handle._run``, by the callback's name)."""
+
+    def __init__(self):
+        import asyncio.base_events as be
+        import asyncio.events as ev
+        import selectors
+
+        self.counts: dict[str, int] = {}
+        self._undo = []
+        c = self.counts
+
+        def counting(owner, attr, key=None):
+            orig = getattr(owner, attr)
+
+            def f(obj, *a, _orig=orig, _key=key, **k):
+                name = _key
+                if name is None:                      # a Handle: name its callback
+                    cb = obj._callback
+                    name = getattr(cb, "__qualname__", None) or type(cb).__name__
+                c[name] = c.get(name, 0) + 1
+                return _orig(obj, *a, **k)
+            setattr(owner, attr, f)
+            self._undo.append((owner, attr, orig))
+
+        counting(be.BaseEventLoop, "_run_once", "(loop iteration: _run_once)")
+        for sel in ("EpollSelector", "SelectSelector", "PollSelector"):
+            if hasattr(selectors, sel):
+                counting(getattr(selectors, sel), "select", "(selector wait: select)")
+        counting(ev.Handle, "_run")
+
+    def snapshot(self) -> dict[str, int]:
+        return dict(self.counts)
+
+    def close(self) -> None:
+        for owner, attr, orig in reversed(self._undo):
+            setattr(owner, attr, orig)
+
+
+def _bench_app_loop(rate_hz, seconds, *, precise, spin_s, var, variant, census=False) -> dict:
     from uam_offboard.app.runner import FlightRunner, FlyOptions
     from uam_offboard.mission import load_mission
     from uam_offboard.model.params import UamParams
@@ -463,18 +547,32 @@ def _bench_app_loop(rate_hz, seconds, *, precise, spin_s, var, variant) -> dict:
     from uam_offboard.sim.launch import free_udp_port, run_sim_process
 
     marks = {}
+    # the loop thread's CPU between ticks: from the end of the tick hook (the last thing
+    # of a tick's work but the ticker's done()) to the start of the next tick's _tick -
+    # the ticker, the event loop, the wake-up (what `--loop-census` counts)
+    between: list[int] = []
+    end_ns = [0]
+    loop_census = _LoopCensus() if census else None
 
     def hook(runner, t_s):
         if runner.phase == Phase.TRACKING:
             if "cpu0" not in marks:
                 marks.update(cpu0=time.process_time(), wall0=time.monotonic(),
                              k0=runner.ticker.stats.ticks, ov0=runner.ticker.stats.overruns,
-                             threads0=_thread_cpu())
+                             threads0=_thread_cpu(), kt0=runner.ticker.stats.ticks)
+                if loop_census is not None:
+                    marks["census0"] = loop_census.snapshot()
             marks.update(cpu1=time.process_time(), wall1=time.monotonic(),
                          k1=runner.ticker.stats.ticks, ov1=runner.ticker.stats.overruns)
+            if loop_census is not None:
+                marks["census1"] = loop_census.snapshot()
             if runner.ticker.stats.ticks % 250 == 0:   # once a second: /proc reads cost
                 marks["threads1"] = _thread_cpu()
                 marks["wall_threads1"] = time.monotonic()
+                marks["kt1"] = runner.ticker.stats.ticks
+            end_ns[0] = time.thread_time_ns()
+        else:
+            end_ns[0] = 0
 
     with tempfile.TemporaryDirectory() as tmp:
         mission = load_mission(_hover_mission(Path(tmp), seconds, rate_hz))
@@ -514,13 +612,22 @@ def _bench_app_loop(rate_hz, seconds, *, precise, spin_s, var, variant) -> dict:
             import resource
 
             tick_rows = []
+            between_us: list[tuple] = []     # (user s, system s, vol., invol. switches)
+            prev_ru: list = []
             real_tick = runner._tick
 
             def timed_tick(tk, _pc=time.perf_counter_ns, _tt=time.thread_time_ns,
                            _ru=resource.getrusage, _who=resource.RUSAGE_THREAD):
+                if end_ns[0]:
+                    between.append(_tt() - end_ns[0])
                 r0, c0, w0 = _ru(_who), _tt(), _pc()
+                if end_ns[0] and prev_ru:     # user / system split since the last tick
+                    p = prev_ru[0]
+                    between_us.append((r0.ru_utime - p.ru_utime, r0.ru_stime - p.ru_stime,
+                                       r0.ru_nvcsw - p.ru_nvcsw, r0.ru_nivcsw - p.ru_nivcsw))
                 real_tick(tk)
                 w1, c1, r1 = _pc(), _tt(), _ru(_who)
+                prev_ru[:] = [r1]
                 if runner.phase == Phase.TRACKING:
                     tick_rows.append((w1 - w0, c1 - c0, r1.ru_nvcsw - r0.ru_nvcsw,
                                       r1.ru_nivcsw - r0.ru_nivcsw))
@@ -560,6 +667,8 @@ def _bench_app_loop(rate_hz, seconds, *, precise, spin_s, var, variant) -> dict:
                 summary = asyncio.run(runner.run())
             finally:
                 gc.callbacks.remove(gc_cb)
+                if loop_census is not None:
+                    loop_census.close()
         cb_wall = time.monotonic() - t_cb0
         st = runner.ticker.stats
         k0, k1 = marks["k0"], marks["k1"]
@@ -578,6 +687,18 @@ def _bench_app_loop(rate_hz, seconds, *, precise, spin_s, var, variant) -> dict:
             by_thread[name] = by_thread.get(name, 0.0) + d
         threads = {n: round(100.0 * v / wall_t, 1) for n, v in
                    sorted(by_thread.items(), key=lambda kv: -kv[1]) if wall_t > 0 and v > 0}
+        n_t = marks.get("kt1", marks["kt0"]) - marks["kt0"]
+        loop_us = (1e6 * by_thread.get("MainThread", 0.0) / n_t) if n_t > 0 else math.nan
+        btw = np.array(between[len(between) // 10:] or [np.nan]) / 1e3
+        bus = np.array(between_us[len(between_us) // 10:] or [(np.nan,) * 4])
+        per_tick_census = {}
+        if loop_census is not None and "census1" in marks:
+            c0, c1 = marks["census0"], marks["census1"]
+            nk = marks["k1"] - marks["k0"]
+            per_tick_census = {k: round((v - c0.get(k, 0)) / nk, 3) for k, v in
+                               sorted(c1.items(), key=lambda kv: -(kv[1] - c0.get(kv[0], 0)))
+                               if v - c0.get(k, 0) > 0}
+        tk = runner.ticker
         return {
             "variant": variant,
             "rate_target_hz": rate_hz,
@@ -594,6 +715,19 @@ def _bench_app_loop(rate_hz, seconds, *, precise, spin_s, var, variant) -> dict:
             "send_attitude_median_us": round(float(np.median(send[:, 0])), 1),
             "send_attitude_cpu_median_us": round(float(np.median(send[:, 1])), 1),
             "spin_ms": runner.ticker.spin_s * 1e3,
+            "timer": getattr(tk, "timer", "thread" if tk.precise else "coarse"),
+            "tick_from": _tick_from(tk),
+            "loop_thread_cpu_per_tick_us": round(loop_us, 1),
+            "between_ticks_cpu_us": {"median": round(float(np.median(btw)), 1),
+                                     "mean": round(float(np.mean(btw)), 1),
+                                     "p90": round(float(np.percentile(btw, 90)), 1),
+                                     # getrusage's split (tick-sampled: a mean's split)
+                                     "user_mean": round(1e6 * float(bus[:, 0].mean()), 1),
+                                     "system_mean": round(1e6 * float(bus[:, 1].mean()), 1),
+                                     "voluntary_switches": round(float(bus[:, 2].mean()), 2),
+                                     "involuntary_switches": round(float(bus[:, 3].mean()),
+                                                                   2)},
+            "loop_census_per_tick": per_tick_census,
             "gc_passes_by_generation": [len(gc_pauses[g]) for g in range(3)],
             "gc_longest_pause_ms": round(1e3 * max((max(v) for v in gc_pauses.values() if v),
                                                    default=0.0), 2),
@@ -610,6 +744,15 @@ def _bench_app_loop(rate_hz, seconds, *, precise, spin_s, var, variant) -> dict:
             "completed": summary["completed"],
             "mean_abs_error_mm": [round(1e3 * e, 2) for e in summary["mean_abs_error_m"]],
         }
+
+
+def _tick_from(ticker) -> str:
+    """How the tree's runner calls its tick: "callback" (straight from the timerfd's
+    reader callback), "iterator" (``async for`` / a future per tick)."""
+    run = type(ticker).__dict__.get("run")
+    if run is None or getattr(ticker, "timer", "") != "timerfd":
+        return "iterator"
+    return "iterator" if getattr(run, "_bench_iterating", False) else "callback"
 
 
 def bench_telemetry_cost(variants=("app",), seconds: float = 8.0, rate_hz: float = 250.0,
@@ -842,6 +985,83 @@ def bench_machine_gaps(seconds: float = 3.0) -> dict:
         1e3 * seconds), 2) if gaps else 0.0, "largest_gap_ms": round(float(g.max()), 2)}
 
 
+_WAITS = ("pthread_cond_wait", "pthread_cond_timedwait", "epoll_wait", "sem_wait",
+          "sem_timedwait", "clock_nanosleep", "futex_wait", "__futex", "poll (", "select (")
+# (part, the functions that put a sample in it): a sample goes to the part of its innermost
+# frame named here ("X." = every method of X)
+_SPLIT = (
+    ("the tick (FlightRunner._tick)", ("FlightRunner._tick",)),
+    ("the bench's tick hook and wrappers", ("_bench_app_loop.<locals>.hook",
+                                            "_bench_app_loop.<locals>.timed_tick",
+                                            "_bench_app_loop.<locals>.timed_send",
+                                            "_bench_app_loop.<locals>.counted.<locals>.cb")),
+    ("the runner's glue around the tick", ("FlightRunner._on_tick", "FlightRunner._ticks")),
+    ("the ticker (Ticker._begin/done/__anext__, the timer's callback)", ("Ticker.",
+                                                                        "_TimerFd.",
+                                                                        "_Alarm.")),
+    ("the alarm's wake-up (_read_from_self, _wake)", ("_wake",
+                                                      "BaseSelectorEventLoop._read_from_self",
+                                                      "BaseSelectorEventLoop._process_self_data")),
+    ("the selector (epoll_wait's CPU, _process_events)", ("EpollSelector.select",
+                                                          "BaseSelectorEventLoop._process_events",
+                                                          "select_epoll_poll")),
+    ("other (pre-flight, connect, warm-up, shutdown)", (
+        "FlightRunner._warm_up", "FlightRunner._preflight", "FlightRunner._after_preflight",
+        "FlightRunner.summary", "FlightRunner._shutdown", "FlightRunner.run",
+        "VehicleLink.connect", "VehicleLink._make_plugins", "VehicleLink.close")),
+    ("the runner's other callbacks and tasks", ("FlightRunner.", "VehicleLink.")),
+    ("asyncio's own loop (_run_once, Handle._run, task steps)", (
+        "BaseEventLoop._run_once", "Handle._run", "task_step", "task_step_impl",
+        "TaskStepMethWrapper_call", "task_wakeup", "future_schedule_callbacks")),
+)
+
+
+_SPLIT_ANY = 2   # the first parts of _SPLIT take a sample from any frame (the tick's
+                 # own calls - send_attitude, the hook's - belong to the tick, the hook)
+
+
+def _split_part(frames: list[str]) -> str | None:
+    names = [f.split(" (")[0] for f in frames]
+    for label, keys in _SPLIT[:_SPLIT_ANY]:
+        if any(n in keys for n in names):
+            return label
+    for f in reversed(frames):
+        name = f.split(" (")[0]
+        for label, keys in _SPLIT:
+            for key in keys:
+                if name == key or (key.endswith(".") and name.startswith(key)):
+                    return label
+    return None
+
+
+def profile_split(path: str) -> dict:
+    """The loop thread's samples of a py-spy raw profile (``py-spy record --native
+    --threads --format raw``) split into :data:`_SPLIT`'s parts: on-CPU samples only
+    (a stack ending in a wait - the GIL's condition variable, epoll, a sleep - is counted
+    apart, py-spy's idle filter misses some of those), within the event loop's run."""
+    parts: dict[str, int] = {}
+    waiting = total = 0
+    for line in Path(path).read_text().splitlines():
+        stack, _, n = line.rpartition(" ")
+        frames = stack.split(";")
+        if "MainThread" not in frames[0]:
+            continue
+        try:
+            i = next(j for j, f in enumerate(frames) if "run_until_complete" in f)
+        except StopIteration:
+            continue
+        k = int(n)
+        if any(w in f for f in frames[-4:] for w in _WAITS):
+            waiting += k
+            continue
+        total += k
+        label = _split_part(frames[i:]) or "other (pre-flight, connect, warm-up, shutdown)"
+        parts[label] = parts.get(label, 0) + k
+    return {"file": path, "on_cpu_samples": total, "waiting_samples": waiting,
+            "split_pct": {k: round(100.0 * v / total, 1) for k, v in
+                          sorted(parts.items(), key=lambda kv: -kv[1])} if total else {}}
+
+
 BENCHES = {
     "app_machine_gaps": bench_machine_gaps,
     "app_machine_ticks_250hz": bench_machine_ticks,
@@ -874,8 +1094,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--callbacks", action="store_true",
                     help="only the Python cost of one callback per stream")
     ap.add_argument("--coarse-timer", action="store_true",
-                    help="wait with asyncio.sleep only (no microsecond alarm thread)")
+                    help="wait with asyncio.sleep only (no microsecond timer)")
+    ap.add_argument("--timer", choices=("auto", "timerfd", "thread"), default=None,
+                    help="the flight's microsecond timer (default: the runner's, auto)")
+    ap.add_argument("--tick-from", choices=("callback", "iterator"), default=None,
+                    help="call the flight's tick from the timer's callback (the runner's "
+                         "default) or through async for (a future per tick)")
+    ap.add_argument("--loop-census", action="store_true",
+                    help="count the event loop's iterations and callbacks per tick in the "
+                         "flight (costs ~1 us a callback: not for the CPU figures)")
+    ap.add_argument("--profile-split", metavar="RAW",
+                    help="only: split a py-spy raw profile of a flight (py-spy record "
+                         "--native --threads --format raw) into the loop thread's parts")
     args = ap.parse_args(argv)
+    if args.profile_split:
+        print(json.dumps({"profile_split": profile_split(args.profile_split)}, indent=2))
+        return 0
     if args.callbacks:
         print(json.dumps({"app_callback_python_cost": bench_callback_python_cost()},
                          indent=2))
@@ -896,7 +1130,8 @@ def main(argv: list[str] | None = None) -> int:
         res[f"app_loop_{args.rate:g}hz"] = bench_app_loop(
             args.rate, args.seconds, precise=not args.coarse_timer,
             spin_s=None if args.spin_ms is None else args.spin_ms * 1e-3,
-            variant=args.variant)
+            variant=args.variant, timer=args.timer, tick_from=args.tick_from,
+            census=args.loop_census)
     if args.json:
         print(json.dumps(res, indent=2))
     else:

@@ -10,10 +10,11 @@ import pytest
 from uam_offboard.app.ticker import Ticker
 
 
-@pytest.mark.parametrize("precise", [True, False])
-def test_deadlines_are_absolute_and_late_ticks_do_not_shift_the_grid(precise):
+@pytest.mark.parametrize(("precise", "timer"), [(True, "auto"), (True, "thread"),
+                                                (False, "auto")])
+def test_deadlines_are_absolute_and_late_ticks_do_not_shift_the_grid(precise, timer):
     async def go():
-        tk = Ticker(200.0, precise=precise)
+        tk = Ticker(200.0, precise=precise, timer=timer)
         out = []
         blocked = None
         async for tick in tk:

@@ -7,9 +7,10 @@ The logic is :class:`uam_offboard.flight.Flight` (pure); this module does the I/
    :mod:`uam_offboard.app.preflight` (state, health, the safety parameters, the hover
    thrust), then the log (the parameters read are its ULog parameters). A refusal here ends
    the flight with no vehicle action (exit 3).
-2. The control loop, one tick per deadline (``Ticker``): snapshot, ``Flight.tick`` ->
-   perform its actions (commands run as tasks reporting back to the sequencer), send the
-   setpoint and the joints, log, dashboard. It awaits nothing but its next deadline.
+2. The control loop, one tick per deadline (``Ticker.run``: the tick is called straight
+   from the timer's callback): snapshot, ``Flight.tick`` -> perform its actions (commands
+   run as tasks reporting back to the sequencer), send the setpoint and the joints, log,
+   dashboard. It never awaits.
 3. Signals (SIGINT, SIGTERM, SIGHUP) and the watchdog's trip go to the sequencer.
 
 Time: one :class:`~uam_offboard.app.clock.FlightClock` (``options.speed``; 1 = the wall
@@ -60,6 +61,7 @@ log = logging.getLogger(__name__)
 
 SPIN_S = 0.0                # at >= 200 Hz, busy-wait this long before a tick [s]: off, the p99
                             # is the machine's with or without it (flying.md, "The control loop")
+TIMER = "auto"              # Ticker(timer=...): the timerfd on Linux, else the timer thread
 EVENT_PRELOAD = "hand-over: preload f_hat_pos_zup_m_s2"
 ABNORMAL_CMD_TIMEOUT_S = 5.0  # command timeout once the flight is ending abnormally [s, wall]
 TICK_ERRORS_MAX = 25        # consecutive failing ticks before the emergency end [-]
@@ -266,7 +268,7 @@ class FlightRunner:
         if spin is None:
             spin = SPIN_S if self.rate_hz >= 200.0 and self.options.precise_timer else 0.0
         self.ticker = Ticker(self.rate_hz, precise=self.options.precise_timer, spin_s=spin,
-                             clock=self.clock)
+                             clock=self.clock, timer=TIMER)
         self.watchdog = LoopWatchdog(self.mission.safety.watchdog_timeout_s,
                                      lambda stall: self.link.stop_offboard_blocking(),
                                      clock=self.clock)
@@ -282,25 +284,27 @@ class FlightRunner:
         self._tick_errors = 0
 
     async def _ticks(self) -> None:
-        ticker = self.ticker
+        """The loop: :meth:`_on_tick` at every deadline (``Ticker.run``: called straight
+        from the timer's callback, nothing awaited in between) until the flight is over."""
         try:
-            async for tick in ticker:
-                try:
-                    self._tick(tick)
-                    if self.tick_hook is not None:
-                        self.tick_hook(self, tick.start_s - self._t0)
-                    self._tick_errors = 0
-                except Exception as exc:  # noqa: BLE001 - a bug must still end it safely
-                    self._tick_failed(exc)
-                ticker.done()
-                if self._finished.done():
-                    break
+            await self.ticker.run(self._on_tick)
         except Exception as exc:  # noqa: BLE001 - the loop itself died: no sequencer any more
             self._tick_failed(exc)
             if not self.link.hands_off_reason:
                 await self._emergency_end()
             elif not self._finished.done():
                 self._finished.set_result(None)
+
+    def _on_tick(self, tick) -> bool:
+        """One deadline's work; True when the flight is over (the ticks stop)."""
+        try:
+            self._tick(tick)
+            if self.tick_hook is not None:
+                self.tick_hook(self, tick.start_s - self._t0)
+            self._tick_errors = 0
+        except Exception as exc:  # noqa: BLE001 - a bug must still end it safely
+            self._tick_failed(exc)
+        return self._finished.done()
 
     def _tick_failed(self, exc: BaseException) -> None:
         self._tick_errors += 1

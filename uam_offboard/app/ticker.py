@@ -2,15 +2,36 @@
 
 Deadlines are ``t0 + k T``: a late tick never shifts the ones after it (no drift). A tick that
 starts one period or more late counts the deadlines it missed as overruns, runs at once (as
-the tick of the latest deadline not after now) and the schedule continues on the grid. :class:`TickStats` keeps every tick's lateness (start minus
-deadline), period (start minus the previous start) and compute time (wall, and the loop
-thread's CPU time) in preallocated rings for the summary.
+the tick of the latest deadline not after now) and the schedule continues on the grid.
+:class:`TickStats` keeps every tick's lateness (start minus deadline), period (start minus
+the previous start) and compute time (wall, and the loop thread's CPU time) in preallocated
+rings for the summary.
+
+Two ways to be driven, the same ticks and the same statistics either way:
+
+- ``async for tick in ticker: ...; ticker.done()`` (tests, tools);
+- ``await ticker.run(on_tick)``: ``on_tick(tick)`` is called once per deadline, straight
+  from the timer's callback on the event loop (no future, no task step in between), and
+  :meth:`done` is recorded after it; ``on_tick`` returns True to stop. The flying app's loop
+  (``app/runner.py``).
 
 Waiting: ``asyncio.sleep`` sleeps in ``epoll`` whose timeout Python rounds *up* to whole
 milliseconds, so a tick would start 0-1 ms late at random. With ``precise=True`` (default)
-the wait ends by a wake-up from a small timer thread that sleeps to the deadline with
-microsecond resolution (``time.sleep``: ``clock_nanosleep``) and then wakes the loop
-(``call_soon_threadsafe``); the loop itself still only awaits. Both modes use the same clock (``time.monotonic`` = ``loop.time``).
+the wait ends with microsecond resolution by one of two timers (``timer=``):
+
+- ``"timerfd"`` (Linux; ``"auto"`` picks it there): a ``timerfd`` on ``CLOCK_MONOTONIC``
+  (``time.monotonic`` is that clock) armed at the absolute deadline
+  (``TFD_TIMER_ABSTIME``) and registered with the loop's selector (``loop.add_reader``): the
+  kernel's timer makes the fd readable and ``epoll`` wakes the loop thread itself. One
+  wake-up per tick, no extra thread, no self-pipe, no GIL hand-over between threads.
+  ``timerfd_create(2)``/``timerfd_settime(2)`` come from ``os`` where Python has them (3.13+),
+  else from the C library through ctypes (``PyDLL``: the calls are non-blocking syscalls,
+  made without releasing the GIL).
+- ``"thread"`` (elsewhere, or when the timerfd cannot be made): a small timer thread sleeps
+  to the deadline (``time.sleep``: ``clock_nanosleep``) and wakes the loop
+  (``call_soon_threadsafe``: a Handle, a write to the loop's self-pipe).
+
+``spin_s`` makes either timer fire that much early and the loop thread busy-wait the rest.
 
 The flight's clock: ``Ticker(rate, clock=FlightClock(speed))`` puts the deadlines, the
 lateness, the periods and the compute times on that clock (``app/clock.py``; ``fly --sim
@@ -22,17 +43,22 @@ clock (:meth:`FlightClock.wall_at`). Without one the clock is ``time.monotonic``
 from __future__ import annotations
 
 import asyncio
+import ctypes
 import math
 import os
 import queue
+import sys
 import threading
 import time
+from collections.abc import Callable
 
 import numpy as np
 
 from uam_offboard.app.clock import FlightClock
 
-__all__ = ["Ticker", "TickStats", "Tick"]
+__all__ = ["Ticker", "TickStats", "Tick", "TIMERS", "timerfd_available"]
+
+TIMERS = ("auto", "timerfd", "thread")
 
 
 class TickStats:
@@ -137,16 +163,120 @@ def _wake(fut: asyncio.Future) -> None:
         fut.set_result(None)
 
 
-class Ticker:
-    """``async for tick in Ticker(rate_hz)`` -> one :class:`Tick` per deadline.
+class _timespec(ctypes.Structure):
+    _fields_ = [("tv_sec", ctypes.c_long), ("tv_nsec", ctypes.c_long)]
 
-    Call :meth:`done` at the end of each tick's work to record its compute time.
+
+class _itimerspec(ctypes.Structure):
+    _fields_ = [("it_interval", _timespec), ("it_value", _timespec)]
+
+
+_CLOCK_MONOTONIC = getattr(time, "CLOCK_MONOTONIC", 1)
+_TFD_TIMER_ABSTIME = 1          # <sys/timerfd.h>
+_TFD_NONBLOCK, _TFD_CLOEXEC = os.O_NONBLOCK, getattr(os, "O_CLOEXEC", 0o2000000)
+_libc_timerfd = None            # (timerfd_create, timerfd_settime, read) or False: none
+
+
+def _libc():
+    """The C library's timerfd calls (and read) as ctypes functions that keep the GIL
+    (``PyDLL``: the calls do not block); False when there are none (not Linux)."""
+    global _libc_timerfd
+    if _libc_timerfd is None:
+        _libc_timerfd = False
+        if sys.platform.startswith("linux"):
+            try:
+                lib = ctypes.PyDLL(None, use_errno=True)
+                create, settime, read = lib.timerfd_create, lib.timerfd_settime, lib.read
+            except (OSError, AttributeError):
+                return _libc_timerfd
+            create.argtypes, create.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
+            settime.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.POINTER(_itimerspec),
+                                ctypes.c_void_p]
+            settime.restype = ctypes.c_int
+            read.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_size_t]
+            read.restype = ctypes.c_ssize_t
+            _libc_timerfd = (create, settime, read)
+    return _libc_timerfd
+
+
+class _TimerFd:
+    """A ``CLOCK_MONOTONIC`` timerfd armed at absolute times (seconds of
+    ``time.monotonic``); readable from the moment the time has come until re-armed or
+    cleared. ``OSError`` when the platform has none."""
+
+    def __init__(self):
+        self._os = hasattr(os, "timerfd_create")     # Python 3.13+
+        if self._os:
+            self.fd = os.timerfd_create(_CLOCK_MONOTONIC,
+                                        flags=os.TFD_NONBLOCK | os.TFD_CLOEXEC)
+            return
+        lib = _libc()
+        if not lib:
+            raise OSError("no timerfd on this platform")
+        self._create, self._settime, self._read = lib
+        fd = self._create(_CLOCK_MONOTONIC, _TFD_NONBLOCK | _TFD_CLOEXEC)
+        if fd < 0:
+            e = ctypes.get_errno()
+            raise OSError(e, f"timerfd_create: {os.strerror(e)}")
+        self.fd = fd
+        self._spec = _itimerspec()
+        self._ref = ctypes.byref(self._spec)
+        self._buf = ctypes.create_string_buffer(8)
+
+    def arm_at(self, when_s: float) -> None:
+        """Readable at ``when_s`` (now, if that has passed). Re-arming clears it."""
+        ns = max(math.ceil(when_s * 1e9), 1)   # never before when_s; 0 would disarm
+        if self._os:
+            os.timerfd_settime_ns(self.fd, flags=os.TFD_TIMER_ABSTIME, initial=ns)
+            return
+        v = self._spec.it_value
+        v.tv_sec, v.tv_nsec = divmod(ns, 1_000_000_000)
+        if self._settime(self.fd, _TFD_TIMER_ABSTIME, self._ref, None) != 0:
+            e = ctypes.get_errno()
+            raise OSError(e, f"timerfd_settime: {os.strerror(e)}")
+
+    def clear(self) -> None:
+        """Consume the expiration (nothing to read: nothing happens)."""
+        if self._os:
+            try:
+                os.read(self.fd, 8)
+            except BlockingIOError:
+                pass
+        else:
+            self._read(self.fd, self._buf, 8)
+
+    def close(self) -> None:
+        if self.fd >= 0:
+            os.close(self.fd)
+            self.fd = -1
+
+
+def timerfd_available() -> bool:
+    """Whether ``timer="auto"`` gets a timerfd here (Linux)."""
+    try:
+        _TimerFd().close()
+    except OSError:
+        return False
+    return True
+
+
+class Ticker:
+    """``async for tick in Ticker(rate_hz)`` -> one :class:`Tick` per deadline (call
+    :meth:`done` at the end of each tick's work to record its compute time), or
+    ``await Ticker(rate_hz).run(on_tick)`` (see the module docstring).
+
+    ``timer``: ``"auto"`` (the timerfd on Linux, else the thread), ``"timerfd"`` (refused
+    where there is none), ``"thread"``; only with ``precise=True``. The timerfd needs the
+    flight clock to run on ``time.monotonic`` (it always does outside tests); otherwise
+    ``"auto"`` takes the thread. :attr:`timer` says which one runs.
     """
 
     def __init__(self, rate_hz: float, *, precise: bool = True, spin_s: float = 0.0,
-                 clock: FlightClock | None = None):
+                 clock: FlightClock | None = None, timer: str = "auto"):
         if not 0.0 < rate_hz <= 1000.0:
             raise ValueError(f"rate_hz: expected 0 < rate <= 1000, got {rate_hz!r}")
+        if timer not in TIMERS:
+            raise ValueError(f"timer: expected one of {TIMERS}, got {timer!r}")
         self.rate_hz = float(rate_hz)
         self.period_s = 1.0 / self.rate_hz
         self.precise = precise
@@ -161,16 +291,132 @@ class Ticker:
         self._t0 = math.nan
         self._k = 0
         self._alarm: _Alarm | None = None
+        self._tfd: _TimerFd | None = None
+        self._waiter: asyncio.Future | None = None     # async-for wait on the timerfd
+        self._on_tick: Callable[[Tick], object] | None = None   # run(): the tick's work
+        self._run_fut: asyncio.Future | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         # the flight's clock (time.monotonic = the event loop's clock at speed 1)
         self.clock = self.flight_clock
         self._cpu0 = 0
+        self.timer = "coarse" if not precise else self._pick_timer(timer)
+
+    def _pick_timer(self, timer: str) -> str:
+        monotonic = getattr(self.flight_clock, "_wall", time.monotonic) is time.monotonic
+        if timer == "thread":
+            return "thread"
+        ok = monotonic and timerfd_available()
+        if timer == "timerfd" and not ok:
+            raise ValueError("timer 'timerfd': " + (
+                "not on this platform" if monotonic else
+                "the flight clock does not run on time.monotonic"))
+        return "timerfd" if ok else "thread"
 
     def close(self) -> None:
         if self._alarm is not None:
             self._alarm.close()
             self._alarm = None
+        if self._tfd is not None:
+            loop = self._loop
+            if loop is not None and not loop.is_closed():
+                loop.remove_reader(self._tfd.fd)
+            self._tfd.close()
+            self._tfd = None
+        if self._run_fut is not None and not self._run_fut.done():
+            self._run_fut.cancel()
 
+    # ------------------------------------------------------------------ the timerfd
+    def _timerfd(self) -> _TimerFd:
+        if self._tfd is None:
+            self._tfd = _TimerFd()
+            self._loop.add_reader(self._tfd.fd, self._on_timer)
+        return self._tfd
+
+    def _on_timer(self) -> None:
+        """The timerfd is readable: a deadline (minus the spin) has come."""
+        tfd = self._tfd
+        tfd.clear()
+        if self._on_tick is None:          # async for: wake the waiting __anext__
+            w = self._waiter
+            if w is not None and not w.done():
+                w.set_result(None)
+            return
+        deadline = self._t0 + self._k * self.period_s
+        clock = self.clock
+        if self.spin_s > 0.0:
+            while clock() < deadline:
+                os.sched_yield()
+        elif clock() < deadline:           # (rounding: never start a tick early)
+            tfd.arm_at(self.flight_clock.wall_at(deadline))
+            return
+        self._run_one(tfd)
+
+    def _run_one(self, tfd: _TimerFd) -> None:
+        """One tick of :meth:`run` from the timer's callback, then arm the next deadline."""
+        try:
+            t = self._begin(self.clock())
+            stop = self._on_tick(t)
+            self.done()
+        except BaseException as exc:
+            self._finish_run(exc)
+            if not isinstance(exc, Exception):
+                raise
+            return
+        if stop:
+            self._finish_run(None)
+            return
+        self._k += 1
+        tfd.arm_at(self.flight_clock.wall_at(self._t0 + self._k * self.period_s)
+                   - self.spin_s)
+
+    def _finish_run(self, exc: BaseException | None) -> None:
+        self._on_tick = None
+        if self._tfd is not None:
+            self._loop.remove_reader(self._tfd.fd)
+            self._tfd.close()
+            self._tfd = None
+        fut = self._run_fut
+        if fut is not None and not fut.done():
+            if exc is None:
+                fut.set_result(None)
+            else:
+                fut.set_exception(exc)
+
+    # ------------------------------------------------------------------ run(on_tick)
+    async def run(self, on_tick: Callable[[Tick], object]) -> None:
+        """Call ``on_tick(tick)`` at every deadline until it returns True (then return) or
+        raises (then raise it); :meth:`done` is recorded after each call. Cancelling the
+        wait stops the ticks. With the timerfd ``on_tick`` runs straight from the timer's
+        callback; otherwise from this coroutine (``async for``)."""
+        if self._loop is not None:
+            raise RuntimeError("Ticker.run: this ticker has already ticked")
+        if self.timer != "timerfd":
+            await self.run_iterating(on_tick)
+            return
+        loop = self._loop = asyncio.get_running_loop()
+        self._t0 = self.clock()
+        self._k = 0
+        self._on_tick = on_tick
+        fut = self._run_fut = loop.create_future()
+        tfd = self._timerfd()
+        tfd.arm_at(self.flight_clock.wall_at(self._t0))   # the first tick at once
+        try:
+            await fut
+        finally:
+            if self._on_tick is not None:                 # cancelled: no tick after this
+                self._finish_run(None)
+
+    async def run_iterating(self, on_tick: Callable[[Tick], object]) -> None:
+        """:meth:`run` by ``async for`` (each tick resumes this coroutine through a future
+        set by the timer): what :meth:`run` does without a timerfd. (tools/bench_app.py
+        compares the two ways with the timerfd.)"""
+        async for tick in self:
+            stop = on_tick(tick)
+            self.done()
+            if stop:
+                return
+
+    # ------------------------------------------------------------------ async for
     async def _sleep_until(self, when_s: float) -> None:
         """Until the flight clock reads ``when_s`` (the waits themselves are on the wall)."""
         loop = self._loop
@@ -178,12 +424,16 @@ class Ticker:
         if not self.precise:
             await asyncio.sleep(max(0.0, wall - loop.time()))
             return
-        if self._alarm is None:
-            self._alarm = _Alarm(loop)
-            self._alarm.start()
-        fut = loop.create_future()
         spin = self.spin_s
-        self._alarm.request(wall - spin, fut)
+        fut = loop.create_future()
+        if self.timer == "timerfd":
+            self._waiter = fut
+            self._timerfd().arm_at(wall - spin)
+        else:
+            if self._alarm is None:
+                self._alarm = _Alarm(loop)
+                self._alarm.start()
+            self._alarm.request(wall - spin, fut)
         await fut
         if spin > 0.0:
             # the last stretch on the loop's own thread, so the tick does not also wait for
@@ -205,9 +455,15 @@ class Ticker:
         else:
             self._k += 1
         deadline = self._t0 + self._k * self.period_s
-        if clock() < deadline:
+        while clock() < deadline:          # (the timerfd rounds up: at most once)
             await self._sleep_until(deadline)
-        now = clock()
+        return self._begin(clock())
+
+    # ------------------------------------------------------------------ the bookkeeping
+    def _begin(self, now: float) -> Tick:
+        """The tick of deadline ``k`` starting at ``now`` (>= its deadline): overruns, the
+        rings; the tick's CPU clock starts."""
+        deadline = self._t0 + self._k * self.period_s
         missed = 0
         if now - deadline >= self.period_s:   # overran: the missed deadlines are dropped
             missed = int((now - deadline) / self.period_s)
@@ -233,8 +489,9 @@ class Ticker:
 
     def done(self) -> float:
         """End of the current tick's work: returns and records its compute time [s] (on
-        the flight clock - the wall at speed 1 - from the tick's start) and the loop thread's CPU time of it (``thread_time``: what
-        the work cost, whatever else the machine was running)."""
+        the flight clock - the wall at speed 1 - from the tick's start) and the loop
+        thread's CPU time of it (``thread_time``: what the work cost, whatever else the
+        machine was running)."""
         c = self.clock() - self._tick.start_s
         st = self.stats
         i = (st.ticks - 1) % st.capacity
