@@ -10,13 +10,14 @@ FRD) as sent to / received from PX4; the controller internals (sliding variables
 estimates, tau_p) and the sim truth are in the paper's z-up frames (world NWU), as the
 controller library computes them. The names say which.
 
-Cost and crash safety: :meth:`FlightLog.record` packs the row's ULog messages into a memory
-buffer and copies the row's numbers into a preallocated block for the CSV; every ``flush_interval_s`` of
-record time (default 0.5 s) the buffers and the kept rows are handed to one background thread
-that formats the CSV rows (``repr`` of ~70 floats is ~30 us a row: off the control loop, the
-GIL released between rows), writes everything and ``os.fsync``-s the files, so the control
-loop never waits on the disk and a ``kill -9`` (or a power loss) loses at most about one
-interval.
+Cost and crash safety: :meth:`FlightLog.record` copies the row's numbers into two
+preallocated blocks, one for the CSV and one for the ULog, and nothing else; every
+``flush_interval_s`` of record time (default 0.5 s) the kept rows and the buffers are handed
+to one background thread that formats the CSV rows (``repr`` of ~70 floats is ~30 us a row)
+and packs the rows' ULog messages (one struct per row; in file order with the logged texts,
+truth samples and sync marks between them), the GIL released between rows, off the control
+loop; it writes everything and ``os.fsync``-s the files, so the control loop never waits on
+the disk and a ``kill -9`` (or a power loss) loses at most about one interval.
 """
 
 from __future__ import annotations
@@ -558,7 +559,7 @@ class _DiskThread(threading.Thread):
                     if fd in self._dead:
                         self.lost_chunks += 1
                         continue
-                    view = memoryview(chunk.render() if type(chunk) is _RowChunk else chunk)
+                    view = memoryview(chunk.render() if type(chunk) in _DEFERRED else chunk)
                     while view:
                         view = view[self._write(fd, view):]
                     self.chunks_written += 1
@@ -739,6 +740,98 @@ def _level_name(level: int | str) -> str:
     return names[level]
 
 
+class _UlogRows:
+    """ULog rows handed to the disk thread unpacked: a float64 block (rows x columns) that
+    :meth:`render` packs with the flight topics' plan, row by row, as
+    :meth:`FlightLog.record` packed them before (the same bytes)."""
+
+    __slots__ = ("plan", "block", "ints", "ts_idx")
+
+    def __init__(self, plan: _Plan, block: np.ndarray, ints: tuple[int, ...], ts_idx: int):
+        self.plan, self.block, self.ints, self.ts_idx = plan, block, ints, ts_idx
+
+    def render(self) -> bytes:
+        plan, ints, ts_idx, parts, yield_ = (self.plan, self.ints, self.ts_idx, [],
+                                             os.sched_yield)
+        for vals in self.block.tolist():
+            for i in ints:
+                vals[i] = int(vals[i])
+            parts.append(plan.pack(vals[ts_idx], vals))
+            yield_()        # releases the GIL: the control loop never waits behind a batch
+        return b"".join(parts)
+
+
+class _UlogPieces:
+    """One ULog hand-over to the disk thread: the writer's bytes and the blocks of unpacked
+    rows between them, in file order. ``len()``: the bytes, the rows' at their packed size."""
+
+    __slots__ = ("pieces", "_n")
+
+    def __init__(self, pieces: list, n: int):
+        self.pieces, self._n = pieces, n
+
+    def __len__(self) -> int:
+        return self._n
+
+    def render(self) -> bytes:
+        return b"".join(p.render() if type(p) is _UlogRows else bytes(p)
+                        for p in self.pieces)
+
+
+_DEFERRED = (_RowChunk, _UlogPieces)
+
+
+class _DeferredUlog:
+    """The ULog file's target (the ``UlogWriter`` writes its bytes here) and the flight
+    rows' block: the writer's bytes and the blocks of rows are kept in order and handed to
+    the disk thread together by :meth:`submit` (at the log's flush), so the rows are packed
+    on the disk thread and the file holds what packing them at record time wrote."""
+
+    def __init__(self, target: _ThreadedFile, ncols: int, ints: Sequence[int], ts_idx: int,
+                 capacity: int = 512):
+        self._target = target
+        self.plan: _Plan | None = None          # set once the topics are defined
+        self._block = np.empty((capacity, ncols))
+        self._n = 0
+        self._ints = tuple(ints)
+        self._ts_idx = ts_idx
+        self._pieces: list = []
+        self._bytes = 0
+
+    # the UlogWriter's file
+    def write(self, chunk) -> int:
+        self.cut()                       # the rows recorded before these bytes come first
+        self._pieces.append(chunk)
+        self._bytes += len(chunk)
+        return len(chunk)
+
+    def fileno(self) -> int:
+        return self._target.fileno()
+
+    # the rows
+    def add_row(self, values: np.ndarray) -> None:
+        self._block[self._n] = values
+        self._n += 1
+        if self._n == self._block.shape[0]:
+            self.cut()
+
+    def cut(self) -> None:
+        """Close the current block of rows (whatever comes next follows it)."""
+        if self._n:
+            block = self._block[:self._n].copy()
+            self._n = 0
+            self._pieces.append(_UlogRows(self.plan, block, self._ints, self._ts_idx))
+            self._bytes += block.shape[0] * self.plan.row_bytes
+
+    def submit(self) -> None:
+        """Hand everything kept to the disk thread (one chunk)."""
+        self.cut()
+        if self._pieces:
+            chunk = _UlogPieces(self._pieces, self._bytes)
+            self._pieces, self._bytes = [], 0
+            self._target.write(chunk)
+
+
 class _Plan:
     """Precomputed ULog packing of a schema: (topic handle, getter) per topic. The values
     that are not columns are appended to the row after its columns, in this order:
@@ -801,6 +894,7 @@ class _Plan:
             every += [h, h + 1, h + 2, n_ext] + idx
         self._packed = w.packed_struct(handles) if handles else None
         self._every = operator.itemgetter(*every) if handles else None
+        self.row_bytes = self._packed.size if handles else 0    # one row's messages [B]
 
     def _const_index(self, c) -> int:
         for i, k in enumerate(self.consts):
@@ -811,6 +905,12 @@ class _Plan:
 
     def write(self, w: UlogWriter, timestamp_us: int, vals: list) -> None:
         """Write every topic of one row (``vals``: the row as a list, extended in place)."""
+        if self._packed is not None:
+            w.write_packed(self.pack(timestamp_us, vals))
+
+    def pack(self, timestamp_us: int, vals: list) -> bytes:
+        """The messages of every topic of one row (``vals``: the row as a list, its integer
+        columns as ints; extended in place); b"" without topics."""
         vals += self.consts
         for i in self.negated:
             vals.append(-vals[i])
@@ -822,10 +922,10 @@ class _Plan:
             vals.append(int(timestamp_us - age * 1e3) if isfinite(age) and age >= 0.0
                         else int(timestamp_us))
         if self._packed is None:
-            return
+            return b""
         vals.append(timestamp_us)
         vals += self.headers
-        w.write_packed(self._packed.pack(*self._every(vals)))
+        return self._packed.pack(*self._every(vals))
 
 
 class FlightLog:
@@ -867,6 +967,7 @@ class FlightLog:
         self._events: _EventsCsv | None = None
         self._truth_csv: CsvWriter | None = None
         self._ulog: UlogWriter | None = None
+        self._ulog_out: _DeferredUlog | None = None    # the ULog's bytes and rows, in order
         self._disk = _DiskThread(fsync, max_bytes=io_queue_max_bytes, write=io_write)
         self._close_fault: str | None = None
         self._lock = threading.RLock()
@@ -883,9 +984,12 @@ class FlightLog:
                                          FLIGHT_SCHEMA.columns, FLIGHT_SCHEMA.int_index)
                 self._events = _EventsCsv(self._open(self.paths["events"], created))
             if "ulog" in formats:
-                self._ulog = UlogWriter(self._open(self.paths["ulog"], created),
-                                        self._start_us)
+                self._ulog_out = _DeferredUlog(self._open(self.paths["ulog"], created),
+                                               len(FLIGHT_SCHEMA), FLIGHT_SCHEMA.int_index,
+                                               self._ts_idx)
+                self._ulog = UlogWriter(self._ulog_out, self._start_us)
                 self._write_ulog_definitions()
+                self._ulog_out.plan = self._plan
         except BaseException:
             for f in self._files:
                 os.close(f.fd)
@@ -1016,21 +1120,22 @@ class FlightLog:
             self._scratch.reset()
             self._scratch.update(rec)
             rec = self._scratch
-        vals = rec.values.tolist()
-        try:
-            for i in self._int_idx:
-                vals[i] = int(vals[i])
-        except (ValueError, OverflowError):
-            bad = [FLIGHT_SCHEMA.columns[i] for i in self._int_idx if not math.isfinite(vals[i])]
-            raise ValueError(f"FlightLog.record: integer columns {bad} are not finite") \
-                from None
-        ts = vals[self._ts_idx]
+        values = rec.values
+        item, isfinite = values.item, math.isfinite
+        for i in self._int_idx:
+            if not isfinite(item(i)):
+                bad = [FLIGHT_SCHEMA.columns[i] for i in self._int_idx
+                       if not isfinite(item(i))]
+                raise ValueError(f"FlightLog.record: integer columns {bad} are not finite")
+        ts = int(item(self._ts_idx))
         if self._csv is not None:
-            self._csv.write_values(rec.values)   # copied into a block: the disk thread formats
+            self._csv.write_values(values)   # copied into a block: the disk thread formats
         if self._ulog is not None:
-            self._plan.write(self._ulog, ts, vals)     # (extends its row in place)
+            if self._ulog.buffered_bytes:    # (a truth sample, a text: before this row)
+                self._ulog.flush()
+            self._ulog_out.add_row(values)   # copied into a block: the disk thread packs
         self.records += 1
-        self._last_t = (vals[0], ts)
+        self._last_t = (item(0), ts)
         if ts >= self._next_flush_us:
             self._flush()
             self._next_flush_us = ts + self._interval_us
@@ -1080,6 +1185,7 @@ class FlightLog:
         if self._ulog is not None:
             self._ulog.sync()
             self._ulog.flush()
+            self._ulog_out.submit()
         for w in (self._csv, self._events, self._truth_csv):
             if w is not None:
                 w.flush()
@@ -1096,6 +1202,7 @@ class FlightLog:
                 self._ulog.info("uam_records", self.records)
                 self._ulog.info("uam_log_closed", True)  # the last message of a whole log
                 self._ulog.flush()
+                self._ulog_out.submit()
         finally:
             self._disk.stop()
             for f in self._files:
