@@ -164,15 +164,19 @@ def test_a_ticker_runs_once():
 
 
 @linux
-@pytest.mark.parametrize("spin", [0.0, 5e-4])
-def test_the_timerfd_never_starts_a_tick_before_its_deadline(spin):
-    """Rounding to the fd's nanoseconds, or the spin's early alarm, never lets a tick start
-    before its deadline (both ways of driving the ticker)."""
-    tk = Ticker(250.0, spin_s=spin)
-    _run(tk, lambda t: t.index >= 60)
+@pytest.mark.parametrize(("rate", "spin"), [(250.0, 0.0), (250.0, 5e-4), (30.0, 0.0)])
+def test_the_timerfd_never_starts_a_tick_before_its_deadline(rate, spin):
+    """Rounding to the fd's nanoseconds (30 Hz: a period of 33,333,333.3 ns, put back on
+    the float grid once a second), or the spin's early alarm, never lets a tick start before
+    its deadline, and a tick is never a period late for it (both ways of driving it)."""
+    n = 60 if rate > 100 else 45
+    tk = Ticker(rate, spin_s=spin)
+    _run(tk, lambda t: t.index >= n)
     assert tk.timer == "timerfd"
     st = tk.stats
-    assert st.ticks >= 30 and float(st.lateness_s[:st.ticks].min()) >= 0.0
+    lat = st.lateness_s[:st.ticks]
+    assert st.ticks >= n // 2 and float(lat.min()) >= 0.0
+    assert float(lat.max()) < 1.0 / rate
 
     async def iterate():
         tk2 = Ticker(250.0, spin_s=spin)
@@ -202,3 +206,20 @@ def test_the_timerfd_keeps_the_flight_clocks_rate_at_speed():
         assert start >= deadline
     assert starts[-1][1] - d0 >= 19 / 50.0 - 1e-9
     assert 19 / 50.0 / 4.0 - 1e-3 <= wall < 19 / 50.0 * 0.8
+
+
+@linux
+def test_the_timerfd_of_run_is_periodic_one_read_per_tick_no_rearm(monkeypatch):
+    """run()'s fd is armed once with the period (the kernel re-arms it), re-armed onto the
+    float grid once a second: 300 ticks at 250 Hz -> 2 settime calls, not 300."""
+    from uam_offboard.app import ticker as T
+
+    arms = []
+    real = T._TimerFd.arm_at
+    monkeypatch.setattr(T._TimerFd, "arm_at", lambda self, when_s, every_s=0.0: (
+        arms.append(every_s), real(self, when_s, every_s))[1])
+    tk = Ticker(250.0)
+    _run(tk, lambda t: tk.stats.ticks >= 300)
+    assert tk.stats.ticks == 300
+    assert arms == [pytest.approx(0.004)] * (1 + (tk._k - 1) // 250)
+    assert len(arms) <= 2

@@ -223,14 +223,19 @@ class _TimerFd:
         self._ref = ctypes.byref(self._spec)
         self._buf = ctypes.create_string_buffer(8)
 
-    def arm_at(self, when_s: float) -> None:
-        """Readable at ``when_s`` (now, if that has passed). Re-arming clears it."""
+    def arm_at(self, when_s: float, every_s: float = 0.0) -> None:
+        """Readable at ``when_s`` (now, if that has passed) and, with ``every_s`` > 0, again
+        every ``every_s`` after it (the kernel re-arms it: no call per period). Re-arming
+        clears it."""
         ns = max(math.ceil(when_s * 1e9), 1)   # never before when_s; 0 would disarm
+        every_ns = round(every_s * 1e9)
         if self._os:
-            os.timerfd_settime_ns(self.fd, flags=os.TFD_TIMER_ABSTIME, initial=ns)
+            os.timerfd_settime_ns(self.fd, flags=os.TFD_TIMER_ABSTIME, initial=ns,
+                                  interval=every_ns)
             return
-        v = self._spec.it_value
-        v.tv_sec, v.tv_nsec = divmod(ns, 1_000_000_000)
+        sp = self._spec
+        sp.it_value.tv_sec, sp.it_value.tv_nsec = divmod(ns, 1_000_000_000)
+        sp.it_interval.tv_sec, sp.it_interval.tv_nsec = divmod(every_ns, 1_000_000_000)
         if self._settime(self.fd, _TFD_TIMER_ABSTIME, self._ref, None) != 0:
             e = ctypes.get_errno()
             raise OSError(e, f"timerfd_settime: {os.strerror(e)}")
@@ -295,6 +300,7 @@ class Ticker:
         self._waiter: asyncio.Future | None = None     # async-for wait on the timerfd
         self._on_tick: Callable[[Tick], object] | None = None   # run(): the tick's work
         self._run_fut: asyncio.Future | None = None
+        self._resync_k = 0
         self._loop: asyncio.AbstractEventLoop | None = None
         # the flight's clock (time.monotonic = the event loop's clock at speed 1)
         self.clock = self.flight_clock
@@ -343,12 +349,10 @@ class Ticker:
             return
         deadline = self._t0 + self._k * self.period_s
         clock = self.clock
-        if self.spin_s > 0.0:
-            while clock() < deadline:
-                os.sched_yield()
-        elif clock() < deadline:           # (rounding: never start a tick early)
-            tfd.arm_at(self.flight_clock.wall_at(deadline))
-            return
+        if deadline - clock() > self.spin_s + 1e-4:   # not this deadline's expiry (one the
+            return                                    # last tick's overrun accounted for)
+        while clock() < deadline:   # the spin; or the fd's nanosecond grid vs the float one
+            os.sched_yield()
         self._run_one(tfd)
 
     def _run_one(self, tfd: _TimerFd) -> None:
@@ -366,8 +370,18 @@ class Ticker:
             self._finish_run(None)
             return
         self._k += 1
-        tfd.arm_at(self.flight_clock.wall_at(self._t0 + self._k * self.period_s)
-                   - self.spin_s)
+        if self._k >= self._resync_k:      # the fd's grid back onto the float grid
+            self._arm_periodic(tfd)
+
+    def _arm_periodic(self, tfd: _TimerFd) -> None:
+        """Arm the fd at deadline k (minus the spin) and every period after it: the kernel
+        re-arms it each period (one read per tick, no settime). Its nanosecond period
+        (rounded: exact at 10, 50, 100, 200, 250 Hz) is put back onto the float grid once a
+        second, so it drifts by less than a nanosecond per period between."""
+        fc = self.flight_clock
+        tfd.arm_at(fc.wall_at(self._t0 + self._k * self.period_s) - self.spin_s,
+                   fc.wall_span(self.period_s))
+        self._resync_k = self._k + max(int(self.rate_hz), 1)
 
     def _finish_run(self, exc: BaseException | None) -> None:
         self._on_tick = None
@@ -398,8 +412,7 @@ class Ticker:
         self._k = 0
         self._on_tick = on_tick
         fut = self._run_fut = loop.create_future()
-        tfd = self._timerfd()
-        tfd.arm_at(self.flight_clock.wall_at(self._t0))   # the first tick at once
+        self._arm_periodic(self._timerfd())                # the first tick at once
         try:
             await fut
         finally:
