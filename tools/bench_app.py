@@ -27,6 +27,9 @@ MAVSDK's callbacks into the telemetry cache (count and their CPU) and the send's
 
     python tools/bench_app.py [--json] [--seconds 20] [--rate 250] [--ticks 5000] [--spin-ms 0.1]
                               [--no-flight] [--flight-only] [--variant app|main|main+...]
+                              [--timer auto|timerfd|thread] [--tick-from callback|iterator]
+                              [--loop-census]
+    python tools/bench_app.py --profile-split RAW    # a py-spy raw profile of a flight, split
     python tools/bench_app.py --telemetry [VARIANT ...] [--seconds 6 --repeats 4]
     python tools/bench_app.py --callbacks
     python tools/bench.py --only app
