@@ -91,11 +91,11 @@ def test_with_the_timerfd_the_tick_runs_straight_from_the_timers_callback_with_n
     def on_tick(t):
         tasks.append(asyncio.current_task())
         threads.append(threading.active_count())
-        if t.index == 10:
+        if len(tasks) == 11:
             counts["at10"] = counts["handles"]
-        if t.index == 60:
+        if len(tasks) == 61:
             counts["at60"] = counts["handles"]
-        return t.index >= 60
+        return len(tasks) >= 61
 
     n0 = threading.active_count()
     ev.Handle._run = counting
@@ -105,8 +105,7 @@ def test_with_the_timerfd_the_tick_runs_straight_from_the_timers_callback_with_n
         ev.Handle._run = real_run
     assert tasks and all(task is None for task in tasks)
     assert max(threads) == n0
-    ticks = 50 - sum(int(m) for m in tk.stats.missed[11:tk.stats.ticks])
-    assert counts["at60"] - counts["at10"] == ticks
+    assert counts["at60"] - counts["at10"] == 50      # 50 calls, 50 loop callbacks
 
 
 @pytest.mark.parametrize("timer", ["timerfd", "thread"])
