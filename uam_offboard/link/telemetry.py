@@ -12,6 +12,10 @@ Streams (MAVLink message -> MAVSDK subscription -> field here):
 - LOCAL_POSITION_NED -> ``position_velocity_ned`` -> ``pos_ned_m``, ``vel_ned_m_s``
 - ATTITUDE_QUATERNION -> ``attitude_quaternion`` -> ``q_ned`` (NED <- FRD, w first)
 - ATTITUDE / ATTITUDE_QUATERNION -> ``attitude_angular_velocity_body`` -> ``omega_frd_rad_s``
+- ODOMETRY -> ``odometry`` (or its C struct, ``link/odometry.py``) -> all four of one
+  estimator sample, once :meth:`TelemetryCache.use_odometry` switched the snapshot to it
+  (the link decides, before the flight: docs/flying.md "Round 4: ODOMETRY"); the three
+  above stay subscribed, at a low rate, as the fallback and the frames' cross-check
 - DEBUG_FLOAT_ARRAY named :attr:`SideChannels.arm_array` (``data[0:4]``: joint 1, joint 2
   angles, their rates, one sample per message; MAVSDK's ``mavlink_direct``) or, when no
   array is named, NAMED_VALUE_FLOAT of the names in :attr:`SideChannels.arm` (one value
@@ -35,6 +39,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from uam_offboard.link.odometry import rotate_frd_to_ned
 
 __all__ = ["TelemetryCache", "TelemetrySnapshot", "TruthSample", "SideChannels"]
 
@@ -135,6 +141,11 @@ class TelemetryCache:
         self._posvel = None            # (t_rx, (n, e, d, vn, ve, vd))
         self._att = None               # (t_rx, (w, x, y, z))
         self._rates = None             # (t_rx, (p, q, r))
+        self._odom = None              # (t_rx, (n, e, d, vn, ve, vd, w, x, y, z, p, q, r))
+        self.odometry_seq = 0
+        self._odom_on = False          # the snapshot reads ODOMETRY (use_odometry)
+        self._odom_body_vel = False    # its velocity comes in body FRD: rotate to NED
+        self._odom_seq0 = 0            # posvel_seq / attitude_seq when it switched
         self._arm = [None, None, None, None]   # per side_channels.arm: (t_rx, value)
         self._truth_parts: dict[str, tuple[int, tuple[float, float, float]]] = {}
         self._truth: TruthSample | None = None
@@ -160,6 +171,23 @@ class TelemetryCache:
         self._arm_index = {n: i for i, n in enumerate(side_channels.arm)}
         self._truth_names = frozenset(side_channels.truth)
 
+    def use_odometry(self, *, velocity_ned: bool = True) -> None:
+        """Read position, velocity, attitude and rates from ODOMETRY from now on (one sample,
+        one receive time and one sequence number for all four); ``velocity_ned`` False: its
+        velocity is body FRD (PX4 <= v1.13) and is rotated to NED on arrival. Until its first
+        sample arrives the snapshot keeps reading the two messages."""
+        self._odom_body_vel = not velocity_ned
+        self._odom_seq0 = max(self.posvel_seq, self.attitude_seq) + 1
+        self._odom = None
+        self._odom_on = True
+
+    @property
+    def state_source(self) -> str:
+        """The messages the snapshot's state comes from now."""
+        if self._odom_on and self._odom is not None:
+            return "ODOMETRY"
+        return "LOCAL_POSITION_NED+ATTITUDE_QUATERNION"
+
     # ------------------------------------------------------------------ writers
     def _touch(self) -> float:
         t = self._clock()
@@ -179,6 +207,42 @@ class TelemetryCache:
     def on_angular_velocity_body(self, w, _ud=None) -> None:
         self._rates = (self._touch(), (w.roll_rad_s, w.pitch_rad_s, w.yaw_rad_s))
         self.rates_seq += 1
+
+    def on_odometry(self, o, _ud=None) -> None:
+        """MAVSDK ``odometry`` callback: a ``Telemetry.Odometry`` or its C struct (the same
+        attribute names). Position NED, quaternion FRD -> NED, velocity NED (rotated here
+        when it comes in body FRD), body rates FRD: one tuple, one assignment."""
+        t = self._touch()
+        try:
+            p, q, v, w = o.position_body, o.q, o.velocity_body, o.angular_velocity_body
+            qw, qx, qy, qz = q.w, q.x, q.y, q.z
+            vx, vy, vz = v.x_m_s, v.y_m_s, v.z_m_s
+            if self._odom_body_vel:
+                vx, vy, vz = rotate_frd_to_ned(qw, qx, qy, qz, vx, vy, vz)
+            vals = (p.x_m, p.y_m, p.z_m, vx, vy, vz, qw, qx, qy, qz,
+                    w.roll_rad_s, w.pitch_rad_s, w.yaw_rad_s)
+        except (AttributeError, TypeError, ValueError):
+            self.bad_messages += 1
+            return
+        self._odom = (t, vals)
+        self.odometry_seq += 1
+
+    def on_odometry_direct(self, msg, _ud=None) -> None:
+        """The same from ``mavlink_direct`` (ODOMETRY's fields as JSON)."""
+        t = self._touch()
+        try:
+            d = json.loads(msg.fields_json)
+            qw, qx, qy, qz = (float(c) for c in d["q"][:4])
+            vx, vy, vz = float(d["vx"]), float(d["vy"]), float(d["vz"])
+            if self._odom_body_vel:
+                vx, vy, vz = rotate_frd_to_ned(qw, qx, qy, qz, vx, vy, vz)
+            vals = (float(d["x"]), float(d["y"]), float(d["z"]), vx, vy, vz, qw, qx, qy, qz,
+                    float(d["rollspeed"]), float(d["pitchspeed"]), float(d["yawspeed"]))
+        except (ValueError, KeyError, TypeError):
+            self.bad_messages += 1
+            return
+        self._odom = (t, vals)
+        self.odometry_seq += 1
 
     def on_armed(self, armed, _ud=None) -> None:
         self._touch()
@@ -271,24 +335,38 @@ class TelemetryCache:
         s = out if out is not None else TelemetrySnapshot()
         now = self._clock() if now_s is None else now_s
         s.t_s = now
-        pv, att, rates = self._posvel, self._att, self._rates
-        if pv is not None:
-            s.pos_ned_m[:] = pv[1][0:3]
-            s.vel_ned_m_s[:] = pv[1][3:6]
-            s.age_posvel_s = now - pv[0]
-            s.posvel_rx_s = pv[0]
+        od = self._odom if self._odom_on else None
+        if od is not None:
+            # one estimator sample: one receive time, one sequence number for all four
+            t_rx, vals = od
+            s.pos_ned_m[:] = vals[0:3]
+            s.vel_ned_m_s[:] = vals[3:6]
+            s.q_ned[:] = vals[6:10]
+            s.omega_frd_rad_s[:] = vals[10:13]
+            s.age_posvel_s = s.age_attitude_s = s.age_rates_s = now - t_rx
+            s.posvel_rx_s = t_rx
+            s.posvel_seq = s.attitude_seq = self._odom_seq0 + self.odometry_seq
         else:
-            s.age_posvel_s = _INF
-        if att is not None:
-            s.q_ned[:] = att[1]
-            s.age_attitude_s = now - att[0]
-        else:
-            s.age_attitude_s = _INF
-        if rates is not None:
-            s.omega_frd_rad_s[:] = rates[1]
-            s.age_rates_s = now - rates[0]
-        else:
-            s.age_rates_s = _INF
+            pv, att, rates = self._posvel, self._att, self._rates
+            if pv is not None:
+                s.pos_ned_m[:] = pv[1][0:3]
+                s.vel_ned_m_s[:] = pv[1][3:6]
+                s.age_posvel_s = now - pv[0]
+                s.posvel_rx_s = pv[0]
+            else:
+                s.age_posvel_s = _INF
+            if att is not None:
+                s.q_ned[:] = att[1]
+                s.age_attitude_s = now - att[0]
+            else:
+                s.age_attitude_s = _INF
+            if rates is not None:
+                s.omega_frd_rad_s[:] = rates[1]
+                s.age_rates_s = now - rates[0]
+            else:
+                s.age_rates_s = _INF
+            s.posvel_seq = self.posvel_seq
+            s.attitude_seq = self.attitude_seq
         arm = self._arm
         if arm[0] is not None and arm[1] is not None:
             s.arm_rad[0], s.arm_rad[1] = arm[0][1], arm[1][1]
@@ -300,8 +378,6 @@ class TelemetryCache:
             s.arm_rate_rad_s[:] = _NAN2
             s.age_arm_s = _INF
         s.age_any_s = now - self.last_rx_s
-        s.posvel_seq = self.posvel_seq
-        s.attitude_seq = self.attitude_seq
         s.armed = self.armed
         s.flight_mode = self.flight_mode
         s.landed_state = self.landed_state

@@ -34,7 +34,14 @@ from concurrent.futures import ThreadPoolExecutor
 
 from uam_offboard.errors import LinkError
 from uam_offboard.link.log import route_mavsdk_log
-from uam_offboard.link.streams import stream_requests
+from uam_offboard.link.odometry import (
+    PROBE_SAMPLES,
+    PROBE_TIMEOUT_S,
+    OdometryVerdict,
+    odometry_verdict,
+    subscribe_odometry_struct,
+)
+from uam_offboard.link.streams import TWO_MESSAGES, odometry_request, stream_requests
 from uam_offboard.link.telemetry import TelemetryCache
 
 __all__ = ["VehicleLink", "DEFAULT_URL", "ARM_RAD_PER_UNIT", "arm_rad_to_actuator"]
@@ -42,6 +49,11 @@ __all__ = ["VehicleLink", "DEFAULT_URL", "ARM_RAD_PER_UNIT", "arm_rad_to_actuato
 log = logging.getLogger(__name__)
 
 DEFAULT_URL = "udpin://0.0.0.0:14540"
+#: how the ODOMETRY samples reach the cache once the app flies on them (docs/flying.md
+#: "Round 4: ODOMETRY"): "struct" MAVSDK's C struct read in a ctypes callback (the default,
+#: cheapest), "telemetry" MAVSDK-Python's ``subscribe_odometry`` objects, "direct"
+#: ``mavlink_direct``'s JSON, "off" never (fly on LOCAL_POSITION_NED + ATTITUDE_QUATERNION)
+ODOMETRY_PATHS = ("struct", "telemetry", "direct", "off")
 # MAV_CMD_DO_SET_ACTUATOR value 1.0 <-> +90 deg at the joint [rad]: the built-in sim's servo
 # mapping (sim/commander.py ARM_JOINT_RAD_PER_UNIT; a unit test pins the two together).
 ARM_RAD_PER_UNIT = math.pi / 2.0
@@ -68,8 +80,13 @@ class VehicleLink:
     >>> await link.connect(timeout_s=10)                  # doctest: +SKIP
     """
 
-    def __init__(self, url: str = DEFAULT_URL, *, clock: Callable[[], float] = time.monotonic):
+    def __init__(self, url: str = DEFAULT_URL, *, clock: Callable[[], float] = time.monotonic,
+                 odometry: str = "struct"):
+        if odometry not in ODOMETRY_PATHS:
+            raise ValueError(f"odometry: expected one of {', '.join(ODOMETRY_PATHS)}, got "
+                             f"{odometry!r}")
         self.url = url
+        self.odometry_via = odometry          # ODOMETRY_PATHS; set before set_rates
         self.clock = clock
         self.cache = TelemetryCache(clock)
         self._mavsdk = None
@@ -92,6 +109,9 @@ class VehicleLink:
         self.actuator_last_error = ""
         self._mavsdk_error = Exception
         self.stream_results: dict[str, str] = {}   # set_rates: stream -> "accepted" / why not
+        self.odometry_verdict: OdometryVerdict | None = None   # set_rates' probe
+        self.odometry_path = ""       # how the samples arrive ("" : not flying on ODOMETRY)
+        self._odometry_handle = None
 
     # ------------------------------------------------------------------ connect
     async def connect(self, timeout_s: float = 10.0) -> None:
@@ -278,12 +298,23 @@ class VehicleLink:
         return None, why
 
     async def set_rates(self, rate_hz: float) -> list[str]:
-        """Ask the vehicle for the streams the loop needs at the rates it needs them
-        (:func:`stream_requests`: SET_MESSAGE_INTERVAL on this link only). A refusal or no
-        answer is not fatal (the loop copes with slower telemetry and the staleness rules
-        still hold): it is logged and returned as one warning line per stream."""
+        """Ask the vehicle for the streams the loop needs at the rates it needs them (on this
+        link only). First ODOMETRY at the loop rate; when the vehicle accepts it and its
+        messages pass :func:`~uam_offboard.link.odometry.odometry_verdict` (frames, estimator,
+        reset counter, the cross-check against the other two), the cache switches to it and
+        LOCAL_POSITION_NED + ATTITUDE_QUATERNION go down to ``FALLBACK_HZ``; otherwise one
+        warning line, ODOMETRY back at the vehicle's default rate, and the two at the loop
+        rate as before (:func:`stream_requests`). A refusal or no answer is never fatal (the
+        loop copes with slower telemetry and the staleness rules still hold): logged and
+        returned as one warning line per stream."""
         warnings = []
-        for req in stream_requests(rate_hz, self.cache.side_channels):
+        on_odometry = False
+        if self.odometry_via != "off":
+            on_odometry, text = await self._try_odometry(rate_hz)
+            if text:
+                log.warning("%s", text)
+                warnings.append(text)
+        for req in stream_requests(rate_hz, self.cache.side_channels, odometry=on_odometry):
             ok, why = await self.request_message_rate(req.msg_id, req.rate_hz)
             self.stream_results[req.name] = why or "accepted"
             if not ok:
@@ -292,6 +323,78 @@ class VehicleLink:
                 log.warning("%s", text)
                 warnings.append(text)
         return warnings
+
+    async def _try_odometry(self, rate_hz: float) -> tuple[bool, str]:
+        """ODOMETRY at ``rate_hz``, the probe, the switch: ``(True, "")`` when the cache now
+        reads it, else ``(False, the warning line)``."""
+        req = odometry_request(rate_hz)
+        ok, why = await self.request_message_rate(req.msg_id, req.rate_hz)
+        self.stream_results[req.name] = why or "accepted"
+        if ok:
+            samples = await self._probe_odometry()
+            verdict = odometry_verdict(samples)
+            self.odometry_verdict = verdict
+            if verdict.usable and self._subscribe_odometry(verdict):
+                log.info("telemetry: flying on ODOMETRY at %g Hz (%s; via %s)", rate_hz,
+                         verdict.why, self.odometry_path)
+                return True, ""
+            why = verdict.why if not verdict.usable else "no MAVSDK subscription"
+            self.stream_results[req.name] = f"not used: {why}"
+            await self.request_message_rate(req.msg_id, 0.0)   # back to its default rate
+        return False, (f"telemetry: ODOMETRY at {rate_hz:g} Hz not used ({why}); flying on "
+                       f"{TWO_MESSAGES} at {rate_hz:g} Hz")
+
+    async def _probe_odometry(self, wanted: int = PROBE_SAMPLES,
+                              timeout_s: float = PROBE_TIMEOUT_S) -> list:
+        """Up to ``wanted`` raw ODOMETRY messages through ``mavlink_direct`` (MAVSDK's own
+        ``odometry`` loses the frames, link/odometry.py), each with the latest
+        LOCAL_POSITION_NED and ATTITUDE_QUATERNION of the cache when it arrived; then
+        unsubscribed (nothing of it runs in flight)."""
+        samples: list = []
+        if self._direct is None:
+            return samples
+        c = self.cache
+
+        def on_message(msg, _ud=None):
+            if len(samples) >= wanted:
+                return
+            try:
+                fields = json.loads(msg.fields_json)
+            except (ValueError, TypeError):
+                c.bad_messages += 1
+                return
+            pv, att = c._posvel, c._att
+            samples.append((fields, pv[1] if pv else None, att[1] if att else None))
+
+        handle = self._direct.subscribe_message("ODOMETRY", on_message, None)
+        try:
+            await self.wait_for(lambda: len(samples) >= wanted, timeout_s, "ODOMETRY",
+                                poll_s=0.02)
+        except LinkError:
+            pass
+        finally:
+            self._direct.unsubscribe_message(handle)
+        return list(samples)
+
+    def _subscribe_odometry(self, verdict: OdometryVerdict) -> bool:
+        """Switch the cache to ODOMETRY and subscribe its hot path (``odometry_via``)."""
+        c, t = self.cache, self._telemetry
+        if t is None:
+            return False
+        c.use_odometry(velocity_ned=verdict.velocity_ned)
+        via = self.odometry_via
+        if via == "struct":
+            try:
+                self._odometry_handle = subscribe_odometry_struct(t, c.on_odometry)
+            except AttributeError:       # this MAVSDK's wrapper differs: the public call
+                via = "telemetry"
+        if via == "telemetry":
+            self._odometry_handle = t.subscribe_odometry(c.on_odometry)
+        elif via == "direct":
+            self._odometry_handle = self._direct.subscribe_message("ODOMETRY",
+                                                                   c.on_odometry_direct, None)
+        self.odometry_path = via
+        return True
 
     async def request_message_rate(self, msg_id: int, rate_hz: float, *,
                                    timeout_s: float = 5.0) -> tuple[bool, str]:

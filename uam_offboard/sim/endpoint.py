@@ -31,6 +31,9 @@ SI) and the commander's state. Side channels (documented in docs/simulator.md):
 - NAMED_VALUE_FLOAT ``ARM_Q1``, ``ARM_Q2`` (joint angles, rad), ``ARM_DQ1``, ``ARM_DQ2``
   (joint rates, rad/s), all four per interval, at most 10 Hz (PX4's ``onboard`` default
   for the stream) on the offboard link, for clients that read the names;
+- (not a side channel) ODOMETRY as PX4 sends it (:meth:`Telemetry._odometry`: pose and
+  velocity NED, one estimate sample, PX4-Autopilot ``src/modules/mavlink/streams/
+  ODOMETRY.hpp`` + ``src/modules/ekf2/EKF2.cpp``), at the fast rate or the one asked;
 - DEBUG_VECT (truth from ``SimVehicle.truth``, at most 10 Hz, PX4's ``onboard`` default
   for the stream: the truth is logged, not flown on): ``DIST_F`` external force on the body
   (Eq. 39 profile + wind drag; NED, N), ``DIST_T`` external torque (Eq. 40) as a body torque
@@ -59,6 +62,7 @@ __all__ = [
     "MavlinkLink", "LinkCounters", "StreamTable", "Telemetry", "Home", "split_frames",
     "OFFBOARD_STREAMS_HZ", "GCS_STREAMS_HZ", "STREAMABLE", "ARM_VALUE_NAMES", "TRUTH_NAMES",
     "ARM_ARRAY_NAME", "ARM_ARRAY_ID", "SIDE_CHANNEL_MAX_HZ", "PEER_SILENCE_S",
+    "ODOMETRY_MODES",
 ]
 
 EARTH_RADIUS_M = 6378137.0            # WGS-84 equatorial radius (flat-earth offsets) [m]
@@ -90,6 +94,11 @@ ARM_VALUE_NAMES = ("ARM_Q1", "ARM_Q2", "ARM_DQ1", "ARM_DQ2")
 ARM_ARRAY_NAME = "ARM"        # DEBUG_FLOAT_ARRAY name: data[0:4] = q1, q2, dq1, dq2
 ARM_ARRAY_ID = 1              # its array_id
 TRUTH_NAMES = ("DIST_F", "DIST_T", "ARM_RF", "ARM_RT", "WIND")
+#: how the sim sends ODOMETRY (SimSettings.odometry): "px4" as PX4 >= v1.14 (pose and velocity
+#: NED), "px4-1.13" (velocity in body FRD), "local-frd" (no heading reference), "silent"
+#: (its rate accepted, nothing sent), "absent" (not streamed: SET_MESSAGE_INTERVAL for it is
+#: DENIED, as by a vehicle without the stream)
+ODOMETRY_MODES = ("px4", "px4-1.13", "local-frd", "silent", "absent")
 SIDE_CHANNEL_MAX_HZ = 10.0    # NAMED_VALUE_FLOAT, DEBUG_VECT on the offboard link: PX4's
                               # `onboard` mode default (mavlink_main.cpp) [Hz]
 
@@ -462,13 +471,19 @@ class Telemetry:
                | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mavlink.MAV_SYS_STATUS_AHRS
                | mavlink.MAV_SYS_STATUS_SENSOR_BATTERY)
 
-    def __init__(self, vehicle, commander, *, home: Home, sysid: int, links=()):
+    def __init__(self, vehicle, commander, *, home: Home, sysid: int, links=(),
+                 odometry: str = "px4"):
+        if odometry not in ODOMETRY_MODES:
+            raise ValueError(f"odometry: expected one of {', '.join(ODOMETRY_MODES)}, got "
+                             f"{odometry!r}")
+        self.odometry = odometry
         self.vehicle = vehicle
         self.commander = commander
         self.home = home
         self.sysid = sysid
         self.links = list(links)
         self.load_permille = 0
+        self._odom_cov = None
         self._cache_t = math.nan
         self._cache: dict[int, list] = {}
         self._version = self._autopilot_version()
@@ -485,6 +500,49 @@ class Telemetry:
 
     def can_build(self, msg_id: int) -> bool:
         return msg_id in STREAMABLE
+
+    def _odometry(self, t_us: int):
+        """ODOMETRY the way PX4 sends it (``streams/ODOMETRY.hpp`` with EKF2's
+        ``PublishOdometry``): pose MAV_FRAME_LOCAL_NED, velocity NED (child frame
+        LOCAL_NED), body rates FRD, from the same estimate sample as LOCAL_POSITION_NED and
+        ATTITUDE_QUATERNION of this instant; covariances NaN but the diagonal's variances
+        (from the sensor profile: white noise + wandering error, 1 sigma squared); the
+        estimator's reset counter (the sim's estimate never resets: 0); estimator
+        AUTOPILOT; quality 0 (EKF2's). ``odometry`` (the settings file's key) "px4-1.13":
+        the velocity in body FRD, child frame BODY_FRD (PX4 <= v1.13); "local-frd": pose
+        and velocity in MAV_FRAME_LOCAL_FRD (a pose without a heading reference)."""
+        v = self.vehicle
+        q = [float(x) for x in v.q_ned]
+        vel = _vec3(v.vel_ned_m_s)
+        frame = child = mavlink.MAV_FRAME_LOCAL_NED
+        if self.odometry == "px4-1.13":
+            child = mavlink.MAV_FRAME_BODY_FRD
+            vel = _vec3(quat_to_R(np.asarray(q)).T @ np.asarray(vel))
+        elif self.odometry == "local-frd":
+            frame = child = mavlink.MAV_FRAME_LOCAL_FRD
+        pose_cov, vel_cov = self._odometry_covariances()
+        return mavlink.MAVLink_odometry_message(
+            t_us, frame, child, *_vec3(v.pos_ned_m), q, *vel, *_vec3(v.omega_frd_rad_s),
+            pose_cov, vel_cov, 0, mavlink.MAV_ESTIMATOR_TYPE_AUTOPILOT, 0)
+
+    def _odometry_covariances(self) -> tuple[list[float], list[float]]:
+        if self._odom_cov is None:
+            pose, vel = [math.nan] * 21, [math.nan] * 21
+            e = getattr(self.vehicle, "sensors", None)
+            if e is not None:
+                # upper-right triangle, row-major: the diagonal is at 0, 6, 11, 15, 18, 20
+                ph, pv = (n * n + b * b for n, b in zip(e.pos_noise_m, e.pos_bias_m,
+                                                          strict=True))
+                ah, ay = (n * n + b * b for n, b in zip(e.att_noise_rad, e.att_bias_rad,
+                                                          strict=True))
+                vh, vv = (n * n + (b / e.pos_bias_tau_s) ** 2 for n, b in zip(
+                    e.vel_noise_m_s, e.pos_bias_m, strict=True))
+                for i, x in zip((0, 6, 11, 15, 18, 20), (ph, ph, pv, ah, ah, ay), strict=True):
+                    pose[i] = float(x)
+                for i, x in zip((0, 6, 11), (vh, vh, vv), strict=True):
+                    vel[i] = float(x)
+            self._odom_cov = (pose, vel)
+        return self._odom_cov
 
     def _build(self, msg_id: int, t_s: float) -> list:
         v, cmd = self.vehicle, self.commander
@@ -504,14 +562,7 @@ class Telemetry:
             return [mavlink.MAVLink_local_position_ned_message(
                 t_ms, *_vec3(v.pos_ned_m), *_vec3(v.vel_ned_m_s))]
         if msg_id == ID.MAVLINK_MSG_ID_ODOMETRY:
-            q = np.asarray(v.q_ned, dtype=float)
-            vel_body = quat_to_R(q).T @ np.asarray(v.vel_ned_m_s, dtype=float)
-            nan21 = [math.nan] + [0.0] * 20
-            return [mavlink.MAVLink_odometry_message(
-                t_us, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD,
-                *_vec3(v.pos_ned_m), [float(x) for x in q], *_vec3(vel_body),
-                *_vec3(v.omega_frd_rad_s), nan21, nan21, 0,
-                mavlink.MAV_ESTIMATOR_TYPE_NAIVE, 100)]
+            return [self._odometry(t_us)] if self.odometry not in ("absent", "silent") else []
         if msg_id == ID.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             lat, lon, alt = self.home.to_global(v.pos_ned_m)
             vn, ve, vd = _vec3(v.vel_ned_m_s)

@@ -55,6 +55,7 @@ from uam_offboard.sim.attitude_control import AttitudeControlParams
 from uam_offboard.sim.commander import Commander, Outgoing, mavlink
 from uam_offboard.sim.endpoint import (
     GCS_STREAMS_HZ,
+    ODOMETRY_MODES,
     OFFBOARD_STREAMS_HZ,
     STREAMABLE,
     Home,
@@ -111,6 +112,11 @@ class SimSettings:
     arm_telemetry: bool = param(True, unit="-", doc="send the joint angles and rates "
                                 "(NAMED_VALUE_FLOAT ARM_*); false: a vehicle without joint "
                                 "encoders")
+    odometry: str = param("px4", unit="-", doc="how ODOMETRY is sent: as PX4 >= v1.14 "
+                          "(pose and velocity NED), px4-1.13 (velocity in body FRD), "
+                          "local-frd (no heading reference), silent (its rate accepted, "
+                          "nothing sent), absent (no stream: its rate DENIED)",
+                          choices=ODOMETRY_MODES)
     disturbance_from: str = param("start", unit="-", doc="time origin of the Eq. (39)-(40) "
                                   "profile: sim time 0, or the first arming (as a flight in "
                                   "process, which arms at its time 0)",
@@ -294,6 +300,9 @@ class SimInstance:
         # streams a settings file switched off (no joint encoders: no ARM_* values)
         self.suppressed: frozenset[int] = frozenset() if settings is None or \
             settings.arm_telemetry else frozenset({mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT})
+        self.odometry = "px4" if settings is None else settings.odometry
+        if self.odometry == "absent":        # a vehicle without the stream: none, rate DENIED
+            self.suppressed |= {mavlink.MAVLINK_MSG_ID_ODOMETRY}
         # Eq. (39)-(40) from the first arming (a settings file's disturbance_from)
         self._disturbance_at_arming = (settings is not None and cfg.disturbance == "paper"
                                        and settings.disturbance_from == "arming")
@@ -318,7 +327,7 @@ class SimInstance:
             self.close()
             raise
         self.telemetry = Telemetry(self.vehicle, self.commander, home=self.home,
-                                   sysid=self.sysid, links=self.links)
+                                   sysid=self.sysid, links=self.links, odometry=self.odometry)
         self._hb_sim = -math.inf
         self._hb_wall = -math.inf
         # lockstep
@@ -424,7 +433,8 @@ class SimInstance:
         follow = []
         msg_id = int(p1) if math.isfinite(p1) and 0 <= p1 < 2**24 else -1
         if cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
-            if not link.streams.set_interval(msg_id, p2, t_s):
+            if msg_id == mavlink.MAVLINK_MSG_ID_ODOMETRY and self.odometry == "absent" or \
+                    not link.streams.set_interval(msg_id, p2, t_s):
                 result = mavlink.MAV_RESULT_DENIED
         elif cmd == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL:
             if msg_id in STREAMABLE:
