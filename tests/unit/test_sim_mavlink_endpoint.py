@@ -260,7 +260,10 @@ def flying():
 
 
 def test_odometry_carries_body_frame_velocity(flying):
+    # PX4 <= v1.13's frames (the sim's "px4-1.13"; PX4 >= v1.14 sends NED velocity:
+    # tests/unit/test_odometry_link.py)
     veh, _, tel = flying
+    tel.odometry = "px4-1.13"
     (od,) = tel.build(mavlink.MAVLINK_MSG_ID_ODOMETRY, veh.t_s)
     q = np.array(od.q)
     w, x, y, z = q
