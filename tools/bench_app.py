@@ -352,8 +352,10 @@ def bench_flight_tick(ticks: int = 5000) -> dict:
 # the telemetry variants of ``--variant`` (one stream changed at a time; docs/flying.md
 # "Telemetry streams"): "unsubscribe" = MAVSDK subscriptions not made (Telemetry method
 # suffixes, or mavlink_direct message names); "rates" = SET_MESSAGE_INTERVAL asked after the
-# app's own requests ({message id: Hz}, -1 = off); "switch_interval_ms" = sys.setswitchinterval
-_MAIN = {"main_requests": True, "arm_from": "NAMED_VALUE_FLOAT", "spin_s": 1e-4,
+# app's own requests ({message id: Hz}, -1 = off); "switch_interval_ms" = sys.setswitchinterval;
+# "odometry" = VehicleLink.odometry_via (round 4: "struct" the app's, "telemetry" MAVSDK's
+# subscribe_odometry objects, "direct" mavlink_direct's JSON, "off" the two messages)
+_MAIN = {"main_requests": True, "arm_from": "NAMED_VALUE_FLOAT", "spin_s": 1e-4, "odometry": "off",
          "rates": {251: 50.0, 250: 20.0, 350: -1.0}}   # NVF 4 x 50 Hz, DEBUG_VECT 5 x 20 Hz,
                                                       # main's 0.1 ms spin
 
@@ -381,6 +383,10 @@ VARIANTS: dict[str, dict] = {
     "main+odometry-off": _with(_MAIN, rates={331: -1.0}),     # ODOMETRY: sent, unused
     "main+gpi-off": _with(_MAIN, rates={33: -1.0}),           # GLOBAL_POSITION_INT: unused
     "app+switch-0.5ms": {"switch_interval_ms": 0.5},
+    # round 4 (branch odometry): the app flies on ODOMETRY read from MAVSDK's C struct
+    "app+two-messages": {"odometry": "off"},          # round 3's app: LPN + AQ at the loop rate
+    "app+odometry-telemetry": {"odometry": "telemetry"},   # via Telemetry.subscribe_odometry
+    "app+odometry-direct": {"odometry": "direct"},         # via mavlink_direct's JSON
 }
 
 
@@ -623,7 +629,7 @@ def bench_telemetry_cost(variants=("app",), seconds: float = 8.0, rate_hz: float
     from uam_offboard.sim.launch import free_udp_port, run_sim_process
 
     async def listen(port: int, var: dict) -> dict:
-        link = VehicleLink(f"udpin://127.0.0.1:{port}")
+        link = VehicleLink(f"udpin://127.0.0.1:{port}", odometry=var.get("odometry", "struct"))
         link.cache.set_side_channels(_side_channels(var))
         calls: dict[str, int] = {}
 
@@ -659,7 +665,8 @@ def bench_telemetry_cost(variants=("app",), seconds: float = 8.0, rate_hz: float
             by[name] = by.get(name, 0.0) + cpu - th0.get(tid, (name, 0.0))[1]
         return {"cpu_pct": 100.0 * (c1 - c0) / wall,
                 "threads": {n: 100.0 * v / wall for n, v in by.items() if v > 0},
-                "callbacks_per_s": {n: v / wall for n, v in sorted(calls.items())}}
+                "callbacks_per_s": {n: v / wall for n, v in sorted(calls.items())},
+                "state_source": link.cache.state_source}
 
     runs: dict[str, list] = {v: [] for v in variants}
     port, gcs = free_udp_port(), free_udp_port()
@@ -676,8 +683,15 @@ def bench_telemetry_cost(variants=("app",), seconds: float = 8.0, rate_hz: float
     for v, rs in runs.items():
         cbs = {k: round(float(np.mean([r["callbacks_per_s"].get(k, 0.0) for r in rs])))
                for k in rs[0]["callbacks_per_s"]}
+        threads: dict[str, list] = {}
+        for r in rs:
+            for n, x in r["threads"].items():
+                threads.setdefault(n, []).append(x)
         out[v] = {"cpu_pct_runs": [round(r["cpu_pct"], 1) for r in rs],
                   "cpu_pct_median": round(float(np.median([r["cpu_pct"] for r in rs])), 1),
+                  "threads_pct_median": {n: round(float(np.median(x)), 1) for n, x in
+                                         sorted(threads.items(), key=lambda kv: -sum(kv[1]))},
+                  "state_source": sorted({r["state_source"] for r in rs}),
                   "callbacks_per_s": {k: n for k, n in cbs.items() if n},
                   "callbacks_total_per_s": sum(cbs.values())}
     return {"seconds": seconds, "rate_hz": rate_hz, "load_avg": _load(), "variants": out}
@@ -725,13 +739,30 @@ def bench_callback_python_cost(n: int = 20000) -> dict:
                   "name": "ARM_Q2", "time_boot_ms": 123456, "value": 0.5})
     dv = direct({"message_id": 250, "message_name": "DEBUG_VECT", "name": "DIST_F",
                  "time_usec": 123456789, "x": 0.1, "y": 0.2, "z": 0.3})
+    co = TelemetryCache(side_channels=SIM_SIDE_CHANNELS)
+    co.use_odometry()
+    od.q.w = 1.0
+    od_json = direct({"message_id": 331, "message_name": "ODOMETRY", "child_frame_id": 1,
+                      "estimator_type": 8, "frame_id": 1, "pitchspeed": 0.0008,
+                      "pose_covariance": [1e-4] + [None] * 20, "q": [1.0, 0.0, 0.0, 0.0],
+                      "quality": 0, "reset_counter": 0, "rollspeed": 0.0097,
+                      "time_usec": 2363000, "velocity_covariance": [1e-4] + [None] * 20,
+                      "vx": 0.0047, "vy": 0.0021, "vz": 0.0106, "x": 0.00047, "y": -0.0021,
+                      "yawspeed": -0.0026, "z": 0.00052})
     cases = {
+        # round 4: one ODOMETRY callback, the three ways (the ctypes trampoline's by-value
+        # copy of the C struct is in the first; MAVSDK's C++ side is in none)
+        "odometry: C struct read in the callback (this branch)": lambda: co.on_odometry(
+            T.OdometryCStruct.from_buffer_copy(od)),
+        "odometry: Telemetry.Odometry objects (subscribe_odometry)": lambda: co.on_odometry(
+            T.Odometry.from_c_struct(od)),
+        "odometry: mavlink_direct JSON": lambda: co.on_odometry_direct(
+            MavlinkMessage.from_c_struct(od_json)),
         "position_velocity_ned": lambda: c.on_position_velocity_ned(
             T.PositionVelocityNed.from_c_struct(pv)),
         "attitude_quaternion": lambda: c.on_attitude_quaternion(T.Quaternion.from_c_struct(q)),
         "attitude_angular_velocity_body": lambda: c.on_angular_velocity_body(
             T.AngularVelocityBody.from_c_struct(w)),
-        "odometry (not subscribed; for comparison)": lambda: T.Odometry.from_c_struct(od),
         "DEBUG_FLOAT_ARRAY arm (mavlink_direct)": lambda: c.on_debug_float_array(
             MavlinkMessage.from_c_struct(arm)),
         "NAMED_VALUE_FLOAT, one name (mavlink_direct)": lambda: c.on_named_value_float(
