@@ -441,8 +441,8 @@ def bench_app_loop(rate_hz: float = 250.0, seconds: float = 20.0, *,
         import uam_offboard.link.vehicle as lv
 
         real_requests = lv.stream_requests
-        lv.stream_requests = lambda hz, sc=None: [r for r in real_requests(hz, sc)
-                                                 if r.name != "ATTITUDE"]
+        lv.stream_requests = lambda hz, sc=None, **kw: [r for r in real_requests(hz, sc, **kw)
+                                                       if r.name != "ATTITUDE"]
         undo_sub = restore
 
         def restore():
@@ -502,6 +502,7 @@ def _bench_app_loop(rate_hz, seconds, *, precise, spin_s, var, variant) -> dict:
                 return ok
 
             runner.link.send_attitude = timed_send
+            runner.link.odometry_via = var.get("odometry", runner.link.odometry_via)
             runner.cache.set_side_channels(_side_channels(var))
             extra_rates = var.get("rates", {})
             real_set_rates = runner.link.set_rates
@@ -609,6 +610,7 @@ def _bench_app_loop(rate_hz, seconds, *, precise, spin_s, var, variant) -> dict:
                                                  / 1e9 / cb_wall, 2),
             "tick_off_cpu": _off_cpu(tick_rows),
             "streams_asked": dict(runner.link.stream_results),
+            "state_source": runner.cache.state_source,
             "cpu_pct_one_core": round(100.0 * (marks["cpu1"] - marks["cpu0"]) / wall, 1),
             "cpu_pct_by_thread": threads,
             "tracking_s": round(wall, 1),
