@@ -34,7 +34,8 @@ def test_hover_logs_the_truth_at_its_rate_and_flies_on_the_arm_array(tmp_path):
                               params=UamParams.paper())
         s = asyncio.run(runner.run())
     assert s["completed"] is True, s["failsafes"]
-    assert runner.link.stream_results == {"LOCAL_POSITION_NED": "accepted",
+    assert runner.link.stream_results == {"ODOMETRY": "accepted",
+                                          "LOCAL_POSITION_NED": "accepted",
                                           "ATTITUDE_QUATERNION": "accepted",
                                           "ATTITUDE": "accepted"}
     log = read_flight_log(runner.flight_log.paths["csv"])

@@ -42,7 +42,8 @@ def _counting(link: VehicleLink) -> dict[str, int]:
 
 def test_the_app_gets_the_rates_it_asks_and_the_side_channels_at_theirs():
     async def run(port):
-        link = VehicleLink(f"udpin://127.0.0.1:{port}")
+        # round 3's two-message path (on ODOMETRY: tests/integration/test_link_odometry.py)
+        link = VehicleLink(f"udpin://127.0.0.1:{port}", odometry="off")
         link.cache.set_side_channels(SIM_SIDE_CHANNELS)
         calls = _counting(link)
         try:
@@ -148,8 +149,10 @@ def test_a_vehicle_that_refuses_the_rates_gives_warnings_not_an_error():
         vehicle.stop.set()
         vehicle.join(5.0)
     assert vehicle.interval_commands >= 3
-    assert results == {"LOCAL_POSITION_NED": "DENIED", "ATTITUDE_QUATERNION": "DENIED",
-                       "ATTITUDE": "DENIED"}
-    assert len(warnings) == 3
-    assert warnings[0].startswith("telemetry: LOCAL_POSITION_NED at 250 Hz not set (DENIED)")
-    assert all("flying with the vehicle's own rate" in w for w in warnings)
+    assert results == {"ODOMETRY": "DENIED", "LOCAL_POSITION_NED": "DENIED",
+                       "ATTITUDE_QUATERNION": "DENIED", "ATTITUDE": "DENIED"}
+    assert len(warnings) == 4
+    assert warnings[0] == ("telemetry: ODOMETRY at 250 Hz not used (DENIED); flying on "
+                           "LOCAL_POSITION_NED + ATTITUDE_QUATERNION at 250 Hz")
+    assert warnings[1].startswith("telemetry: LOCAL_POSITION_NED at 250 Hz not set (DENIED)")
+    assert all("flying with the vehicle's own rate" in w for w in warnings[1:])
