@@ -657,16 +657,25 @@ def bench_telemetry_cost(variants=("app",), seconds: float = 8.0, rate_hz: float
             assert ok, why
         await asyncio.sleep(1.0)
         calls.clear()
-        th0, c0, w0 = _thread_cpu(), time.process_time(), time.monotonic()
+        th0, c0, w0 = _thread_user_sys(), time.process_time(), time.monotonic()
         await asyncio.sleep(seconds)
-        th1, c1, w1 = _thread_cpu(), time.process_time(), time.monotonic()
+        th1, c1, w1 = _thread_user_sys(), time.process_time(), time.monotonic()
         await link.close()
         wall = w1 - w0
-        by: dict[str, float] = {}
-        for tid, (name, cpu) in th1.items():
-            by[name] = by.get(name, 0.0) + cpu - th0.get(tid, (name, 0.0))[1]
+        # each thread's user / system CPU (% of a core), the busiest first; MAVSDK's C++
+        # threads all carry the process's name ("python"): told apart by their rank
+        rows = sorted(((name, u - th0.get(tid, (name, 0.0, 0.0))[1],
+                        k - th0.get(tid, (name, 0.0, 0.0))[2])
+                       for tid, (name, u, k) in th1.items()), key=lambda r: -(r[1] + r[2]))
+        by: dict[str, list] = {}
+        for name, u, k in rows:
+            if u + k <= 0:
+                continue
+            i = sum(1 for n in by if n.split("#")[0] == name) + 1
+            by[f"{name}#{i}"] = [100.0 * u / wall, 100.0 * k / wall]
         return {"cpu_pct": 100.0 * (c1 - c0) / wall,
-                "threads": {n: 100.0 * v / wall for n, v in by.items() if v > 0},
+                "threads": {n: v[0] + v[1] for n, v in by.items()},
+                "threads_user_sys": by,
                 "callbacks_per_s": {n: v / wall for n, v in sorted(calls.items())},
                 "state_source": link.cache.state_source}
 
@@ -689,14 +698,46 @@ def bench_telemetry_cost(variants=("app",), seconds: float = 8.0, rate_hz: float
         for r in rs:
             for n, x in r["threads"].items():
                 threads.setdefault(n, []).append(x)
+        us: dict[str, list] = {}
+        for r in rs:
+            for n, (u, k) in r["threads_user_sys"].items():
+                us.setdefault(n, []).append((u, k))
         out[v] = {"cpu_pct_runs": [round(r["cpu_pct"], 1) for r in rs],
                   "cpu_pct_median": round(float(np.median([r["cpu_pct"] for r in rs])), 1),
                   "threads_pct_median": {n: round(float(np.median(x)), 1) for n, x in
                                          sorted(threads.items(), key=lambda kv: -sum(kv[1]))},
+                  "threads_user_sys_pct_median": {
+                      n: [round(float(np.median([a for a, _ in x])), 1),
+                          round(float(np.median([b for _, b in x])), 1)]
+                      for n, x in us.items() if len(x) * 2 > len(rs)},
                   "state_source": sorted({r["state_source"] for r in rs}),
                   "callbacks_per_s": {k: n for k, n in cbs.items() if n},
                   "callbacks_total_per_s": sum(cbs.values())}
     return {"seconds": seconds, "rate_hz": rate_hz, "load_avg": _load(), "variants": out}
+
+
+def _thread_user_sys() -> dict[int, tuple[str, float, float]]:
+    """User and system CPU seconds of every thread of this process, by thread id."""
+    import os
+    import threading
+
+    names = {t.native_id: t.name for t in threading.enumerate()}
+    tick = os.sysconf("SC_CLK_TCK")
+    out = {}
+    base = Path("/proc/self/task")
+    try:
+        tids = [int(d.name) for d in base.iterdir()]
+    except OSError:
+        return out
+    for tid in tids:
+        try:
+            stat = (base / str(tid) / "stat").read_text()
+            comm = (base / str(tid) / "comm").read_text().strip()
+        except OSError:
+            continue
+        f = stat[stat.rindex(")") + 2:].split()
+        out[tid] = (names.get(tid, comm), int(f[11]) / tick, int(f[12]) / tick)
+    return out
 
 
 def bench_callback_python_cost(n: int = 20000) -> dict:
