@@ -169,7 +169,65 @@ def emit(q, qd, P, M, C, G) -> str:
         else:
             lines.append(f"    G[{i}] = {code(e)}")
     body = "\n".join(lines) + "\n"
-    return body.replace("math.", "math.")
+    return body + emit_rhs6(q, qd, repl, reduced, names)
+
+
+def _needed(repl, exprs):
+    """The temporaries of ``repl`` (cse order) that ``exprs`` use, directly or through other
+    temporaries: the rest is dead code for a kernel that writes only those outputs."""
+    defs = dict(repl)
+    need = set()
+    todo = [s for e in exprs for s in sp.sympify(e).free_symbols if s in defs]
+    while todo:
+        s = todo.pop()
+        if s in need:
+            continue
+        need.add(s)
+        todo.extend(f for f in defs[s].free_symbols if f in defs and f not in need)
+    return [(s, e) for s, e in repl if s in need]
+
+
+def emit_rhs6(q, qd, repl, reduced, names) -> str:
+    """The plant's right-hand side for a constrained arm (servo, swing, fixed), from *the
+    same* common-subexpression elimination as ``mcg_into`` (so every number is computed by
+    the same operations in the same order, bit for bit): rows 0-5 of M (the 6 x 6 body
+    block for the solve and the two arm columns for the coupling) and
+    rhs_i = tau_i - G_i - sum_j C_ij qd_j for i < 6, in the order of the loop it replaces
+    (plant._deriv: s = tau[i] - G[i], then s -= C[i, j] qd[j] for j = 0..7). C is never
+    stored (the products are summed in registers) and rows 6-7 of C and G (the arm's own
+    equations, which a prescribed arm does not use) are not computed."""
+    out = {}
+    for key, e in zip(names, reduced, strict=True):
+        out[key] = e
+    keep = [out[("M", i, j)] for i in range(6) for j in range(i, 8)]
+    keep += [out[("C", i, j)] for i in range(6) for j in range(8)]
+    keep += [out[("G", i, None)] for i in range(6)]
+    pr = PythonCodePrinter({"standard": "python3"})
+    lines = ["", "", "@njit(cache=True, fastmath=False, nogil=True)",
+             "def mrhs6_into(x, prm, tau, M, rhs):",
+             '    """Rows 0-5 of M (8, 8) in place (both triangles of the 6 x 6 block, and'
+             ' M[i, 6:8])',
+             "    and rhs[0:6] = tau - G - C(q, qd) qd of Eq. (11) at state x = [q, qd] (16,),",
+             '    bit-identical to mcg_into followed by that sum (same operations)."""']
+    for i, s in enumerate(q):
+        lines.append(f"    {s} = x[{i}]")
+    for i, s in enumerate(qd):
+        lines.append(f"    {s} = x[{8 + i}]")
+    for i, n in enumerate(PRM_NAMES):
+        lines.append(f"    {n} = prm[{i}]")
+    for s, e in _needed(repl, keep):
+        lines.append(f"    {s} = {pr.doprint(e)}")
+    for i in range(6):
+        for j in range(i, 8):
+            lines.append(f"    M[{i}, {j}] = {pr.doprint(out[('M', i, j)])}")
+            if i != j and j < 6:
+                lines.append(f"    M[{j}, {i}] = M[{i}, {j}]")
+    for i in range(6):
+        lines.append(f"    s = tau[{i}] - ({pr.doprint(out[('G', i, None)])})")
+        for j in range(8):
+            lines.append(f"    s -= ({pr.doprint(out[('C', i, j)])}) * qd{j}")
+        lines.append(f"    rhs[{i}] = s")
+    return "\n".join(lines) + "\n"
 
 
 def emit_mass_gravity(q, P, M, G) -> str:

@@ -36,7 +36,7 @@ import numpy as np
 from numba import njit
 
 from uam_offboard import _numba_cache
-from uam_offboard.model._generated import mcg_into, mg_into
+from uam_offboard.model._generated import mcg_into, mg_into, mrhs6_into
 from uam_offboard.model.params import UamParams
 
 _numba_cache.install()  # caches keyed by every kernel source (no manual wipe)
@@ -194,21 +194,24 @@ def _deriv(t, x, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, xdot, t_side,
     """xdot = f(t, x). ``ws8`` (6, 8) and ``ws88`` (3, 8, 8) are scratch space (RK4
     evaluates this four times per step: no allocation per evaluation)."""
     M = ws88[0]
-    C = ws88[1]
-    G = ws8[0]
-    mcg_into(x[0:8], x[8:16], prm, M, C, G)
     tau = ws8[1]
     _gen_force(x, u, tau_ext, act, tau)
     rhs = ws8[2]
-    for i in range(8):
-        s = tau[i] - G[i]
-        for j in range(8):
-            s -= C[i, j] * x[8 + j]
-        rhs[i] = s
     qdd = ws8[3]
     if arm_mode == _TORQUE:
+        C = ws88[1]
+        G = ws8[0]
+        mcg_into(x[0:8], x[8:16], prm, M, C, G)
+        for i in range(8):
+            s = tau[i] - G[i]
+            for j in range(8):
+                s -= C[i, j] * x[8 + j]
+            rhs[i] = s
         _chol_solve_ws(M, rhs, 8, qdd, ws88[2], ws8[4])
     else:
+        # a prescribed arm: only the body's six equations, C q-dot summed in registers
+        # (the same operations as the loop above, bit for bit: tests/unit/test_physics_*)
+        mrhs6_into(x, prm, tau, M, rhs)
         qa = ws8[5]
         _arm_accel(t, x, arm_mode, arm_prm, arm_cmd, qa, t_side)
         for i in range(6):
