@@ -107,6 +107,12 @@ def _swing_eval(t, sw, which, out, t_side=-1.0):
     ``t_side`` (if >= 0) decides which branch (clipped or not) applies: RK4 substeps end
     exactly on switching instants, and their last stage must use the substep's own branch.
     """
+    out[0], out[1], out[2] = _swing_eval3(t, sw, which, t_side)
+
+
+@njit(cache=True, nogil=True)
+def _swing_eval3(t, sw, which, t_side=-1.0):
+    """:func:`_swing_eval` returning (angle, rate, accel) as scalars (no array)."""
     A = sw[3 * which]
     w = sw[3 * which + 1]
     c = sw[3 * which + 2]
@@ -118,11 +124,10 @@ def _swing_eval(t, sw, which, out, t_side=-1.0):
     if t_side >= 0.0:
         fs = A * math.sin(w * t_side) if which == 0 else A * math.cos(w * t_side)
     if fs > c:
-        out[0], out[1], out[2] = c, 0.0, 0.0
-    elif fs < -c:
-        out[0], out[1], out[2] = -c, 0.0, 0.0
-    else:
-        out[0], out[1], out[2] = f, fd, fdd
+        return c, 0.0, 0.0
+    if fs < -c:
+        return -c, 0.0, 0.0
+    return f, fd, fdd
 
 
 @njit(cache=True, nogil=True)
@@ -175,11 +180,8 @@ def _gen_force(x, u, tau_ext, act, tau):
 @njit(cache=True, nogil=True)
 def _arm_accel(t, x, arm_mode, arm_prm, arm_cmd, qdd_a, t_side):
     if arm_mode == _SWING:
-        tmp = np.empty(3)
-        _swing_eval(t, arm_prm, 0, tmp, t_side)
-        qdd_a[0] = tmp[2]
-        _swing_eval(t, arm_prm, 1, tmp, t_side)
-        qdd_a[1] = tmp[2]
+        qdd_a[0] = _swing_eval3(t, arm_prm, 0, t_side)[2]
+        qdd_a[1] = _swing_eval3(t, arm_prm, 1, t_side)[2]
     elif arm_mode == _SERVO:
         wn, z = arm_prm[6], arm_prm[7]
         for j in range(2):
@@ -309,11 +311,10 @@ def _step_ws(t, x, dt, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, out, ws
                 _swing_impulse(stop, out, prm, arm_prm)
                 nev += 1
             else:
-                tmp = np.empty(3)
                 for j in range(2):  # pin the constrained coordinates to the exact profile
-                    _swing_eval(t_end, arm_prm, j, tmp)
-                    out[6 + j] = tmp[0]
-                    out[14 + j] = tmp[1]
+                    a, ad, _ = _swing_eval3(t_end, arm_prm, j)
+                    out[6 + j] = a
+                    out[14 + j] = ad
         if stop >= t_end:
             break
     return nev

@@ -109,57 +109,80 @@ def _quat_two_vectors(src, dst, out):
     out[0], out[1], out[2], out[3] = w / n, x / n, y / n, z / n
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _qmul(aw, ax, ay, az, bw, bx, by, bz):
+    """Hamilton product in scalars: the expressions of :func:`quat_mul_nb`."""
+    return (aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _dcm_z_s(w, x, y, z):
+    """:func:`_dcm_z` in scalars."""
+    return 2.0 * (w * y + x * z), 2.0 * (y * z - w * x), w * w - x * x - y * y + z * z
+
+
+@njit(cache=True, nogil=True)
+def _quat_two_vectors_s(s0, s1, s2, d0, d1, d2):
+    """:func:`_quat_two_vectors` in scalars (the same operations)."""
+    cx = s1 * d2 - s2 * d1
+    cy = s2 * d0 - s0 * d2
+    cz = s0 * d1 - s1 * d0
+    dt = s0 * d0 + s1 * d1 + s2 * d2
+    if math.sqrt(cx * cx + cy * cy + cz * cz) < 1e-6 and dt < 0.0:
+        ax, ay, az = abs(s0), abs(s1), abs(s2)
+        if ax < ay:
+            ox, oy, oz = (1.0, 0.0, 0.0) if ax < az else (0.0, 0.0, 1.0)
+        else:
+            ox, oy, oz = (0.0, 1.0, 0.0) if ay < az else (0.0, 0.0, 1.0)
+        w, x = 0.0, s1 * oz - s2 * oy
+        y, z = s2 * ox - s0 * oz, s0 * oy - s1 * ox
+    else:
+        w, x, y, z = dt + 1.0, cx, cy, cz
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    return w / n, x / n, y / n, z / n
+
+
 @njit(cache=True, nogil=True)
 def attitude_rate_setpoint(q, qd, yawrate_ff, gains, out_rate):
     """PX4 AttitudeControl::update: body-rate setpoint (out_rate, rad/s) from attitude q
     and setpoint qd (both world <- body, scalar first), plus a yaw-rate feed-forward about
-    the world vertical (rad/s, NaN = none). ``gains`` is AttitudeControlParams.vector()."""
-    ez = np.empty(3)
-    ezd = np.empty(3)
-    _dcm_z(q, ez)
-    _dcm_z(qd, ezd)
-    qred = np.empty(4)
-    _quat_two_vectors(ez, ezd, qred)
-    tmp = np.empty(4)
-    if abs(qred[1]) > 1.0 - 1e-5 or abs(qred[2]) > 1.0 - 1e-5:
+    the world vertical (rad/s, NaN = none). ``gains`` is AttitudeControlParams.vector().
+    (Scalars throughout, no scratch arrays: the operations of the array form, in order.)"""
+    q0, q1, q2, q3 = q[0], q[1], q[2], q[3]
+    d0, d1, d2, d3 = qd[0], qd[1], qd[2], qd[3]
+    e0, e1, e2 = _dcm_z_s(q0, q1, q2, q3)
+    f0, f1, f2 = _dcm_z_s(d0, d1, d2, d3)
+    r0, r1, r2, r3 = _quat_two_vectors_s(e0, e1, e2, f0, f1, f2)
+    if abs(r1) > 1.0 - 1e-5 or abs(r2) > 1.0 - 1e-5:
         # tilt of pi: the reduced attitude is undefined, use the full setpoint
-        for i in range(4):
-            tmp[i] = qd[i]
+        r0, r1, r2, r3 = d0, d1, d2, d3
     else:
-        quat_mul_nb(qred, q, tmp)  # reduced desired attitude in the world
-    for i in range(4):
-        qred[i] = tmp[i]
+        r0, r1, r2, r3 = _qmul(r0, r1, r2, r3, q0, q1, q2, q3)  # reduced desired attitude
     # q_mix = qred^-1 qd: the yaw rotation left after the tilt; scale it by yaw_weight
-    qc = np.empty(4)
-    qc[0], qc[1], qc[2], qc[3] = qred[0], -qred[1], -qred[2], -qred[3]
-    qmix = np.empty(4)
-    quat_mul_nb(qc, qd, qmix)
-    if qmix[0] < 0.0:
-        for i in range(4):
-            qmix[i] = -qmix[i]
+    m0, m1, m2, m3 = _qmul(r0, -r1, -r2, -r3, d0, d1, d2, d3)
+    if m0 < 0.0:
+        m0, m1, m2, m3 = -m0, -m1, -m2, -m3
     yw = gains[3]
-    w = min(max(qmix[0], -1.0), 1.0)
-    z = min(max(qmix[3], -1.0), 1.0)
-    qy = np.empty(4)
-    qy[0], qy[1], qy[2], qy[3] = math.cos(yw * math.acos(w)), 0.0, 0.0, math.sin(yw * math.asin(z))
-    qdn = np.empty(4)
-    quat_mul_nb(qred, qy, qdn)
+    w = min(max(m0, -1.0), 1.0)
+    z = min(max(m3, -1.0), 1.0)
+    n0, n1, n2, n3 = _qmul(r0, r1, r2, r3, math.cos(yw * math.acos(w)), 0.0, 0.0,
+                           math.sin(yw * math.asin(z)))
     # qe = q^-1 qd: error in the body frame; rate = 2 imag(qe) .* P
-    qc[0], qc[1], qc[2], qc[3] = q[0], -q[1], -q[2], -q[3]
-    qe = np.empty(4)
-    quat_mul_nb(qc, qdn, qe)
-    sgn = 1.0 if qe[0] >= 0.0 else -1.0
-    for i in range(3):
-        p = gains[i]
-        if i == 2:
-            p = p / yw if yw > 1e-4 else 0.0
-        out_rate[i] = 2.0 * sgn * qe[1 + i] * p
+    g0, g1, g2, g3 = _qmul(q0, -q1, -q2, -q3, n0, n1, n2, n3)
+    sgn = 1.0 if g0 >= 0.0 else -1.0
+    out_rate[0] = 2.0 * sgn * g1 * gains[0]
+    out_rate[1] = 2.0 * sgn * g2 * gains[1]
+    p = gains[2]
+    p = p / yw if yw > 1e-4 else 0.0
+    out_rate[2] = 2.0 * sgn * g3 * p
     if math.isfinite(yawrate_ff):
         # world z in the body: third row of R = R^T e3
-        w0, x0, y0, z0 = q[0], q[1], q[2], q[3]
-        out_rate[0] += 2.0 * (x0 * z0 - w0 * y0) * yawrate_ff
-        out_rate[1] += 2.0 * (y0 * z0 + w0 * x0) * yawrate_ff
-        out_rate[2] += (w0 * w0 - x0 * x0 - y0 * y0 + z0 * z0) * yawrate_ff
+        out_rate[0] += 2.0 * (q1 * q3 - q0 * q2) * yawrate_ff
+        out_rate[1] += 2.0 * (q2 * q3 + q0 * q1) * yawrate_ff
+        out_rate[2] += (q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3) * yawrate_ff
     for i in range(3):
         lim = gains[4 + i]
         out_rate[i] = min(max(out_rate[i], -lim), lim)
@@ -175,16 +198,16 @@ def rate_control(rate_sp, rate, st, gains, inertia, tau_max, dt, landed, tau_out
     """
     fc = gains[19]
     a = 1.0 - math.exp(-2.0 * math.pi * fc * dt)
-    Iw = np.empty(3)
-    for i in range(3):
-        Iw[i] = inertia[i] * rate[i]
-    alpha = np.empty(3)
+    # no scratch arrays (an allocation costs more than this whole law): I omega in scalars,
+    # the angular acceleration alpha parked in tau_out until the Euler equation below
+    Iw0, Iw1, Iw2 = inertia[0] * rate[0], inertia[1] * rate[1], inertia[2] * rate[2]
+    r0, r1, r2 = rate[0], rate[1], rate[2]
     for i in range(3):
         err = rate_sp[i] - rate[i]
         d_raw = (rate[i] - st[3 + i]) / dt
         st[6 + i] += a * (d_raw - st[6 + i])
         st[3 + i] = rate[i]
-        alpha[i] = gains[7 + i] * err + st[i] - gains[13 + i] * st[6 + i]
+        tau_out[i] = gains[7 + i] * err + st[i] - gains[13 + i] * st[6 + i]   # alpha
         if landed:
             st[i] = 0.0
         else:
@@ -196,9 +219,9 @@ def rate_control(rate_sp, rate, st, gains, inertia, tau_max, dt, landed, tau_out
                 lim = gains[16 + i]
                 st[i] = min(max(st[i] + f * gains[10 + i] * err * dt, -lim), lim)
     # tau = I alpha + omega x I omega (rigid-body Euler equation)
-    tau_out[0] = inertia[0] * alpha[0] + rate[1] * Iw[2] - rate[2] * Iw[1]
-    tau_out[1] = inertia[1] * alpha[1] + rate[2] * Iw[0] - rate[0] * Iw[2]
-    tau_out[2] = inertia[2] * alpha[2] + rate[0] * Iw[1] - rate[1] * Iw[0]
+    tau_out[0] = inertia[0] * tau_out[0] + r1 * Iw2 - r2 * Iw1
+    tau_out[1] = inertia[1] * tau_out[1] + r2 * Iw0 - r0 * Iw2
+    tau_out[2] = inertia[2] * tau_out[2] + r0 * Iw1 - r1 * Iw0
     for i in range(3):
         if tau_out[i] > tau_max[i]:
             tau_out[i] = tau_max[i]

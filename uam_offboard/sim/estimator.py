@@ -218,6 +218,15 @@ def _gm1(b, sigma, tau, dt, n, bound):
     return min(max(b, -lim), lim)
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _att_error(es, ep, dt, nz, bound, i):
+    """Attitude error of body axis i: advance its bias, return bias + white noise (rad)."""
+    sig = ep[P_SA + i]
+    b = _gm1(es[E_BA + i], sig, ep[P_TA], dt, nz[15 + i], bound) if sig > 0.0 else 0.0
+    es[E_BA + i] = b
+    return b + ep[P_NA + i] * nz[6 + i]
+
+
 @njit(cache=True, nogil=True)
 def estimator_update_nb(x, dt, es, hist, ep, nz):
     """Advance the estimate by one physics step from the plant state ``x`` (16,) just reached
@@ -273,15 +282,12 @@ def estimator_update_nb(x, dt, es, hist, ep, nz):
         es[E_POS + i] = hist[kp, i] + epos + ep[P_NP + i] * nz[i]
         es[E_VEL + i] = hist[kp, 3 + i] + ev + ep[P_NV + i] * nz[3 + i]
     # ---- attitude: small body rotation of bias + noise
-    a = np.empty(3)
-    for i in range(3):
-        sig = ep[P_SA + i]
-        b = _gm1(es[E_BA + i], sig, ep[P_TA], dt, nz[15 + i], bound) if sig > 0.0 else 0.0
-        es[E_BA + i] = b
-        a[i] = b + ep[P_NA + i] * nz[6 + i]
+    a0 = _att_error(es, ep, dt, nz, bound, 0)     # scalars: no allocation per step
+    a1 = _att_error(es, ep, dt, nz, bound, 1)
+    a2 = _att_error(es, ep, dt, nz, bound, 2)
     qa = hist[ka, 6:10]
     dw = 1.0
-    dx, dy, dz = 0.5 * a[0], 0.5 * a[1], 0.5 * a[2]
+    dx, dy, dz = 0.5 * a0, 0.5 * a1, 0.5 * a2
     qw = qa[0] * dw - qa[1] * dx - qa[2] * dy - qa[3] * dz
     qx = qa[0] * dx + qa[1] * dw + qa[2] * dz - qa[3] * dy
     qy = qa[0] * dy - qa[1] * dz + qa[2] * dw + qa[3] * dx

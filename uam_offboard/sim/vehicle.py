@@ -64,6 +64,7 @@ from uam_offboard.sim.estimator import (
     E_POS,
     E_Q,
     E_VEL,
+    EP_LEN,
     EST_LEN,
     EstimatorNoise,
     EstimatorParams,
@@ -120,6 +121,22 @@ CTL_LEN = 62
 R_POS, R_VEL, R_Q, R_OM, R_ARM, R_ARM_RATE, R_LANDED = 0, 3, 6, 10, 13, 15, 17
 READOUT_LEN = 18
 _NO_SAMPLE = np.zeros(READOUT_LEN)
+# the vehicle's block: every float vector the kernel reads or writes, in one array (each
+# SimVehicle attribute, ``_x``, ``_ctl``, ..., is a view of its part), so one call of the
+# kernel passes one array where it passed thirteen (numba's dispatch unboxes every array
+# argument: ~80 ns each)
+_PARTS = (("X", 16), ("CTL", CTL_LEN), ("SP", SP_LEN), ("CFG", CFG_LEN),
+          ("ATTG", 20), ("POSG", 10), ("WC", 19), ("WS", WIND_STATE_LEN), ("PRM", 18), ("ARMPRM", 8),
+          ("LAND", 6), ("ES", EST_LEN), ("EP", EP_LEN), ("DIV", 4))
+_OFS = {}
+_o = 0
+for _name, _len in _PARTS:
+    _OFS[_name] = (_o, _len)
+    _o += _len
+BLK_LEN = _o
+(B_X, B_CTL, B_SP, B_CFG, B_ATTG, B_POSG, B_WC, B_WS, B_PRM, B_ARMPRM, B_LAND, B_ES, B_EP,
+ B_DIV) = (_OFS[n][0] for n, _ in _PARTS)
+del _o, _name, _len
 
 
 @dataclass(frozen=True)
@@ -173,14 +190,33 @@ class SimTruth:
 
 # --------------------------------------------------------------------------- kernel
 @njit(cache=True, nogil=True)
-def _advance(n, k, dt, x, ctl, sp, mode, cfg, attg, posg, wc, ws, noise, ni, wind_div,
-             att_div, pos_div, prm, arm_mode, arm_prm, land_st, es, hist, ep, enoise, eni,
-             i_sample, sample):
+def _advance(n, k, dt, blk, mode, noise, ni, hist, enoise, eni, i_sample, sample):
     """Advance n physics steps from global step k; returns (k, wind noise index, estimator
-    noise index). The controllers and the land detector read the estimate ``es``
+    noise index). ``blk`` is the vehicle's block (layout ``B_*``: state, controller state,
+    setpoints, configuration, wind, land detector, estimate, scratch).
+    The controllers and the land detector read the estimate ``es``
     (sim/estimator.py), the physics (wind, drag, plant, ground) the truth ``x``.
     After step ``i_sample`` (0-based; -1: none) the read-outs go into ``sample``
     (:func:`_read_out`), so a telemetry sample inside the call costs no second call."""
+    x = blk[B_X:B_X + 16]
+    ctl = blk[B_CTL:B_CTL + CTL_LEN]
+    sp = blk[B_SP:B_SP + SP_LEN]
+    cfg = blk[B_CFG:B_CFG + CFG_LEN]
+    attg = blk[B_ATTG:B_ATTG + 20]
+    posg = blk[B_POSG:B_POSG + 10]
+    wc = blk[B_WC:B_WC + 19]
+    ws = blk[B_WS:B_WS + 17]
+    prm = blk[B_PRM:B_PRM + 18]
+    arm_prm = blk[B_ARMPRM:B_ARMPRM + 8]
+    land_st = blk[B_LAND:B_LAND + 6]
+    es = blk[B_ES:B_ES + EST_LEN]
+    ep = blk[B_EP:B_EP + EP_LEN]
+    wind_div = int(blk[B_DIV])
+    att_div = int(blk[B_DIV + 1])
+    pos_div = int(blk[B_DIV + 2])
+    arm_mode = int(blk[B_DIV + 3])
+    # scratch: fresh allocations, once per call (LLVM knows they alias nothing, which it
+    # cannot know of views of the block: measured 13 % slower per step as views)
     xp = np.empty(16)
     out = np.empty(16)
     u = np.zeros(8)
@@ -191,7 +227,8 @@ def _advance(n, k, dt, x, ctl, sp, mode, cfg, attg, posg, wc, ws, noise, ni, win
     drag = np.empty(3)
     fh = np.empty(2)
     vel = np.empty(3)
-    ws16 = np.empty((6, 16))       # the plant step's scratch space, once per call
+    lvl = np.empty(3)
+    ws16 = np.empty((6, 16))       # the plant step's scratch space
     ws8 = np.empty((6, 8))
     ws88 = np.empty((3, 8, 8))
     pos = es[E_POS:E_POS + 3]      # the estimate: what PX4's controllers read
@@ -246,7 +283,8 @@ def _advance(n, k, dt, x, ctl, sp, mode, cfg, attg, posg, wc, ws, noise, ni, win
                     # landing and ground contact: level, ramp the thrust down (PX4 turns the
                     # controller off once it has hit the ground)
                     ctl[K_USP] = max(ctl[K_USP] - cfg[C_RAMP] * pos_div * dt, 0.0)
-                    lvl = np.zeros(3)
+                    lvl[0] = 0.0
+                    lvl[1] = 0.0
                     lvl[2] = 1.0
                     attitude_from_thrust(lvl, sp[S_YAW], qs)
                     for i in range(3):
@@ -440,7 +478,21 @@ class SimVehicle:
                            swing=swing, servo_wn_rad_s=a.wn_rad_s, servo_zeta=a.zeta)
         self.max_thrust_n = max_thrust_n(params.total_mass_kg, params.gravity_m_s2, propulsion)
         p = propulsion
-        cfg = np.zeros(CFG_LEN)
+        self._blk = np.zeros(BLK_LEN)
+        blk = self._blk
+
+        def part(name, values=None):
+            o, n = _OFS[name]
+            view = blk[o:o + n]
+            if values is not None:
+                view[:] = values
+            return view
+
+        # the plant's parameter vectors live in the block (the plant reads the same memory)
+        self.plant.prm = part("PRM", self.plant.prm)
+        self.plant.arm_prm = part("ARMPRM", self.plant.arm_prm)
+        part("DIV", (self._wind_div, self._att_div, self._pos_div, self.plant._arm_mode))
+        cfg = part("CFG")
         cfg[C_MTOT] = params.total_mass_kg
         cfg[C_G] = params.gravity_m_s2
         cfg[C_I:C_I + 3] = params.body_inertia_kg_m2
@@ -464,14 +516,21 @@ class SimVehicle:
         cfg[C_ZG] = 0.0
         cfg[C_EXTATT] = 1.0 if attitude_controller is not None else 0.0
         self._cfg = cfg
-        self._attg = self.attitude_gains.vector()
-        self._posg = self.position_gains.vector()
+        self._attg = part("ATTG", self.attitude_gains.vector())
+        self._posg = part("POSG", self.position_gains.vector())
+        self._x = part("X")
+        self._ctl = part("CTL")
+        self._sp = part("SP")
+        self._wc = part("WC")
+        self._ws = part("WS")
+        self._land = part("LAND")
+        self._es = part("ES")
         self._arm_limits = np.array([a.joint1_limits_rad, a.joint2_limits_rad])
         self.sensors = sensor_profile(sensors) if isinstance(sensors, str) else sensors
         if not isinstance(self.sensors, EstimatorParams):
             raise TypeError(f"sensors: expected a profile name or EstimatorParams, got "
                             f"{sensors!r}")
-        self._ep = self.sensors.vector(self.dt_s)
+        self._ep = part("EP", self.sensors.vector(self.dt_s))
         self._hist_len = self.sensors.history_len(self.dt_s)
         if wind_schedule is not None and not isinstance(wind_schedule, WindSchedule):
             raise TypeError(f"wind_schedule: expected a WindSchedule, got {wind_schedule!r}")
@@ -494,11 +553,11 @@ class SimVehicle:
         self._mode = _IDLE
         self.plant.arm_cmd_rad[:] = np.clip(arm_rad, self._arm_limits[:, 0],
                                             self._arm_limits[:, 1])
-        self._x = self.plant.initial_state(pos_m=pos_zup, euler_rad=(0.0, 0.0, -yaw_rad))
+        self._x[:] = self.plant.initial_state(pos_m=pos_zup, euler_rad=(0.0, 0.0, -yaw_rad))
         on_ground = pos_zup[2] <= self._cfg[C_ZG]
         if on_ground:
             self._x[2] = self._cfg[C_ZG]
-        self._ctl = np.zeros(CTL_LEN)
+        self._ctl[:] = 0.0
         self._ctl[K_QSP] = 1.0
         self._ctl[K_QSP:K_QSP + 4] = euler_zyx_to_quat(0.0, 0.0, -yaw_rad)
         self._ctl[K_ARM:K_ARM + 2] = self.plant.arm_cmd_rad
@@ -506,9 +565,9 @@ class SimVehicle:
         if not on_ground:
             self._ctl[K_THR] = self.params.total_mass_kg * self.params.gravity_m_s2
             self._ctl[K_USP] = self.propulsion.hover_thrust_norm
-        self._land = np.zeros(6)
+        self._land[:] = 0.0
         self._land[0:3] = 1.0 if on_ground else 0.0
-        self._sp = np.zeros(SP_LEN)
+        self._sp[:] = 0.0
         self._sp[S_POS:S_POS + 3] = pos_zup
         self._sp[S_VEL:S_VEL + 3] = np.nan
         self._sp[S_YAW] = -yaw_rad
@@ -524,7 +583,7 @@ class SimVehicle:
             if self.wind_schedule.origin == "start" or not on_ground:
                 self._wind_t0_s = 0.0
             self._apply_schedule()
-        self._ws = np.zeros(WIND_STATE_LEN)
+        self._ws[:] = 0.0
         self._ws[0] = self._wc[0]  # the fan is already at speed at t = 0
         self._truth = None
         self._truth_k = -1
@@ -533,7 +592,7 @@ class SimVehicle:
     def _reset_estimator(self) -> None:
         """Estimate = truth + biases drawn from their stationary distributions."""
         self._enoise = EstimatorNoise(self._seed)
-        self._es = np.zeros(EST_LEN)
+        self._es[:] = 0.0
         self._hist = np.zeros((self._hist_len, 10))
         sp = self.sensors
         if not sp.ideal:
@@ -652,7 +711,7 @@ class SimVehicle:
         if gear not in (0, 1, 2):
             raise ValueError(f"wind gear: expected 0, 1 or 2, got {gear!r}")
         self._gear = int(gear)
-        self._wc = self.wind_params.vector(self._gear, self.turbulence)
+        self._wc[:] = self.wind_params.vector(self._gear, self.turbulence)
 
     @property
     def wind_gear(self) -> int:
@@ -758,12 +817,9 @@ class SimVehicle:
                 i_sample, buf = s_left - 1, sample
             else:
                 i_sample, buf = -1, _NO_SAMPLE
-            self._k, ni, eni = _advance(
-                m, self._k, self.dt_s, self._x, self._ctl, self._sp, self._mode, self._cfg,
-                self._attg, self._posg, self._wc, self._ws, noise.buf, noise.i, wind_div,
-                self._att_div, self._pos_div, self.plant.prm, self.plant._arm_mode,
-                self.plant.arm_prm, self._land, self._es, self._hist, self._ep, en.buf, en.i,
-                i_sample, buf)
+            self._k, ni, eni = _advance(m, self._k, self.dt_s, self._blk, self._mode,
+                                        noise.buf, noise.i, self._hist, en.buf, en.i,
+                                        i_sample, buf)
             noise.i = ni
             en.i = eni
             n -= m
