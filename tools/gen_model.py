@@ -230,6 +230,40 @@ def emit_rhs6(q, qd, repl, reduced, names) -> str:
     return "\n".join(lines) + "\n"
 
 
+def emit_chol6() -> str:
+    """``plant._chol_solve_ws`` for n = 6 unrolled into straight-line scalar code: the same
+    operations in the same order (so the same bits), but every L_ij, y_i in a register
+    (the loop form stores and reloads them through arrays LLVM must assume may alias)."""
+    n = 6
+    lines = ["", "", "@njit(cache=True, fastmath=False, nogil=True)",
+             "def chol6_solve(A, b, out):",
+             '    """Solve A x = b (leading 6 x 6 block of A, SPD, lower triangle read) by',
+             "    Cholesky into out[0:6]: plant._chol_solve_ws(A, b, 6, out, ...) unrolled,",
+             '    bit for bit."""']
+    for i in range(n):
+        for j in range(i + 1):
+            lines.append(f"    s = A[{i}, {j}]")
+            for k in range(j):
+                lines.append(f"    s -= L{i}{k} * L{j}{k}")
+            if i == j:
+                lines.append(f"    L{i}{i} = math.sqrt(s) if s > 0.0 else 1e-300")
+            else:
+                lines.append(f"    L{i}{j} = s / L{j}{j}")
+    for i in range(n):
+        lines.append(f"    s = b[{i}]")
+        for k in range(i):
+            lines.append(f"    s -= L{i}{k} * y{k}")
+        lines.append(f"    y{i} = s / L{i}{i}")
+    for i in range(n - 1, -1, -1):
+        lines.append(f"    s = y{i}")
+        for k in range(i + 1, n):
+            lines.append(f"    s -= L{k}{i} * x{k}")
+        lines.append(f"    x{i} = s / L{i}{i}")
+    for i in range(n):
+        lines.append(f"    out[{i}] = x{i}")
+    return "\n".join(lines) + "\n"
+
+
 def emit_mass_gravity(q, P, M, G) -> str:
     """A second kernel without C (for the plant: C qdot is formed from the same Christoffel
     code, but M and G alone are needed for impulses and static checks)."""
@@ -261,7 +295,7 @@ def main() -> int:
     t0 = time.time()
     q, qd, P, M, C, G = derive()
     print(f"derived in {time.time() - t0:.1f} s", file=sys.stderr)
-    src = emit(q, qd, P, M, C, G) + emit_mass_gravity(q, P, M, G)
+    src = emit(q, qd, P, M, C, G) + emit_mass_gravity(q, P, M, G) + emit_chol6()
     OUT.write_text(src)
     # no cache wipe: uam_offboard/_numba_cache.py keys every kernel's cache by a hash of all
     # kernel sources, this file included

@@ -36,7 +36,7 @@ import numpy as np
 from numba import njit
 
 from uam_offboard import _numba_cache
-from uam_offboard.model._generated import mcg_into, mg_into, mrhs6_into
+from uam_offboard.model._generated import chol6_solve, mcg_into, mg_into, mrhs6_into
 from uam_offboard.model.params import UamParams
 
 _numba_cache.install()  # caches keyed by every kernel source (no manual wipe)
@@ -218,7 +218,7 @@ def _deriv(t, x, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, xdot, t_side,
         _arm_accel(t, x, arm_mode, arm_prm, arm_cmd, qa, t_side)
         for i in range(6):
             rhs[i] -= M[i, 6] * qa[0] + M[i, 7] * qa[1]
-        _chol_solve_ws(M, rhs, 6, qdd, ws88[2], ws8[4])
+        chol6_solve(M, rhs, qdd)        # _chol_solve_ws(M, rhs, 6, ...) unrolled, same bits
         qdd[6] = qa[0]
         qdd[7] = qa[1]
     for i in range(8):

@@ -51,7 +51,11 @@ EST_NOISE_COLS = 21  # white: pos 3, vel 3, att 3, gyro 3; drivers: pos 3, att 3
 P_ON, P_NP, P_NV, P_NA, P_NG = 0, 1, 4, 7, 10
 P_SP, P_TP, P_SA, P_TA, P_SG, P_TG = 11, 14, 15, 18, 19, 20
 P_DPV, P_DATT, P_LPF, P_LPF_ON, P_BOUND = 21, 22, 23, 28, 29
-EP_LEN = 30
+# per-step constants of the physics step P_DT, computed once by the kernels' own arithmetic
+# (_step_constants): the Gauss-Markov factors exp(-dt/tau), sqrt(1 - a^2) of the attitude
+# and gyro biases, and the position error's 1/tau and sqrt(4 wn^3 sigma^2 dt) per axis
+P_DT, P_AA, P_AQ, P_GA, P_GQ, P_WN, P_PQ = 30, 31, 32, 33, 34, 35, 36
+EP_LEN = 39
 
 
 @dataclass(frozen=True)
@@ -116,6 +120,7 @@ class EstimatorParams:
             ep[P_LPF:P_LPF + 5] = butterworth2_coefficients(self.gyro_cutoff_hz, fs)
             ep[P_LPF_ON] = 1.0
         ep[P_BOUND] = self.bias_bound_sigma
+        _step_constants(dt_s, ep)
         return ep
 
     def history_len(self, dt_s: float) -> int:
@@ -218,11 +223,47 @@ def _gm1(b, sigma, tau, dt, n, bound):
     return min(max(b, -lim), lim)
 
 
+@njit(cache=True, nogil=True)
+def _gm1_coeffs(dt, tau):
+    """(a, sqrt(1 - a^2)) of :func:`_gm1` for step dt."""
+    a = math.exp(-dt / tau)
+    return a, math.sqrt(1.0 - a * a)
+
+
+@njit(cache=True, nogil=True)
+def _gm1c(b, sigma, a, q, n, bound):
+    """:func:`_gm1` with its step's coefficients given (the same operations)."""
+    b = a * b + sigma * q * n
+    lim = bound * sigma
+    return min(max(b, -lim), lim)
+
+
+@njit(cache=True, nogil=True)
+def _step_constants(dt, ep):
+    """Fill ep[P_DT:] for physics step dt with the expressions estimator_update_nb would
+    evaluate every step (so using them changes no bit)."""
+    ep[P_DT] = dt
+    ep[P_AA], ep[P_AQ] = _gm1_coeffs(dt, ep[P_TA])
+    ep[P_GA], ep[P_GQ] = _gm1_coeffs(dt, ep[P_TG])
+    wn = 1.0 / ep[P_TP]
+    ep[P_WN] = wn
+    for i in range(3):
+        sig = ep[P_SP + i]
+        s = 4.0 * wn * wn * wn * sig * sig
+        ep[P_PQ + i] = math.sqrt(s * dt)
+
+
 @njit(cache=True, nogil=True, inline="always")
-def _att_error(es, ep, dt, nz, bound, i):
+def _att_error(es, ep, dt, nz, bound, i, pre):
     """Attitude error of body axis i: advance its bias, return bias + white noise (rad)."""
     sig = ep[P_SA + i]
-    b = _gm1(es[E_BA + i], sig, ep[P_TA], dt, nz[15 + i], bound) if sig > 0.0 else 0.0
+    if sig > 0.0:
+        if pre:
+            b = _gm1c(es[E_BA + i], sig, ep[P_AA], ep[P_AQ], nz[15 + i], bound)
+        else:
+            b = _gm1(es[E_BA + i], sig, ep[P_TA], dt, nz[15 + i], bound)
+    else:
+        b = 0.0
     es[E_BA + i] = b
     return b + ep[P_NA + i] * nz[6 + i]
 
@@ -257,15 +298,20 @@ def estimator_update_nb(x, dt, es, hist, ep, nz):
     kp = (k - int(ep[P_DPV])) % n_hist
     ka = (k - int(ep[P_DATT])) % n_hist
     bound = ep[P_BOUND]
+    pre = dt == ep[P_DT]        # the physics step: its constants are in ep (same numbers)
     # ---- position / velocity: 2nd-order Gauss-Markov error + white noise
-    wn = 1.0 / ep[P_TP]
+    wn = ep[P_WN] if pre else 1.0 / ep[P_TP]
     for i in range(3):
         sig = ep[P_SP + i]
         ev = es[E_BV + i]
         epos = es[E_BP + i]
         if sig > 0.0:
-            s = 4.0 * wn * wn * wn * sig * sig      # driving PSD: stationary var(e_p) = sig^2
-            ev += dt * (-2.0 * wn * ev - wn * wn * epos) + math.sqrt(s * dt) * nz[12 + i]
+            if pre:
+                sq = ep[P_PQ + i]
+            else:
+                s = 4.0 * wn * wn * wn * sig * sig  # driving PSD: stationary var(e_p) = sig^2
+                sq = math.sqrt(s * dt)
+            ev += dt * (-2.0 * wn * ev - wn * wn * epos) + sq * nz[12 + i]
             epos += dt * ev
             lim = bound * sig
             if epos > lim:
@@ -282,9 +328,9 @@ def estimator_update_nb(x, dt, es, hist, ep, nz):
         es[E_POS + i] = hist[kp, i] + epos + ep[P_NP + i] * nz[i]
         es[E_VEL + i] = hist[kp, 3 + i] + ev + ep[P_NV + i] * nz[3 + i]
     # ---- attitude: small body rotation of bias + noise
-    a0 = _att_error(es, ep, dt, nz, bound, 0)     # scalars: no allocation per step
-    a1 = _att_error(es, ep, dt, nz, bound, 1)
-    a2 = _att_error(es, ep, dt, nz, bound, 2)
+    a0 = _att_error(es, ep, dt, nz, bound, 0, pre)    # scalars: no allocation per step
+    a1 = _att_error(es, ep, dt, nz, bound, 1, pre)
+    a2 = _att_error(es, ep, dt, nz, bound, 2, pre)
     qa = hist[ka, 6:10]
     dw = 1.0
     dx, dy, dz = 0.5 * a0, 0.5 * a1, 0.5 * a2
@@ -297,7 +343,13 @@ def estimator_update_nb(x, dt, es, hist, ep, nz):
     # ---- gyro: truth + residual bias + noise -> 2nd-order Butterworth (IMU_GYRO_CUTOFF)
     sig_g = ep[P_SG]
     for i in range(3):
-        b = _gm1(es[E_BG + i], sig_g, ep[P_TG], dt, nz[18 + i], bound) if sig_g > 0.0 else 0.0
+        if sig_g > 0.0:
+            if pre:
+                b = _gm1c(es[E_BG + i], sig_g, ep[P_GA], ep[P_GQ], nz[18 + i], bound)
+            else:
+                b = _gm1(es[E_BG + i], sig_g, ep[P_TG], dt, nz[18 + i], bound)
+        else:
+            b = 0.0
         es[E_BG + i] = b
         wt = w0 if i == 0 else (w1 if i == 1 else w2)
         raw = wt + b + ep[P_NG] * nz[9 + i]
