@@ -187,17 +187,28 @@ class EstimatorNoise:
         # its own stream (the wind keeps its own): changing the sensor profile leaves the
         # wind of a seed unchanged
         self.rng = np.random.default_rng([int(seed), 0x45535431])
-        self.buf = np.zeros((0, EST_NOISE_COLS))
+        self._store = np.zeros((0, EST_NOISE_COLS))
+        self.buf = self._store
         self.i = 0
 
     def ensure(self, rows: int) -> None:
-        """Make at least ``rows`` unread rows available (buf[i:])."""
-        if self.buf.shape[0] - self.i >= rows:
+        """Make at least ``rows`` unread rows available (buf[i:]). ``buf`` is a view of a
+        store that is refilled in place (the unread rows moved to its front, the fresh
+        blocks drawn straight into it): the same rows as drawing ``blocks * BLOCK`` rows
+        and stacking them under the unread ones, without two copies of the block."""
+        left = self.buf.shape[0] - self.i
+        if left >= rows:
             return
-        need = rows - (self.buf.shape[0] - self.i)
-        blocks = -(-need // self.BLOCK)
-        fresh = self.rng.standard_normal((blocks * self.BLOCK, EST_NOISE_COLS))
-        self.buf = np.ascontiguousarray(np.vstack([self.buf[self.i:], fresh]))
+        blocks = -(-(rows - left) // self.BLOCK)
+        total = left + blocks * self.BLOCK
+        if self._store.shape[0] < total:
+            store = np.empty((max(total, self.BLOCK + self.BLOCK // 2), EST_NOISE_COLS))
+            store[:left] = self.buf[self.i:]
+            self._store = store
+        elif left:
+            self._store[:left] = self.buf[self.i:].copy()   # the unread rows to the front
+        self.rng.standard_normal(out=self._store[left:total])
+        self.buf = self._store[:total]
         self.i = 0
 
 
