@@ -203,12 +203,66 @@ def emit_rhs6(q, qd, repl, reduced, names) -> str:
     keep += [out[("C", i, j)] for i in range(6) for j in range(8)]
     keep += [out[("G", i, None)] for i in range(6)]
     pr = PythonCodePrinter({"standard": "python3"})
+    src = _rhs6_kernel(q, qd, repl, keep, out, pr, thrust=False)
+    return src + _rhs6_kernel(q, qd, repl, keep, out, pr, thrust=True)
+
+
+def _rhs6_kernel(q, qd, repl, keep, out, pr, thrust):
+    """``mrhs6_into`` (generalised force ``tau`` given) or, with ``thrust``,
+    ``mrhs6_thrust_into``: the underactuated generalised force of plant._gen_force
+    (thrust along the body z axis, Q(Phi)^T tau_b, plus tau_ext) formed inside, from the
+    sines and cosines the model already computes (math.cos(q3) is the same number wherever
+    it is evaluated, so this too is bit-identical to _gen_force followed by mrhs6_into)."""
+    if thrust:
+        lines = ["", "", "@njit(cache=True, fastmath=False, nogil=True)",
+                 "def mrhs6_thrust_into(x, prm, u, tau_ext, M, rhs):",
+                 '    """:func:`mrhs6_into` with tau = plant._gen_force(x, u, tau_ext,'
+                 ' underactuated):',
+                 "    u = [thrust_n, tau_bx, tau_by, tau_bz, ...] (FLU), tau_ext (8,) generalised.",
+                 '    Bit-identical to _gen_force followed by mrhs6_into."""']
+        body = _rhs6_body(q, qd, repl, keep, out, pr)
+        lines += body[0]
+        trig = {}
+        for s_, e in repl:
+            for fn in (sp.sin, sp.cos):
+                for a in (q[3], q[4], q[5]):
+                    if e == fn(a):
+                        trig[(fn, a)] = str(s_)
+        names = {}
+        for fn, short in ((sp.cos, "c"), (sp.sin, "s")):
+            for a, ang in ((q[3], "ph"), (q[4], "th"), (q[5], "ps")):
+                nm = f"{short}{ang}_"
+                src_ = trig.get((fn, a), f"math.{fn.__name__}({a})")
+                lines.append(f"    {nm} = {src_}")
+                names[(short, ang)] = nm
+        c = {k: v for k, v in names.items()}
+        cph, sph, cth, sth = c[("c", "ph")], c[("s", "ph")], c[("c", "th")], c[("s", "th")]
+        cps, sps = c[("c", "ps")], c[("s", "ps")]
+        # plant._gen_force's expressions, operation for operation
+        taus = [f"u[0] * ({cps} * {sth} * {cph} + {sps} * {sph})",
+                f"u[0] * ({sps} * {sth} * {cph} - {cps} * {sph})",
+                f"u[0] * ({cth} * {cph})",
+                "u[1]",
+                f"{cph} * u[2] - {sph} * u[3]",
+                f"-{sth} * u[1] + {sph} * {cth} * u[2] + {cph} * {cth} * u[3]"]
+        for i, t in enumerate(taus):
+            lines.append(f"    tau{i} = ({t}) + tau_ext[{i}]")
+        lines += body[1](lambda i: f"tau{i}")
+        return "\n".join(lines) + "\n"
     lines = ["", "", "@njit(cache=True, fastmath=False, nogil=True)",
              "def mrhs6_into(x, prm, tau, M, rhs):",
              '    """Rows 0-5 of M (8, 8) in place (both triangles of the 6 x 6 block, and'
              ' M[i, 6:8])',
              "    and rhs[0:6] = tau - G - C(q, qd) qd of Eq. (11) at state x = [q, qd] (16,),",
              '    bit-identical to mcg_into followed by that sum (same operations)."""']
+    body = _rhs6_body(q, qd, repl, keep, out, pr)
+    lines += body[0] + body[1](lambda i: f"tau[{i}]")
+    return "\n".join(lines) + "\n"
+
+
+def _rhs6_body(q, qd, repl, keep, out, pr):
+    """(the lines up to M, a function tau_name -> the lines of rhs)."""
+    lines = []
     for i, s in enumerate(q):
         lines.append(f"    {s} = x[{i}]")
     for i, s in enumerate(qd):
@@ -222,12 +276,16 @@ def emit_rhs6(q, qd, repl, reduced, names) -> str:
             lines.append(f"    M[{i}, {j}] = {pr.doprint(out[('M', i, j)])}")
             if i != j and j < 6:
                 lines.append(f"    M[{j}, {i}] = M[{i}, {j}]")
-    for i in range(6):
-        lines.append(f"    s = tau[{i}] - ({pr.doprint(out[('G', i, None)])})")
-        for j in range(8):
-            lines.append(f"    s -= ({pr.doprint(out[('C', i, j)])}) * qd{j}")
-        lines.append(f"    rhs[{i}] = s")
-    return "\n".join(lines) + "\n"
+
+    def rhs(tau):
+        r = []
+        for i in range(6):
+            r.append(f"    s = {tau(i)} - ({pr.doprint(out[('G', i, None)])})")
+            for j in range(8):
+                r.append(f"    s -= ({pr.doprint(out[('C', i, j)])}) * qd{j}")
+            r.append(f"    rhs[{i}] = s")
+        return r
+    return lines, rhs
 
 
 def emit_chol6() -> str:
