@@ -201,16 +201,10 @@ def _arm_accel(t, x, arm_mode, arm_prm, arm_cmd, qdd_a, t_side):
 def _deriv(t, x, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, xdot, t_side, ws8, ws88):
     """xdot = f(t, x). ``ws8`` (6, 8) and ``ws88`` (3, 8, 8) are scratch space (RK4
     evaluates this four times per step: no allocation per evaluation)."""
-    _deriv_k(t, x, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, xdot, t_side,
-             ws88[0], ws88[1], ws8[0], ws8[1], ws8[2], ws8[3], ws8[5], ws88[2], ws8[4])
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _deriv_k(t, x, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, xdot, t_side, M, C, G,
-             tau, rhs, qdd, qa, L, y):
-    """:func:`_deriv` on the scratch arrays themselves (M, C, L 8 x 8; G, tau, rhs, qdd,
-    qa, y 8): a view of a scratch block costs a reference-count pair, and RK4 made ~30 of
-    them per step."""
+    M = ws88[0]
+    tau = ws8[1]
+    rhs = ws8[2]
+    qdd = ws8[3]
     if arm_mode != _TORQUE and act == 0:
         # underactuated, prescribed arm (the simulator's vehicle): generalised force, M's
         # body rows and the body's rhs in one generated kernel sharing the model's sines
@@ -219,18 +213,21 @@ def _deriv_k(t, x, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, xdot, t_sid
     else:
         _gen_force(x, u, tau_ext, act, tau)
     if arm_mode == _TORQUE:
+        C = ws88[1]
+        G = ws8[0]
         mcg_into(x[0:8], x[8:16], prm, M, C, G)
         for i in range(8):
             s = tau[i] - G[i]
             for j in range(8):
                 s -= C[i, j] * x[8 + j]
             rhs[i] = s
-        _chol_solve_ws(M, rhs, 8, qdd, L, y)
+        _chol_solve_ws(M, rhs, 8, qdd, ws88[2], ws8[4])
     else:
         # a prescribed arm: only the body's six equations, C q-dot summed in registers
         # (the same operations as the loop above, bit for bit: tests/unit/test_physics_*)
         if act != 0:
             mrhs6_into(x, prm, tau, M, rhs)
+        qa = ws8[5]
         _arm_accel(t, x, arm_mode, arm_prm, arm_cmd, qa, t_side)
         for i in range(6):
             rhs[i] -= M[i, 6] * qa[0] + M[i, 7] * qa[1]
@@ -279,30 +276,24 @@ def deriv_reference(t, x, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, xdot
 @njit(cache=True, nogil=True)
 def _rk4(t, x, h, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, out, ws16, ws8, ws88):
     """One RK4 step; ``ws16`` (5, 16), ``ws8``, ``ws88``: scratch space (see _deriv)."""
-    _rk4_k(t, x, h, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, out, ws16[0], ws16[1],
-           ws16[2], ws16[3], ws16[4], ws88[0], ws88[1], ws8[0], ws8[1], ws8[2], ws8[3],
-           ws8[5], ws88[2], ws8[4])
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _rk4_k(t, x, h, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, out, k1, k2, k3, k4,
-           tmp, M, C, G, tau, rhs, qdd, qa, L, y):
-    """:func:`_rk4` on the scratch arrays themselves (see :func:`_deriv_k`)."""
+    k1 = ws16[0]
+    k2 = ws16[1]
+    k3 = ws16[2]
+    k4 = ws16[3]
+    tmp = ws16[4]
     tm = t + 0.5 * h  # the substep's branch of the clipped swing
-    _deriv_k(t, x, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, k1, tm, M, C, G, tau,
-             rhs, qdd, qa, L, y)
+    _deriv(t, x, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, k1, tm, ws8, ws88)
     for i in range(16):
         tmp[i] = x[i] + 0.5 * h * k1[i]
-    _deriv_k(t + 0.5 * h, tmp, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, k2, tm, M, C,
-             G, tau, rhs, qdd, qa, L, y)
+    _deriv(t + 0.5 * h, tmp, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, k2, tm, ws8,
+           ws88)
     for i in range(16):
         tmp[i] = x[i] + 0.5 * h * k2[i]
-    _deriv_k(t + 0.5 * h, tmp, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, k3, tm, M, C,
-             G, tau, rhs, qdd, qa, L, y)
+    _deriv(t + 0.5 * h, tmp, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, k3, tm, ws8,
+           ws88)
     for i in range(16):
         tmp[i] = x[i] + h * k3[i]
-    _deriv_k(t + h, tmp, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, k4, tm, M, C, G,
-             tau, rhs, qdd, qa, L, y)
+    _deriv(t + h, tmp, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, k4, tm, ws8, ws88)
     for i in range(16):
         out[i] = x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
 
@@ -369,21 +360,12 @@ def _step(t, x, dt, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, out):
 def _step_ws(t, x, dt, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, out, ws16, ws8, ws88):
     """:func:`_step` in the caller's scratch space (``ws16`` (6, 16), ``ws8`` (6, 8),
     ``ws88`` (3, 8, 8); contents irrelevant): a loop of many steps allocates it once."""
-    return _step_k(t, x, dt, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, out,
-                   ws16[0], ws16[1], ws16[2], ws16[3], ws16[4], ws16[5], ws88[0], ws88[1],
-                   ws8[0], ws8[1], ws8[2], ws8[3], ws8[5], ws88[2], ws8[4])
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _step_k(t, x, dt, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, out, k1, k2, k3, k4,
-            tmp, cur, M, C, G, tau, rhs, qdd, qa, L, y):
-    """:func:`_step_ws` on the scratch arrays themselves (k1..k4, tmp, cur 16; M, C, L
-    8 x 8; G, tau, rhs, qdd, qa, y 8; contents irrelevant): no view per stage."""
     for i in range(16):
         out[i] = x[i]
     nev = 0
     tc = t
     t_end = t + dt
+    cur = ws16[5]
     while True:
         te = _swing_next_event(tc, arm_prm) if arm_mode == _SWING else np.inf
         stop = te if te < t_end - 1e-12 else t_end
@@ -391,8 +373,8 @@ def _step_k(t, x, dt, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, out, k1,
         if h > 1e-12:
             for i in range(16):
                 cur[i] = out[i]
-            _rk4_k(tc, cur, h, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, out, k1, k2,
-                   k3, k4, tmp, M, C, G, tau, rhs, qdd, qa, L, y)
+            _rk4(tc, cur, h, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, out, ws16, ws8,
+                 ws88)
         tc = stop
         if arm_mode == _SWING:
             if stop < t_end:

@@ -48,7 +48,7 @@ from uam_offboard.frames import (
 )
 from uam_offboard.model.disturbances import paper_disturbance_into
 from uam_offboard.model.params import UamParams
-from uam_offboard.model.plant import ARM_MODES, PAPER_SWING, Plant, SwingProfile, _step_k
+from uam_offboard.model.plant import ARM_MODES, PAPER_SWING, Plant, SwingProfile, _step_ws
 from uam_offboard.rotations import euler_rates_matrix_Q, euler_zyx_to_quat, quat_to_euler_zyx
 from uam_offboard.sim.attitude_control import (
     AttitudeControlParams,
@@ -228,13 +228,9 @@ def _advance(n, k, dt, blk, mode, noise, ni, hist, enoise, eni, i_sample, sample
     fh = np.empty(2)
     vel = np.empty(3)
     lvl = np.empty(3)
-    # the plant step's scratch space, as separate arrays (a view per RK4 stage costs a
-    # reference-count pair: model/plant._step_k)
-    k1, k2, k3, k4, tmp16, cur = (np.empty(16), np.empty(16), np.empty(16), np.empty(16),
-                                  np.empty(16), np.empty(16))
-    Mw, Cw, Lw = np.empty((8, 8)), np.empty((8, 8)), np.empty((8, 8))
-    Gw, tauw, rhsw, qddw, qaw, yw = (np.empty(8), np.empty(8), np.empty(8), np.empty(8),
-                                     np.empty(8), np.empty(8))
+    ws16 = np.empty((6, 16))       # the plant step's scratch space
+    ws8 = np.empty((6, 8))
+    ws88 = np.empty((3, 8, 8))
     pos = es[E_POS:E_POS + 3]      # the estimate: what PX4's controllers read
     vel_e = es[E_VEL:E_VEL + 3]
     q = es[E_Q:E_Q + 4]
@@ -343,8 +339,7 @@ def _advance(n, k, dt, blk, mode, noise, ni, hist, enoise, eni, i_sample, sample
                 arm[j] += min(max(sp[S_ARM + j] - arm[j], -r), r)
         for i in range(16):
             xp[i] = x[i]
-        _step_k(t, x, dt, u, te, prm, 0, arm_mode, arm_prm, arm, out, k1, k2, k3, k4, tmp16,
-                cur, Mw, Cw, Gw, tauw, rhsw, qddw, qaw, Lw, yw)
+        _step_ws(t, x, dt, u, te, prm, 0, arm_mode, arm_prm, arm, out, ws16, ws8, ws88)
         fh[0] = thrust * bz[0] + te[0]
         fh[1] = thrust * bz[1] + te[1]
         ctl[K_CONTACT] = ground_contact_nb(xp, out, ctl[K_CONTACT], thrust * bz[2] + te[2], fh,
