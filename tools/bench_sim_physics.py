@@ -213,24 +213,23 @@ def _piece_kernels():
         return s
 
     @njit
-    def loop_rhs6(x, prm, u, te, M, rhs, n):
+    def loop_deriv6(x, prm, u, te, xdot, n):
         x0 = x.copy()
         s = 0.0
         for k in range(n):
             wiggle(x, x0, k)
-            G_.mrhs6_thrust_into(x, prm, u, te, M, rhs)
-            s += M[3, 4] + rhs[2] + rhs[5]
+            G_.deriv6_thrust_into(x, prm, u, te, 0.01, -0.02, xdot)
+            s += xdot[10] + xdot[13]
         return s
 
     @njit
-    def loop_chol6u(x, prm, M, C, G, b, out, n):
-        mcg_into(x[0:8], x[8:16], prm, M, C, G)
-        b0 = b.copy()
+    def loop_deriv(x, u, te, prm, arm_prm, arm, xdot, ws8, ws88, n):
+        x0 = x.copy()
         s = 0.0
         for k in range(n):
-            wiggle(b, b0, k)
-            G_.chol6_solve(M, b, out)
-            s += out[0] + out[5]
+            wiggle(x, x0, k)
+            P._deriv(0.0, x, u, te, prm, 0, 2, arm_prm, arm, xdot, 0.0, ws8, ws88)
+            s += xdot[10] + xdot[13]
         return s
 
     @njit
@@ -394,11 +393,11 @@ def bench_physics_pieces():
     piece("_chol_solve_ws 6x6", K["loop_chol6"],
           (x.copy(), prm, M, C, G, rng.normal(size=8), np.empty(8), np.empty((8, 8)),
            np.empty(8)), 4)
-    if hasattr(generated, "mrhs6_thrust_into"):      # this tree's kernels (not the old tree)
-        piece("mrhs6_thrust_into (force, M rows 0-5, rhs 0-5)", K["loop_rhs6"],
-              (x.copy(), prm, u, te, M, np.empty(8)), 4)
-        piece("chol6_solve (unrolled 6x6)", K["loop_chol6u"],
-              (x.copy(), prm, M, C, G, rng.normal(size=8), np.empty(8)), 4)
+    if hasattr(generated, "deriv6_thrust_into"):     # this tree's kernels (not the old tree)
+        piece("deriv6_thrust_into (generated: force, M, rhs, Cholesky)", K["loop_deriv6"],
+              (x.copy(), prm, u, te, np.empty(16)), 4)
+    piece("_deriv (one RK4 stage)", K["loop_deriv"],
+          (x.copy(), u, te, prm, arm_prm, arm, np.empty(16), ws8, ws88), 4)
     piece("_rk4 (4 x _deriv)", K["loop_rk4"],
           (x.copy(), u, te, prm, arm_prm, arm, out, ws16, ws8, ws88), 1)
     piece("_step_ws (plant step, servo arm)", K["loop_step"],
@@ -438,7 +437,7 @@ def bench_physics_pieces():
     listed = 0.0
     for name, (ns, per) in rows.items():
         res[name] = f"{ns:7.1f} ns/call x {per:g} per step = {ns * per:7.1f} ns/step"
-        if not name.startswith(("mcg_into", "_gen_force", "_chol", "_rk4", "mrhs6", "chol6")):
+        if not name.startswith(("mcg_into", "_gen_force", "_chol", "_rk4", "deriv6", "_deriv")):
             listed += ns * per
     res["sum of the step's pieces (plant step + loops + estimator)"] = f"{listed:.0f} ns"
     res.update(whole_step_figures())

@@ -169,7 +169,7 @@ def emit(q, qd, P, M, C, G) -> str:
         else:
             lines.append(f"    G[{i}] = {code(e)}")
     body = "\n".join(lines) + "\n"
-    return body + emit_rhs6(q, qd, repl, reduced, names)
+    return body + emit_deriv6(q, qd, repl, reduced, names)
 
 
 def _needed(repl, exprs):
@@ -187,81 +187,109 @@ def _needed(repl, exprs):
     return [(s, e) for s, e in repl if s in need]
 
 
-def emit_rhs6(q, qd, repl, reduced, names) -> str:
-    """The plant's right-hand side for a constrained arm (servo, swing, fixed), from *the
-    same* common-subexpression elimination as ``mcg_into`` (so every number is computed by
-    the same operations in the same order, bit for bit): rows 0-5 of M (the 6 x 6 body
-    block for the solve and the two arm columns for the coupling) and
-    rhs_i = tau_i - G_i - sum_j C_ij qd_j for i < 6, in the order of the loop it replaces
-    (plant._deriv: s = tau[i] - G[i], then s -= C[i, j] qd[j] for j = 0..7). C is never
-    stored (the products are summed in registers) and rows 6-7 of C and G (the arm's own
-    equations, which a prescribed arm does not use) are not computed."""
-    out = {}
-    for key, e in zip(names, reduced, strict=True):
-        out[key] = e
+def emit_deriv6(q, qd, repl, reduced, names) -> str:
+    """The right-hand side of plant._deriv for a prescribed arm (fixed, swing, servo) as
+    one function, from *the same* common-subexpression elimination as ``mcg_into`` (every
+    number by the same operations in the same order, bit for bit), with every intermediate
+    in a register: rows 0-5 of M as locals (never stored), rhs_i = tau_i - G_i -
+    sum_j C_ij qd_j for i < 6 in the order of the loop it replaces (s = tau[i] - G[i],
+    then s -= C[i, j] qd[j] for j = 0..7; C is never stored), the arm's coupling
+    rhs_i -= M_i6 qa_0 + M_i7 qa_1, plant._chol_solve_ws's 6 x 6 Cholesky unrolled, and
+    xdot. Rows 6-7 of C and G (the arm's own equations, which a prescribed arm does not
+    use) are not computed. ``deriv6_thrust_into`` forms the underactuated generalised force
+    of plant._gen_force inside, from the model's own sines and cosines."""
+    out = dict(zip(names, reduced, strict=True))
     keep = [out[("M", i, j)] for i in range(6) for j in range(i, 8)]
     keep += [out[("C", i, j)] for i in range(6) for j in range(8)]
     keep += [out[("G", i, None)] for i in range(6)]
     pr = PythonCodePrinter({"standard": "python3"})
-    src = _rhs6_kernel(q, qd, repl, keep, out, pr, thrust=False)
-    return src + _rhs6_kernel(q, qd, repl, keep, out, pr, thrust=True)
-
-
-def _rhs6_kernel(q, qd, repl, keep, out, pr, thrust):
-    """``mrhs6_into`` (generalised force ``tau`` given) or, with ``thrust``,
-    ``mrhs6_thrust_into``: the underactuated generalised force of plant._gen_force
-    (thrust along the body z axis, Q(Phi)^T tau_b, plus tau_ext) formed inside, from the
-    sines and cosines the model already computes (math.cos(q3) is the same number wherever
-    it is evaluated, so this too is bit-identical to _gen_force followed by mrhs6_into)."""
-    if thrust:
-        lines = ["", "", "@njit(cache=True, fastmath=False, nogil=True)",
-                 "def mrhs6_thrust_into(x, prm, u, tau_ext, M, rhs):",
-                 '    """:func:`mrhs6_into` with tau = plant._gen_force(x, u, tau_ext,'
-                 ' underactuated):',
-                 "    u = [thrust_n, tau_bx, tau_by, tau_bz, ...] (FLU), tau_ext (8,) generalised.",
-                 '    Bit-identical to _gen_force followed by mrhs6_into."""']
+    src = ""
+    for thrust in (False, True):
+        name = "deriv6_thrust_into" if thrust else "deriv6_into"
+        args = "x, prm, u, tau_ext, qa0, qa1, xdot" if thrust else "x, prm, tau, qa0, qa1, xdot"
+        doc = ("tau = plant._gen_force(x, u, tau_ext, underactuated)" if thrust
+               else "the generalised force tau (8,)")
+        lines = ["", "", "@njit(cache=True, fastmath=False, nogil=True)", f"def {name}({args}):",
+                 '    """xdot (16,) of Eq. (11) at x = [q, qd] (16,) with the arm prescribed',
+                 f"    (joint accelerations qa0, qa1), {doc}:",
+                 '    plant.deriv_reference\'s operations in order (see tools/gen_model.py)."""']
         body = _rhs6_body(q, qd, repl, keep, out, pr)
         lines += body[0]
-        trig = {}
-        for s_, e in repl:
-            for fn in (sp.sin, sp.cos):
-                for a in (q[3], q[4], q[5]):
-                    if e == fn(a):
-                        trig[(fn, a)] = str(s_)
-        names = {}
-        for fn, short in ((sp.cos, "c"), (sp.sin, "s")):
-            for a, ang in ((q[3], "ph"), (q[4], "th"), (q[5], "ps")):
-                nm = f"{short}{ang}_"
-                src_ = trig.get((fn, a), f"math.{fn.__name__}({a})")
-                lines.append(f"    {nm} = {src_}")
-                names[(short, ang)] = nm
-        c = {k: v for k, v in names.items()}
-        cph, sph, cth, sth = c[("c", "ph")], c[("s", "ph")], c[("c", "th")], c[("s", "th")]
-        cps, sps = c[("c", "ps")], c[("s", "ps")]
-        # plant._gen_force's expressions, operation for operation
-        taus = [f"u[0] * ({cps} * {sth} * {cph} + {sps} * {sph})",
-                f"u[0] * ({sps} * {sth} * {cph} - {cps} * {sph})",
-                f"u[0] * ({cth} * {cph})",
-                "u[1]",
-                f"{cph} * u[2] - {sph} * u[3]",
-                f"-{sth} * u[1] + {sph} * {cth} * u[2] + {cph} * {cth} * u[3]"]
-        for i, t in enumerate(taus):
-            lines.append(f"    tau{i} = ({t}) + tau_ext[{i}]")
-        lines += body[1](lambda i: f"tau{i}")
-        return "\n".join(lines) + "\n"
-    lines = ["", "", "@njit(cache=True, fastmath=False, nogil=True)",
-             "def mrhs6_into(x, prm, tau, M, rhs):",
-             '    """Rows 0-5 of M (8, 8) in place (both triangles of the 6 x 6 block, and'
-             ' M[i, 6:8])',
-             "    and rhs[0:6] = tau - G - C(q, qd) qd of Eq. (11) at state x = [q, qd] (16,),",
-             '    bit-identical to mcg_into followed by that sum (same operations)."""']
-    body = _rhs6_body(q, qd, repl, keep, out, pr)
-    lines += body[0] + body[1](lambda i: f"tau[{i}]")
-    return "\n".join(lines) + "\n"
+        if thrust:
+            lines += _thrust_lines(q, repl)
+            lines += body[1](lambda i: f"tau{i}")
+        else:
+            lines += body[1](lambda i: f"tau[{i}]")
+        for i in range(6):
+            lines.append(f"    rhs_{i} = rhs_{i} - (M_{i}_6 * qa0 + M_{i}_7 * qa1)")
+
+        def A(i, j):
+            return f"M_{min(i, j)}_{max(i, j)}"
+        n = 6
+        for i in range(n):
+            for j in range(i + 1):
+                lines.append(f"    s = {A(i, j)}")
+                for k in range(j):
+                    lines.append(f"    s -= L{i}{k} * L{j}{k}")
+                if i == j:
+                    lines.append(f"    L{i}{i} = math.sqrt(s) if s > 0.0 else 1e-300")
+                else:
+                    lines.append(f"    L{i}{j} = s / L{j}{j}")
+        for i in range(n):
+            lines.append(f"    s = rhs_{i}")
+            for k in range(i):
+                lines.append(f"    s -= L{i}{k} * y{k}")
+            lines.append(f"    y{i} = s / L{i}{i}")
+        for i in range(n - 1, -1, -1):
+            lines.append(f"    s = y{i}")
+            for k in range(i + 1, n):
+                lines.append(f"    s -= L{k}{i} * z{k}")
+            lines.append(f"    z{i} = s / L{i}{i}")
+        for i in range(8):
+            lines.append(f"    xdot[{i}] = qd{i}")
+        for i in range(6):
+            lines.append(f"    xdot[{8 + i}] = z{i}")
+        lines.append("    xdot[14] = qa0")
+        lines.append("    xdot[15] = qa1")
+        src += "\n".join(lines) + "\n"
+    return src
+
+
+def _thrust_lines(q, repl):
+    """Lines defining tau0..tau5 of plant._gen_force (underactuated, plus tau_ext) from the
+    model's own sine and cosine temporaries (math.cos(q3) is the same number wherever it is
+    evaluated)."""
+    trig = {}
+    for s_, e in repl:
+        for fn in (sp.sin, sp.cos):
+            for a in (q[3], q[4], q[5]):
+                if e == fn(a):
+                    trig[(fn, a)] = str(s_)
+    lines = []
+    names = {}
+    for fn, short in ((sp.cos, "c"), (sp.sin, "s")):
+        for a, ang in ((q[3], "ph"), (q[4], "th"), (q[5], "ps")):
+            nm = f"{short}{ang}_"
+            lines.append(f"    {nm} = {trig.get((fn, a), f'math.{fn.__name__}({a})')}")
+            names[(short, ang)] = nm
+    cph, sph, cth, sth = names[("c", "ph")], names[("s", "ph")], names[("c", "th")], \
+        names[("s", "th")]
+    cps, sps = names[("c", "ps")], names[("s", "ps")]
+    # plant._gen_force's expressions, operation for operation
+    taus = [f"u[0] * ({cps} * {sth} * {cph} + {sps} * {sph})",
+            f"u[0] * ({sps} * {sth} * {cph} - {cps} * {sph})",
+            f"u[0] * ({cth} * {cph})",
+            "u[1]",
+            f"{cph} * u[2] - {sph} * u[3]",
+            f"-{sth} * u[1] + {sph} * {cth} * u[2] + {cph} * {cth} * u[3]"]
+    for i, t in enumerate(taus):
+        lines.append(f"    tau{i} = ({t}) + tau_ext[{i}]")
+    return lines
 
 
 def _rhs6_body(q, qd, repl, keep, out, pr):
-    """(the lines up to M, a function tau_name -> the lines of rhs)."""
+    """(the lines up to M's body rows as locals M_i_j, a function tau_name -> the lines of
+    rhs_0..rhs_5)."""
     lines = []
     for i, s in enumerate(q):
         lines.append(f"    {s} = x[{i}]")
@@ -273,9 +301,7 @@ def _rhs6_body(q, qd, repl, keep, out, pr):
         lines.append(f"    {s} = {pr.doprint(e)}")
     for i in range(6):
         for j in range(i, 8):
-            lines.append(f"    M[{i}, {j}] = {pr.doprint(out[('M', i, j)])}")
-            if i != j and j < 6:
-                lines.append(f"    M[{j}, {i}] = M[{i}, {j}]")
+            lines.append(f"    M_{i}_{j} = {pr.doprint(out[('M', i, j)])}")
 
     def rhs(tau):
         r = []
@@ -283,43 +309,9 @@ def _rhs6_body(q, qd, repl, keep, out, pr):
             r.append(f"    s = {tau(i)} - ({pr.doprint(out[('G', i, None)])})")
             for j in range(8):
                 r.append(f"    s -= ({pr.doprint(out[('C', i, j)])}) * qd{j}")
-            r.append(f"    rhs[{i}] = s")
+            r.append(f"    rhs_{i} = s")
         return r
     return lines, rhs
-
-
-def emit_chol6() -> str:
-    """``plant._chol_solve_ws`` for n = 6 unrolled into straight-line scalar code: the same
-    operations in the same order (so the same bits), but every L_ij, y_i in a register
-    (the loop form stores and reloads them through arrays LLVM must assume may alias)."""
-    n = 6
-    lines = ["", "", "@njit(cache=True, fastmath=False, nogil=True)",
-             "def chol6_solve(A, b, out):",
-             '    """Solve A x = b (leading 6 x 6 block of A, SPD, lower triangle read) by',
-             "    Cholesky into out[0:6]: plant._chol_solve_ws(A, b, 6, out, ...) unrolled,",
-             '    bit for bit."""']
-    for i in range(n):
-        for j in range(i + 1):
-            lines.append(f"    s = A[{i}, {j}]")
-            for k in range(j):
-                lines.append(f"    s -= L{i}{k} * L{j}{k}")
-            if i == j:
-                lines.append(f"    L{i}{i} = math.sqrt(s) if s > 0.0 else 1e-300")
-            else:
-                lines.append(f"    L{i}{j} = s / L{j}{j}")
-    for i in range(n):
-        lines.append(f"    s = b[{i}]")
-        for k in range(i):
-            lines.append(f"    s -= L{i}{k} * y{k}")
-        lines.append(f"    y{i} = s / L{i}{i}")
-    for i in range(n - 1, -1, -1):
-        lines.append(f"    s = y{i}")
-        for k in range(i + 1, n):
-            lines.append(f"    s -= L{k}{i} * x{k}")
-        lines.append(f"    x{i} = s / L{i}{i}")
-    for i in range(n):
-        lines.append(f"    out[{i}] = x{i}")
-    return "\n".join(lines) + "\n"
 
 
 def emit_mass_gravity(q, P, M, G) -> str:
@@ -353,7 +345,7 @@ def main() -> int:
     t0 = time.time()
     q, qd, P, M, C, G = derive()
     print(f"derived in {time.time() - t0:.1f} s", file=sys.stderr)
-    src = emit(q, qd, P, M, C, G) + emit_mass_gravity(q, P, M, G) + emit_chol6()
+    src = emit(q, qd, P, M, C, G) + emit_mass_gravity(q, P, M, G)
     OUT.write_text(src)
     # no cache wipe: uam_offboard/_numba_cache.py keys every kernel's cache by a hash of all
     # kernel sources, this file included

@@ -130,45 +130,22 @@ def test_rk4_and_the_plant_step_equal_the_reference(act, arm):
         assert _same(a, b)
 
 
-def test_the_generated_body_rows_are_those_of_mcg_into():
+def test_the_generated_rhs_kernels_are_the_reference_and_touch_only_xdot():
+    sw = np.concatenate([P.PAPER_SWING.vector(), [12.0, 1.0]])
     rng = np.random.default_rng(4)
     for x in _states(300, seed=5):
-        M, C, G = np.empty((8, 8)), np.empty((8, 8)), np.empty(8)
-        gen.mcg_into(x[0:8], x[8:16], PRM, M, C, G)
-        tau = rng.normal(size=8)
-        M6, rhs = np.full((8, 8), np.nan), np.full(8, np.nan)
-        gen.mrhs6_into(x, PRM, tau, M6, rhs)
-        assert _same(M6[0:6, :], M[0:6, :])
-        assert np.isnan(M6[6:8, 6:8]).all() and np.isnan(rhs[6:8]).all()   # not computed
-        want = np.empty(6)
-        for i in range(6):
-            s = tau[i] - G[i]
-            for j in range(8):
-                s -= C[i, j] * x[8 + j]
-            want[i] = s
-        assert _same(rhs[0:6], want)
-        u, te = _inputs(rng, 0)
-        M7, rhs7 = np.empty((8, 8)), np.empty(8)
-        gen.mrhs6_thrust_into(x, PRM, u, te, M7, rhs7)
-        t8 = np.empty(8)
-        P._gen_force(x, u, te, 0, t8)
-        gen.mrhs6_into(x, PRM, t8, M6, rhs)
-        assert _same(rhs7[0:6], rhs[0:6]) and _same(M7[0:6], M6[0:6])
-
-
-def test_the_unrolled_cholesky_is_the_looped_one():
-    rng = np.random.default_rng(6)
-    L, y = np.empty((8, 8)), np.empty(8)
-    for k in range(500):
-        B = rng.normal(size=(8, 8))
-        A8 = B @ B.T + (0.0 if k % 50 == 0 else 0.1) * np.eye(8)
-        if k % 97 == 0:
-            A8[3, 3] = -1.0                # not positive definite: the 1e-300 branch
-        b = rng.normal(size=8)
-        a, w = np.empty(8), np.empty(8)
-        gen.chol6_solve(A8, b, a)
-        P._chol_solve_ws(A8, b, 6, w, L, y)
-        assert _same(a[0:6], w[0:6])
+        t = rng.uniform(0.0, 30.0)
+        qa = [P._swing_eval3(t, sw, j, t)[2] for j in range(2)]    # the swing's accelerations
+        for act in (0, 1):
+            u, te = _inputs(rng, act)
+            x0 = x.copy()
+            a, b = np.full(16, np.nan), np.empty(16)
+            if act == 0:
+                gen.deriv6_thrust_into(x, PRM, u, te, qa[0], qa[1], a)
+            else:
+                gen.deriv6_into(x, PRM, u + te, qa[0], qa[1], a)     # full: tau = u + tau_ext
+            P.deriv_reference(t, x, u, te, PRM, act, P.ARM_MODES["swing"], sw, sw[0:2], b, t)
+            assert _same(a, b) and _same(x, x0)
 
 
 def test_the_swing_profile_in_scalars_is_the_array_form():

@@ -36,13 +36,7 @@ import numpy as np
 from numba import njit
 
 from uam_offboard import _numba_cache
-from uam_offboard.model._generated import (
-    chol6_solve,
-    mcg_into,
-    mg_into,
-    mrhs6_into,
-    mrhs6_thrust_into,
-)
+from uam_offboard.model._generated import deriv6_into, deriv6_thrust_into, mcg_into, mg_into
 from uam_offboard.model.params import UamParams
 
 _numba_cache.install()  # caches keyed by every kernel source (no manual wipe)
@@ -200,40 +194,38 @@ def _arm_accel(t, x, arm_mode, arm_prm, arm_cmd, qdd_a, t_side):
 @njit(cache=True, nogil=True)
 def _deriv(t, x, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, xdot, t_side, ws8, ws88):
     """xdot = f(t, x). ``ws8`` (6, 8) and ``ws88`` (3, 8, 8) are scratch space (RK4
-    evaluates this four times per step: no allocation per evaluation)."""
+    evaluates this four times per step: no allocation per evaluation).
+
+    A prescribed arm (fixed, swing, servo) takes one generated kernel that keeps every
+    intermediate in registers (model/_generated.deriv6_*: M's body rows, G, C q-dot summed
+    as it is formed, the arm's coupling, the unrolled 6 x 6 Cholesky); the underactuated
+    generalised force is formed in it from the model's own sines and cosines. Each is the
+    operations of :func:`deriv_reference` in the same order, so the same bits
+    (tests/unit/test_physics_kernels.py)."""
+    if arm_mode != _TORQUE:
+        qa = ws8[5]
+        _arm_accel(t, x, arm_mode, arm_prm, arm_cmd, qa, t_side)
+        if act == 0:
+            deriv6_thrust_into(x, prm, u, tau_ext, qa[0], qa[1], xdot)
+        else:
+            tau = ws8[1]
+            _gen_force(x, u, tau_ext, act, tau)
+            deriv6_into(x, prm, tau, qa[0], qa[1], xdot)
+        return
     M = ws88[0]
+    C = ws88[1]
+    G = ws8[0]
     tau = ws8[1]
     rhs = ws8[2]
     qdd = ws8[3]
-    if arm_mode != _TORQUE and act == 0:
-        # underactuated, prescribed arm (the simulator's vehicle): generalised force, M's
-        # body rows and the body's rhs in one generated kernel sharing the model's sines
-        # and cosines (bit-identical to _gen_force + mrhs6_into: tests/unit/test_physics_*)
-        mrhs6_thrust_into(x, prm, u, tau_ext, M, rhs)
-    else:
-        _gen_force(x, u, tau_ext, act, tau)
-    if arm_mode == _TORQUE:
-        C = ws88[1]
-        G = ws8[0]
-        mcg_into(x[0:8], x[8:16], prm, M, C, G)
-        for i in range(8):
-            s = tau[i] - G[i]
-            for j in range(8):
-                s -= C[i, j] * x[8 + j]
-            rhs[i] = s
-        _chol_solve_ws(M, rhs, 8, qdd, ws88[2], ws8[4])
-    else:
-        # a prescribed arm: only the body's six equations, C q-dot summed in registers
-        # (the same operations as the loop above, bit for bit: tests/unit/test_physics_*)
-        if act != 0:
-            mrhs6_into(x, prm, tau, M, rhs)
-        qa = ws8[5]
-        _arm_accel(t, x, arm_mode, arm_prm, arm_cmd, qa, t_side)
-        for i in range(6):
-            rhs[i] -= M[i, 6] * qa[0] + M[i, 7] * qa[1]
-        chol6_solve(M, rhs, qdd)        # _chol_solve_ws(M, rhs, 6, ...) unrolled, same bits
-        qdd[6] = qa[0]
-        qdd[7] = qa[1]
+    _gen_force(x, u, tau_ext, act, tau)
+    mcg_into(x[0:8], x[8:16], prm, M, C, G)
+    for i in range(8):
+        s = tau[i] - G[i]
+        for j in range(8):
+            s -= C[i, j] * x[8 + j]
+        rhs[i] = s
+    _chol_solve_ws(M, rhs, 8, qdd, ws88[2], ws8[4])
     for i in range(8):
         xdot[i] = x[8 + i]
         xdot[8 + i] = qdd[i]
