@@ -6,6 +6,12 @@ Figures: microseconds per physics step (plant RK4 + PX4-like loops + wind + grou
 position hold with the arm swinging in gear-2 wind with Dryden turbulence and the Eq. 39-40
 disturbance, the headless real-time factor, and the CPU share of the physics alone when a
 real-time server advances it in small chunks (step(1) every 1 ms, step(4) every 4 ms).
+
+``physics_pieces`` (issue 13 item 5; ``python tools/bench.py --only physics_pieces``, or this
+file as a script): the CPU cost of each compiled piece of the 1 kHz kernel and of the whole
+``SimVehicle.step(10)`` a campaign tick makes, with the load average;
+``python tools/bench_sim_physics.py --compare OLD_TREE [--rounds N]``: the whole-step figures
+on another source tree and on this one, alternated in fresh processes (medians, ratios).
 """
 
 from __future__ import annotations

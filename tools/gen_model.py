@@ -9,12 +9,19 @@ to ~1 us per evaluation. The generated file is committed, so installing the pack
 neither sympy nor this script; tests re-derive nothing but check the physics independently
 (``model/reference.py`` builds M from body Jacobians numerically).
 
+Kernels written: ``mcg_into`` (M, C, G: the model's public form, ``UamModel.mcg``, the
+controller's), ``mg_into`` (M and G), and for the plant's RK4 stage with a prescribed arm
+``deriv6_into`` / ``deriv6_thrust_into`` (issue 13 item 5): the same elimination as
+``mcg_into`` pruned to what a prescribed arm uses, everything in registers, the Cholesky
+solve unrolled -- the operations of ``plant.deriv_reference`` in the same order, so the
+plant's numbers do not move by a bit (tests/unit/test_physics_kernels.py).
+
 Geometry (issue #2): planar 2-link arm, joint 1 at the body COM plus a body-frame mounting
 offset d, both joint axes along body y; phi1 = phi2 = 0 hangs straight down (-z_b); link 1's
 frame is the body frame rotated by Ry(phi1), link 2's by Ry(phi1 + phi2); each link's COM at
 mid-length on its own -z axis; inertias diagonal in the link frames.
 
-Run:  python tools/gen_model.py   (takes ~1 min; needs sympy)
+Run:  python tools/gen_model.py   (takes 10-30 s; needs sympy)
 """
 
 from __future__ import annotations
