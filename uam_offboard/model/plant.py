@@ -36,7 +36,7 @@ import numpy as np
 from numba import njit
 
 from uam_offboard import _numba_cache
-from uam_offboard.model._generated import mcg_into, mg_into
+from uam_offboard.model._generated import deriv6_into, deriv6_thrust_into, mcg_into, mg_into
 from uam_offboard.model.params import UamParams
 
 _numba_cache.install()  # caches keyed by every kernel source (no manual wipe)
@@ -107,6 +107,12 @@ def _swing_eval(t, sw, which, out, t_side=-1.0):
     ``t_side`` (if >= 0) decides which branch (clipped or not) applies: RK4 substeps end
     exactly on switching instants, and their last stage must use the substep's own branch.
     """
+    out[0], out[1], out[2] = _swing_eval3(t, sw, which, t_side)
+
+
+@njit(cache=True, nogil=True)
+def _swing_eval3(t, sw, which, t_side=-1.0):
+    """:func:`_swing_eval` returning (angle, rate, accel) as scalars (no array)."""
     A = sw[3 * which]
     w = sw[3 * which + 1]
     c = sw[3 * which + 2]
@@ -118,11 +124,10 @@ def _swing_eval(t, sw, which, out, t_side=-1.0):
     if t_side >= 0.0:
         fs = A * math.sin(w * t_side) if which == 0 else A * math.cos(w * t_side)
     if fs > c:
-        out[0], out[1], out[2] = c, 0.0, 0.0
-    elif fs < -c:
-        out[0], out[1], out[2] = -c, 0.0, 0.0
-    else:
-        out[0], out[1], out[2] = f, fd, fdd
+        return c, 0.0, 0.0
+    if fs < -c:
+        return -c, 0.0, 0.0
+    return f, fd, fdd
 
 
 @njit(cache=True, nogil=True)
@@ -175,11 +180,8 @@ def _gen_force(x, u, tau_ext, act, tau):
 @njit(cache=True, nogil=True)
 def _arm_accel(t, x, arm_mode, arm_prm, arm_cmd, qdd_a, t_side):
     if arm_mode == _SWING:
-        tmp = np.empty(3)
-        _swing_eval(t, arm_prm, 0, tmp, t_side)
-        qdd_a[0] = tmp[2]
-        _swing_eval(t, arm_prm, 1, tmp, t_side)
-        qdd_a[1] = tmp[2]
+        qdd_a[0] = _swing_eval3(t, arm_prm, 0, t_side)[2]
+        qdd_a[1] = _swing_eval3(t, arm_prm, 1, t_side)[2]
     elif arm_mode == _SERVO:
         wn, z = arm_prm[6], arm_prm[7]
         for j in range(2):
@@ -192,28 +194,70 @@ def _arm_accel(t, x, arm_mode, arm_prm, arm_cmd, qdd_a, t_side):
 @njit(cache=True, nogil=True)
 def _deriv(t, x, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, xdot, t_side, ws8, ws88):
     """xdot = f(t, x). ``ws8`` (6, 8) and ``ws88`` (3, 8, 8) are scratch space (RK4
-    evaluates this four times per step: no allocation per evaluation)."""
+    evaluates this four times per step: no allocation per evaluation).
+
+    A prescribed arm (fixed, swing, servo) takes one generated kernel that keeps every
+    intermediate in registers (model/_generated.deriv6_*: M's body rows, G, C q-dot summed
+    as it is formed, the arm's coupling, the unrolled 6 x 6 Cholesky); the underactuated
+    generalised force is formed in it from the model's own sines and cosines. Each is the
+    operations of :func:`deriv_reference` in the same order, so the same bits
+    (tests/unit/test_physics_kernels.py)."""
+    if arm_mode != _TORQUE:
+        qa = ws8[5]
+        _arm_accel(t, x, arm_mode, arm_prm, arm_cmd, qa, t_side)
+        if act == 0:
+            deriv6_thrust_into(x, prm, u, tau_ext, qa[0], qa[1], xdot)
+        else:
+            tau = ws8[1]
+            _gen_force(x, u, tau_ext, act, tau)
+            deriv6_into(x, prm, tau, qa[0], qa[1], xdot)
+        return
     M = ws88[0]
     C = ws88[1]
     G = ws8[0]
-    mcg_into(x[0:8], x[8:16], prm, M, C, G)
     tau = ws8[1]
-    _gen_force(x, u, tau_ext, act, tau)
     rhs = ws8[2]
+    qdd = ws8[3]
+    _gen_force(x, u, tau_ext, act, tau)
+    mcg_into(x[0:8], x[8:16], prm, M, C, G)
     for i in range(8):
         s = tau[i] - G[i]
         for j in range(8):
             s -= C[i, j] * x[8 + j]
         rhs[i] = s
-    qdd = ws8[3]
+    _chol_solve_ws(M, rhs, 8, qdd, ws88[2], ws8[4])
+    for i in range(8):
+        xdot[i] = x[8 + i]
+        xdot[8 + i] = qdd[i]
+
+
+@njit(cache=True, nogil=True)
+def deriv_reference(t, x, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, xdot, t_side):
+    """The plant's right-hand side in its first form, kept as the reference the fast one is
+    tested against bit for bit (tests/unit/test_physics_kernels.py): the full M, C, G of
+    ``mcg_into``, the generalised force of ``_gen_force``, C q-dot summed through the
+    stored C and the looped Cholesky solve, for every actuation and arm mode."""
+    M = np.empty((8, 8))
+    C = np.empty((8, 8))
+    G = np.empty(8)
+    mcg_into(x[0:8], x[8:16], prm, M, C, G)
+    tau = np.empty(8)
+    _gen_force(x, u, tau_ext, act, tau)
+    rhs = np.empty(8)
+    for i in range(8):
+        s = tau[i] - G[i]
+        for j in range(8):
+            s -= C[i, j] * x[8 + j]
+        rhs[i] = s
+    qdd = np.empty(8)
     if arm_mode == _TORQUE:
-        _chol_solve_ws(M, rhs, 8, qdd, ws88[2], ws8[4])
+        _chol_solve(M, rhs, 8, qdd)
     else:
-        qa = ws8[5]
+        qa = np.empty(8)
         _arm_accel(t, x, arm_mode, arm_prm, arm_cmd, qa, t_side)
         for i in range(6):
             rhs[i] -= M[i, 6] * qa[0] + M[i, 7] * qa[1]
-        _chol_solve_ws(M, rhs, 6, qdd, ws88[2], ws8[4])
+        _chol_solve(M, rhs, 6, qdd)
         qdd[6] = qa[0]
         qdd[7] = qa[1]
     for i in range(8):
@@ -242,6 +286,29 @@ def _rk4(t, x, h, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, out, ws16, w
     for i in range(16):
         tmp[i] = x[i] + h * k3[i]
     _deriv(t + h, tmp, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, k4, tm, ws8, ws88)
+    for i in range(16):
+        out[i] = x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+
+
+@njit(cache=True, nogil=True)
+def rk4_reference(t, x, h, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, out):
+    """One RK4 step on :func:`deriv_reference` (the reference of :func:`_rk4`)."""
+    k1 = np.empty(16)
+    k2 = np.empty(16)
+    k3 = np.empty(16)
+    k4 = np.empty(16)
+    tmp = np.empty(16)
+    tm = t + 0.5 * h
+    deriv_reference(t, x, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, k1, tm)
+    for i in range(16):
+        tmp[i] = x[i] + 0.5 * h * k1[i]
+    deriv_reference(t + 0.5 * h, tmp, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, k2, tm)
+    for i in range(16):
+        tmp[i] = x[i] + 0.5 * h * k2[i]
+    deriv_reference(t + 0.5 * h, tmp, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, k3, tm)
+    for i in range(16):
+        tmp[i] = x[i] + h * k3[i]
+    deriv_reference(t + h, tmp, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, k4, tm)
     for i in range(16):
         out[i] = x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
 
@@ -306,11 +373,10 @@ def _step_ws(t, x, dt, u, tau_ext, prm, act, arm_mode, arm_prm, arm_cmd, out, ws
                 _swing_impulse(stop, out, prm, arm_prm)
                 nev += 1
             else:
-                tmp = np.empty(3)
                 for j in range(2):  # pin the constrained coordinates to the exact profile
-                    _swing_eval(t_end, arm_prm, j, tmp)
-                    out[6 + j] = tmp[0]
-                    out[14 + j] = tmp[1]
+                    a, ad, _ = _swing_eval3(t_end, arm_prm, j)
+                    out[6 + j] = a
+                    out[14 + j] = ad
         if stop >= t_end:
             break
     return nev
