@@ -103,8 +103,7 @@ def main(argv=None) -> int:
             bl, bm = best_lead(o, inner)
             row.update(best_lead_s=bl, best_inv_ms=1.0 / bm.peak_sensitivity)
         rows.append(row)
-    key = (lambda r: (r["stable"], r["inv_ms"]))
-    rows_sorted = sorted(rows, key=key)
+    rows_sorted = sorted(rows, key=lambda r: (r["stable"], r["inv_ms"]))
     print(f"{m.name}: alpha {cfg.position.alpha[0]:g}, lam {cfg.position.lam[0]:g}, RBF delta "
           f"{cfg.rbf_position.delta:g}, lead {lead:g} s; {n} draws of {spec.name}")
     for r in rows_sorted[:a.show]:
