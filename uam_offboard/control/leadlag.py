@@ -37,7 +37,8 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["InnerLoop", "OuterLoop", "inner_response", "loop_gain", "margins", "margins_of",
-           "Margins", "rbf_integral_gain", "outer_from_config", "best_lead"]
+           "Margins", "rbf_integral_gain", "outer_from_config", "best_lead", "schedule",
+           "scheduled_config", "MIN_INV_MS"]
 
 
 @dataclass(frozen=True)
@@ -203,3 +204,62 @@ def best_lead(outer: OuterLoop, inner: InnerLoop, leads_s=None, w_rad_s=None
         if m.stable and (best_m is None or m.peak_sensitivity < best_m.peak_sensitivity):
             best, best_m = float(lead), m
     return best, (best_m if best_m is not None else first)
+
+
+def schedule(outer: OuterLoop, inner: InnerLoop, rbf, *, min_inv_ms: float = 0.12,
+             deltas=(None, 0.4, 0.5, 0.7), leads_s=None, w_rad_s=None
+             ) -> tuple[float, float, Margins]:
+    """A gain schedule from the inner loop: the shipped lead and RBF rate when their loop
+    keeps 1 / Ms >= ``min_inv_ms``; else, slowing the RBF step by step (``deltas``, None:
+    the shipped one), the lead with the largest margin at the first RBF rate that reaches
+    it (the slowest one's best if none does). Returns (delta, lead_s, margins)."""
+    from dataclasses import replace
+    m0 = margins(outer, inner, w_rad_s)
+    if m0.stable and 1.0 / m0.peak_sensitivity >= min_inv_ms:
+        return float(rbf.delta), outer.lead_s, m0
+    ka0 = rbf_integral_gain(rbf)
+    alpha_lam = outer.kp - ka0
+    alpha = outer.ki / ka0 if ka0 > 0 else 0.0
+    best = None
+    for d in deltas:
+        delta = float(rbf.delta if d is None else d)
+        ka = ka0 * rbf.delta / delta
+        o = replace(outer, kp=alpha_lam + ka, ki=ka * alpha)
+        lead, m = best_lead(o, inner, leads_s, w_rad_s)
+        best = (delta, lead, m)
+        if m.stable and 1.0 / m.peak_sensitivity >= min_inv_ms:
+            break
+    return best
+
+
+#: the margin the schedule keeps: 1 / Ms >= 0.18 (Ms <= 5.6). The shipped missions' loop has
+#: 1/Ms 0.24 at the median of the field spread; every draw below 0.08 limit-cycled in the
+#: campaigns and 0.12 still left two (docs/campaigns.md, Results 9)
+MIN_INV_MS = 0.18
+
+
+def scheduled_config(cfg, lead_s: float, inner: InnerLoop, *, period_s: float,
+                     setpoint_delay_s: float, telemetry_delay_s: float,
+                     min_inv_ms: float = MIN_INV_MS):
+    """The controller config and lead for a vehicle whose inner loop is ``inner`` (a
+    measured or identified model of PX4's attitude/rate loops and motors): the mission's own
+    when its loop keeps ``min_inv_ms``, else :func:`schedule`'s slower RBF and lead.
+    Only CNGFTSM's position RBF is scheduled; other laws keep their gains and get the lead
+    with the largest margin. Returns (config, lead_s, margins)."""
+    from dataclasses import replace
+    rbf = cfg.name == "cngftsm"
+    o = outer_from_config(cfg, rbf=rbf, lead_s=lead_s, period_s=period_s,
+                          setpoint_delay_s=setpoint_delay_s,
+                          telemetry_delay_s=telemetry_delay_s)
+    if not rbf:
+        m0 = margins(o, inner)
+        if m0.stable and 1.0 / m0.peak_sensitivity >= min_inv_ms:
+            return cfg, float(lead_s), m0
+        lead, m = best_lead(o, inner)
+        return cfg, (float(lead_s) if math.isnan(lead) else lead), m
+    delta, lead, m = schedule(o, inner, cfg.rbf_position, min_inv_ms=min_inv_ms)
+    if math.isnan(lead):
+        return cfg, float(lead_s), m
+    if delta != cfg.rbf_position.delta:
+        cfg = replace(cfg, rbf_position=replace(cfg.rbf_position, delta=delta))
+    return cfg, lead, m
