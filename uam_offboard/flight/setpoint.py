@@ -71,10 +71,19 @@ def clamp_dt(dt_s, period_s: float):
 
 
 def build_offboard_control(mission, params, *, hover_thrust_norm: float, thr_mdl_fac: float,
-                           attitude_lead_s: float | None = None) -> OffboardControl:
+                           attitude_lead_s: float | None = None, inner_loop=None,
+                           setpoint_delay_s: float = 0.01,
+                           telemetry_delay_s: float = 0.002) -> OffboardControl:
     """The one set-up of the setpoint path: PX4's thrust model (MPC_THR_HOVER, THR_MDL_FAC,
     clamped to sane ranges) with the vehicle's mass, the mission's thrust and tilt limits
-    given to the controller in newtons, and the controller behind PX4's attitude loop."""
+    given to the controller in newtons, and the controller behind PX4's attitude loop.
+
+    ``inner_loop`` (a :class:`uam_offboard.control.leadlag.InnerLoop`: a measured or
+    identified model of PX4's attitude/rate loops and motors; None: the mission's gains and
+    lead as they are) schedules the position RBF's rate and the lead so that the linear
+    loop keeps its margin with that vehicle and the link's ``setpoint_delay_s`` /
+    ``telemetry_delay_s`` (``control.leadlag.scheduled_config``; docs/control.md, "The
+    attitude lead and PX4's lag")."""
     from dataclasses import replace
 
     mass = params.total_mass_kg
@@ -86,6 +95,12 @@ def build_offboard_control(mission, params, *, hover_thrust_norm: float, thr_mdl
                   thrust_min_n=tm.thrust_n(s.thrust_min_norm),
                   thrust_max_n=tm.thrust_n(s.thrust_max_norm))
     lead = mission.controller.attitude_lead_s if attitude_lead_s is None else attitude_lead_s
+    if inner_loop is not None and cfg.variant == "underactuated":
+        from uam_offboard.control.leadlag import scheduled_config
+        cfg, lead, _ = scheduled_config(cfg, lead, inner_loop,
+                                        period_s=1.0 / mission.loop_rate_hz,
+                                        setpoint_delay_s=setpoint_delay_s,
+                                        telemetry_delay_s=telemetry_delay_s)
     return OffboardControl(UamController(cfg, params, attitude_loop=False), tm,
                            thrust_min_norm=s.thrust_min_norm, thrust_max_norm=s.thrust_max_norm,
                            max_tilt_deg=s.max_tilt_deg, attitude_lead_s=lead)
