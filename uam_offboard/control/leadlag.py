@@ -107,12 +107,24 @@ def rbf_integral_gain(rbf) -> float:
 
 
 def outer_from_config(cfg, *, rbf: bool, axis: int = 0, **kw) -> OuterLoop:
-    """:class:`OuterLoop` of a ControllerConfig's position loop (``kw``: the link, lead)."""
-    a, lam = cfg.position.alpha[axis], cfg.position.lam[axis]
-    ka = rbf_integral_gain(cfg.rbf_position) if rbf else 0.0
+    """:class:`OuterLoop` of a ControllerConfig's position loop (``kw``: the link, lead).
+
+    NGFTSM/CNGFTSM: Kp = alpha lam (+ ka), Kd = alpha + lam (+ Ki = ka alpha with the RBF);
+    SM: s = edot + c e, a = c edot + k s -> Kp = c k, Kd = c + k; SMPID: s = edot + kp e +
+    ki int e, a = kp edot + ki e + k s -> Kp = ki + k kp, Kd = kp + k, Ki = k ki
+    (docs/control.md, "Baselines and their gains")."""
     kw.setdefault("cmd_filter_wn_rad_s", cfg.cmd_filter_wn_rad_s)
     kw.setdefault("cmd_filter_zeta", cfg.cmd_filter_zeta)
-    return OuterLoop(kp=a * lam + ka, kd=a + lam + 0.0, ki=ka * a, **kw)
+    if cfg.name == "sm":
+        c, k = cfg.sm_position.c[axis], cfg.sm_position.k[axis]
+        return OuterLoop(kp=c * k, kd=c + k, **kw)
+    if cfg.name == "smpid":
+        g = cfg.smpid_position
+        kp, ki, k = g.kp[axis], g.ki[axis], g.k[axis]
+        return OuterLoop(kp=ki + k * kp, kd=kp + k, ki=k * ki, **kw)
+    a, lam = cfg.position.alpha[axis], cfg.position.lam[axis]
+    ka = rbf_integral_gain(cfg.rbf_position) if rbf else 0.0
+    return OuterLoop(kp=a * lam + ka, kd=a + lam, ki=ka * a, **kw)
 
 
 def loop_gain(w_rad_s, outer: OuterLoop, inner: InnerLoop) -> np.ndarray:
