@@ -122,3 +122,13 @@ def test_draw_143_limit_cycles_with_the_missions_gains_and_flies_with_the_schedu
     assert after["completed"] and not after.get("failsafes")
     assert max(after["max_abs_error_m"]) < 0.5
     assert max(after["mean_abs_error_m"]) < 0.08
+
+
+@pytest.mark.parametrize("name", ["polygon_1m8", "hover", "square", "spiral"])
+def test_the_nominal_vehicle_keeps_every_shipped_missions_gains_and_lead(name):
+    # PX4's defaults, 30 ms motors, the 10 ms / 2 ms link of `fly --sim`: the nominal
+    # flights cannot change when the schedule is switched on
+    m = load_mission(ROOT / "missions" / f"{name}.yaml")
+    oc = _control(m, InnerLoop(), {"setpoint_delay_s": 0.01, "telemetry_delay_s": 0.002})
+    assert oc.attitude_lead_s == m.controller.attitude_lead_s
+    assert oc.controller.config.rbf_position == m.controller.config.rbf_position
