@@ -598,6 +598,7 @@ class SimVehicle:
         self._wind_t0_s = None
         self._sched_next = None
         self._sched_applied = None
+        self._sched_free = None      # step()'s horizon of the schedule (see there)
         if self.wind_schedule is not None:
             if self.wind_schedule.origin == "start" or not on_ground:
                 self._wind_t0_s = 0.0
@@ -835,16 +836,30 @@ class SimVehicle:
                 if self._k % self._att_div == 0:
                     self._call_attitude_controller()
                 m = min(m, self._att_div - self._k % self._att_div)
+            quiet = False
             if sched is not None:
-                if self._wind_t0_s is None:
+                t0 = self._wind_t0_s
+                if t0 is None:
                     # waiting for lift-off, which is seen at the end of a chunk: end one at
                     # the sample too, so the origin is the one of two calls (sample, rest)
                     if 0 < s_left < m:
                         m = s_left
                 else:
-                    to_change = self._steps_to_schedule_change()
-                    if to_change is not None:
-                        m = min(m, to_change)
+                    # the schedule's horizon: while k + m + 2 <= H the next change is more
+                    # than m steps away (_steps_to_schedule_change would not shorten the
+                    # chunk) and the chunk ends before it (_apply_schedule would return)
+                    fr = self._sched_free
+                    if (fr is not None and fr[0] is sched and fr[1] == t0
+                            and self._k + m + 2 <= fr[2] and fr[3] is self._sched_applied
+                            and fr[4] == self._gear and fr[5] == self.turbulence):
+                        quiet = True
+                    else:
+                        to_change = self._steps_to_schedule_change()
+                        if to_change is not None:
+                            m = min(m, to_change)
+                        self._sched_free = (
+                            sched, t0, self._k + to_change if to_change is not None
+                            else math.inf, self._sched_applied, self._gear, self.turbulence)
             rows = m // wind_div + 2
             if noise.buf.shape[0] - noise.i < rows:
                 noise.ensure(rows)
@@ -863,7 +878,7 @@ class SimVehicle:
             n -= m
             if s_left > 0:
                 s_left = s_left - m if s_left > m else -1
-            if sched is not None:
+            if sched is not None and not quiet:
                 if self._wind_t0_s is None and self._ctl[K_CONTACT] == 0.0:
                     self._wind_t0_s = self.t_s   # lift-off (to within this chunk)
                 self._apply_schedule()
@@ -961,7 +976,9 @@ class SimVehicle:
 
     @property
     def landed(self) -> bool:
-        return bool(self._land[2] != 0.0)
+        # ndarray.item gives the Python float: one call instead of a numpy scalar, its
+        # comparison and bool() (the commander reads this every tick)
+        return self._land.item(2) != 0.0
 
     @property
     def ground_contact(self) -> bool:
@@ -980,8 +997,17 @@ class SimVehicle:
     @property
     def thrust_norm(self) -> float:
         """Actual normalised thrust (after the motor lag)."""
-        return float(thrust_norm_from_rel(self._ctl[K_THR] / self.max_thrust_n,
-                                          self.propulsion.thr_mdl_fac))
+        # thrust_norm_from_rel in Python floats (read every tick by the commander's battery:
+        # a compiled call from Python costs more than the arithmetic). The same IEEE
+        # operations in the same order (the kernel is compiled without fastmath), so the
+        # same bits; a NaN takes the compiled function (its min/max differ from Python's).
+        rel = self._ctl.item(K_THR) / self.max_thrust_n
+        f = self.propulsion.thr_mdl_fac
+        if rel == rel and f >= 1e-9:
+            r = 0.0 if rel < 0.0 else (1.0 if rel > 1.0 else rel)
+            b = 1.0 - f
+            return (-b + math.sqrt(b * b + 4.0 * f * r)) / (2.0 * f)
+        return float(thrust_norm_from_rel(rel, self.propulsion.thr_mdl_fac))
 
     @property
     def thrust_setpoint_norm(self) -> float:
