@@ -119,3 +119,24 @@ def test_landed_reads_the_land_detector_as_before():
     for val in (0.0, -0.0, 1.0, 0.5, np.nan, -1.0):
         v._land[2] = val
         assert v.landed is bool(v._land[2] != 0.0)
+
+
+def test_offline_snapshot_reads_the_land_detector_as_before():
+    from uam_offboard.app.offline import _InProcessVehicle
+    from uam_offboard.flight.vocabulary import landed_state_name
+    from uam_offboard.link.telemetry import TelemetrySnapshot
+    from uam_offboard.sim.commander import Commander
+    from uam_offboard.sim.vehicle import R_LANDED
+
+    v = SimVehicle(UamParams.paper(), PropulsionParams())
+    cmd = Commander(v)
+    sim = _InProcessVehicle(v, cmd)
+    snap = TelemetrySnapshot()
+    r = np.zeros(READOUT_LEN)
+    sim.bind(snap, r)
+    for val in (0.0, -0.0, 1.0, np.nan, 0.25):
+        r[R_LANDED] = val
+        sim.snapshot(snap, 0.0, r)
+        old = r[R_LANDED] != 0.0                 # the numpy-scalar reading it replaces
+        assert snap.in_air is (not old)
+        assert snap.landed_state == landed_state_name(cmd.landed_state_of(old))

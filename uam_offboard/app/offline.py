@@ -221,7 +221,7 @@ class _InProcessVehicle:
         snap.posvel_seq += 1
         snap.attitude_seq += 1
         snap.posvel_rx_s = t_sample_s
-        landed = r[R_LANDED] != 0.0
+        landed = r.item(R_LANDED) != 0.0    # a Python bool (no numpy scalar and its compare)
         snap.armed = bool(c.armed)
         mode = c.mode
         if mode is not self._mode_seen:      # a pure function of the (frozen) mode
