@@ -140,3 +140,41 @@ def test_offline_snapshot_reads_the_land_detector_as_before():
         old = r[R_LANDED] != 0.0                 # the numpy-scalar reading it replaces
         assert snap.in_air is (not old)
         assert snap.landed_state == landed_state_name(cmd.landed_state_of(old))
+
+
+class _Loop(SimVehicle):
+    """step() without its one-chunk path: always the chunk loop."""
+
+    _FAST_STEP = False
+
+
+@pytest.mark.parametrize("with_schedule", [False, True])
+def test_one_chunk_step_is_bit_identical_to_the_chunk_loop(with_schedule):
+    sched = (WindSchedule(((0.0, 0, False), (0.2345, 2, True), (0.8, 1, False)))
+             if with_schedule else None)
+    rng = np.random.default_rng(11)
+    chunks = []
+    for _ in range(300):     # the offline tick's calls, and the ones the fast path leaves
+        n = int(rng.choice([10, 10, 10, 4, 1, 1001]))
+        chunks.append((n, int(rng.choice([n, max(n - 2, 0), 0, 1]))))
+    a = _fly(_vehicle(SimVehicle, sched), chunks)
+    b = _fly(_vehicle(_Loop, sched), chunks)
+    assert a[3] == b[3] and a[1] == b[1]
+    assert a[0].tobytes() == b[0].tobytes()
+    assert a[2].tobytes() == b[2].tobytes()
+    # the estimator's and the wind's noise streams were consumed alike
+    va, vb = _vehicle(SimVehicle, sched), _vehicle(_Loop, sched)
+    _fly(va, chunks[:50])
+    _fly(vb, chunks[:50])
+    assert va._noise.i == vb._noise.i and va._enoise.i == vb._enoise.i
+
+
+def test_one_chunk_step_still_checks_its_arguments():
+    v = SimVehicle(UamParams.paper(), PropulsionParams())
+    with pytest.raises(ValueError, match="sample must be"):
+        v.step(10, sample_after=5, sample=np.zeros(READOUT_LEN, dtype=np.float32))
+    with pytest.raises(ValueError, match="sample must be"):
+        v.step(10, sample_after=5, sample=np.zeros(READOUT_LEN + 1))
+    with pytest.raises(ValueError, match="sample_after"):
+        v.step(10, sample_after=11, sample=np.zeros(READOUT_LEN))
+    assert v.t_s == 0.0

@@ -124,6 +124,7 @@ CTL_LEN = 62
 R_POS, R_VEL, R_Q, R_OM, R_ARM, R_ARM_RATE, R_LANDED = 0, 3, 6, 10, 13, 15, 17
 READOUT_LEN = 18
 _NO_SAMPLE = np.zeros(READOUT_LEN)
+_RSHAPE, _F64 = (READOUT_LEN,), np.dtype(np.float64)   # a read-out buffer's shape, dtype
 # the vehicle's block: every float vector the kernel reads or writes, in one array (each
 # SimVehicle attribute, ``_x``, ``_ctl``, ..., is a view of its part), so one call of the
 # kernel passes one array where it passed thirteen (numba's dispatch unboxes every array
@@ -457,6 +458,10 @@ class SimVehicle:
     ``truth_q_ned``, ``truth_euler_ned_rad``, ``truth_omega_frd_rad_s`` and ``x_zup`` the
     truth. Arm joints are read from the servos (truth).
     """
+
+    #: step()'s one-chunk path for the offline tick's call (False: always the chunk loop;
+    #: the tests pin the two against each other)
+    _FAST_STEP = True
 
     def __init__(self, params: UamParams, propulsion: PropulsionParams, *, dt_s: float = 1e-3,
                  seed: int = 0, wind_gear: int = 0, disturbance: str = "none",
@@ -810,6 +815,33 @@ class SimVehicle:
         carry at that instant, layout ``R_*``: the estimate in NED/FRD, the arm joints, the
         land detector) are written into it on the way, in the same compiled call: the
         offline loop's telemetry sample a few steps before its tick costs no second call."""
+        if (self._FAST_STEP and sample is not None and type(n) is int
+                and type(sample_after) is int and 0 < sample_after <= n <= 1000
+                and self.attitude_controller is None and sample.shape == _RSHAPE
+                and sample.dtype == _F64):
+            # the offline tick's call, in one chunk: what the loop below does when no
+            # attitude callback and no wind-schedule change cuts the chunk (the horizon
+            # holds: no _steps_to_schedule_change, no _apply_schedule), without its
+            # bookkeeping; anything else takes the loop
+            sched = self.wind_schedule
+            fr = self._sched_free
+            if sched is None or (
+                    fr is not None and fr[0] is sched and self._wind_t0_s is not None
+                    and fr[1] == self._wind_t0_s and self._k + n + 2 <= fr[2]
+                    and fr[3] is self._sched_applied and fr[4] == self._gear
+                    and fr[5] == self.turbulence):
+                noise = self._noise
+                rows = n // self._wind_div + 2
+                if noise.buf.shape[0] - noise.i < rows:
+                    noise.ensure(rows)
+                en = self._enoise
+                rows = 1 if self.sensors.ideal else n + 1
+                if en.buf.shape[0] - en.i < rows:
+                    en.ensure(rows)
+                self._k, noise.i, en.i = _advance(n, self._k, self.dt_s, self._blk,
+                                                  self._mode, noise.buf, noise.i, self._hist,
+                                                  en.buf, en.i, sample_after - 1, sample)
+                return
         n = int(n)
         if n < 0:
             raise ValueError(f"step: expected n >= 0, got {n}")
