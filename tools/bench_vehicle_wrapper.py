@@ -60,7 +60,7 @@ def main() -> None:
         s_us.append(via_step())
         fresh()
         k_us.append(bare())
-    over = [s - k for s, k in zip(s_us, k_us)]
+    over = [s - k for s, k in zip(s_us, k_us, strict=True)]
     print(f"step {statistics.median(s_us):.2f} us, bare kernel {statistics.median(k_us):.2f} "
           f"us, wrapper {statistics.median(over):.2f} us a call")
     n = 200_000
