@@ -124,6 +124,7 @@ CTL_LEN = 62
 R_POS, R_VEL, R_Q, R_OM, R_ARM, R_ARM_RATE, R_LANDED = 0, 3, 6, 10, 13, 15, 17
 READOUT_LEN = 18
 _NO_SAMPLE = np.zeros(READOUT_LEN)
+_RSHAPE, _F64 = (READOUT_LEN,), np.dtype(np.float64)   # a read-out buffer's shape, dtype
 # the vehicle's block: every float vector the kernel reads or writes, in one array (each
 # SimVehicle attribute, ``_x``, ``_ctl``, ..., is a view of its part), so one call of the
 # kernel passes one array where it passed thirteen (numba's dispatch unboxes every array
@@ -458,6 +459,10 @@ class SimVehicle:
     truth. Arm joints are read from the servos (truth).
     """
 
+    #: step()'s one-chunk path for the offline tick's call (False: always the chunk loop;
+    #: the tests pin the two against each other)
+    _FAST_STEP = True
+
     def __init__(self, params: UamParams, propulsion: PropulsionParams, *, dt_s: float = 1e-3,
                  seed: int = 0, wind_gear: int = 0, disturbance: str = "none",
                  turbulence: bool = False, home_alt_m: float = 0.0, arm_mode: str = "servo",
@@ -598,6 +603,7 @@ class SimVehicle:
         self._wind_t0_s = None
         self._sched_next = None
         self._sched_applied = None
+        self._sched_free = None      # step()'s horizon of the schedule (see there)
         if self.wind_schedule is not None:
             if self.wind_schedule.origin == "start" or not on_ground:
                 self._wind_t0_s = 0.0
@@ -809,6 +815,33 @@ class SimVehicle:
         carry at that instant, layout ``R_*``: the estimate in NED/FRD, the arm joints, the
         land detector) are written into it on the way, in the same compiled call: the
         offline loop's telemetry sample a few steps before its tick costs no second call."""
+        if (self._FAST_STEP and sample is not None and type(n) is int
+                and type(sample_after) is int and 0 < sample_after <= n <= 1000
+                and self.attitude_controller is None and sample.shape == _RSHAPE
+                and sample.dtype == _F64):
+            # the offline tick's call, in one chunk: what the loop below does when no
+            # attitude callback and no wind-schedule change cuts the chunk (the horizon
+            # holds: no _steps_to_schedule_change, no _apply_schedule), without its
+            # bookkeeping; anything else takes the loop
+            sched = self.wind_schedule
+            fr = self._sched_free
+            if sched is None or (
+                    fr is not None and fr[0] is sched and self._wind_t0_s is not None
+                    and fr[1] == self._wind_t0_s and self._k + n + 2 <= fr[2]
+                    and fr[3] is self._sched_applied and fr[4] == self._gear
+                    and fr[5] == self.turbulence):
+                noise = self._noise
+                rows = n // self._wind_div + 2
+                if noise.buf.shape[0] - noise.i < rows:
+                    noise.ensure(rows)
+                en = self._enoise
+                rows = 1 if self.sensors.ideal else n + 1
+                if en.buf.shape[0] - en.i < rows:
+                    en.ensure(rows)
+                self._k, noise.i, en.i = _advance(n, self._k, self.dt_s, self._blk,
+                                                  self._mode, noise.buf, noise.i, self._hist,
+                                                  en.buf, en.i, sample_after - 1, sample)
+                return
         n = int(n)
         if n < 0:
             raise ValueError(f"step: expected n >= 0, got {n}")
@@ -835,16 +868,30 @@ class SimVehicle:
                 if self._k % self._att_div == 0:
                     self._call_attitude_controller()
                 m = min(m, self._att_div - self._k % self._att_div)
+            quiet = False
             if sched is not None:
-                if self._wind_t0_s is None:
+                t0 = self._wind_t0_s
+                if t0 is None:
                     # waiting for lift-off, which is seen at the end of a chunk: end one at
                     # the sample too, so the origin is the one of two calls (sample, rest)
                     if 0 < s_left < m:
                         m = s_left
                 else:
-                    to_change = self._steps_to_schedule_change()
-                    if to_change is not None:
-                        m = min(m, to_change)
+                    # the schedule's horizon: while k + m + 2 <= H the next change is more
+                    # than m steps away (_steps_to_schedule_change would not shorten the
+                    # chunk) and the chunk ends before it (_apply_schedule would return)
+                    fr = self._sched_free
+                    if (fr is not None and fr[0] is sched and fr[1] == t0
+                            and self._k + m + 2 <= fr[2] and fr[3] is self._sched_applied
+                            and fr[4] == self._gear and fr[5] == self.turbulence):
+                        quiet = True
+                    else:
+                        to_change = self._steps_to_schedule_change()
+                        if to_change is not None:
+                            m = min(m, to_change)
+                        self._sched_free = (
+                            sched, t0, self._k + to_change if to_change is not None
+                            else math.inf, self._sched_applied, self._gear, self.turbulence)
             rows = m // wind_div + 2
             if noise.buf.shape[0] - noise.i < rows:
                 noise.ensure(rows)
@@ -863,7 +910,7 @@ class SimVehicle:
             n -= m
             if s_left > 0:
                 s_left = s_left - m if s_left > m else -1
-            if sched is not None:
+            if sched is not None and not quiet:
                 if self._wind_t0_s is None and self._ctl[K_CONTACT] == 0.0:
                     self._wind_t0_s = self.t_s   # lift-off (to within this chunk)
                 self._apply_schedule()
@@ -961,7 +1008,9 @@ class SimVehicle:
 
     @property
     def landed(self) -> bool:
-        return bool(self._land[2] != 0.0)
+        # ndarray.item gives the Python float: one call instead of a numpy scalar, its
+        # comparison and bool() (the commander reads this every tick)
+        return self._land.item(2) != 0.0
 
     @property
     def ground_contact(self) -> bool:
@@ -980,8 +1029,17 @@ class SimVehicle:
     @property
     def thrust_norm(self) -> float:
         """Actual normalised thrust (after the motor lag)."""
-        return float(thrust_norm_from_rel(self._ctl[K_THR] / self.max_thrust_n,
-                                          self.propulsion.thr_mdl_fac))
+        # thrust_norm_from_rel in Python floats (read every tick by the commander's battery:
+        # a compiled call from Python costs more than the arithmetic). The same IEEE
+        # operations in the same order (the kernel is compiled without fastmath), so the
+        # same bits; a NaN takes the compiled function (its min/max differ from Python's).
+        rel = self._ctl.item(K_THR) / self.max_thrust_n
+        f = self.propulsion.thr_mdl_fac
+        if rel == rel and f >= 1e-9:
+            r = 0.0 if rel < 0.0 else (1.0 if rel > 1.0 else rel)
+            b = 1.0 - f
+            return (-b + math.sqrt(b * b + 4.0 * f * r)) / (2.0 * f)
+        return float(thrust_norm_from_rel(rel, self.propulsion.thr_mdl_fac))
 
     @property
     def thrust_setpoint_norm(self) -> float:
