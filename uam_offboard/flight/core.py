@@ -46,10 +46,12 @@ from uam_offboard.flight.fast import (
     FB_RES,
     FB_SIZE,
     FB_SP_Q,
+    FB_SFP,
     FB_SPP,
     FB_STATE,
     RES,
     RES_SIZE,
+    SFP_SIZE,
     SPP_SIZE,
     tracking_step,
 )
@@ -85,6 +87,12 @@ _ARMED, _CONTROL_INVALID, _OFFBOARD, _SEND_FAILED, _LINK_LOST, _TELEMETRY_STALE,
                                         Flag.SEND_FAILED, Flag.LINK_LOST,
                                         Flag.TELEMETRY_STALE, Flag.PILOT_TAKEOVER))
 
+_F64 = np.dtype(np.float64)
+_RES_TILT_MEAS, _RES_SAFE, _RES_LOW, _RES_E0, _RES_E1, _RES_E2 = (
+    RES.tilt_meas_deg, RES.safe, RES.low, RES.e0, RES.e1, RES.e2)
+_TRACKING, _APPROACH, _SETTLE = Step.TRACKING, Step.APPROACH, Step.SETTLE
+_START_STREAM, _PRELOAD = Act.START_STREAM, Act.PRELOAD
+
 ARM_CMD_HZ = 25.0            # arm joint commands at most this often [Hz]
 ARM_KEEPALIVE_S = 1.0        # ... and at least this often while streaming [s]
 ARM_CMD_EPS_RAD = 1e-3       # ... or when the commanded joint moved more than this [rad]
@@ -94,28 +102,33 @@ def observe(snap, home_ned_m: np.ndarray, link_lost_s: float, texts=(),
             out: Observation | None = None) -> Observation:
     """What the sequencer looks at, from a telemetry snapshot (positions z-up, from home)."""
     o = out if out is not None else Observation()
-    o.armed = bool(snap.armed)
+    a = snap.armed
+    o.armed = a if a is True or a is False else bool(a)
     o.flight_mode = snap.flight_mode
     o.landed_state = snap.landed_state
-    o.in_air = bool(snap.in_air)
+    a = snap.in_air
+    o.in_air = a if a is True or a is False else bool(a)
     # ned_to_zup(p - home) and ned_to_zup(v) into the observation's own arrays, one float
     # at a time (frames.S as products by -1: the same IEEE operations; no new arrays a tick)
     p, v, pn, vn = o.pos_m, o.vel_m_s, snap.pos_ned_m, snap.vel_ned_m_s
-    if (p.__class__ is np.ndarray and v.__class__ is np.ndarray and pn.__class__ is np.ndarray
-            and vn.__class__ is np.ndarray and home_ned_m.__class__ is np.ndarray
-            and p.size == 3 and v.size == 3 and pn.size == 3 and vn.size == 3
-            and home_ned_m.size == 3):
+    if (p.__class__ is v.__class__ is pn.__class__ is vn.__class__ is home_ned_m.__class__
+            is np.ndarray and p.size == v.size == pn.size == vn.size == home_ned_m.size == 3):
         p0, p1, p2 = pn.tolist()
         h0, h1, h2 = home_ned_m.tolist()
         v0, v1, v2 = vn.tolist()
-        p[0], p[1], p[2] = p0 - h0, (p1 - h1) * -1.0, (p2 - h2) * -1.0
+        h = (p2 - h2) * -1.0
+        p[0], p[1], p[2] = p0 - h0, (p1 - h1) * -1.0, h
         v[0], v[1], v[2] = v0 * 1.0, v1 * -1.0, v2 * -1.0
+        # float(p[2]): h itself when p holds doubles (h is a Python float, stored exactly)
+        o.height_m = h if p.dtype is _F64 and h.__class__ is float else float(p[2])
     else:
         o.pos_m = ned_to_zup(snap.pos_ned_m - home_ned_m)
         o.vel_m_s = ned_to_zup(snap.vel_ned_m_s)
-    o.height_m = float(o.pos_m[2])
-    o.link_ok = bool(snap.age_any_s <= link_lost_s)
-    o.texts = tuple(texts)
+        o.height_m = float(o.pos_m[2])
+    o.link_ok = snap.age_any_s <= link_lost_s   # a bool for floats (numpy's: bool() it)
+    if o.link_ok.__class__ is not bool:
+        o.link_ok = bool(o.link_ok)
+    o.texts = texts if texts.__class__ is tuple else tuple(texts)
     return o
 
 
@@ -195,9 +208,14 @@ class Flight:
         self._stale_s = mission.safety.stale_telemetry_s
         self._link_lost_s = mission.safety.link_lost_s
         self._fast = None                # flight/fast.py's tables and buffers (_fast_setup)
-        self._fast_tilt = math.nan
+        self._fast_r: list = []          # the compiled call's results (RES), this tick's
         self._fast_refused = False       # the compiled call raised once: Python path
         self.fast_ticks = 0              # ticks flown by the compiled path (tests read it)
+
+    @property
+    def _fast_tilt(self) -> float:
+        """The measured tilt the last compiled tick computed (the safety rule's input)."""
+        return self._fast_r[_RES_TILT_MEAS] if self._fast_r else math.nan
 
     # ------------------------------------------------------------------ set-up
     def preflight_done(self, t_abs_s: float, snap, *, hover_thrust_norm: float,
@@ -252,32 +270,39 @@ class Flight:
             fast = (self.fast_tick and src.__class__ is TrackRef and m.handover is None
                     and state_age <= self._stale_s and self._fast_tick(t, snap, src, dt))
             if fast:
-                ref, sp, tilt = out.ref, out.setpoint, self._fast_tilt
+                ref, sp, r = out.ref, out.setpoint, self._fast_r
+                tilt = r[_RES_TILT_MEAS]
             else:
                 ref, sp = self._python_tick(t, snap, src, dt)
-            out.valid = sp.valid
-            if not sp.valid:
+            valid = out.valid = sp.valid
+            if not valid:
                 flags |= _CONTROL_INVALID
             if m.streaming and self.arm_limiter.due(t, ref.arm_rad):
                 out.arm_rad = ref.arm_rad.copy()
-            if m.engaged and not m.aborting:
-                if not fast:
+            if m.engaged and not (m.failsafes or m.end is not None):   # not m.aborting
+                tracking = m.step_ is _TRACKING
+                if fast:
+                    # the compiled call's verdict on the float rules; the monitor decides
+                    trip = self.safety.check_fast(t, snap.age_any_s, state_age, valid,
+                                                  tracking, self._send_failed, r[_RES_SAFE],
+                                                  r[_RES_LOW], state.pos_m, state.vel_m_s,
+                                                  tilt)
+                else:
                     _, qx, qy, _ = np.asarray(snap.q_ned, dtype=float).tolist()
                     tilt = math.degrees(math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (
                         qx * qx + qy * qy)))))
-                trip = self.safety.check(t, age_any_s=snap.age_any_s,
-                                         state_age_s=state_age, pos_m=state.pos_m,
-                                         vel_m_s=state.vel_m_s, tilt_deg=tilt,
-                                         control_valid=sp.valid,
-                                         tracking=m.step_ is Step.TRACKING,
-                                         send_failed=self._send_failed)
+                    trip = self.safety.check(t, age_any_s=snap.age_any_s,
+                                             state_age_s=state_age, pos_m=state.pos_m,
+                                             vel_m_s=state.vel_m_s, tilt_deg=tilt,
+                                             control_valid=valid, tracking=tracking,
+                                             send_failed=self._send_failed)
                 if trip is not None:
                     self._sticky_flags |= int(trip.flag)
                     more = m.abort(t, trip.kind, trip.message)
                     for a in more:
                         self._local(a)
                     actions.extend(more)
-            out.send = m.streaming and sp.valid
+            out.send = m.streaming and valid
         else:
             out.setpoint = None
         if m.engaged:
@@ -360,12 +385,11 @@ class Flight:
         state.t_s = snap.t_s
         self.fast_ticks += 1
         out.ref = ref
-        r = res.tolist()
+        r = self._fast_r = res.tolist()
         out.setpoint = ctl.fused_done(code, r)
-        self._fast_tilt = r[RES.tilt_meas_deg]
         if sample:
             self._last_pv_seq = snap.posvel_seq
-            self._error_record(t_rx, (r[RES.e0], r[RES.e1], r[RES.e2]))
+            self._error_record(t_rx, (r[_RES_E0], r[_RES_E1], r[_RES_E2]))
         return True
 
     def _fast_setup(self, mission):
@@ -386,6 +410,7 @@ class Flight:
         fb = np.zeros(FB_SIZE)
         fb[FB_HDR:FB_HDR + table[0].size] = table[0]
         fb[FB_SPP:FB_SPP + SPP_SIZE] = ctl.fused_params
+        fb[FB_SFP:FB_SFP + SFP_SIZE] = self.safety.fast_params()
         o = FB_STATE
         st = self.state
         views = (fb[o:o + 3], fb[o + 3:o + 6], fb[o + 6:o + 9], fb[o + 9:o + 12],
@@ -402,10 +427,10 @@ class Flight:
 
     def _local(self, a: Action) -> None:
         """The actions the core itself performs (the driver also sees them)."""
-        if a.kind is Act.START_STREAM and self.control is not None:
+        if a.kind is _START_STREAM and self.control is not None:
             self.control.controller.reset()
             self._last_ctrl = math.nan
-        elif a.kind is Act.PRELOAD and self.control is not None:
+        elif a.kind is _PRELOAD and self.control is not None:
             self.control.controller.preload_disturbance(np.asarray(a.value, dtype=float))
 
     def _error_sample(self, snap, src, t: float) -> None:
@@ -423,12 +448,12 @@ class Flight:
     def _error_record(self, t_rx: float, e: tuple[float, float, float]) -> None:
         """The error ``e`` (z-up, r - p) of a sample received at ``t_rx``, into the phase's
         series (both paths)."""
-        m = self.machine
-        if m.step_ is Step.TRACKING:
+        step = self.machine.step_
+        if step is _TRACKING:
             self.tracking.add(t_rx, *e)
-        elif m.step_ in (Step.APPROACH, Step.SETTLE) and t_rx >= m.t_settle0_s:
+        elif (step is _APPROACH or step is _SETTLE) and t_rx >= self.machine.t_settle0_s:
             self.settling.add(t_rx, *e)
-        elif m.step_ is Step.APPROACH:
+        elif step is _APPROACH:
             np.maximum(self.approach_max_abs_error_m, np.abs(e),
                        out=self.approach_max_abs_error_m)
         self.out.pos_error_m = e

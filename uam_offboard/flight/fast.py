@@ -47,30 +47,43 @@ from uam_offboard.mission.mission import RT_SIZE, position_at, reference_into
 
 _numba_cache.install()
 
-__all__ = ["tracking_step", "FAST_NOT_APPLICABLE", "SPP", "RES", "SPP_SIZE", "RES_SIZE",
-           "FB_HDR", "FB_SPP", "FB_RES", "FB_SCRATCH", "FB_STATE", "FB_SP_Q", "FB_SIZE"]
+__all__ = ["tracking_step", "FAST_NOT_APPLICABLE", "SPP", "RES", "SFP", "SPP_SIZE", "RES_SIZE",
+           "SFP_SIZE", "FB_HDR", "FB_SPP", "FB_SFP", "FB_RES", "FB_SCRATCH", "FB_STATE",
+           "FB_SP_Q", "FB_SIZE"]
 
 FAST_NOT_APPLICABLE = -1     # a size is wrong: nothing written, take the Python path
 
 
 # offsets (namedtuples: numba freezes them into the machine code as constants)
 _SppT = namedtuple("Spp", "lead_s cos_max_tilt max_thrust_n thr_mdl_fac one_minus_f_sq "
-                   "thrust_lo thrust_hi")
+                   "thrust_lo thrust_hi tilt_invalid_deg")
 _ResT = namedtuple("Res", "roll pitch yaw roll_deg pitch_deg yaw_deg tilt_deg thrust_norm "
-                   "e0 e1 e2 tilt_meas_deg")
+                   "e0 e1 e2 tilt_meas_deg sp_ok safe low")
+_SfpT = namedtuple("Sfp", "box lo_x lo_y lo_z hi_x hi_y hi_z radius_sq_in max_alt low_z "
+                   "max_speed tilt_trip_deg")
 #: the setpoint parameters (``OffboardControl.fused_params``: its constants)
 SPP = _SppT(*range(len(_SppT._fields)))
 #: the results: the setpoint's NED angles [rad] and degrees, tilt [deg], normalised thrust,
-#: the error sample r - p (z-up) [m], the measured tilt [deg]
+#: the error sample r - p (z-up) [m], the measured tilt [deg]; 1.0/0.0 verdicts: ``sp_ok``
+#: the setpoint passes ``OffboardControl._validate`` (finite, tilt within the limit),
+#: ``safe`` the state passes every float rule of ``SafetyMonitor.check`` but the low-height
+#: one (position finite and surely inside the geofence, speed and measured tilt not over),
+#: ``low`` the height is below the tracking minimum (``SafetyMonitor.check``'s rule 5)
 RES = _ResT(*range(len(_ResT._fields)))
+#: the safety rules' constants (``SafetyMonitor.fast_params``: the geofence as a box
+#: (``box`` 1.0) or a cylinder (0.0: ``radius_sq_in`` a radius squared that is surely
+#: inside, ``max_alt``), the low-height threshold, the speed and measured-tilt limits)
+SFP = _SfpT(*range(len(_SfpT._fields)))
 SPP_SIZE = len(SPP)
 RES_SIZE = len(RES)
+SFP_SIZE = len(SFP)
 # the flight's buffer (Flight._fast_setup): the reference table's header, the setpoint
-# constants, the results, scratch, the state (pos, vel, euler, omega: 3 each; arm, arm
+# constants, the safety constants, the results, scratch, the state (pos, vel, euler, omega: 3 each; arm, arm
 # rate: 2 each, VehicleState's order) and the NED quaternion sent (Setpoint.q_ned)
 FB_HDR = 0
 FB_SPP = FB_HDR + RT_SIZE
-FB_RES = FB_SPP + SPP_SIZE
+FB_SFP = FB_SPP + SPP_SIZE
+FB_RES = FB_SFP + SFP_SIZE
 FB_SCRATCH = FB_RES + RES_SIZE
 FB_STATE = FB_SCRATCH + 12
 FB_SP_Q = FB_STATE + 16
@@ -90,6 +103,33 @@ def _max_min_py(x, lo, hi):
     """Python's ``max(lo, min(hi, x))`` for floats (a NaN x gives hi: min(hi, nan) is hi)."""
     m = x if x < hi else hi
     return m if m > lo else lo
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _safety_verdict(sfp, pos, vel, tilt_deg, res):
+    """``SafetyMonitor.check``'s float rules on the state the law flies on (z-up, from home):
+    ``res[RES.safe]`` 1.0 when the position is finite and surely inside the geofence and
+    neither the speed nor the measured tilt is over its limit (NaN is not over, as in the
+    Python rules); ``res[RES.low]`` 1.0 when the height is below the tracking minimum. The
+    monitor decides on them (flight/safety.py ``SafetyMonitor.check_fast``): anything not
+    plainly clear goes to its full rules."""
+    x, y, z = pos[0], pos[1], pos[2]
+    safe = math.isfinite(x) and math.isfinite(y) and math.isfinite(z)
+    if safe:
+        if sfp[SFP.box] != 0.0:
+            safe = (sfp[SFP.lo_x] <= x <= sfp[SFP.hi_x] and sfp[SFP.lo_y] <= y <= sfp[SFP.hi_y]
+                    and sfp[SFP.lo_z] <= z <= sfp[SFP.hi_z])
+        else:
+            # math.hypot(x, y) <= radius, decided only when surely so (hypot's last bit may
+            # differ from CPython's: near the boundary the Python rule decides)
+            safe = x * x + y * y <= sfp[SFP.radius_sq_in] and z <= sfp[SFP.max_alt]
+    vx, vy, vz = vel[0], vel[1], vel[2]
+    if safe and math.sqrt(vx * vx + vy * vy + vz * vz) > sfp[SFP.max_speed]:
+        safe = False
+    if safe and tilt_deg > sfp[SFP.tilt_trip_deg]:
+        safe = False
+    res[RES.safe] = 1.0 if safe else 0.0
+    res[RES.low] = 1.0 if z < sfp[SFP.low_z] else 0.0
 
 
 @njit(cache=True, nogil=True)
@@ -133,8 +173,10 @@ def tracking_step(tau, tau_rx, sample, t, dt, predict_s, arm_fresh, adapt, att_l
         res[RES.e1] = scratch[1] - (pos_ned[1] - home[1]) * -1.0
         res[RES.e2] = scratch[2] - (pos_ned[2] - home[2]) * -1.0
     qx, qy = q_ned[1], q_ned[2]
-    res[RES.tilt_meas_deg] = math.acos(_max_min_py(1.0 - 2.0 * (qx * qx + qy * qy), -1.0,
-                                                   1.0)) * _RAD2DEG
+    tilt_meas = math.acos(_max_min_py(1.0 - 2.0 * (qx * qx + qy * qy), -1.0, 1.0)) * _RAD2DEG
+    res[RES.tilt_meas_deg] = tilt_meas
+    _safety_verdict(fb[FB_SFP:FB_SFP + SFP_SIZE], s_pos, s_vel, tilt_meas, res)
+    res[RES.sp_ok] = 0.0
     code = pack_step(t, dt, s_pos, s_vel, s_eul, s_omega, s_arm, s_arm_rate,
                      refv[REF.pos_m:REF.pos_m + 3], refv[REF.vel_m_s:REF.vel_m_s + 3],
                      refv[REF.acc_m_s2:REF.acc_m_s2 + 3], refv[REF.yaw_rad],
@@ -173,5 +215,12 @@ def tracking_step(tau, tau_rx, sample, t, dt, predict_s, arm_fresh, adapt, att_l
         else:
             u = _min_max_py((-(1.0 - f) + math.sqrt(spp[SPP.one_minus_f_sq] + 4.0 * f * r))
                          / (2.0 * f), 0.0, 1.0)
-    res[RES.thrust_norm] = _min_max_py(u, spp[SPP.thrust_lo], spp[SPP.thrust_hi])
+    u = _min_max_py(u, spp[SPP.thrust_lo], spp[SPP.thrust_hi])
+    res[RES.thrust_norm] = u
+    # OffboardControl._validate's verdict (it decides again when this is 0.0)
+    tilt = res[RES.tilt_deg]
+    yaw_deg = res[RES.yaw_deg]
+    res[RES.sp_ok] = 1.0 if (math.isfinite(tilt) and math.isfinite(u)
+                             and math.isfinite(yaw_deg)
+                             and not tilt > spp[SPP.tilt_invalid_deg]) else 0.0
     return code

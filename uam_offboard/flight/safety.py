@@ -31,6 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from uam_offboard.flight.fast import SFP, SFP_SIZE
 from uam_offboard.flight.vocabulary import Flag
 
 __all__ = ["SafetyMonitor", "SafetyTrip", "SPEED_PERSIST_S", "TILT_PERSIST_S",
@@ -61,6 +62,46 @@ class SafetyMonitor:
         self._fast_since = math.nan
         self._tilted_since = math.nan
         self._send_failing_since = math.nan
+
+    def fast_params(self) -> np.ndarray:
+        """The float rules' constants for the flight core's compiled tracking call
+        (flight/fast.py ``SFP``; its verdict comes back to :meth:`check_fast`)."""
+        s = self.safety
+        g = s.geofence
+        p = np.full(SFP_SIZE, math.nan)
+        if g.shape == "box":
+            p[SFP.box] = 1.0
+            p[[SFP.lo_x, SFP.lo_y, SFP.lo_z]] = [float(v) for v in g.min_m]
+            p[[SFP.hi_x, SFP.hi_y, SFP.hi_z]] = [float(v) for v in g.max_m]
+        else:
+            p[SFP.box] = 0.0
+            r = float(g.radius_m)
+            # x^2 + y^2 at most this: math.hypot(x, y) <= r for sure (1e-12 covers the
+            # rounding of both; a NaN or negative radius: never sure, the rule decides)
+            p[SFP.radius_sq_in] = r * r * (1.0 - 1e-12) if r >= 0.0 else -math.inf
+            p[SFP.max_alt] = float(g.max_altitude_m)
+        p[SFP.low_z] = s.min_altitude_m - GEOFENCE_LOW_MARGIN_M     # rule 5's sum
+        p[SFP.max_speed] = s.max_speed_m_s
+        p[SFP.tilt_trip_deg] = s.max_tilt_deg + TILT_EXCESS_DEG      # rule 7's sum
+        return p
+
+    def check_fast(self, t_s: float, age_any_s: float, state_age_s: float,
+                   control_valid: bool, tracking: bool, send_failed: bool, safe: float,
+                   low: float, pos_m: np.ndarray, vel_m_s: np.ndarray,
+                   tilt_deg: float) -> SafetyTrip | None:
+        """:meth:`check` (positional) with the compiled call's verdict on the float rules
+        (``safe``, ``low``: flight/fast.py ``RES``) for ``pos_m``, ``vel_m_s`` and
+        ``tilt_deg``: when every rule is plainly clear, what :meth:`check` does then (no
+        trip, every persistence timer cleared); otherwise :meth:`check` itself decides."""
+        s = self.safety
+        if (safe and control_valid and not send_failed and age_any_s <= s.link_lost_s
+                and state_age_s <= s.stale_telemetry_s and not (tracking and low)):
+            self._invalid_since = self._fast_since = self._tilted_since = math.nan
+            self._send_failing_since = math.nan
+            return None
+        return self.check(t_s, age_any_s=age_any_s, state_age_s=state_age_s, pos_m=pos_m,
+                          vel_m_s=vel_m_s, tilt_deg=tilt_deg, control_valid=control_valid,
+                          tracking=tracking, send_failed=send_failed)
 
     def reset(self) -> None:
         self._invalid_since = self._fast_since = self._tilted_since = math.nan

@@ -285,6 +285,7 @@ class Sequencer:
         self.t_settle0_s = math.nan        # the approach reference comes to rest
         self.t_track_s = math.nan
         self.t_track_end_s = math.nan
+        self._track_end_s = math.nan       # t_track_s + duration - 1e-9 (_enter_tracking)
         self.handover_f: list[float] | None = None
         self._t_phase = 0.0
         self._t_takeoff = math.nan
@@ -414,21 +415,25 @@ class Sequencer:
         """One step at time ``t_s``: what to do now."""
         self._last_t = t_s
         self._obs = obs
-        self._last_mode = obs.flight_mode
+        mode = self._last_mode = obs.flight_mode
         self._last_height = obs.height_m
-        for text in obs.texts:
-            if _FAILSAFE_TEXT.search(text):
-                self._failsafe_text_t = t_s
+        texts = obs.texts
+        if texts:
+            for text in texts:
+                if _FAILSAFE_TEXT.search(text):
+                    self._failsafe_text_t = t_s
         step = self.step_
-        if step is Step.PREFLIGHT or step is Step.DONE:
+        if step is _PREFLIGHT or step is _DONE:
             return []
-        mode = obs.flight_mode
         if (obs.armed and obs.link_ok and self._armed_seen and mode in self._allowed
-                and mode != "UNKNOWN" and step is not Step.PILOT
-                and step is not Step.LINK_WAIT):
+                and mode != "UNKNOWN" and step is not _PILOT and step is not _LINK_WAIT):
             # the common case of _check_takeover (armed, in a commanded mode): no takeover;
             # a commanded mode showed, so the grace of the previous ones is over
             self._grace_until = -math.inf
+            if step is _TRACKING:
+                # _update_tracking's common case (the end not reached), its comparison
+                if t_s < self._track_end_s:
+                    return []
         else:
             out = self._check_takeover(t_s, obs)
             if out is not None:
@@ -678,11 +683,13 @@ class Sequencer:
 
     def _enter_tracking(self, t_s: float) -> list[Action]:
         self.t_track_s = t_s
+        # the tracking's end (_update_tracking's threshold, the same sum, kept for step)
+        self._track_end_s = t_s + self.mission.duration_s - 1e-9
         self.reference = TrackRef(self.mission, t_s)
         return [Action(Act.SET_REFERENCE, f"tracking {self.mission.duration_s:g} s")]
 
     def _update_tracking(self, t_s: float, obs: Observation) -> list[Action]:
-        if t_s >= self.t_track_s + self.mission.duration_s - 1e-9:
+        if t_s >= self._track_end_s:
             self.tracking_done = True
             self.t_track_end_s = t_s
             self._note("notice", "tracking complete; landing")
@@ -825,6 +832,10 @@ class Sequencer:
         level = "warning" if kind == "interrupted" else "critical"
         self._note(level, f"failsafe {kind}: {message}")
 
+
+# the phases Sequencer.step tests, as globals (an Enum member by its class costs ~70 ns)
+_PREFLIGHT, _DONE, _PILOT, _LINK_WAIT, _TRACKING = (Step.PREFLIGHT, Step.DONE, Step.PILOT,
+                                                    Step.LINK_WAIT, Step.TRACKING)
 
 # the phases' update functions, looked up once (Sequencer.step)
 _UPDATE = {st: getattr(Sequencer, "_update_" + st.value[0]) for st in Step

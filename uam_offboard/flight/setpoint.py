@@ -32,6 +32,7 @@ import numpy as np
 
 from uam_offboard.control import ControlOutput, Reference, UamController, VehicleState
 from uam_offboard.control.fused import (
+    STEP_OK,
     euler_zyx_to_quat_into,
     quat_to_euler_zyx_into,
     state_from_ned_into,
@@ -288,9 +289,11 @@ class OffboardControl:
         f = tm.thr_mdl_fac
         self.fused_params = np.empty(SPP_SIZE)   # flight/fast.py's SPP: this path's constants
         self.fused_params[[SPP.lead_s, SPP.cos_max_tilt, SPP.max_thrust_n, SPP.thr_mdl_fac,
-                           SPP.one_minus_f_sq, SPP.thrust_lo, SPP.thrust_hi]] = (
+                           SPP.one_minus_f_sq, SPP.thrust_lo, SPP.thrust_hi,
+                           SPP.tilt_invalid_deg]] = (
             self.attitude_lead_s, self._cos_max_tilt, tm.max_thrust_n, f, (1.0 - f) ** 2,
-            self.thrust_min_norm, self.thrust_max_norm)
+            self.thrust_min_norm, self.thrust_max_norm,
+            self.max_tilt_deg + TILT_MARGIN_DEG)    # _validate's limit, the same sum
 
     @property
     def output(self) -> ControlOutput | None:
@@ -345,17 +348,24 @@ class OffboardControl:
         """:meth:`step`'s bookkeeping and checks after the flight core's fused tracking call
         (flight/fast.py ``tracking_step``, which ran the law and wrote the NED quaternion
         into :attr:`setpoint`): ``code`` its return, ``r`` its results (``RES``, a list)."""
-        reason = self.controller.step_reason(code)
-        self._stepped, self._valid, self._reason, self._output = True, not reason, reason, None
         sp = self.setpoint
-        if reason:
-            sp.valid, sp.reason = False, reason
-            return sp
+        if code != STEP_OK:
+            reason = self.controller.step_reason(code)
+            self._stepped, self._valid, self._reason, self._output = True, not reason, \
+                reason, None
+            if reason:
+                sp.valid, sp.reason = False, reason
+                return sp
+        else:                                   # step_reason(STEP_OK) is ""
+            self._stepped, self._valid, self._reason, self._output = True, True, "", None
         e = sp.euler_ned_rad
         e[0], e[1], e[2] = r[RES.roll], r[RES.pitch], r[RES.yaw]
         sp.roll_deg, sp.pitch_deg, sp.yaw_deg = r[RES.roll_deg], r[RES.pitch_deg], \
             r[RES.yaw_deg]
         sp.thrust_norm, sp.tilt_deg = r[RES.thrust_norm], r[RES.tilt_deg]
+        if r[RES.sp_ok]:                        # the kernel found _validate's checks passed
+            sp.valid, sp.reason = True, ""
+            return sp
         return self._validate(sp)
 
     def _validate(self, sp: Setpoint) -> Setpoint:
