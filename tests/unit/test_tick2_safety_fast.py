@@ -235,3 +235,15 @@ def test_a_clean_tracking_tick_needs_neither_the_full_rules_nor_the_validation(m
         assert out.valid and out.send and out.setpoint.reason == ""
     assert f.fast_ticks == n and not f.machine.failsafes
     assert calls == {"check": 0, "_validate": 0, "check_fast": n}
+
+
+def test_error_series_grows_and_survives_a_pickle_as_one_array():
+    from uam_offboard.flight.summary import ErrorSeries
+    es = ErrorSeries(capacity=2)
+    for k in range(5):
+        es.add(0.1 * k, k, -k, 2.0 * k)
+    es2 = pickle.loads(pickle.dumps(es))
+    es2.add(0.5, 5, -5, 10.0)
+    assert es2.n == 6 and es.n == 5
+    assert es2.e.tolist() == [[k, -k, 2.0 * k] for k in range(6)]
+    assert es2.t.tolist() == [0.1 * k for k in range(5)] + [0.5]

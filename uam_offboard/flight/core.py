@@ -45,6 +45,7 @@ from uam_offboard.flight.fast import (
     FB_HDR,
     FB_RES,
     FB_SIZE,
+    FB_SP_E,
     FB_SP_Q,
     FB_SFP,
     FB_SPP,
@@ -277,7 +278,8 @@ class Flight:
             valid = out.valid = sp.valid
             if not valid:
                 flags |= _CONTROL_INVALID
-            if m.streaming and self.arm_limiter.due(t, ref.arm_rad):
+            lim = self.arm_limiter
+            if m.streaming and t >= lim._next and lim.due(t, ref.arm_rad):   # (due's 1st test)
                 out.arm_rad = ref.arm_rad.copy()
             if m.engaged and not (m.failsafes or m.end is not None):   # not m.aborting
                 tracking = m.step_ is _TRACKING
@@ -366,6 +368,9 @@ class Flight:
         if sp.q_ned is not views[6]:            # the kernel writes the buffer's quaternion
             views[6][:] = sp.q_ned
             sp.q_ned = views[6]
+        if sp.euler_ned_rad is not views[7]:    # ... and Euler angles
+            views[7][:] = sp.euler_ned_rad
+            sp.euler_ned_rad = views[7]
         sample = m.engaged and snap.posvel_seq != self._last_pv_seq
         t_rx = snap.posvel_rx_s - self.t0_s
         law = ctl.controller
@@ -414,9 +419,11 @@ class Flight:
         o = FB_STATE
         st = self.state
         views = (fb[o:o + 3], fb[o + 3:o + 6], fb[o + 6:o + 9], fb[o + 9:o + 12],
-                 fb[o + 12:o + 14], fb[o + 14:o + 16], fb[FB_SP_Q:FB_SP_Q + 4])
+                 fb[o + 12:o + 14], fb[o + 14:o + 16], fb[FB_SP_Q:FB_SP_Q + 4],
+                 fb[FB_SP_E:FB_SP_E + 3])
         for v, cur in zip(views, (st.pos_m, st.vel_m_s, st.euler_rad, st.omega_b_rad_s,
-                                  st.arm_rad, st.arm_rate_rad_s, ctl.setpoint.q_ned), strict=True):
+                                  st.arm_rad, st.arm_rate_rad_s, ctl.setpoint.q_ned,
+                                  ctl.setpoint.euler_ned_rad), strict=True):
             v[:] = cur                        # the current values (the kernel overwrites)
         rv = law._ref
         v = {f: rv[REF_LAYOUT.slice(f)] for f in ("pos_m", "vel_m_s", "acc_m_s2", "arm_rad",

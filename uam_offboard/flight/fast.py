@@ -49,7 +49,7 @@ _numba_cache.install()
 
 __all__ = ["tracking_step", "FAST_NOT_APPLICABLE", "SPP", "RES", "SFP", "SPP_SIZE", "RES_SIZE",
            "SFP_SIZE", "FB_HDR", "FB_SPP", "FB_SFP", "FB_RES", "FB_SCRATCH", "FB_STATE",
-           "FB_SP_Q", "FB_SIZE"]
+           "FB_SP_Q", "FB_SP_E", "FB_SIZE"]
 
 FAST_NOT_APPLICABLE = -1     # a size is wrong: nothing written, take the Python path
 
@@ -79,7 +79,8 @@ RES_SIZE = len(RES)
 SFP_SIZE = len(SFP)
 # the flight's buffer (Flight._fast_setup): the reference table's header, the setpoint
 # constants, the safety constants, the results, scratch, the state (pos, vel, euler, omega: 3 each; arm, arm
-# rate: 2 each, VehicleState's order) and the NED quaternion sent (Setpoint.q_ned)
+# rate: 2 each, VehicleState's order), the NED quaternion and Euler angles sent
+# (Setpoint.q_ned, Setpoint.euler_ned_rad)
 FB_HDR = 0
 FB_SPP = FB_HDR + RT_SIZE
 FB_SFP = FB_SPP + SPP_SIZE
@@ -87,7 +88,8 @@ FB_RES = FB_SFP + SFP_SIZE
 FB_SCRATCH = FB_RES + RES_SIZE
 FB_STATE = FB_SCRATCH + 12
 FB_SP_Q = FB_STATE + 16
-FB_SIZE = FB_SP_Q + 4
+FB_SP_E = FB_SP_Q + 4        # the NED Euler angles sent (Setpoint.euler_ned_rad) [rad]
+FB_SIZE = FB_SP_E + 3
 _RAD2DEG = 180.0 / math.pi      # CPython's math.degrees factor (radToDeg), the same double
 
 
@@ -198,6 +200,8 @@ def tracking_step(tau, tau_rx, sample, t, dt, predict_s, arm_fresh, adapt, att_l
         roll, pitch, yaw = led[0], -led[1], -led[2]
         euler_zyx_to_quat_into(roll, pitch, yaw, sp_q)
     res[RES.roll], res[RES.pitch], res[RES.yaw] = roll, pitch, yaw
+    sp_e = fb[FB_SP_E:FB_SP_E + 3]
+    sp_e[0], sp_e[1], sp_e[2] = roll, pitch, yaw
     res[RES.tilt_deg] = math.acos(_max_min_py(math.cos(roll) * math.cos(pitch), -1.0,
                                               1.0)) * _RAD2DEG
     res[RES.roll_deg] = roll * _RAD2DEG

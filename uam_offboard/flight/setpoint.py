@@ -347,7 +347,7 @@ class OffboardControl:
     def fused_done(self, code: int, r: list) -> Setpoint:
         """:meth:`step`'s bookkeeping and checks after the flight core's fused tracking call
         (flight/fast.py ``tracking_step``, which ran the law and wrote the NED quaternion
-        into :attr:`setpoint`): ``code`` its return, ``r`` its results (``RES``, a list)."""
+        and Euler angles into :attr:`setpoint`): ``code`` its return, ``r`` its results (``RES``, a list)."""
         sp = self.setpoint
         if code != STEP_OK:
             reason = self.controller.step_reason(code)
@@ -358,8 +358,7 @@ class OffboardControl:
                 return sp
         else:                                   # step_reason(STEP_OK) is ""
             self._stepped, self._valid, self._reason, self._output = True, True, "", None
-        e = sp.euler_ned_rad
-        e[0], e[1], e[2] = r[RES.roll], r[RES.pitch], r[RES.yaw]
+        # (the call wrote sp.euler_ned_rad and sp.q_ned: views of its buffer)
         sp.roll_deg, sp.pitch_deg, sp.yaw_deg = r[RES.roll_deg], r[RES.pitch_deg], \
             r[RES.yaw_deg]
         sp.thrust_norm, sp.tilt_deg = r[RES.thrust_norm], r[RES.tilt_deg]

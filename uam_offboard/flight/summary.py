@@ -42,16 +42,27 @@ class ErrorSeries:
     def __init__(self, capacity: int = 4096):
         self._t = np.empty(capacity)
         self._e = np.empty((capacity, 3))
+        self._ef = self._e.reshape(-1)      # a flat view (one index a float: cheaper)
         self.n = 0
 
     def add(self, t_s: float, e0: float, e1: float, e2: float) -> None:
-        if self.n == self._t.shape[0]:
-            self._t = np.resize(self._t, 2 * self.n)
-            self._e = np.resize(self._e, (2 * self.n, 3))
         i = self.n
+        if i == self._t.shape[0]:
+            self._t = np.resize(self._t, 2 * i)
+            self._e = np.resize(self._e, (2 * i, 3))
+            self._ef = self._e.reshape(-1)
         self._t[i] = t_s
-        self._e[i, 0], self._e[i, 1], self._e[i, 2] = e0, e1, e2
-        self.n += 1
+        j = 3 * i
+        ef = self._ef
+        ef[j], ef[j + 1], ef[j + 2] = e0, e1, e2
+        self.n = i + 1
+
+    def __getstate__(self):
+        return {"_t": self._t, "_e": self._e, "n": self.n}
+
+    def __setstate__(self, st):
+        self._t, self._e, self.n = st["_t"], st["_e"], st["n"]
+        self._ef = self._e.reshape(-1)      # a view again (a pickled view is a copy)
 
     @property
     def t(self) -> np.ndarray:
