@@ -285,7 +285,6 @@ class Sequencer:
         self.t_settle0_s = math.nan        # the approach reference comes to rest
         self.t_track_s = math.nan
         self.t_track_end_s = math.nan
-        self._track_end_s = math.nan       # t_track_s + duration - 1e-9 (_enter_tracking)
         self.handover_f: list[float] | None = None
         self._t_phase = 0.0
         self._t_takeoff = math.nan
@@ -315,6 +314,17 @@ class Sequencer:
         self._follow_q0 = np.zeros(2)
 
     # ================================================================ properties
+    @property
+    def t_track_s(self) -> float:
+        """When the tracking began (mission seconds; NaN before)."""
+        return self._t_track_s
+
+    @t_track_s.setter
+    def t_track_s(self, t_s: float) -> None:
+        self._t_track_s = t_s
+        # the tracking's end, _update_tracking's threshold (kept: step's common case)
+        self._track_end_s = t_s + self.mission.duration_s - 1e-9
+
     @property
     def phase(self) -> Phase:
         return self.step_.phase
@@ -683,8 +693,6 @@ class Sequencer:
 
     def _enter_tracking(self, t_s: float) -> list[Action]:
         self.t_track_s = t_s
-        # the tracking's end (_update_tracking's threshold, the same sum, kept for step)
-        self._track_end_s = t_s + self.mission.duration_s - 1e-9
         self.reference = TrackRef(self.mission, t_s)
         return [Action(Act.SET_REFERENCE, f"tracking {self.mission.duration_s:g} s")]
 
