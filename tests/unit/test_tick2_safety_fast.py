@@ -22,8 +22,8 @@ import pickle
 
 import numpy as np
 import pytest
-
 from test_core_fast_tick import HOME_NED_M, POLYGON, _assert_same_tick, _bits, _tracking_flight
+
 from uam_offboard.flight.fast import RES, RES_SIZE, _safety_verdict
 from uam_offboard.flight.safety import SafetyMonitor
 from uam_offboard.flight.setpoint import OffboardControl

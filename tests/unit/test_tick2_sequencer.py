@@ -6,8 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from test_core_sequencer import _mission, _tracking
+
 from uam_offboard.flight.sequencer import Act, Step
 
 
