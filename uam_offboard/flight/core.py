@@ -10,7 +10,8 @@ flight. One tick passes through::
       clamp_dt(t - t_last, period)
       tracking (TrackRef, fresh state): Flight._fast_tick -> flight/fast.py tracking_step,
         one compiled call: the state, r(t) (Mission.reference_table), the law, the lead, the
-        NED setpoint, the thrust model, the error sample, the measured tilt
+        NED setpoint, the thrust model, the error sample, the measured tilt, and the
+        verdicts of the setpoint's checks and of the safety rules' float checks
       otherwise: Flight._python_tick
         Sequencer.reference.at(t, state)   -> Reference (follow / approach / mission r(t))
         state_from_telemetry(snap, ...)    -> VehicleState (z-up, predicted by the sample age)
@@ -19,6 +20,7 @@ flight. One tick passes through::
         the error sample of a new position -> ErrorSeries (summary.py)
       ArmCommandLimiter.due(...)         -> joint command or None
       SafetyMonitor.check(...)           -> trip -> Sequencer.abort(...)
+        (compiled tick: SafetyMonitor.check_fast on the call's verdict; check when not clear)
     -> TickOut (actions, setpoint, send?, joint command, flags)
 
 Both ways give the same numbers to the last bit (tests/unit/test_core_fast_tick.py);
