@@ -54,8 +54,11 @@ CPU_INTEGRATION_MODULES = frozenset({
 })
 
 # Real-time groups that load the machine like several flights: the client corpus flies five
-# scripts at --speed 3 at once (about one core), so it counts as two of the workers' places.
-RT_WEIGHT = {"clients_corpus": 2}
+# scripts at --speed 3 at once (about one core), so it counts as two of the workers' places;
+# the both-ways test flies at --speed 2 (sim and loop twice as often: two flights' load). In a
+# fresh-clone CI run at weight 1 (other real-time tests beside it) its MAVLink flight came out 8 % worse
+# on every axis than on a quiet host (z 39.2 against 35.9-36.0 mm, tolerance 2.0 mm).
+RT_WEIGHT = {"clients_corpus": 2, "both_ways": 2}
 
 BARRIER_KEY = "uam_realtime_barrier"       # workerinput key: the file that opens phase 2
 BARRIER_TIMEOUT_S = 240.0                  # [s] a CPU phase that never ends fails the test

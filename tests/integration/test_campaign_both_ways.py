@@ -44,7 +44,9 @@ from test_fly_support import fly_env
 
 from uam_offboard.mission import load_mission
 
-pytestmark = pytest.mark.integration
+# the flight at --speed 2 loads the machine like two real-time flights (the sim and the loop
+# both run twice as often): tests/suite_schedule.py RT_WEIGHT gives it two workers' places
+pytestmark = [pytest.mark.integration, pytest.mark.xdist_group("both_ways")]
 
 ROOT = Path(__file__).resolve().parents[2]
 HOVER = ROOT / "campaigns" / "missions" / "hover_short.yaml"
