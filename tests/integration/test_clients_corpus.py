@@ -249,9 +249,13 @@ def _type_lines(fd: int, feed, proc) -> None:
 
 
 def run_case(case: Case) -> Record:
-    port, gcs_port = free_udp_port(), free_udp_port()
+    # the observer binds its GCS port itself (port 0: the OS picks one and it stays ours), so
+    # no other process of a parallel suite can take it between a free_udp_port() and the bind
+    # (a fresh-clone CI run lost the whole corpus to that race once: EADDRINUSE)
+    obs = Observer(0)
+    gcs_port = obs.client.sock.getsockname()[1]
+    port = free_udp_port()
     env = dict(os.environ, MAVSDK_SERVER_PORT=str(free_tcp_port()), PYTHONUNBUFFERED="1")
-    obs = Observer(gcs_port)
     tmp = tempfile.mkdtemp(prefix="uam-client-")
     argv = [a.format(url=f"udpin://127.0.0.1:{port}", pym=f"udpin:127.0.0.1:{port}", tmp=tmp)
             for a in case.argv]
