@@ -39,6 +39,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba.core.errors import NumbaError
 
 from uam_offboard.control import Reference, VehicleState
 from uam_offboard.control.layout import REF_LAYOUT
@@ -383,7 +384,8 @@ class Flight:
                 bool(m.adapt), law.attitude_loop, tab, snap.pos_ned_m, snap.vel_ned_m_s,
                 snap.q_ned, snap.omega_frd_rad_s, snap.arm_rad, snap.arm_rate_rad_s,
                 self.home_ned_m, law.buf, fb)
-        except Exception:  # noqa: BLE001 - numba refused the types (lists...): Python path
+        except NumbaError:   # numba refused the types (lists...): the Python path; a bug in
+            # the kernel (an IndexError...) is not caught here and ends the tick as any other
             self._fast_refused = True         # (for the rest of the flight: numba would try
             self._fast = None                 # to compile for the new types every tick)
             return False

@@ -29,6 +29,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba.core.errors import NumbaError
 
 from uam_offboard.control import ControlOutput, Reference, UamController, VehicleState
 from uam_offboard.control.fused import (
@@ -141,7 +142,8 @@ def state_from_telemetry(snap, home_ned_m: np.ndarray, out: VehicleState,
         ok = state_from_ned_into(snap.pos_ned_m, snap.vel_ned_m_s, snap.q_ned,
                                  snap.omega_frd_rad_s, home_ned_m, predict_s, out.pos_m,
                                  out.vel_m_s, out.euler_rad, out.omega_b_rad_s)
-    except Exception:  # noqa: BLE001 - numba refused the types (lists...): the slow way
+    except NumbaError:   # numba refused the types (lists...): the slow way (a kernel bug
+        # is not caught: it raises as any other)
         ok = False
     if not ok:
         _state_from_ned(snap, home_ned_m, predict_s, out)

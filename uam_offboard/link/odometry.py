@@ -202,10 +202,10 @@ def subscribe_odometry_struct(telemetry, callback):
     byref = ctypes.byref
 
     def c_callback(c_data, _ud):
+        # the cache counts the malformed messages itself (bad_messages); anything else it
+        # raises is a bug, which ctypes reports (sys.unraisablehook) and the C side survives
         try:
             callback(c_data)
-        except Exception:  # noqa: BLE001 - nothing may raise into ctypes; the cache counts
-            pass
         finally:
             destroy(byref(c_data))
 
