@@ -85,7 +85,10 @@ def test_the_compiled_norm_is_numpys_dot_on_this_machine():
     norm and quotients with numpy's q / n."""
     from uam_offboard.sim import blasnorm
     if not blasnorm.EXACT:
-        pytest.skip("numpy's BLAS here sums differently: the callers use numpy's dot")
+        # numpy's BLAS here sums differently: the verdict must be the import sample's own
+        # (reproducible), so the callers stay on numpy's dot
+        assert not blasnorm.agrees_with_numpy(blasnorm._sample())
+        return
     rng = np.random.default_rng(77)
     qs = np.vstack([rng.standard_normal((20000, 4)),
                     rng.standard_normal((5000, 4)) * np.exp(rng.uniform(-60, 60, (5000, 1))),
