@@ -253,7 +253,7 @@ def run_case(case: Case) -> Record:
     # no other process of a parallel suite can take it between a free_udp_port() and the bind
     # (a fresh-clone CI run lost the whole corpus to that race once: EADDRINUSE)
     obs = Observer(0)
-    gcs_port = obs.client.sock.getsockname()[1]
+    gcs_port = obs.client.port
     port = free_udp_port()
     env = dict(os.environ, MAVSDK_SERVER_PORT=str(free_tcp_port()), PYTHONUNBUFFERED="1")
     tmp = tempfile.mkdtemp(prefix="uam-client-")

@@ -217,6 +217,12 @@ class ScriptClient:
         self.recent: deque = deque(maxlen=5000)
         self._pending: deque = deque(maxlen=50_000)
 
+    @property
+    def port(self) -> int:
+        """The port it is bound to (``ScriptClient(0)``: the one the OS picked, held from
+        the bind on, so no other process can take it between choosing and binding)."""
+        return self.sock.getsockname()[1]
+
     def close(self) -> None:
         self.sock.close()
 
