@@ -90,21 +90,24 @@ def test_with_the_timerfd_the_tick_runs_straight_from_the_timers_callback_with_n
 
     def on_tick(t):
         tasks.append(asyncio.current_task())
-        threads.append(threading.active_count())
+        threads.append(frozenset(threading.enumerate()))
         if len(tasks) == 11:
             counts["at10"] = counts["handles"]
         if len(tasks) == 61:
             counts["at60"] = counts["handles"]
         return len(tasks) >= 61
 
-    n0 = threading.active_count()
+    n0 = frozenset(threading.enumerate())
     ev.Handle._run = counting
     try:
         _run(tk, on_tick)
     finally:
         ev.Handle._run = real_run
     assert tasks and all(task is None for task in tasks)
-    assert max(threads) == n0
+    # no thread the ticker started: every thread alive in a tick was alive before (a count
+    # would also see a thread of an earlier test on this worker ending meanwhile: 1 != 2
+    # once in a CI run beside a CPU hog)
+    assert all(th <= n0 for th in threads), [th - n0 for th in threads if not th <= n0][:1]
     assert counts["at60"] - counts["at10"] == 50      # 50 calls, 50 loop callbacks
 
 
