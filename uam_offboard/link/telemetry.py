@@ -34,6 +34,7 @@ from __future__ import annotations
 import json
 import math
 import time
+from threading import get_ident
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -41,6 +42,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from uam_offboard.link.odometry import rotate_frd_to_ned
+from uam_offboard.link.threadstate import pin_this_thread
 
 __all__ = ["TelemetryCache", "TelemetrySnapshot", "TruthSample", "SideChannels"]
 
@@ -164,6 +166,7 @@ class TelemetryCache:
         self.status_seq = 0
         self._status: deque[tuple[float, str, str]] = deque(maxlen=status_lines)
         self.bad_messages = 0          # mavlink_direct payloads we could not read
+        self._threads_seen: set[int] = set()   # the callbacks' threads (_touch)
 
     def set_side_channels(self, side_channels: SideChannels) -> None:
         """The names of the arm and truth streams to read (before the first message)."""
@@ -190,6 +193,9 @@ class TelemetryCache:
 
     # ------------------------------------------------------------------ writers
     def _touch(self) -> float:
+        if get_ident() not in self._threads_seen:     # a callback thread not seen yet: keep
+            self._threads_seen.add(get_ident())       # its Python thread state (threadstate.py)
+            pin_this_thread()
         t = self._clock()
         self.last_rx_s = t
         return t
