@@ -34,10 +34,10 @@ from __future__ import annotations
 import json
 import math
 import time
-from threading import get_ident
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from threading import get_ident
 
 import numpy as np
 
