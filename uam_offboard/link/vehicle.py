@@ -97,6 +97,7 @@ class VehicleLink:
         self._param = None
         self._direct = None
         self._attitude_cls = None
+        self._attitude_direct = None     # send_attitude's C call (_direct_attitude)
         self._pool = ThreadPoolExecutor(max_workers=3, thread_name_prefix="mavsdk-call")
         self._send_lock = threading.Lock()    # orders setpoint sends vs. the watchdog's stop
         self._setpoints_blocked = False       # set by stop_offboard*: nothing more is sent
@@ -162,6 +163,7 @@ class VehicleLink:
         s = self._system
         self._action = Action(s)
         self._offboard = Offboard(s)
+        self._attitude_direct = self._direct_attitude(self._offboard)
         self._telemetry = Telemetry(s)
         self._param = Param(s)
         self._direct = MavlinkDirect(s)
@@ -545,21 +547,60 @@ class VehicleLink:
     def send_attitude(self, roll_deg: float, pitch_deg: float, yaw_deg: float,
                       thrust_norm: float) -> bool:
         """One SET_ATTITUDE_TARGET (MAVSDK builds q from these ZYX Euler angles, NED).
-        Refuses non-finite values and anything after a stop. Returns True when sent."""
+        Refuses non-finite values and anything after a stop. Returns True when sent.
+
+        The hot path (250 calls a second) fills one preallocated ``AttitudeCStruct`` and
+        calls MAVSDK's C function itself (:meth:`_direct_attitude`): what
+        ``Offboard.set_attitude`` does without its per-call ``Attitude`` and C struct, its
+        result enum and its method lookups (~20 us of a cold tick in flight). It reads the
+        plugin's handle every call and refuses a null one, as the wrapper's
+        ``_require_handle`` does; a result other than SUCCESS raises the wrapper's own
+        ``OffboardError``. Where the private parts are missing the public call is used."""
         if not (math.isfinite(roll_deg) and math.isfinite(pitch_deg) and math.isfinite(yaw_deg)
                 and 0.0 <= thrust_norm <= 1.0) or self._offboard is None:
             return False
-        att = self._attitude_cls(roll_deg, pitch_deg, yaw_deg, thrust_norm)
         with self._send_lock:
             if self._setpoints_blocked:
                 return False
+            off = self._offboard
             try:
-                self._offboard.set_attitude(att)
+                direct = self._attitude_direct
+                if direct is not None and direct[0] is off:
+                    _, fn, cs, ok, err = direct
+                    handle = off._handle
+                    if not handle:
+                        raise RuntimeError("Offboard plugin used after destroy()")
+                    cs.roll_deg, cs.pitch_deg, cs.yaw_deg, cs.thrust_value = (
+                        roll_deg, pitch_deg, yaw_deg, thrust_norm)
+                    code = fn(handle, cs)
+                    if code != ok:
+                        err(code, roll_deg, pitch_deg, yaw_deg, thrust_norm)
+                else:
+                    off.set_attitude(self._attitude_cls(roll_deg, pitch_deg, yaw_deg,
+                                                        thrust_norm))
             except self._mavsdk_error:
                 self.setpoint_errors += 1
                 return False
         self.setpoints_sent += 1
         return True
+
+    def _direct_attitude(self, off):
+        """(plugin, C function, its C struct, SUCCESS's code, raise-the-error) for
+        :meth:`send_attitude`, or None where this MAVSDK has not the parts used."""
+        try:
+            from mavsdk.plugins.offboard import offboard as O
+
+            fn = off._lib.mavsdk_offboard_set_attitude
+            cs = O.AttitudeCStruct()
+            ok = int(O.OffboardResult.SUCCESS)
+            att_cls, err_cls, res_cls = O.Attitude, O.OffboardError, O.OffboardResult
+            _ = off._handle
+        except (ImportError, AttributeError):
+            return None
+
+        def err(code, *values):
+            raise err_cls(res_cls(code), "set_attitude()", att_cls(*values))
+        return (off, fn, cs, ok, err)
 
     def send_arm(self, angles_rad) -> bool:
         """Command both joints (MAV_CMD_DO_SET_ACTUATOR via Action.set_actuator, without
