@@ -250,3 +250,37 @@ def test_inputs_numba_does_not_take_fall_back_to_the_python_path_once_for_good()
         oa = a.tick(t, s)
         _assert_same_tick(a, b, oa, pickle.loads(pickle.dumps(b.tick(t, s))), i)
     assert a.fast_ticks == 60 and a._fast_refused
+
+
+def _arg_types(args) -> tuple:
+    from numba import typeof
+    return tuple(typeof(a) for a in args)
+
+
+def test_the_warm_up_compiles_what_the_first_tracking_tick_calls(monkeypatch):
+    """``Flight.preflight_done`` (``Flight.warm_up``) calls the compiled tracking tick with the
+    argument types the flight's own ticks then pass - on a cold numba cache the compile
+    happens there, before arming, not at the first tracking tick (where it stalled the loop
+    past the watchdog) - and the warm-up changes nothing of the flight (the offline flight's
+    summary is the same with and without it)."""
+    import uam_offboard.flight.core as core
+
+    calls = []
+    real = core.tracking_step
+
+    def recording(*args):
+        calls.append(_arg_types(args))
+        return real(*args)
+
+    monkeypatch.setattr(core, "tracking_step", recording)
+    m = load_mission(ROOT / "missions" / "polygon_1m8.yaml")
+    with_warm = fly_offline(m, options=OfflineOptions(land=False))
+    assert len(calls) > 1000
+    warm, flown = calls[0], set(calls[1:])
+    assert flown == {warm}
+    n_flown = len(calls) - 1
+    monkeypatch.setattr(Flight, "warm_up", lambda self, snap: False)
+    calls.clear()
+    without = fly_offline(m, options=OfflineOptions(land=False))
+    assert set(calls) == {warm} and len(calls) == n_flown
+    assert pickle.dumps(with_warm) == pickle.dumps(without)

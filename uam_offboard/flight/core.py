@@ -233,8 +233,34 @@ class Flight:
                                               hover_thrust_norm=hover_thrust_norm,
                                               thr_mdl_fac=thr_mdl_fac,
                                               attitude_lead_s=self.attitude_lead_s)
+        self.warm_up(snap)
         obs = observe(snap, self.home_ned_m, self._link_lost_s, (), self.obs)
         return self.machine.preflight_done(t_abs_s - self.t0_s, obs)
+
+    def warm_up(self, snap) -> bool:
+        """Compile (or load from numba's cache) the compiled tracking tick before the flight:
+        a fresh install (or any edit of a kernel source, ``_numba_cache``) otherwise compiles
+        it at the first tracking tick, seconds inside the loop, and the loop watchdog ends the
+        flight (measured: the README's polygon on a cold cache, Hold at t = 19.75 s). One
+        call with this flight's argument types (the snapshot's arrays, home, the mission's
+        reference table) on copies of the buffers the call writes: nothing of the flight
+        changes, and the first tracking tick sets its buffers up afresh. True when it ran."""
+        if self.control is None:
+            return False
+        fx = self._fast_setup(self.mission)
+        self._fast = None
+        if fx is None:
+            return False
+        _, ctl, tab, _, fb, _, _ = fx
+        law = ctl.controller
+        try:
+            tracking_step(0.0, 0.0, False, 0.0, float(self.period_s), predict_s_of(math.inf),
+                          False, False, law.attitude_loop, tab, snap.pos_ned_m,
+                          snap.vel_ned_m_s, snap.q_ned, snap.omega_frd_rad_s, snap.arm_rad,
+                          snap.arm_rate_rad_s, self.home_ned_m, law.buf.copy(), fb.copy())
+        except NumbaError:      # types numba does not take: the flight takes the Python path
+            return False
+        return True
 
     def refuse(self, t_abs_s: float, reason: str) -> list[Action]:
         return self.machine.refuse(t_abs_s - self.t0_s, reason)
