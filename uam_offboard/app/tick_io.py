@@ -11,13 +11,16 @@ import re
 from pathlib import Path
 
 import numpy as np
+from numba import njit, types
+from numba.core.errors import NumbaError
 
+from uam_offboard import _numba_cache
 from uam_offboard.control import UamController, VehicleState
 from uam_offboard.control.layout import OUT_LAYOUT
 from uam_offboard.flight.sequencer import Step
 from uam_offboard.flight.setpoint import state_from_telemetry
 from uam_offboard.flight.vocabulary import Flag
-from uam_offboard.frames import euler_zup_to_ned, frd_to_flu, ned_to_zup, zup_to_ned
+from uam_offboard.frames import _SV, euler_zup_to_ned, frd_to_flu, ned_to_zup, zup_to_ned
 from uam_offboard.link.telemetry import TelemetrySnapshot
 from uam_offboard.records import FlightLog, FlightRecord, TruthRecord
 from uam_offboard.records.flightlog import (
@@ -29,7 +32,9 @@ from uam_offboard.records.flightlog import (
 from uam_offboard.rotations import euler_rates_matrix_Q, quat_to_euler_zyx
 
 __all__ = ["TickRecorder", "fly_summary", "open_flight_log", "fill_record", "fill_control_terms", "fill_truth",
-           "update_view", "warm_up_kernels", "DASH_EVERY_S"]
+           "fill_record_fast", "update_view", "warm_up_kernels", "DASH_EVERY_S"]
+
+_numba_cache.install()
 
 log = logging.getLogger(__name__)
 
@@ -108,6 +113,100 @@ def fill_control_terms(rec, control) -> None:
         v[dst] = o[src]
 
 
+# fill_record_fast: the record's array columns, in the kernel's argument order (their starts)
+_FAST_GROUPS = ("pos_ned_m", "vel_ned_m_s", "q_ned", "euler_ned_rad", "omega_frd_rad_s",
+                "arm_rad", "arm_rate_rad_s", "ref_pos_ned_m", "ref_vel_ned_m_s",
+                "ref_acc_ned_m_s2", "ref_arm_rad", "q_d_ned", "euler_d_ned_rad")
+_FAST_SCALARS = ("t_s", "timestamp_us", "lateness_ms", "period_ms", "pos_age_ms", "overruns",
+                 "ref_yaw_ned_rad", "thrust_norm")
+_FAST_COLS = np.array([_IX[k] for k in _FAST_GROUPS + _FAST_SCALARS], dtype=np.int64)
+# the controller columns <- its output vector, element by element (dst, src)
+_FAST_CTRL = np.array([(d, s) for dst, src in _CONTROL_TERMS
+                       for d, s in zip(range(dst.start, dst.stop), range(src.start, src.stop),
+                                       strict=True)], dtype=np.int64).reshape(-1, 2)
+
+
+# an explicit signature: any other argument types are refused (TypeError), never compiled
+# anew in flight (a compilation would stall the loop for seconds)
+_F8 = types.float64
+_FILL_ROW_SIG = types.void(_F8[::1], types.int64[::1], types.int64[:, ::1], *([_F8[:]] * 16),
+                           *([_F8] * 8), types.boolean)
+
+
+@njit(_FILL_ROW_SIG, cache=True, nogil=True)
+def _fill_row(v, cols, ctrl, pos, vel, q, omega, arm, arm_rate, eul_zup, ref_pos, ref_vel,
+              ref_acc, ref_arm, sp_q, sp_e, ctl_out, home, sv, t_s, ts_us, lateness_ms,
+              period_ms, pos_age_ms, overruns, ref_yaw, thrust_norm, with_ctrl):
+    """:func:`fill_record` + :func:`fill_control_terms` of a tick with a reference, a
+    setpoint and the flight's state: the same IEEE operations (frames.py's S as products by
+    +-1.0, euler_zup_to_ned's negations), one call."""
+    for k in range(3):
+        v[cols[0] + k] = pos[k]
+        v[cols[1] + k] = vel[k]
+    for k in range(4):
+        v[cols[2] + k] = q[k]
+    v[cols[3]] = eul_zup[0]                       # euler_zup_to_ned: (r, -p, -y)
+    v[cols[3] + 1] = -eul_zup[1]
+    v[cols[3] + 2] = -eul_zup[2]
+    for k in range(3):
+        v[cols[4] + k] = omega[k]
+    for k in range(2):
+        v[cols[5] + k] = arm[k]
+        v[cols[6] + k] = arm_rate[k]
+    # zup_to_ned(ref.pos_m) + home_ned_m etc.: products by frames' sign vector ``sv`` read
+    # at run time (a constant -1.0 would be folded into a negation, which flips a NaN's sign
+    # where numpy's product keeps it)
+    for k in range(3):
+        v[cols[7] + k] = ref_pos[k] * sv[k] + home[k]
+        v[cols[8] + k] = ref_vel[k] * sv[k]
+        v[cols[9] + k] = ref_acc[k] * sv[k]
+    for k in range(2):
+        v[cols[10] + k] = ref_arm[k]
+    for k in range(4):
+        v[cols[11] + k] = sp_q[k]
+    for k in range(3):
+        v[cols[12] + k] = sp_e[k]
+    v[cols[13]] = t_s
+    v[cols[14]] = ts_us
+    v[cols[15]] = lateness_ms
+    v[cols[16]] = period_ms
+    v[cols[17]] = pos_age_ms
+    v[cols[18]] = overruns
+    v[cols[19]] = -ref_yaw                         # euler_zup_to_ned(0, 0, yaw)[2]
+    v[cols[20]] = thrust_norm
+    if with_ctrl:
+        for i in range(ctrl.shape[0]):
+            v[ctrl[i, 0]] = ctl_out[ctrl[i, 1]]
+
+
+def fill_record_fast(rec, *, t_s: float, now_s: float, snap, tick, out, home_ned_m,
+                     overruns: int, euler_zup_rad, ctl_out) -> bool:
+    """:func:`fill_record` (and, with ``ctl_out``, :func:`fill_control_terms`) in one
+    compiled call, for a tick with a reference, a setpoint, an attitude sample and the
+    flight's state angles ``euler_zup_rad`` (a tracking tick): the same row, bit for bit
+    (tests/unit/test_app_record_fast.py). False when the tick is not such a tick or numba
+    refused the arguments' types: nothing was written, take :func:`fill_record`."""
+    sp, ref = out.setpoint, out.ref
+    if sp is None or ref is None or euler_zup_rad is None or not snap.attitude_seq:
+        return False
+    age = snap.age_posvel_s
+    try:
+        _fill_row(rec.values, _FAST_COLS, _FAST_CTRL, snap.pos_ned_m, snap.vel_ned_m_s,
+                  snap.q_ned, snap.omega_frd_rad_s, snap.arm_rad, snap.arm_rate_rad_s,
+                  euler_zup_rad, ref.pos_m, ref.vel_m_s, ref.acc_m_s2, ref.arm_rad, sp.q_ned,
+                  sp.euler_ned_rad, ctl_out if ctl_out is not None else _NO_CTL, home_ned_m, _SV,
+                  t_s, float(int(now_s * 1e6)), tick.lateness_s * 1e3, tick.period_s * 1e3,
+                  age * 1e3 if math.isfinite(age) else math.nan, float(overruns),
+                  float(ref.yaw_rad), sp.thrust_norm if sp.valid else math.nan,
+                  ctl_out is not None)
+    except (TypeError, NumbaError):     # an argument of another type (a test's list, ...)
+        return False
+    return True
+
+
+_NO_CTL = np.zeros(1)
+
+
 def fill_truth(r, tr, *, t_s: float, ts_us: int, euler_zup_rad) -> None:
     """The sim's truth side channel, in the record's z-up terms."""
     r.t_s = t_s
@@ -179,6 +278,7 @@ class TickRecorder:
         self._last_truth_seq = 0
         self._dash_next = 0.0
         self.fault_seen = False     # FlightLog.fault, once said (polled every tick)
+        self.fast = True            # fill_record_fast where it applies (False: Python only)
 
     def vehicle_texts(self, cache) -> tuple[str, ...]:
         """The STATUSTEXT lines since the last call: logged, warnings shown; returned."""
@@ -197,12 +297,20 @@ class TickRecorder:
                watchdog_tripped: bool) -> None:
         rec, t = self.rec, now - self.t0_s
         flags = out.flags | (int(Flag.WATCHDOG) if watchdog_tripped else 0)
-        eul_ned = fill_record(rec, t_s=t, now_s=now, snap=snap, tick=tick, out=out,
-                              home_ned_m=flight.home_ned_m, overruns=ticker.stats.overruns,
-                              euler_zup_rad=flight.state.euler_rad if out.ref is not None
-                              else None)
-        if out.setpoint is not None and flight.control.output_ready:
-            fill_control_terms(rec, flight.control)
+        eul_zup = flight.state.euler_rad if out.ref is not None else None
+        ctl = (flight.control.controller.out if out.setpoint is not None
+               and flight.control.output_ready else None)
+        if self.fast and fill_record_fast(rec, t_s=t, now_s=now, snap=snap, tick=tick,
+                                          out=out, home_ned_m=flight.home_ned_m,
+                                          overruns=ticker.stats.overruns,
+                                          euler_zup_rad=eul_zup, ctl_out=ctl):
+            eul_ned = None                  # (in the row: read back for the view)
+        else:
+            eul_ned = fill_record(rec, t_s=t, now_s=now, snap=snap, tick=tick, out=out,
+                                  home_ned_m=flight.home_ned_m,
+                                  overruns=ticker.stats.overruns, euler_zup_rad=eul_zup)
+            if ctl is not None:
+                fill_control_terms(rec, flight.control)
         v = rec.values
         v[_I_CTRL_VALID] = 1 if out.valid else 0
         v[_I_PHASE] = int(flight.machine.phase)
@@ -230,6 +338,8 @@ class TickRecorder:
         if now >= self._dash_next:
             self._dash_next = now + DASH_EVERY_S
             m = flight.machine
+            if eul_ned is None:
+                eul_ned = tuple(v[_SL["euler_ned_rad"]].tolist())
             update_view(self.dash.view, snap=snap, out=out, eul_ned=eul_ned,
                         home_ned_m=flight.home_ned_m, stats=ticker.stats, rate_hz=self.rate_hz,
                         phase_name=m.phase.name, mission=self.mission,
