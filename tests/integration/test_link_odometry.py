@@ -227,7 +227,7 @@ def _hover(tmp_path, args=()):
 def test_a_hover_flown_on_odometry(tmp_path):
     runner, s, log = _hover(tmp_path)
     assert s["completed"] is True, s["failsafes"]
-    assert runner.cache.state_source == "ODOMETRY"
+    assert runner.cache.state_source == "ODOMETRY" and runner.link.odometry_path == "poll"
     assert not [e for e in log.events if e.text.startswith("telemetry:")]
     track = log["phase"] == int(Phase.TRACKING)
     assert track.sum() > 100
@@ -246,3 +246,56 @@ def test_a_hover_without_odometry_flies_as_before_with_one_warning(tmp_path):
     assert texts == ["telemetry: ODOMETRY at 100 Hz not used (DENIED); flying on "
                      "LOCAL_POSITION_NED + ATTITUDE_QUATERNION at 100 Hz"]
     assert max(s["mean_abs_error_m"]) < 0.02
+
+
+async def _listen_poll(port: int, seconds: float = 2.0):
+    """The link on its default path (ODOMETRY polled at the snapshot), and beside it a ctypes
+    struct subscription of the same messages recording (time_usec -> the 13 numbers)."""
+    from uam_offboard.link.odometry import subscribe_odometry_struct
+
+    link = VehicleLink(f"udpin://127.0.0.1:{port}")
+    calls = _counting(link)
+    seen: dict[int, list[float]] = {}
+
+    def record(o):
+        p, q, v, w = o.position_body, o.q, o.velocity_body, o.angular_velocity_body
+        seen[int(o.time_usec)] = [p.x_m, p.y_m, p.z_m, v.x_m_s, v.y_m_s, v.z_m_s, q.w, q.x,
+                                  q.y, q.z, w.roll_rad_s, w.pitch_rad_s, w.yaw_rad_s]
+    try:
+        await link.connect(10.0)
+        warnings = await link.set_rates(RATE_HZ)
+        poller = link.cache._poller
+        subscribe_odometry_struct(link._telemetry, record)
+        await asyncio.sleep(0.5)
+        calls.clear()
+        rows = []
+        t0 = time.monotonic()
+        for _ in range(400):                     # snapshots at ~200 Hz, as a loop takes them
+            await asyncio.sleep(1.0 / RATE_HZ)
+            s = link.cache.snapshot()
+            rows.append((s.posvel_seq, s.state_age_s, s.pos_ned_m.copy(),
+                         s.omega_frd_rad_s.copy(), int(poller._last)))
+        wall = time.monotonic() - t0
+        return (warnings, link.odometry_path, link.cache.state_source, dict(calls), rows,
+                seen, wall)
+    finally:
+        await link.close()
+
+
+def test_the_default_path_polls_odometry_and_reads_what_the_callback_reads():
+    port = free_udp_port()
+    with run_sim_process(offboard_port=port, gcs_port=free_udp_port()):
+        warnings, path, source, calls, rows, seen, wall = asyncio.run(_listen_poll(port))
+    assert warnings == [] and path == "poll" and source == "ODOMETRY"
+    assert "odometry" not in calls                 # no subscription, no callback per sample
+    seqs = [r[0] for r in rows]
+    assert all(b >= a for a, b in zip(seqs, seqs[1:], strict=False))
+    assert (seqs[-1] - seqs[0]) / wall > 100       # a new sample on most snapshots
+    assert np.median([r[1] for r in rows]) < 0.01
+    matched = 0
+    for _, _, pos, omega, ts in rows:
+        vals = seen.get(ts)
+        if vals is not None:
+            matched += 1
+            assert pos.tolist() == vals[0:3] and omega.tolist() == vals[10:13]
+    assert matched > 200

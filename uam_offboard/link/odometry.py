@@ -43,7 +43,8 @@ from dataclasses import dataclass
 
 __all__ = ["MAV_FRAME_LOCAL_NED", "MAV_FRAME_BODY_FRD", "MAV_FRAME_LOCAL_FRD",
            "MAV_ESTIMATOR_TYPE_AUTOPILOT", "OdometryVerdict", "odometry_verdict",
-           "rotate_frd_to_ned", "subscribe_odometry_struct", "frame_name", "PROBE_SAMPLES",
+           "rotate_frd_to_ned", "subscribe_odometry_struct", "OdometryPoller", "frame_name",
+           "PROBE_SAMPLES",
            "PROBE_TIMEOUT_S", "CROSSCHECK_POS_M", "CROSSCHECK_VEL_M_S", "CROSSCHECK_ATT_DEG"]
 
 # MAVLink common.xml (the link does not import pymavlink)
@@ -213,3 +214,49 @@ def subscribe_odometry_struct(telemetry, callback):
     handle = lib.mavsdk_telemetry_subscribe_odometry(telemetry._require_handle(), cb, None)
     telemetry._subscriptions[handle] = (cb, lib.mavsdk_telemetry_unsubscribe_odometry)
     return handle
+
+
+class OdometryPoller:
+    """ODOMETRY read at the tick instead of pushed per message (round 5, docs/flying.md
+    "Round 5"): MAVSDK keeps the latest sample (``TelemetryImpl::process_odometry`` stores it
+    on its I/O thread whether or not anyone subscribed), and the getter
+    ``mavsdk_telemetry_odometry`` copies it out. No subscription means no per-message hop
+    onto MAVSDK's user-callback thread, which is what a callback costs (measured: a compiled
+    callback saved nothing over the ctypes one; polling saved ~2 points of a core at 250 Hz).
+
+    :meth:`poll` returns MAVSDK's C struct (the same attribute names as the callback's) when
+    it holds a sample not seen before (its ``time_usec`` changed and is not 0), else None;
+    the caller reads it before the next poll. Raises AttributeError at construction where
+    this MAVSDK has not the private parts used (``_lib``, ``_handle``): the link then
+    subscribes the ctypes callback instead."""
+
+    __slots__ = ("_telemetry", "_get", "_destroy", "_struct", "_ref", "_last")
+
+    def __init__(self, telemetry):
+        import ctypes
+
+        from mavsdk.plugins.telemetry import telemetry as T
+
+        lib = telemetry._lib
+        self._telemetry = telemetry
+        self._get = lib.mavsdk_telemetry_odometry
+        self._destroy = lib.mavsdk_telemetry_odometry_destroy
+        _ = telemetry._handle
+        self._struct = T.OdometryCStruct()
+        self._ref = ctypes.byref(self._struct)
+        self._last = 0
+
+    def poll(self):
+        handle = self._telemetry._handle
+        if not handle:                     # the plugin destroyed (the link closed)
+            return None
+        s, ref = self._struct, self._ref
+        self._get(handle, ref)
+        try:
+            ts = s.time_usec
+        finally:
+            self._destroy(ref)             # MAVSDK's covariance arrays (the numbers stay)
+        if ts == self._last or ts == 0:
+            return None
+        self._last = ts
+        return s

@@ -148,6 +148,8 @@ class TelemetryCache:
         self._odom_on = False          # the snapshot reads ODOMETRY (use_odometry)
         self._odom_body_vel = False    # its velocity comes in body FRD: rotate to NED
         self._odom_seq0 = 0            # posvel_seq / attitude_seq when it switched
+        self._poller = None            # use_odometry_poll: ODOMETRY read at each snapshot
+        self._poll_prev_s = None       # ... the time of the previous poll
         self._arm = [None, None, None, None]   # per side_channels.arm: (t_rx, value)
         self._truth_parts: dict[str, tuple[int, tuple[float, float, float]]] = {}
         self._truth: TruthSample | None = None
@@ -173,6 +175,18 @@ class TelemetryCache:
         self.side_channels = side_channels
         self._arm_index = {n: i for i, n in enumerate(side_channels.arm)}
         self._truth_names = frozenset(side_channels.truth)
+
+    def use_odometry_poll(self, poller) -> None:
+        """Read ODOMETRY by polling ``poller`` (``link/odometry.py`` :class:`OdometryPoller`)
+        at each snapshot instead of from :meth:`on_odometry` (after :meth:`use_odometry`).
+        A sample a poll finds new arrived after the previous poll and by this one: its
+        receive time is taken as the midpoint of the two (the expected arrival for a phase
+        uniform over the interval). The callback path knew it exactly; there the age the law
+        predicts by is a constant between 0 and one interval set by the phase between the
+        vehicle's stream and the loop (0.6-3.2 ms in four 250 Hz flights), here it is half
+        the interval on the tick that first sees the sample (docs/flying.md "Round 5")."""
+        self._poller = poller
+        self._poll_prev_s = None
 
     def use_odometry(self, *, velocity_ned: bool = True) -> None:
         """Read position, velocity, attitude and rates from ODOMETRY from now on (one sample,
@@ -218,7 +232,10 @@ class TelemetryCache:
         """MAVSDK ``odometry`` callback: a ``Telemetry.Odometry`` or its C struct (the same
         attribute names). Position NED, quaternion FRD -> NED, velocity NED (rotated here
         when it comes in body FRD), body rates FRD: one tuple, one assignment."""
-        t = self._touch()
+        self._odometry_at(self._touch(), o)
+
+    def _odometry_at(self, t: float, o) -> None:
+        """Store sample ``o`` as received at ``t`` (see :meth:`on_odometry`)."""
         try:
             p, q, v, w = o.position_body, o.q, o.velocity_body, o.angular_velocity_body
             qw, qx, qy, qz = q.w, q.x, q.y, q.z
@@ -341,6 +358,14 @@ class TelemetryCache:
         s = out if out is not None else TelemetrySnapshot()
         now = self._clock() if now_s is None else now_s
         s.t_s = now
+        if self._poller is not None and self._odom_on:
+            o = self._poller.poll()
+            prev, self._poll_prev_s = self._poll_prev_s, now
+            if o is not None:
+                t_rx = now if prev is None or prev > now else 0.5 * (prev + now)
+                self._odometry_at(t_rx, o)
+                if t_rx > self.last_rx_s:
+                    self.last_rx_s = t_rx
         od = self._odom if self._odom_on else None
         if od is not None:
             # one estimator sample: one receive time, one sequence number for all four

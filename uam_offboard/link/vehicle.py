@@ -37,6 +37,7 @@ from uam_offboard.link.log import route_mavsdk_log
 from uam_offboard.link.odometry import (
     PROBE_SAMPLES,
     PROBE_TIMEOUT_S,
+    OdometryPoller,
     OdometryVerdict,
     odometry_verdict,
     subscribe_odometry_struct,
@@ -50,10 +51,12 @@ log = logging.getLogger(__name__)
 
 DEFAULT_URL = "udpin://0.0.0.0:14540"
 #: how the ODOMETRY samples reach the cache once the app flies on them (docs/flying.md
-#: "Round 4: ODOMETRY"): "struct" MAVSDK's C struct read in a ctypes callback (the default,
-#: cheapest), "telemetry" MAVSDK-Python's ``subscribe_odometry`` objects, "direct"
-#: ``mavlink_direct``'s JSON, "off" never (fly on LOCAL_POSITION_NED + ATTITUDE_QUATERNION)
-ODOMETRY_PATHS = ("struct", "telemetry", "direct", "off")
+#: "Round 4: ODOMETRY", "Round 5"): "poll" MAVSDK's latest sample read at each snapshot,
+#: no subscription (the default: no per-message hop onto MAVSDK's callback thread), "struct"
+#: MAVSDK's C struct read in a ctypes callback, "telemetry" MAVSDK-Python's
+#: ``subscribe_odometry`` objects, "direct" ``mavlink_direct``'s JSON, "off" never (fly on
+#: LOCAL_POSITION_NED + ATTITUDE_QUATERNION)
+ODOMETRY_PATHS = ("poll", "struct", "telemetry", "direct", "off")
 # MAV_CMD_DO_SET_ACTUATOR value 1.0 <-> +90 deg at the joint [rad]: the built-in sim's servo
 # mapping (sim/commander.py ARM_JOINT_RAD_PER_UNIT; a unit test pins the two together).
 ARM_RAD_PER_UNIT = math.pi / 2.0
@@ -81,7 +84,7 @@ class VehicleLink:
     """
 
     def __init__(self, url: str = DEFAULT_URL, *, clock: Callable[[], float] = time.monotonic,
-                 odometry: str = "struct"):
+                 odometry: str = "poll"):
         if odometry not in ODOMETRY_PATHS:
             raise ValueError(f"odometry: expected one of {', '.join(ODOMETRY_PATHS)}, got "
                              f"{odometry!r}")
@@ -385,6 +388,11 @@ class VehicleLink:
             return False
         c.use_odometry(velocity_ned=verdict.velocity_ned)
         via = self.odometry_via
+        if via == "poll":
+            try:
+                c.use_odometry_poll(OdometryPoller(t))
+            except AttributeError:       # this MAVSDK's wrapper differs: the callback
+                via = "struct"
         if via == "struct":
             try:
                 self._odometry_handle = subscribe_odometry_struct(t, c.on_odometry)
