@@ -12,8 +12,10 @@ Streams (MAVLink message -> MAVSDK subscription -> field here):
 - LOCAL_POSITION_NED -> ``position_velocity_ned`` -> ``pos_ned_m``, ``vel_ned_m_s``
 - ATTITUDE_QUATERNION -> ``attitude_quaternion`` -> ``q_ned`` (NED <- FRD, w first)
 - ATTITUDE / ATTITUDE_QUATERNION -> ``attitude_angular_velocity_body`` -> ``omega_frd_rad_s``
-- ODOMETRY -> ``odometry`` (or its C struct, ``link/odometry.py``) -> all four of one
-  estimator sample, once :meth:`TelemetryCache.use_odometry` switched the snapshot to it
+- ODOMETRY -> polled at each snapshot (:meth:`TelemetryCache.use_odometry_poll`,
+  ``link/odometry.py`` ``OdometryPoller``: no callback per sample) or the ``odometry``
+  callback (its C struct) -> all four of one estimator sample, once
+  :meth:`TelemetryCache.use_odometry` switched the snapshot to it
   (the link decides, before the flight: docs/flying.md "Round 4: ODOMETRY"); the three
   above stay subscribed, at a low rate, as the fallback and the frames' cross-check
 - DEBUG_FLOAT_ARRAY named :attr:`SideChannels.arm_array` (``data[0:4]``: joint 1, joint 2
