@@ -39,7 +39,6 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from threading import get_ident
 
 import numpy as np
 
@@ -170,7 +169,6 @@ class TelemetryCache:
         self.status_seq = 0
         self._status: deque[tuple[float, str, str]] = deque(maxlen=status_lines)
         self.bad_messages = 0          # mavlink_direct payloads we could not read
-        self._threads_seen: set[int] = set()   # the callbacks' threads (_touch)
 
     def set_side_channels(self, side_channels: SideChannels) -> None:
         """The names of the arm and truth streams to read (before the first message)."""
@@ -209,9 +207,7 @@ class TelemetryCache:
 
     # ------------------------------------------------------------------ writers
     def _touch(self) -> float:
-        if get_ident() not in self._threads_seen:     # a callback thread not seen yet: keep
-            self._threads_seen.add(get_ident())       # its Python thread state (threadstate.py)
-            pin_this_thread()
+        pin_this_thread()      # keep this callback thread's Python thread state (threadstate.py)
         t = self._clock()
         self.last_rx_s = t
         return t

@@ -18,8 +18,8 @@ state's counter to zero and the state (and its frame stack) stays.
 :func:`pin_this_thread` does that from inside a callback - the GIL is held there, so the
 extra Ensure only raises the counter - once per foreign thread, and never on a thread
 Python created (those own their state anyway). :meth:`TelemetryCache._touch`, which every
-telemetry callback calls first, calls it on a thread it has not seen; the cost on a seen
-thread is one ``get_ident`` and one set lookup.
+telemetry callback calls first, calls it every time; on a kept thread that is one
+``threading.local`` attribute read.
 
 The state lives until the interpreter ends (CPython frees every thread state of the
 interpreter at finalisation). MAVSDK's threads end when ``Mavsdk.destroy`` joins them; a
@@ -33,8 +33,9 @@ import threading
 
 __all__ = ["pin_this_thread", "pinned_threads", "is_python_thread"]
 
-_pinned: set[int] = set()          # idents of the threads pinned (or looked at and left)
+_mark = threading.local()           # lives in each thread's state: set once that state is kept
 _lock = threading.Lock()
+_pinned_foreign: set[int] = set()   # idents of the foreign threads pinned (tests, reports)
 _ensure = ctypes.pythonapi.PyGILState_Ensure
 _ensure.restype = ctypes.c_int
 _ensure.argtypes = []
@@ -50,14 +51,17 @@ def is_python_thread(ident: int) -> bool:
 def pin_this_thread() -> bool:
     """Keep the calling thread's Python thread state alive (module docstring); True when
     this call pinned it. Idempotent; a Python-created thread is left as it is (False). Call
-    it only with the GIL held (from Python code: always)."""
-    ident = threading.get_ident()
-    if ident in _pinned:
+    it only with the GIL held (from Python code: always).
+
+    Whether this thread is pinned is read from a ``threading.local`` - kept in the thread
+    state itself - not from the thread's ident: a thread of a later MAVSDK instance often
+    gets the ident of an ended one (pthread idents are reused), and an ident-keyed record
+    would leave it unpinned (seen in the suite: a test's second link)."""
+    if getattr(_mark, "kept", False):
         return False
     with _lock:
-        if ident in _pinned:
-            return False
-        _pinned.add(ident)
+        _mark.kept = True               # (on a foreign thread kept by the Ensure below)
+        ident = threading.get_ident()
         if is_python_thread(ident):
             return False
         _ensure()             # the outer Ensure: never released (the thread keeps its state)
@@ -65,9 +69,6 @@ def pin_this_thread() -> bool:
         return True
 
 
-_pinned_foreign: set[int] = set()
-
-
 def pinned_threads() -> frozenset[int]:
-    """The idents of the foreign threads pinned so far."""
+    """The idents of the foreign threads pinned so far (an ident may be a later thread's)."""
     return frozenset(_pinned_foreign)
