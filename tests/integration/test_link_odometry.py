@@ -178,14 +178,18 @@ class NoOdometryVehicle(threading.Thread):
                 except mavlink.MAVError:
                     continue
                 for m in msgs:
-                    if m.get_type() == "COMMAND_LONG":
-                        if m.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
-                            self.asked[int(m.param1)] = m.param2
-                        self._send(mavlink.MAVLink_command_ack_message(
-                            m.command, mavlink.MAV_RESULT_ACCEPTED, 0, 0, m.get_srcSystem(),
-                            m.get_srcComponent()))
+                    self.on_message(m)
         finally:
             self.sock.close()
+
+    def on_message(self, m) -> None:
+        """One message from the app: every command accepted (SET_MESSAGE_INTERVAL noted)."""
+        if m.get_type() == "COMMAND_LONG":
+            if m.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+                self.asked[int(m.param1)] = m.param2
+            self._send(mavlink.MAVLink_command_ack_message(
+                m.command, mavlink.MAV_RESULT_ACCEPTED, 0, 0, m.get_srcSystem(),
+                m.get_srcComponent()))
 
 
 def test_a_pymavlink_vehicle_without_odometry_flies_on_the_two_messages():

@@ -1,40 +1,30 @@
 """``VehicleLink.send_attitude``'s direct C call sends what MAVSDK's public
-``Offboard.set_attitude`` sends, real MAVSDK against a pymavlink vehicle on loopback that
-records every SET_ATTITUDE_TARGET; a destroyed plugin is refused as the wrapper refuses it.
-The vehicle thread ends with the test."""
+``Offboard.set_attitude`` sends, real MAVSDK against a pymavlink vehicle on loopback (the
+odometry tests' vehicle) that records every SET_ATTITUDE_TARGET; a destroyed plugin is
+refused as the wrapper refuses it. The vehicle thread ends with the test."""
 
 from __future__ import annotations
 
 import asyncio
 import math
-import os
-import socket
 import threading
-import time
 
 import pytest
+from test_link_odometry import NoOdometryVehicle
 
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
-
-from uam_offboard.link import VehicleLink  # noqa: E402
-from uam_offboard.rotations import quat_to_euler_zyx  # noqa: E402
-from uam_offboard.sim.launch import free_udp_port  # noqa: E402
+from uam_offboard.link import VehicleLink
+from uam_offboard.rotations import quat_to_euler_zyx
+from uam_offboard.sim.launch import free_udp_port
 
 pytestmark = pytest.mark.integration
 
 
-class RecordingVehicle(threading.Thread):
-    """A PX4-looking heartbeat source that keeps the SET_ATTITUDE_TARGETs it receives."""
+class RecordingVehicle(NoOdometryVehicle):
+    """test_link_odometry's PX4-looking pymavlink vehicle, keeping the SET_ATTITUDE_TARGETs
+    it receives."""
 
     def __init__(self, client_port: int):
-        super().__init__(daemon=True, name="recording-vehicle")
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.settimeout(0.005)
-        self.client = ("127.0.0.1", client_port)
-        self.mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
-        self.stop = threading.Event()
+        super().__init__(client_port)
         self.targets: list = []
         self._arrived = threading.Condition()
 
@@ -43,33 +33,13 @@ class RecordingVehicle(threading.Thread):
         with self._arrived:
             return self._arrived.wait_for(lambda: len(self.targets) > n, timeout_s)
 
-    def run(self) -> None:
-        decoder = mavlink.MAVLink(None)
-        next_hb = 0.0
-        try:
-            while not self.stop.is_set():
-                now = time.monotonic()
-                if now >= next_hb:
-                    next_hb = now + 0.2
-                    hb = mavlink.MAVLink_heartbeat_message(
-                        mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 1, 0,
-                        mavlink.MAV_STATE_STANDBY, 3)
-                    self.sock.sendto(hb.pack(self.mav), self.client)
-                try:
-                    data, _ = self.sock.recvfrom(65535)
-                except (TimeoutError, OSError):
-                    continue
-                try:
-                    msgs = decoder.parse_buffer(data) or []
-                except mavlink.MAVError:
-                    continue
-                new = [m for m in msgs if m.get_type() == "SET_ATTITUDE_TARGET"]
-                if new:
-                    with self._arrived:
-                        self.targets += new
-                        self._arrived.notify_all()
-        finally:
-            self.sock.close()
+    def on_message(self, m) -> None:
+        if m.get_type() == "SET_ATTITUDE_TARGET":
+            with self._arrived:
+                self.targets.append(m)
+                self._arrived.notify_all()
+        else:
+            super().on_message(m)
 
 
 async def _send(port: int, vehicle: RecordingVehicle, setpoints, *, direct: bool):
