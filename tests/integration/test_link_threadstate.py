@@ -67,10 +67,13 @@ def test_mavsdks_callback_thread_keeps_its_python_thread_state(monkeypatch):
 
 
 def test_a_python_thread_is_left_as_it_is():
+    # judged by the record not growing: a Python thread may get the ident of an ended MAVSDK
+    # thread pinned by an earlier test on this worker (pthread idents are reused; CI stop 20)
+    before = pinned_threads()
     got = []
-    th = threading.Thread(target=lambda: got.append((pin_this_thread(), threading.get_ident())))
+    th = threading.Thread(target=lambda: got.append(pin_this_thread()))
     th.start()
     th.join()
-    assert got[0][0] is False and got[0][1] not in pinned_threads()
+    assert got == [False] and pinned_threads() == before
     assert pin_this_thread() is False          # the main thread neither
-    assert threading.get_ident() not in pinned_threads()
+    assert pinned_threads() == before

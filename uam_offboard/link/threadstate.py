@@ -70,5 +70,6 @@ def pin_this_thread() -> bool:
 
 
 def pinned_threads() -> frozenset[int]:
-    """The idents of the foreign threads pinned so far (an ident may be a later thread's)."""
+    """The idents of the foreign threads pinned so far. An ident may since belong to another
+    thread (pthread idents are reused once a thread ends): compare records, not membership."""
     return frozenset(_pinned_foreign)
