@@ -161,3 +161,10 @@ def test_sim_does_not_import_study():
     bad = [f"{mod}:{line}" for mod, target, _, line in _edges("sim")
            if _layer(target) == "study"]
     assert not bad, bad
+
+
+def test_the_fly_driver_stays_thin():
+    # issue 14 item 2: the runner performs the flight core's actions over the link (<= 400
+    # lines); logic that grows in it belongs in flight/ (the rules) or app/tick_io.py (the I/O)
+    n = len((PKG / "app" / "runner.py").read_text().splitlines())
+    assert n <= 400, f"app/runner.py has {n} lines (> 400): move the growth out of the driver"

@@ -32,7 +32,7 @@ import math
 import time
 from collections.abc import Callable
 
-__all__ = ["FlightClock", "MAX_SPEED", "SANE_SPEED"]
+__all__ = ["FlightClock", "SimLag", "MAX_SPEED", "SANE_SPEED"]
 
 MAX_SPEED = 8.0       # fly --sim --speed above this is refused: the loop cannot keep up [x]
 SANE_SPEED = 2.0      # above this fly warns: the polygon flies as in real time up to here on
@@ -79,3 +79,32 @@ class FlightClock:
 
     def __repr__(self) -> str:
         return f"FlightClock(speed={self.speed:g})"
+
+
+class SimLag:
+    """How far a simulator's time fell behind the flight clock over a flight, from its truth
+    samples (``TruthSample``: ``t_rx_s`` on the flight clock, ``time_usec`` on the sim's):
+    the flight-clock time between the arrivals of the first and the latest sample minus the
+    sim time between their stamps. Positive: the sim ran slower than the app's clock (e.g.
+    when it overran at a high ``--speed``). :meth:`see` keeps the first sample (call it each
+    tick until :attr:`first` is set); :meth:`report` is the summary's ``clock``."""
+
+    __slots__ = ("first",)
+
+    def __init__(self):
+        self.first: tuple[float, int] | None = None     # (t_rx_s, time_usec)
+
+    def see(self, truth) -> None:
+        if self.first is None and truth is not None:
+            self.first = (truth.t_rx_s, truth.time_usec)
+
+    def report(self, speed: float, last) -> dict:
+        """``speed``, ``sim_lag_s`` and ``sim_span_s`` (None without truth: a real vehicle),
+        ``last``: the latest truth sample or None."""
+        out = {"speed": speed, "sim_lag_s": None, "sim_span_s": None}
+        if self.first is not None and last is not None:
+            t_rx0, tu0 = self.first
+            sim_span = (last.time_usec - tu0) * 1e-6
+            out["sim_span_s"] = round(sim_span, 4)
+            out["sim_lag_s"] = round((last.t_rx_s - t_rx0) - sim_span, 4)
+        return out

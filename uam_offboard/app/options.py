@@ -9,9 +9,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from uam_offboard.app.preflight import PreflightPolicy
+from uam_offboard.errors import UamError
 from uam_offboard.link import DEFAULT_URL, SideChannels
 
-__all__ = ["FlyOptions", "SIM_SIDE_CHANNELS"]
+__all__ = ["FlyOptions", "SIM_SIDE_CHANNELS", "loop_rate_hz"]
 
 
 def _sim_side_channels() -> SideChannels:
@@ -46,3 +47,15 @@ class FlyOptions:
     # the flight clock runs this many times the wall clock (fly --sim --speed; the sim must
     # run at the same speed): 1 on a real vehicle (app/clock.py)
     speed: float = 1.0
+
+
+def loop_rate_hz(options: FlyOptions, mission) -> float:
+    """The control loop's rate [Hz]: ``--rate``, else the mission's. UamError outside
+    10 .. 250 Hz, or when the mission's watchdog timeout is shorter than 2 loop periods."""
+    rate = float(options.rate_hz or mission.loop_rate_hz)
+    if not 10.0 <= rate <= 250.0:
+        raise UamError(f"--rate {rate:g}: expected 10 .. 250 Hz")
+    if mission.safety.watchdog_timeout_s < 2.0 / rate:
+        raise UamError(f"safety.watchdog_timeout_s {mission.safety.watchdog_timeout_s:g} "
+                       f"s is shorter than 2 loop periods at {rate:g} Hz")
+    return rate

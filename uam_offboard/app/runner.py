@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import gc
 import json
 import logging
 import math
@@ -32,19 +31,21 @@ import signal
 from collections.abc import Callable
 from dataclasses import replace
 
-from uam_offboard.app.clock import FlightClock
+from uam_offboard.app.clock import FlightClock, SimLag
 from uam_offboard.app.dashboard import Dashboard
-from uam_offboard.app.options import SIM_SIDE_CHANNELS, FlyOptions
+from uam_offboard.app.options import SIM_SIDE_CHANNELS, FlyOptions, loop_rate_hz
 from uam_offboard.app.preflight import PreflightRefusal, PreflightRefused, run_preflight
 from uam_offboard.app.tick_io import (
     TickRecorder,
     close_flight_log,
-    command_failure,
     drain_events,
+    final_view,
     fly_summary,
     init_view,
+    log_and_note,
     log_flight_setup,
     open_flight_log,
+    run_command,
     warm_up_kernels,
 )
 from uam_offboard.app.ticker import Ticker
@@ -83,12 +84,7 @@ class FlightRunner:
         self.dash = dashboard or Dashboard(enabled=False)
         self.tick_hook = tick_hook
         self.meta = dict(meta or {})
-        self.rate_hz = float(options.rate_hz or mission.loop_rate_hz)
-        if not 10.0 <= self.rate_hz <= 250.0:
-            raise UamError(f"--rate {self.rate_hz:g}: expected 10 .. 250 Hz")
-        if mission.safety.watchdog_timeout_s < 2.0 / self.rate_hz:
-            raise UamError(f"safety.watchdog_timeout_s {mission.safety.watchdog_timeout_s:g} "
-                           f"s is shorter than 2 loop periods at {self.rate_hz:g} Hz")
+        self.rate_hz = loop_rate_hz(options, mission)
         self.clock = FlightClock(options.speed)
         self.link = VehicleLink(options.connect, clock=self.clock)
         self.cache = self.link.cache
@@ -106,7 +102,7 @@ class FlightRunner:
         self._internal_error: str | None = None
         self.preflight = None    # app.preflight.PreflightReport (also of a parameter refusal)
         self.hover = self.thr_mdl_fac = math.nan
-        self._truth_first = None     # (t_rx, time_usec) of the sim's first truth sample
+        self.sim_lag = SimLag()      # the sim's time against the flight clock (summary)
 
     # ---------------------------------------------------------------- read by tests, tools
     @property
@@ -167,16 +163,12 @@ class FlightRunner:
             raise PreflightRefusal(f"refused: {exc}") from None
         self.preflight = rep
         self.hover, self.thr_mdl_fac = rep.hover_thrust_norm, rep.thr_mdl_fac
-        self.dash.note(rep.start_line())
-        for text in rep.assessment.warnings:
-            self.dash.note(f"pre-flight: {text}", "warning")
         self._open_log()     # after the parameters: they are the log's (ULog) parameters
-        self.flight_log.event(rep.start_line(), "notice")
-        for text in rep.assessment.warnings:
-            self.flight_log.event(f"pre-flight: {text}", "warning")
-        for text in await link.set_rates(self.rate_hz):   # a refusal: fly on, say so
-            self.flight_log.event(text, "warning")
-            self.dash.note(text, "warning")
+        log_and_note(self.flight_log, self.dash, [rep.start_line()], "notice")
+        log_and_note(self.flight_log, self.dash,
+                     [f"pre-flight: {text}" for text in rep.assessment.warnings], "warning")
+        # a refused telemetry rate: fly on, say so
+        log_and_note(self.flight_log, self.dash, await link.set_rates(self.rate_hz), "warning")
 
     async def _after_preflight(self, pre: asyncio.Task) -> None:
         now = self.clock()
@@ -230,19 +222,9 @@ class FlightRunner:
         self._drain_events()
 
     async def _command(self, a, aborting: bool) -> None:
-        link = self.link
-        calls = {Act.ARM: link.arm, Act.HOLD: link.hold, Act.LAND: link.land,
-                 Act.DISARM: link.disarm,
-                 Act.REQUEST_OFFBOARD: lambda: link.start_offboard(retries=0)}
-        aw = link.takeoff(a.value) if a.kind is Act.TAKEOFF else calls[a.kind]()
-        ok, msg, name = True, "", ""
-        try:
-            if aborting:
-                await asyncio.wait_for(aw, ABNORMAL_CMD_TIMEOUT_S)
-            else:
-                await aw
-        except (LinkError, TimeoutError) as exc:
-            ok, (msg, name) = False, command_failure(exc, a.kind.value)
+        ok, msg, name = await run_command(self.link, a,
+                                          ABNORMAL_CMD_TIMEOUT_S if aborting else None)
+        if not ok:
             self.dash.note(f"command failed: {msg}", "warning")
         self.flight.machine.command_done(a.token, ok, msg, result_name=name)
 
@@ -338,15 +320,10 @@ class FlightRunner:
         wd.kick()
         if wd.tripped and not self._watchdog_seen:
             self._watchdog_seen = True
-            self._perform(m.abort(now - self._t0, "watchdog", f"control loop stalled "
-                                  f"{wd.stall_s:.2f} s (> "
-                                  f"{self.mission.safety.watchdog_timeout_s:g} s): the "
-                                  "watchdog stopped the setpoints and commanded Hold"))
+            self._perform(m.abort(now - self._t0, "watchdog", wd.stall_text()))
         cache.snapshot(snap, now)
-        if self._truth_first is None:
-            tr = cache.truth()
-            if tr is not None:
-                self._truth_first = (tr.t_rx_s, tr.time_usec)
+        if self.sim_lag.first is None:
+            self.sim_lag.see(cache.truth())
         texts = self.recorder.vehicle_texts(cache) if cache.status_seq != \
             self.recorder.status_seq else ()
         engaged_before, adapt_before = m.engaged, m.adapt
@@ -377,9 +354,7 @@ class FlightRunner:
 
     # ---------------------------------------------------------------- set-up, end
     def _warm_up(self) -> None:
-        warm_up_kernels(self.mission, self.params)
-        gc.collect()   # then freeze the ~120k import-time objects: the cyclic GC's full
-        gc.freeze()    # passes no longer walk them (a 50-100 ms pause inside the loop)
+        warm_up_kernels(self.mission, self.params)     # (and the GC's freeze)
 
     def _open_log(self) -> None:
         params = self.preflight.log_params() if self.preflight is not None else {}
@@ -396,16 +371,11 @@ class FlightRunner:
         for t in list(self._tasks):
             with contextlib.suppress(asyncio.CancelledError, UamError, TimeoutError):
                 await t
-        if self.watchdog is not None:
-            self.watchdog.stop()
-            # a trip in progress is inside MAVSDK's offboard.stop() (answered within ~3 s):
-            # it must finish before MAVSDK is destroyed below
-            await asyncio.get_running_loop().run_in_executor(None, self.watchdog.join, 8.0)
+        if self.watchdog is not None:     # (before MAVSDK is destroyed below)
+            await self.watchdog.stop_and_join(8.0)
         if self.ticker is not None:
             self.ticker.close()
-        snap = self.cache.snapshot()
-        v = self.dash.view
-        v.mode, v.armed, v.landed_state = snap.flight_mode, snap.armed, snap.landed_state
+        final_view(self.dash.view, self.cache.snapshot())
         await self.link.close()
         if self.flight is not None:
             self._drain_events()
@@ -416,23 +386,12 @@ class FlightRunner:
     def summary(self) -> dict:
         doc = fly_summary(self.flight, self.mission, self.options, self.link, self.ticker,
                           self.watchdog, self.flight_log, self._engage_tick,
-                          self._track_end_tick, preflight=self.preflight)
-        if self._internal_error is not None and doc["exit_code"] == 1:
-            doc["exit_code"], doc["end_kind"] = 70, "internal_error"
+                          self._track_end_tick, preflight=self.preflight,
+                          internal_error=self._internal_error)
         doc["clock"] = self.clock_report()
         return doc
 
     def clock_report(self) -> dict:
-        """The flight clock's speed and, against a simulator, how far sim time fell behind
-        it over the flight (``sim_lag_s``, from the first and the latest truth samples: the
-        app-clock time between their arrivals minus the sim time between their stamps;
-        positive: the sim ran slower than the app's clock, e.g. when it overran at a high
-        ``--speed``). None without the sim's truth channel (a real vehicle)."""
-        out = {"speed": self.clock.speed, "sim_lag_s": None, "sim_span_s": None}
-        last = self.cache.truth()
-        if self._truth_first is not None and last is not None:
-            t_rx0, tu0 = self._truth_first
-            sim_span = (last.time_usec - tu0) * 1e-6
-            out["sim_span_s"] = round(sim_span, 4)
-            out["sim_lag_s"] = round((last.t_rx_s - t_rx0) - sim_span, 4)
-        return out
+        """The flight clock's speed and how far the sim's time fell behind it
+        (:class:`~uam_offboard.app.clock.SimLag`; None without the sim's truth)."""
+        return self.sim_lag.report(self.clock.speed, self.cache.truth())

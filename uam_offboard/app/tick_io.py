@@ -5,6 +5,8 @@ only; the record's columns are ``records.flightlog.FLIGHT_SCHEMA``."""
 
 from __future__ import annotations
 
+import asyncio
+import gc
 import logging
 import math
 import re
@@ -17,7 +19,8 @@ from numba.core.errors import NumbaError
 from uam_offboard import _numba_cache
 from uam_offboard.control import UamController, VehicleState
 from uam_offboard.control.layout import OUT_LAYOUT
-from uam_offboard.flight.sequencer import Step
+from uam_offboard.errors import LinkError
+from uam_offboard.flight.sequencer import Act, Step
 from uam_offboard.flight.setpoint import state_from_telemetry
 from uam_offboard.flight.vocabulary import Flag
 from uam_offboard.frames import _SV, euler_zup_to_ned, frd_to_flu, ned_to_zup, zup_to_ned
@@ -32,6 +35,7 @@ from uam_offboard.records.flightlog import (
 from uam_offboard.rotations import euler_rates_matrix_Q, quat_to_euler_zyx
 
 __all__ = ["TickRecorder", "fly_summary", "open_flight_log", "fill_record", "fill_control_terms", "fill_truth",
+           "run_command", "command_failure", "log_and_note", "final_view", "init_view",
            "fill_record_fast", "update_view", "warm_up_kernels", "DASH_EVERY_S"]
 
 _numba_cache.install()
@@ -349,10 +353,11 @@ class TickRecorder:
 
 def fly_summary(flight, mission, options, link, ticker, watchdog, flight_log,
                 engage_tick: int | None, track_end_tick: int | None, *,
-                preflight=None) -> dict:
+                preflight=None, internal_error: str | None = None) -> dict:
     """The summary of ``fly``: the flight's, with the loop, watchdog and link figures, the
     flight log's fault and I/O counters and the pre-flight's record (``preflight``: an
-    :class:`~uam_offboard.app.preflight.PreflightReport` or None)."""
+    :class:`~uam_offboard.app.preflight.PreflightReport` or None). ``internal_error`` (the
+    app's own failure) turns an abnormal end (exit 1) into ``internal_error`` (exit 70)."""
     loop_stats = {"rate_hz": 0.0}
     if ticker is not None:
         st = ticker.stats
@@ -382,13 +387,18 @@ def fly_summary(flight, mission, options, link, ticker, watchdog, flight_log,
     }
     if options.sim_wind_gear is not None:
         extra["sim_wind_gear"] = options.sim_wind_gear
-    return flight.summary(loop=loop_stats, extra=extra, log_fault=fault)
+    doc = flight.summary(loop=loop_stats, extra=extra, log_fault=fault)
+    if internal_error is not None and doc["exit_code"] == 1:
+        doc["exit_code"], doc["end_kind"] = 70, "internal_error"
+    return doc
 
 
-def warm_up_kernels(mission, params) -> None:
+def warm_up_kernels(mission, params, *, freeze: bool = True) -> None:
     """Compile (or load from numba's cache) every kernel the tick calls before the loop
     runs: the law, the lead, the attitude's angles (a first call mid-flight would stall the
-    loop for the cache load)."""
+    loop for the cache load). Then (``freeze``) collect and freeze the ~120k import-time
+    objects: the cyclic GC's full passes no longer walk them (a 50-100 ms pause inside the
+    loop otherwise)."""
     ctl = UamController(mission.controller.config, params, attitude_loop=False)
     ctl.step(0.0, VehicleState(pos_m=mission.start_pos_m.copy()), mission.reference(0.0), 0.01,
              adapt=False)
@@ -396,6 +406,9 @@ def warm_up_kernels(mission, params) -> None:
     snap = TelemetrySnapshot()
     snap.q_ned[:] = (1.0, 0.0, 0.0, 0.0)
     state_from_telemetry(snap, snap.pos_ned_m, VehicleState())
+    if freeze:
+        gc.collect()
+        gc.freeze()
 
 
 def open_flight_log(mission, options, rate_hz: float, t0_s: float, meta: dict, *,
@@ -444,6 +457,13 @@ def close_flight_log(flight_log, flight, dash, recorder) -> None:
 _DASH_LEVEL = {"critical": "error", "warning": "warning"}
 
 
+def log_and_note(flight_log, dash, texts, level: str) -> None:
+    """Each of ``texts`` as a flight-log event of ``level`` and a dashboard line."""
+    for text in texts:
+        flight_log.event(text, level)
+        dash.note(text, _DASH_LEVEL.get(level, "info"))
+
+
 def drain_events(events, flight_log, dash) -> None:
     """The sequencer's events (a deque of (level, text)) to the log, the dashboard and, for
     warnings and worse, the Python log."""
@@ -456,6 +476,21 @@ def drain_events(events, flight_log, dash) -> None:
             log.warning("%s", text)
 
 
+async def run_command(link, a, timeout_s: float | None) -> tuple[bool, str, str]:
+    """Perform the sequencer's command action ``a`` over ``link`` (within ``timeout_s``
+    wall seconds when not None: the flight is ending abnormally): (ok, message, result
+    name) for ``FlightMachine.command_done``."""
+    calls = {Act.ARM: link.arm, Act.HOLD: link.hold, Act.LAND: link.land,
+             Act.DISARM: link.disarm,
+             Act.REQUEST_OFFBOARD: lambda: link.start_offboard(retries=0)}
+    aw = link.takeoff(a.value) if a.kind is Act.TAKEOFF else calls[a.kind]()
+    try:
+        await (aw if timeout_s is None else asyncio.wait_for(aw, timeout_s))
+    except (LinkError, TimeoutError) as exc:
+        return (False, *command_failure(exc, a.kind.value))
+    return True, "", ""
+
+
 def command_failure(exc: BaseException, kind: str) -> tuple[str, str]:
     """A failed vehicle command's message and its result name (MAVSDK's ``(DENIED)`` etc.,
     ``TIMEOUT`` for no answer, else "") for the sequencer's retry rules."""
@@ -463,6 +498,11 @@ def command_failure(exc: BaseException, kind: str) -> tuple[str, str]:
     found = re.search(r"\(([A-Z_]+)\)", msg)
     name = found.group(1) if found else ("TIMEOUT" if isinstance(exc, TimeoutError) else "")
     return msg, name
+
+
+def final_view(v, snap) -> None:
+    """The dashboard view's vehicle fields at the end (the last snapshot)."""
+    v.mode, v.armed, v.landed_state = snap.flight_mode, snap.armed, snap.landed_state
 
 
 def init_view(v, mission, options, rate_hz: float) -> None:

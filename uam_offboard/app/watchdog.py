@@ -25,6 +25,7 @@ interval (5 ms); a C extension that holds the GIL for seconds would block it too
 
 from __future__ import annotations
 
+import asyncio
 import logging
 import threading
 import time
@@ -83,6 +84,19 @@ class LoopWatchdog(threading.Thread):
 
     def stop(self) -> None:
         self._quit.set()
+
+    async def stop_and_join(self, timeout_s: float = 8.0) -> None:
+        """Stop, and wait (off the event loop) for the thread to end: a trip in progress is
+        inside its action (the app's: MAVSDK's ``offboard.stop()``, answered within ~3 s),
+        which must finish before the link it uses is closed."""
+        self.stop()
+        if self.is_alive():
+            await asyncio.get_running_loop().run_in_executor(None, self.join, timeout_s)
+
+    def stall_text(self) -> str:
+        """The flight's abort reason once tripped."""
+        return (f"control loop stalled {self.stall_s:.2f} s (> {self.timeout_s:g} s): the "
+                "watchdog stopped the setpoints and commanded Hold")
 
     def run(self) -> None:
         while not self._quit.wait(self._wait_wall_s):
