@@ -24,11 +24,15 @@ MAVSDK's callbacks into the telemetry cache (count and their CPU) and the send's
   absolute deadline), overruns, compute time, and the CPU the app process used (all its
   threads: event loop, MAVSDK's, the log's disk thread, the watchdog) as % of one core. The
   sim runs in its own process and is not counted.
+- ``app_flight_250hz_bare``: the same flight with no instrument inside (no tick hook, no
+  wrapped send or callbacks): the app's CPU per thread from ``/proc`` over the tracking
+  phase - the figure the 15 % target is judged by; ``app_loop_*`` (run after it) gives the
+  breakdown, at ~1 point of a core more for its hooks.
 
     python tools/bench_app.py [--json] [--seconds 20] [--rate 250] [--ticks 5000] [--spin-ms 0.1]
                               [--no-flight] [--flight-only] [--variant app|main|main+...]
                               [--timer auto|timerfd|thread] [--tick-from callback|iterator]
-                              [--loop-census]
+                              [--loop-census] [--bare-only]
     python tools/bench_app.py --profile-split RAW    # a py-spy raw profile of a flight, split
     python tools/bench_app.py --telemetry [VARIANT ...] [--seconds 6 --repeats 4]
     python tools/bench_app.py --callbacks
@@ -1020,6 +1024,82 @@ def _thread_cpu() -> dict[int, tuple[str, float]]:
     return out
 
 
+def bench_app_flight_bare(rate_hz: float = 250.0, seconds: float = 20.0) -> dict:
+    """The flight as ``fly`` flies it, with no instrument inside: the same runner, mission
+    and sim as ``app_loop_*`` but no tick hook, no wrapped send, tick or callback, no GC
+    callback (those cost the loop thread ~1 point of a core at 250 Hz). A watcher thread
+    polls the runner's phase every 50 ms (one attribute read) and reads every thread's CPU
+    from ``/proc/self/task`` over the tracking phase (from 1 s after it starts, for
+    ``seconds - 2`` s), its own thread left out. The loop figures are the summary's."""
+    import threading
+
+    from uam_offboard.app.runner import FlightRunner, FlyOptions
+    from uam_offboard.mission import load_mission
+    from uam_offboard.model.params import UamParams
+    from uam_offboard.records import Phase
+    from uam_offboard.sim.launch import free_udp_port, run_sim_process
+
+    window_s = max(seconds - 2.0, 1.0)
+    got: dict = {}
+
+    def watch(runner: FlightRunner, stop: threading.Event) -> None:
+        me = threading.get_native_id()
+        while not stop.wait(0.05) and runner.phase != Phase.TRACKING:
+            pass
+        if stop.wait(1.0):
+            return
+        a, w0 = _thread_cpu(), time.monotonic()
+        if stop.wait(window_s):
+            return
+        b, w1 = _thread_cpu(), time.monotonic()
+        got["phase_at_end"] = runner.phase.name
+        got["wall_s"] = w1 - w0
+        got["by_thread"] = {}
+        for tid, (name, cpu) in b.items():
+            if tid != me:
+                d = cpu - a.get(tid, (name, 0.0))[1]
+                got["by_thread"][name] = got["by_thread"].get(name, 0.0) + d
+
+    with tempfile.TemporaryDirectory() as tmp:
+        mission = load_mission(_hover_mission(Path(tmp), seconds, rate_hz))
+        port, gcs = free_udp_port(), free_udp_port()
+        with run_sim_process(offboard_port=port, gcs_port=gcs):
+            runner = FlightRunner(mission, FlyOptions(connect=f"udpin://127.0.0.1:{port}",
+                                                      log_dir=tmp, quiet=True,
+                                                      handle_sigint=False),
+                                  params=UamParams.paper())
+            stop = threading.Event()
+            th = threading.Thread(target=watch, args=(runner, stop), name="bench-watch",
+                                  daemon=True)
+            th.start()
+            try:
+                summary = asyncio.run(runner.run())
+            finally:
+                stop.set()
+                th.join(5.0)
+    if "by_thread" not in got:
+        raise RuntimeError("bench_app_flight_bare: the flight ended before the window did "
+                           f"(exit {summary.get('exit_code')}, {summary.get('end_kind')})")
+    wall = got["wall_s"]
+    threads = {n: round(100.0 * v / wall, 1) for n, v in
+               sorted(got["by_thread"].items(), key=lambda kv: -kv[1]) if v > 0}
+    loop = summary.get("loop", {})
+    return {
+        "rate_target_hz": rate_hz,
+        "cpu_pct_one_core": round(100.0 * sum(got["by_thread"].values()) / wall, 1),
+        "cpu_pct_by_thread": threads,
+        "window_s": round(wall, 1),
+        "window_in_tracking": got["phase_at_end"] == "TRACKING",
+        "rate_hz": round(loop.get("rate_hz", math.nan), 2),
+        "p99_jitter_ms": round(loop.get("p99_jitter_ms", math.nan), 3),
+        "overruns": loop.get("overruns"),
+        "median_compute_cpu_ms": round(loop.get("median_compute_cpu_ms", math.nan), 3),
+        "load_avg": _load(),
+        "completed": summary["completed"],
+        "mean_abs_error_mm": [round(1e3 * e, 2) for e in summary["mean_abs_error_m"]],
+    }
+
+
 def bench_machine_ticks(rate_hz: float = 250.0, seconds: float = 5.0) -> dict:
     """The machine's own floor: a bare Ticker loop (no work, no app) at that rate."""
     from uam_offboard.app.ticker import Ticker
@@ -1147,6 +1227,7 @@ BENCHES = {
     "app_tick_stages": bench_tick_stages,
     "app_loop_250hz": lambda: bench_app_loop(250.0),
     "app_loop_100hz": lambda: bench_app_loop(100.0),
+    "app_flight_250hz_bare": lambda: bench_app_flight_bare(250.0),
 }
 
 
@@ -1163,7 +1244,10 @@ def main(argv: list[str] | None = None) -> int:
                          "the app's, 0.1 ms at >= 200 Hz)")
     ap.add_argument("--variant", default="app", choices=sorted(VARIANTS),
                     help="the flight with one telemetry stream changed (VARIANTS)")
-    ap.add_argument("--flight-only", action="store_true", help="only the flight")
+    ap.add_argument("--flight-only", action="store_true", help="only the flights")
+    ap.add_argument("--bare-only", action="store_true",
+                    help="of the flights only the bare one (app_flight_*_bare: the CPU "
+                         "target's figure, no instrument inside)")
     ap.add_argument("--telemetry", nargs="*", metavar="VARIANT",
                     help="only the telemetry cost with no loop (bench_telemetry_cost), for "
                          "these variants (none given: all)")
@@ -1204,6 +1288,11 @@ def main(argv: list[str] | None = None) -> int:
                    app_tick=bench_app_tick(args.ticks),
                    app_tick_stages=bench_tick_stages(min(args.ticks, 4000)))
     if not args.no_flight:
+        # the target's figure (no instrument inside), then the instrumented flight's
+        # breakdown (its hooks cost ~1 point of a core at 250 Hz)
+        res[f"app_flight_{args.rate:g}hz_bare"] = bench_app_flight_bare(args.rate,
+                                                                         args.seconds)
+    if not args.no_flight and not args.bare_only:
         res[f"app_loop_{args.rate:g}hz"] = bench_app_loop(
             args.rate, args.seconds, precise=not args.coarse_timer,
             spin_s=None if args.spin_ms is None else args.spin_ms * 1e-3,

@@ -631,3 +631,73 @@ def test_one_struct_packs_a_rows_ulog_messages_as_one_write_per_topic(tmp_path):
                 w.write(handle, ts, getter(vals))
             assert bytes(w._buf[n1:]) == packed
             assert len(packed) == sum(h.payload_size + 5 for h, _ in plan.items)  # hdr, id
+
+
+def _hostile_block(schema, rows: int, seed: int) -> np.ndarray:
+    """Rows as a flight writes them, with every value a float field can carry (NaN of
+    both signs, infinities, signed zeros, subnormals, float32's edge) in ~20 % of cells."""
+    rng = np.random.default_rng(seed)
+    n = len(schema)
+    block = rng.standard_normal((rows, n)) * rng.choice([1e-3, 1.0, 1e3], size=(rows, n))
+    special = np.array([np.nan, -np.nan, np.inf, -np.inf, 0.0, -0.0, 1e-310, 3.4e38, -1e-45])
+    mask = rng.random((rows, n)) < 0.2
+    block[mask] = rng.choice(special, size=int(mask.sum()))
+    ints = list(schema.int_index)
+    block[:, ints] = rng.integers(0, 3, size=(rows, len(ints))) + 0.75 * rng.random(
+        (rows, len(ints)))                          # int() truncates: 2.6 -> 2
+    block[:, schema.index["timestamp_us"]] = T0_US + 4000.0 * np.arange(rows) + 0.5
+    if "pos_age_ms" in schema.index:                # "@sample_us": both branches, and 0
+        age = rng.random(rows) * 5.0
+        age[:6] = [np.nan, -1.0, 0.0, -0.0, np.inf, 2.5]
+        block[:, schema.index["pos_age_ms"]] = age
+    return block
+
+
+@pytest.mark.parametrize("which", ["flight", "truth"])
+def test_a_block_of_ulog_rows_packs_to_the_bytes_of_packing_it_row_by_row(tmp_path, which):
+    """The disk thread packs a block of rows a field at a time (_Plan.pack_block): the same
+    bytes as _Plan.pack row by row, for every value a row can hold."""
+    from uam_offboard.records import flightlog as FL
+
+    schema = FLIGHT_SCHEMA if which == "flight" else TRUTH_SCHEMA
+    with FlightLog.open(tmp_path / "f", formats=("ulog",), start_time_us=T0_US) as log:
+        plan = log._plan if which == "flight" else log._truth_plan
+        assert plan._vector is not None                   # the block path serves this plan
+        for seed in range(3):
+            block = _hostile_block(schema, 300, seed)
+            rows = FL._UlogRows(plan, block, tuple(schema.int_index),
+                                schema.index["timestamp_us"])
+            by_block = plan.pack_block(block)
+            keep, plan._vector = plan._vector, None         # the row-by-row path
+            try:
+                by_row = rows.render()
+            finally:
+                plan._vector = keep
+            assert by_block is not None and len(by_block) == 300 * plan.row_bytes
+            assert by_block == by_row
+
+
+def test_a_block_the_struct_would_refuse_is_packed_row_by_row_and_refused(tmp_path):
+    """Where struct.pack refuses a value (an integer column out of its field's range, a
+    float beyond float32's, a non-finite integer), the block path steps aside (None) and
+    the row path refuses it as before: the log's fault, not a silently wrapped number."""
+    import struct
+
+    from uam_offboard.records import flightlog as FL
+
+    with FlightLog.open(tmp_path / "f", formats=("ulog",), start_time_us=T0_US) as log:
+        plan = log._plan
+        ts = FLIGHT_SCHEMA.index["timestamp_us"]
+        byte_col = next(src for (_, c, src) in plan._vector[1]
+                        if c == "B" and src < len(FLIGHT_SCHEMA))
+        float_col = next(src for (_, c, src) in plan._vector[1]
+                         if c == "f" and src < len(FLIGHT_SCHEMA)
+                         and src not in FLIGHT_SCHEMA.int_index)
+        for col, value, error in ((byte_col, 300.0, struct.error),
+                                  (float_col, 1e39, OverflowError),
+                                  (byte_col, float("nan"), ValueError)):
+            block = _hostile_block(FLIGHT_SCHEMA, 20, 7)
+            block[11, col] = value
+            assert plan.pack_block(block) is None
+            with pytest.raises(error):
+                FL._UlogRows(plan, block, tuple(FLIGHT_SCHEMA.int_index), ts).render()

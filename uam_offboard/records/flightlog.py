@@ -740,6 +740,9 @@ def _level_name(level: int | str) -> str:
     return names[level]
 
 
+_F32_MAX = float(np.finfo(np.float32).max)   # a larger float in an "f" field: struct refuses
+
+
 class _UlogRows:
     """ULog rows handed to the disk thread unpacked: a float64 block (rows x columns) that
     :meth:`render` packs with the flight topics' plan, row by row, as
@@ -751,6 +754,9 @@ class _UlogRows:
         self.plan, self.block, self.ints, self.ts_idx = plan, block, ints, ts_idx
 
     def render(self) -> bytes:
+        data = self.plan.pack_block(self.block) if self.ints == self.plan.int_index else None
+        if data is not None:
+            return data
         plan, ints, ts_idx, parts, yield_ = (self.plan, self.ints, self.ts_idx, [],
                                              os.sched_yield)
         for vals in self.block.tolist():
@@ -895,6 +901,92 @@ class _Plan:
         self._packed = w.packed_struct(handles) if handles else None
         self._every = operator.itemgetter(*every) if handles else None
         self.row_bytes = self._packed.size if handles else 0    # one row's messages [B]
+        self._n = n
+        self._int_cols = frozenset(schema.int_index)
+        self.int_index = tuple(schema.int_index)
+        self._int_list = sorted(self._int_cols)
+        self._vector = self._vector_plan(every) if handles else None
+
+    # ---------------------------------------------------------------- a block at once
+    _NP = {"f": "<f4", "d": "<f8", "?": "u1", "B": "u1", "b": "i1", "H": "<u2", "h": "<i2",
+           "I": "<u4", "i": "<i4", "Q": "<u8", "q": "<i8"}
+
+    def _vector_plan(self, every: list[int]):
+        """What :meth:`pack_block` needs: the packed struct's fields as one numpy record
+        (no padding, as the struct's ``<``), with per field its code and extended-row
+        column. None when the format has a code it does not map, or an integer field is
+        fed by a float value (``struct`` refuses that; the per-row path keeps refusing)."""
+        codes = self._packed.format.lstrip("<")
+        if len(codes) != len(every) or any(c not in self._NP for c in codes):
+            return None
+        is_int = [i in self._int_cols for i in range(self._n)]
+        is_int += [isinstance(c, int) for c in self.consts]
+        is_int += [i in self._int_cols for i in self.negated]
+        is_int += [True] * (len(self.finite) + len(self.derived) + 1 + len(self.headers))
+        if any(c not in "fd?" and not is_int[src] for c, src in zip(codes, every, strict=True)):
+            return None
+        dtype = np.dtype([(f"f{j}", self._NP[c]) for j, c in enumerate(codes)])
+        return dtype, list(zip(dtype.names, codes, every, strict=True)), len(is_int)
+
+    def pack_block(self, block: np.ndarray) -> bytes | None:
+        """The messages of every topic of each row of ``block`` (rows x the schema's
+        columns, float64): the bytes :meth:`pack` gives row by row, built a field at a time
+        for the whole block (~20x fewer Python steps). None when that is not sure to be the
+        same bytes (an integer column not finite, an integer out of its field's range, a
+        float beyond float32's): then the caller packs row by row, as before (and fails
+        where that failed)."""
+        if self._vector is None:
+            return None
+        dtype, fields, width = self._vector
+        m, n = block.shape[0], self._n
+        ext = np.empty((m, width))
+        ext[:, :n] = block
+        ii = self._int_list
+        if ii:
+            if not np.isfinite(block[:, ii]).all():
+                return None
+            ext[:, ii] = np.trunc(block[:, ii])             # int(x): exact below 2**53
+        k = n
+        for c in self.consts:
+            ext[:, k] = float(c)
+            k += 1
+        for i in self.negated:    # -int(x) is an int: 0, never -0.0, in a float field
+            ext[:, k] = (0.0 - ext[:, i]) if i in self._int_cols else -ext[:, i]
+            k += 1
+        for i in self.finite:
+            ext[:, k] = np.isfinite(ext[:, i])
+            k += 1
+        ts = ext[:, self._ts]
+        for _d in self.derived:   # "@sample_us" (see pack)
+            if self._age is None:
+                ext[:, k] = ts
+            else:
+                age = ext[:, self._age]
+                with np.errstate(invalid="ignore"):
+                    ok = np.isfinite(age) & (age >= 0.0)
+                ext[:, k] = np.where(ok, np.trunc(ts - np.where(ok, age, 0.0) * 1e3), ts)
+            k += 1
+        ext[:, k] = ts
+        ext[:, k + 1:] = self.headers
+        finite = np.abs(ext[np.isfinite(ext)])
+        if finite.size and finite.max() > _F32_MAX:    # struct raises OverflowError there
+            return None
+        out = np.empty(m, dtype=dtype)
+        yield_ = os.sched_yield
+        for j, (name, c, src) in enumerate(fields):
+            col = ext[:, src]
+            if c == "?":
+                out[name] = col != 0.0           # bool(x): NaN is true, -0.0 false
+            elif c in "fd":
+                out[name] = col
+            else:
+                info = np.iinfo(dtype[name])
+                if not ((col >= info.min) & (col < info.max + 1.0)).all():
+                    return None
+                out[name] = col
+            if j % 32 == 31:
+                yield_()    # releases the GIL: the control loop never waits behind a block
+        return out.tobytes()
 
     def _const_index(self, c) -> int:
         for i, k in enumerate(self.consts):
