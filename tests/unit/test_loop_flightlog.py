@@ -81,10 +81,12 @@ def test_the_ulog_is_byte_for_byte_what_packing_at_record_time_wrote(tmp_path, f
 
 
 def test_the_rows_ulog_messages_are_packed_on_the_disk_thread(tmp_path, monkeypatch):
-    names = []
-    pack = FL._Plan.pack
+    names = []           # the threads that packed rows (a block at once, or row by row)
+    pack, pack_block = FL._Plan.pack, FL._Plan.pack_block
     monkeypatch.setattr(FL._Plan, "pack", lambda self, ts, vals: (
         names.append(threading.current_thread().name), pack(self, ts, vals))[1])
+    monkeypatch.setattr(FL._Plan, "pack_block", lambda self, block: (
+        names.append(threading.current_thread().name), pack_block(self, block))[1])
     with FlightLog.open(tmp_path / "p", formats=("ulog",), start_time_us=T0_US,
                         flush_interval_s=0.1) as log:
         rec = log.new_record()

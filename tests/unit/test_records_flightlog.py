@@ -688,10 +688,10 @@ def test_a_block_the_struct_would_refuse_is_packed_row_by_row_and_refused(tmp_pa
     with FlightLog.open(tmp_path / "f", formats=("ulog",), start_time_us=T0_US) as log:
         plan = log._plan
         ts = FLIGHT_SCHEMA.index["timestamp_us"]
-        byte_col = next(src for (_, c, src) in plan._vector[1]
-                        if c == "B" and src < len(FLIGHT_SCHEMA))
-        float_col = next(src for (_, c, src) in plan._vector[1]
-                         if c == "f" and src < len(FLIGHT_SCHEMA)
+        fed = [(c, int(src)) for c, _, srcs, *_ in plan._vector[0] for src in srcs
+               if src < len(FLIGHT_SCHEMA)]                 # (code, schema column)
+        byte_col = next(src for c, src in fed if c == "B")
+        float_col = next(src for c, src in fed if c == "f"
                          and src not in FLIGHT_SCHEMA.int_index)
         for col, value, error in ((byte_col, 300.0, struct.error),
                                   (float_col, 1e39, OverflowError),
@@ -701,3 +701,44 @@ def test_a_block_the_struct_would_refuse_is_packed_row_by_row_and_refused(tmp_pa
             assert plan.pack_block(block) is None
             with pytest.raises(error):
                 FL._UlogRows(plan, block, tuple(FLIGHT_SCHEMA.int_index), ts).render()
+
+
+def _interleaved_log(path, seed: int) -> None:
+    """Rows with the sim's truth (every 25 rows), texts and a mid-flush-interval close."""
+    rng = np.random.default_rng(seed)
+    with FlightLog.open(path, formats=("ulog",), start_time_us=T0_US,
+                        flush_interval_s=0.3) as log:
+        rec = log.new_record()
+        truth = TruthRecord()
+        for k in range(700):                 # > one 512-row block, several flushes
+            _fill(rng, k, rec)
+            log.record(rec)
+            if k % 25 == 7:
+                truth.values[:] = rng.standard_normal(len(TRUTH_SCHEMA))
+                truth.timestamp_us = rec.timestamp_us + 1
+                log.truth(truth)
+            if k % 90 == 3:
+                log.event(f"text {k}", "info")
+
+
+def test_bytes_written_between_rows_are_spliced_in_where_they_came(tmp_path, monkeypatch):
+    """A truth sample or a text written while the ULog's block holds rows stays with the
+    block at its row (_DeferredUlog inserts), so a flush's rows are packed as one block:
+    the file is byte for byte the one cutting the block at every such write (as before)
+    and packing row by row gives."""
+    from uam_offboard.records import flightlog as FL
+
+    _interleaved_log(tmp_path / "new", 4)
+
+    def write_cutting(self, chunk):               # the block cut at every write
+        self.cut()
+        self._pieces.append(chunk)
+        self._bytes += len(chunk)
+        return len(chunk)
+
+    monkeypatch.setattr(FL._DeferredUlog, "write", write_cutting)
+    monkeypatch.setattr(FL._Plan, "pack_block", lambda self, block: None)
+    _interleaved_log(tmp_path / "old", 4)
+    new, old = (tmp_path / "new.ulg").read_bytes(), (tmp_path / "old.ulg").read_bytes()
+    assert len(new) > 700 * 500 and new == old
+    assert len(read_flight_log(tmp_path / "new.ulg").truth) == 28

@@ -740,30 +740,39 @@ def _level_name(level: int | str) -> str:
     return names[level]
 
 
-_F32_MAX = float(np.finfo(np.float32).max)   # a larger float in an "f" field: struct refuses
-
-
 class _UlogRows:
     """ULog rows handed to the disk thread unpacked: a float64 block (rows x columns) that
-    :meth:`render` packs with the flight topics' plan, row by row, as
-    :meth:`FlightLog.record` packed them before (the same bytes)."""
+    :meth:`render` packs with the flight topics' plan, as :meth:`FlightLog.record` packed
+    them before (the same bytes), with the writer's bytes that came between them
+    (``inserts``: (k, bytes) - after the block's first k rows; a truth sample, a text)
+    spliced in where they came. The block is packed at once (:meth:`_Plan.pack_block`),
+    or row by row where that steps aside."""
 
-    __slots__ = ("plan", "block", "ints", "ts_idx")
+    __slots__ = ("plan", "block", "ints", "ts_idx", "inserts")
 
-    def __init__(self, plan: _Plan, block: np.ndarray, ints: tuple[int, ...], ts_idx: int):
+    def __init__(self, plan: _Plan, block: np.ndarray, ints: tuple[int, ...], ts_idx: int,
+                 inserts: Sequence[tuple[int, object]] = ()):
         self.plan, self.block, self.ints, self.ts_idx = plan, block, ints, ts_idx
+        self.inserts = inserts
 
     def render(self) -> bytes:
         data = self.plan.pack_block(self.block) if self.ints == self.plan.int_index else None
-        if data is not None:
+        if data is None:
+            plan, ints, ts_idx, parts, yield_ = (self.plan, self.ints, self.ts_idx, [],
+                                                 os.sched_yield)
+            for vals in self.block.tolist():
+                for i in ints:
+                    vals[i] = int(vals[i])
+                parts.append(plan.pack(vals[ts_idx], vals))
+                yield_()    # releases the GIL: the control loop never waits behind a batch
+            data = b"".join(parts)
+        if not self.inserts:
             return data
-        plan, ints, ts_idx, parts, yield_ = (self.plan, self.ints, self.ts_idx, [],
-                                             os.sched_yield)
-        for vals in self.block.tolist():
-            for i in ints:
-                vals[i] = int(vals[i])
-            parts.append(plan.pack(vals[ts_idx], vals))
-            yield_()        # releases the GIL: the control loop never waits behind a batch
+        rb, prev, parts = self.plan.row_bytes, 0, []
+        for k, chunk in self.inserts:
+            parts += [data[prev * rb:k * rb], bytes(chunk)]
+            prev = k
+        parts.append(data[prev * rb:])
         return b"".join(parts)
 
 
@@ -791,7 +800,10 @@ class _DeferredUlog:
     """The ULog file's target (the ``UlogWriter`` writes its bytes here) and the flight
     rows' block: the writer's bytes and the blocks of rows are kept in order and handed to
     the disk thread together by :meth:`submit` (at the log's flush), so the rows are packed
-    on the disk thread and the file holds what packing them at record time wrote."""
+    on the disk thread and the file holds what packing them at record time wrote. Bytes
+    written while the block holds rows are kept with it, at their row (``_UlogRows``'s
+    inserts): the block is not cut there, so a flush's rows are packed as one block (the
+    sim's truth at 10 Hz would cut it every 25 rows)."""
 
     def __init__(self, target: _ThreadedFile, ncols: int, ints: Sequence[int], ts_idx: int,
                  capacity: int = 512):
@@ -802,12 +814,15 @@ class _DeferredUlog:
         self._ints = tuple(ints)
         self._ts_idx = ts_idx
         self._pieces: list = []
+        self._inserts: list[tuple[int, object]] = []   # bytes kept with the block's rows
         self._bytes = 0
 
     # the UlogWriter's file
     def write(self, chunk) -> int:
-        self.cut()                       # the rows recorded before these bytes come first
-        self._pieces.append(chunk)
+        if self._n:                      # after the block's rows so far
+            self._inserts.append((self._n, chunk))
+        else:
+            self._pieces.append(chunk)
         self._bytes += len(chunk)
         return len(chunk)
 
@@ -826,7 +841,9 @@ class _DeferredUlog:
         if self._n:
             block = self._block[:self._n].copy()
             self._n = 0
-            self._pieces.append(_UlogRows(self.plan, block, self._ints, self._ts_idx))
+            self._pieces.append(_UlogRows(self.plan, block, self._ints, self._ts_idx,
+                                          self._inserts))
+            self._inserts = []
             self._bytes += block.shape[0] * self.plan.row_bytes
 
     def submit(self) -> None:
@@ -912,10 +929,11 @@ class _Plan:
            "I": "<u4", "i": "<i4", "Q": "<u8", "q": "<i8"}
 
     def _vector_plan(self, every: list[int]):
-        """What :meth:`pack_block` needs: the packed struct's fields as one numpy record
-        (no padding, as the struct's ``<``), with per field its code and extended-row
-        column. None when the format has a code it does not map, or an integer field is
-        fed by a float value (``struct`` refuses that; the per-row path keeps refusing)."""
+        """What :meth:`pack_block` needs: the packed struct's fields grouped by type code,
+        per group the extended-row columns that feed it and the bytes of a row it fills
+        (the struct's ``<``: no padding). None when the format has a code it does not map,
+        or an integer field is fed by a float value (``struct`` refuses that; the per-row
+        path keeps refusing)."""
         codes = self._packed.format.lstrip("<")
         if len(codes) != len(every) or any(c not in self._NP for c in codes):
             return None
@@ -925,67 +943,76 @@ class _Plan:
         is_int += [True] * (len(self.finite) + len(self.derived) + 1 + len(self.headers))
         if any(c not in "fd?" and not is_int[src] for c, src in zip(codes, every, strict=True)):
             return None
-        dtype = np.dtype([(f"f{j}", self._NP[c]) for j, c in enumerate(codes)])
-        return dtype, list(zip(dtype.names, codes, every, strict=True)), len(is_int)
+        offsets, off = [], 0
+        for c in codes:
+            offsets.append(off)
+            off += np.dtype(self._NP[c]).itemsize
+        assert off == self.row_bytes
+        groups = []
+        for c in sorted(set(codes)):
+            js = [j for j, cj in enumerate(codes) if cj == c]
+            dt = np.dtype(self._NP[c])
+            lo, hi = ((np.iinfo(dt).min, np.iinfo(dt).max + 1.0) if c not in "fd?"
+                      else (None, None))
+            byte_idx = (np.array([offsets[j] for j in js])[:, None]
+                        + np.arange(dt.itemsize)).ravel()
+            groups.append((c, dt, np.array([every[j] for j in js]), byte_idx, lo, hi))
+        return groups, len(is_int)
 
     def pack_block(self, block: np.ndarray) -> bytes | None:
         """The messages of every topic of each row of ``block`` (rows x the schema's
-        columns, float64): the bytes :meth:`pack` gives row by row, built a field at a time
-        for the whole block (~20x fewer Python steps). None when that is not sure to be the
-        same bytes (an integer column not finite, an integer out of its field's range, a
-        float beyond float32's): then the caller packs row by row, as before (and fails
-        where that failed)."""
+        columns, float64): the bytes :meth:`pack` gives row by row, built for the whole
+        block by type group (~10 numpy operations a block, not ~100 Python steps a row).
+        None when that is not sure to be the same bytes (an integer column not finite, an
+        integer out of its field's range, a float beyond float32's): then the caller packs
+        row by row, as before (and fails where that failed)."""
         if self._vector is None:
             return None
-        dtype, fields, width = self._vector
+        groups, width = self._vector
         m, n = block.shape[0], self._n
-        ext = np.empty((m, width))
-        ext[:, :n] = block
+        ext = np.empty((width, m))       # column by column (each one contiguous)
+        ext[:n] = block.T
         ii = self._int_list
         if ii:
-            if not np.isfinite(block[:, ii]).all():
+            if not np.isfinite(ext[ii]).all():
                 return None
-            ext[:, ii] = np.trunc(block[:, ii])             # int(x): exact below 2**53
+            ext[ii] = np.trunc(ext[ii])                     # int(x): exact below 2**53
         k = n
         for c in self.consts:
-            ext[:, k] = float(c)
+            ext[k] = float(c)
             k += 1
         for i in self.negated:    # -int(x) is an int: 0, never -0.0, in a float field
-            ext[:, k] = (0.0 - ext[:, i]) if i in self._int_cols else -ext[:, i]
+            ext[k] = (0.0 - ext[i]) if i in self._int_cols else -ext[i]
             k += 1
         for i in self.finite:
-            ext[:, k] = np.isfinite(ext[:, i])
+            ext[k] = np.isfinite(ext[i])
             k += 1
-        ts = ext[:, self._ts]
+        ts = ext[self._ts]
         for _d in self.derived:   # "@sample_us" (see pack)
             if self._age is None:
-                ext[:, k] = ts
+                ext[k] = ts
             else:
-                age = ext[:, self._age]
+                age = ext[self._age]
                 with np.errstate(invalid="ignore"):
                     ok = np.isfinite(age) & (age >= 0.0)
-                ext[:, k] = np.where(ok, np.trunc(ts - np.where(ok, age, 0.0) * 1e3), ts)
+                ext[k] = np.where(ok, np.trunc(ts - np.where(ok, age, 0.0) * 1e3), ts)
             k += 1
-        ext[:, k] = ts
-        ext[:, k + 1:] = self.headers
-        finite = np.abs(ext[np.isfinite(ext)])
-        if finite.size and finite.max() > _F32_MAX:    # struct raises OverflowError there
-            return None
-        out = np.empty(m, dtype=dtype)
-        yield_ = os.sched_yield
-        for j, (name, c, src) in enumerate(fields):
-            col = ext[:, src]
+        ext[k] = ts
+        ext[k + 1:] = np.asarray(self.headers, dtype=float)[:, None]
+        out = np.empty((m, self.row_bytes), dtype=np.uint8)
+        for c, dt, src, byte_idx, lo, hi in groups:
+            g = ext[src]                            # (fields, rows)
             if c == "?":
-                out[name] = col != 0.0           # bool(x): NaN is true, -0.0 false
-            elif c in "fd":
-                out[name] = col
-            else:
-                info = np.iinfo(dtype[name])
-                if not ((col >= info.min) & (col < info.max + 1.0)).all():
-                    return None
-                out[name] = col
-            if j % 32 == 31:
-                yield_()    # releases the GIL: the control loop never waits behind a block
+                g = g != 0.0                        # bool(x): NaN is true, -0.0 false
+            elif c == "f":
+                with np.errstate(over="ignore"):
+                    g32 = g.astype(dt)
+                if np.isinf(g32).sum() != np.isinf(g).sum():
+                    return None                     # struct: "float too large to pack"
+                g = g32
+            elif lo is not None and not ((g >= lo) & (g < hi)).all():
+                return None
+            out[:, byte_idx] = np.ascontiguousarray(g.T, dtype=dt).view(np.uint8).reshape(m, -1)
         return out.tobytes()
 
     def _const_index(self, c) -> int:
