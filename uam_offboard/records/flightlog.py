@@ -43,6 +43,7 @@ import numpy as np
 from uam_offboard import __version__
 from uam_offboard.flight.vocabulary import Flag, Phase
 from uam_offboard.records.csvlog import CsvWriter
+from uam_offboard.records.floatfmt import format_rows
 from uam_offboard.records.ulog import LOG_LEVELS, UlogWriter
 
 __all__ = [
@@ -586,7 +587,12 @@ class _RowChunk:
     a Python object per row, so nothing the cyclic GC must walk or promote), formatted by
     :meth:`render` just before writing, the integer columns as integers. ``len()`` is an
     estimate of the bytes, fixed at creation, so the disk thread's bound counts the chunk in
-    and out by the same number."""
+    and out by the same number.
+
+    :meth:`render` formats the block in one compiled call without the GIL
+    (:func:`~uam_offboard.records.floatfmt.format_rows`: ``repr``'s bytes, ~5x faster than
+    ``%``), or with ``%`` row by row where an integer column is beyond int64 (Python's
+    ``int`` has no bound) or not finite (``int()`` raises there, as it always did)."""
 
     __slots__ = ("fmt", "block", "ints", "_n")
 
@@ -598,6 +604,11 @@ class _RowChunk:
         return self._n
 
     def render(self) -> bytes:
+        ints = list(self.ints)
+        if not ints or (np.abs(self.block[:, ints]) < 2.0 ** 63).all():   # (NaN: False)
+            is_int = np.zeros(self.block.shape[1], dtype=np.bool_)
+            is_int[ints] = True
+            return format_rows(self.block, is_int)
         fmt, ints, parts, yield_ = self.fmt, self.ints, [], os.sched_yield
         for row in self.block.tolist():
             for i in ints:
