@@ -42,3 +42,24 @@ def test_fly_is_registered_with_its_options(capsys):
     for opt in ("--connect", "--sim", "--summary", "--log-dir", "--quiet", "--wind",
                 "--controller", "--rate"):
         assert opt in out
+
+
+def test_fly_odometry_picks_the_links_path(capsys, tmp_path):
+    """``fly --odometry PATH`` reaches the link (VehicleLink(odometry=...)); its choices are
+    the link's paths; a wrong one exits 2 before any connection."""
+    from uam_offboard.app.cli import ODOMETRY_CHOICES
+    from uam_offboard.app.runner import FlightRunner, FlyOptions
+    from uam_offboard.link.vehicle import ODOMETRY_PATHS
+    from uam_offboard.mission import load_mission
+    from uam_offboard.model.params import UamParams
+
+    assert ODOMETRY_CHOICES == ODOMETRY_PATHS
+    runner = FlightRunner(load_mission(MISSION), FlyOptions(connect=NOWHERE, odometry="struct"),
+                          params=UamParams.paper())
+    assert runner.link.odometry_via == "struct"
+    assert FlightRunner(load_mission(MISSION), FlyOptions(connect=NOWHERE),
+                        params=UamParams.paper()).link.odometry_via == "poll"
+    with pytest.raises(SystemExit) as exc:                    # argparse's refusal
+        main(["fly", MISSION, "--connect", NOWHERE, "--log-dir", str(tmp_path),
+              "--odometry", "carrier-pigeon"])
+    assert exc.value.code == 2 and "--odometry" in capsys.readouterr().err

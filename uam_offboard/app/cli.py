@@ -27,6 +27,11 @@ from uam_offboard.app.clock import MAX_SPEED, SANE_SPEED
 __all__ = ["register", "run"]
 
 
+# fly --odometry: link/vehicle.py's ODOMETRY_PATHS (not imported here: the CLI parses its
+# flags without loading MAVSDK; a unit test keeps the two equal)
+ODOMETRY_CHOICES = ("poll", "struct", "telemetry", "direct", "off")
+
+
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "fly", help="fly a mission (PX4 over MAVSDK, or --sim)",
@@ -78,6 +83,11 @@ def register(subparsers) -> None:
                    help="fly even when the vehicle's offboard-loss failsafe is disabled, "
                    "unknown, Terminate/Disarm, or slower than 2 s (COM_OBL_RC_ACT, "
                    "COM_OF_LOSS_T; docs/flying.md)")
+    p.add_argument("--odometry", default="poll", choices=ODOMETRY_CHOICES, metavar="PATH",
+                   help="how the vehicle's ODOMETRY reaches the loop: poll (default: read "
+                   "at each tick), struct, telemetry or direct (a callback per message), "
+                   "off (the older LOCAL_POSITION_NED + ATTITUDE_QUATERNION streams; "
+                   "docs/flying.md)")
     p.set_defaults(func=run)
 
 
@@ -220,7 +230,7 @@ def _fly(args, mission, params, log_dir: Path, url: str, wind_gear) -> int:
     speed = float(getattr(args, "speed", None) or 1.0) if args.sim else 1.0
     opts = FlyOptions(connect=url, log_dir=str(log_dir), summary_path=args.summary,
                       quiet=args.quiet, sim_wind_gear=wind_gear,
-                      preflight=args.preflight_policy, speed=speed)
+                      preflight=args.preflight_policy, speed=speed, odometry=args.odometry)
     dash = Dashboard(enabled=not args.quiet)
     meta = {"vehicle": args.vehicle or "paper", "sim": bool(args.sim),
             "overrides": dict(args.overrides_applied)}

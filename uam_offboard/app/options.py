@@ -47,6 +47,10 @@ class FlyOptions:
     # the flight clock runs this many times the wall clock (fly --sim --speed; the sim must
     # run at the same speed): 1 on a real vehicle (app/clock.py)
     speed: float = 1.0
+    # how ODOMETRY reaches the loop (link/vehicle.py ODOMETRY_PATHS): "poll" (the default,
+    # read at each tick's snapshot) or a per-message callback path ("struct", ...; fly
+    # --odometry)
+    odometry: str = "poll"
 
 
 def loop_rate_hz(options: FlyOptions, mission) -> float:

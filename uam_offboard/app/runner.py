@@ -86,7 +86,7 @@ class FlightRunner:
         self.meta = dict(meta or {})
         self.rate_hz = loop_rate_hz(options, mission)
         self.clock = FlightClock(options.speed)
-        self.link = VehicleLink(options.connect, clock=self.clock)
+        self.link = VehicleLink(options.connect, clock=self.clock, odometry=options.odometry)
         self.cache = self.link.cache
         self.cache.set_side_channels(options.side_channels)
         self.flight: Flight | None = None
