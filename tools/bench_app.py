@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import math
 import sys
@@ -70,6 +71,25 @@ def _hover_mission(tmp: Path, seconds: float, rate_hz: float) -> Path:
     path = tmp / "bench-hover.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False))
     return path
+
+
+@contextlib.contextmanager
+def _hover_flight(seconds: float, rate_hz: float, *, tick_hook=None, **fly_options):
+    """A FlightRunner (not yet run) for the bench's hover, against a sim process on free
+    ports, its log in a temporary folder; everything ends with the block."""
+    from uam_offboard.app.runner import FlightRunner, FlyOptions
+    from uam_offboard.mission import load_mission
+    from uam_offboard.model.params import UamParams
+    from uam_offboard.sim.launch import free_udp_port, run_sim_process
+
+    with tempfile.TemporaryDirectory() as tmp:
+        mission = load_mission(_hover_mission(Path(tmp), seconds, rate_hz))
+        port, gcs = free_udp_port(), free_udp_port()
+        with run_sim_process(offboard_port=port, gcs_port=gcs):
+            yield FlightRunner(mission, FlyOptions(connect=f"udpin://127.0.0.1:{port}",
+                                                   log_dir=tmp, quiet=True,
+                                                   handle_sigint=False, **fly_options),
+                               params=UamParams.paper(), tick_hook=tick_hook)
 
 
 class _RunnerRig:
@@ -553,11 +573,7 @@ class _LoopCensus:
 
 
 def _bench_app_loop(rate_hz, seconds, *, precise, spin_s, var, variant, census=False) -> dict:
-    from uam_offboard.app.runner import FlightRunner, FlyOptions
-    from uam_offboard.mission import load_mission
-    from uam_offboard.model.params import UamParams
     from uam_offboard.records import Phase
-    from uam_offboard.sim.launch import free_udp_port, run_sim_process
 
     marks = {}
     # the loop thread's CPU between ticks: from the end of the tick hook (the last thing
@@ -587,102 +603,94 @@ def _bench_app_loop(rate_hz, seconds, *, precise, spin_s, var, variant, census=F
         else:
             end_ns[0] = 0
 
-    with tempfile.TemporaryDirectory() as tmp:
-        mission = load_mission(_hover_mission(Path(tmp), seconds, rate_hz))
-        port, gcs = free_udp_port(), free_udp_port()
-        with run_sim_process(offboard_port=port, gcs_port=gcs):
-            runner = FlightRunner(mission, FlyOptions(connect=f"udpin://127.0.0.1:{port}",
-                                                      log_dir=tmp, quiet=True,
-                                                      handle_sigint=False,
-                                                      precise_timer=precise,
-                                                      spin_s=spin_s),
-                                  params=UamParams.paper(), tick_hook=hook)
-            sends = []
-            real_send = runner.link.send_attitude
+    with _hover_flight(seconds, rate_hz, tick_hook=hook, precise_timer=precise,
+                       spin_s=spin_s) as runner:
+        sends = []
+        real_send = runner.link.send_attitude
 
-            def timed_send(*a, _pc=time.perf_counter_ns, _tt=time.thread_time_ns):
-                c0, w0 = _tt(), _pc()
-                ok = real_send(*a)
-                sends.append((_pc() - w0, _tt() - c0))
-                return ok
+        def timed_send(*a, _pc=time.perf_counter_ns, _tt=time.thread_time_ns):
+            c0, w0 = _tt(), _pc()
+            ok = real_send(*a)
+            sends.append((_pc() - w0, _tt() - c0))
+            return ok
 
-            runner.link.send_attitude = timed_send
-            runner.link.odometry_via = var.get("odometry", runner.link.odometry_via)
-            runner.cache.set_side_channels(_side_channels(var))
-            extra_rates = var.get("rates", {})
-            real_set_rates = runner.link.set_rates
+        runner.link.send_attitude = timed_send
+        runner.link.odometry_via = var.get("odometry", runner.link.odometry_via)
+        runner.cache.set_side_channels(_side_channels(var))
+        extra_rates = var.get("rates", {})
+        real_set_rates = runner.link.set_rates
 
-            async def set_rates(hz, _real=real_set_rates):
-                out = await _real(hz)
-                for msg_id, r in extra_rates.items():
-                    ok, why = await runner.link.request_message_rate(msg_id, r)
-                    assert ok, f"variant {variant}: message {msg_id} at {r} Hz: {why}"
-                return out
+        async def set_rates(hz, _real=real_set_rates):
+            out = await _real(hz)
+            for msg_id, r in extra_rates.items():
+                ok, why = await runner.link.request_message_rate(msg_id, r)
+                assert ok, f"variant {variant}: message {msg_id} at {r} Hz: {why}"
+            return out
 
-            runner.link.set_rates = set_rates
-            # each tick's wall time, thread CPU time and context switches (getrusage of the
-            # loop thread): off-CPU time with a voluntary switch = it waited (the GIL, a
-            # lock); with an involuntary one = preempted (other processes, the host)
-            import resource
+        runner.link.set_rates = set_rates
+        # each tick's wall time, thread CPU time and context switches (getrusage of the
+        # loop thread): off-CPU time with a voluntary switch = it waited (the GIL, a
+        # lock); with an involuntary one = preempted (other processes, the host)
+        import resource
 
-            tick_rows = []
-            between_us: list[tuple] = []     # (user s, system s, vol., invol. switches)
-            prev_ru: list = []
-            real_tick = runner._tick
+        tick_rows = []
+        between_us: list[tuple] = []     # (user s, system s, vol., invol. switches)
+        prev_ru: list = []
+        real_tick = runner._tick
 
-            def timed_tick(tk, _pc=time.perf_counter_ns, _tt=time.thread_time_ns,
-                           _ru=resource.getrusage, _who=resource.RUSAGE_THREAD):
-                if end_ns[0]:
-                    between.append(_tt() - end_ns[0])
-                r0, c0, w0 = _ru(_who), _tt(), _pc()
-                if end_ns[0] and prev_ru:     # user / system split since the last tick
-                    p = prev_ru[0]
-                    between_us.append((r0.ru_utime - p.ru_utime, r0.ru_stime - p.ru_stime,
-                                       r0.ru_nvcsw - p.ru_nvcsw, r0.ru_nivcsw - p.ru_nivcsw))
-                real_tick(tk)
-                w1, c1, r1 = _pc(), _tt(), _ru(_who)
-                prev_ru[:] = [r1]
-                if runner.phase == Phase.TRACKING:
-                    tick_rows.append((w1 - w0, c1 - c0, r1.ru_nvcsw - r0.ru_nvcsw,
-                                      r1.ru_nivcsw - r0.ru_nivcsw))
+        def timed_tick(tk, _pc=time.perf_counter_ns, _tt=time.thread_time_ns,
+                       _ru=resource.getrusage, _who=resource.RUSAGE_THREAD):
+            if end_ns[0]:
+                between.append(_tt() - end_ns[0])
+            r0, c0, w0 = _ru(_who), _tt(), _pc()
+            if end_ns[0] and prev_ru:     # user / system split since the last tick
+                p = prev_ru[0]
+                between_us.append((r0.ru_utime - p.ru_utime, r0.ru_stime - p.ru_stime,
+                                   r0.ru_nvcsw - p.ru_nvcsw, r0.ru_nivcsw - p.ru_nivcsw))
+            real_tick(tk)
+            w1, c1, r1 = _pc(), _tt(), _ru(_who)
+            prev_ru[:] = [r1]
+            if runner.phase == Phase.TRACKING:
+                tick_rows.append((w1 - w0, c1 - c0, r1.ru_nvcsw - r0.ru_nvcsw,
+                                  r1.ru_nivcsw - r0.ru_nivcsw))
 
-            runner._tick = timed_tick
-            import gc
+        runner._tick = timed_tick
+        import gc
 
-            gc_pauses: dict[int, list] = {0: [], 1: [], 2: []}
-            gc_t0 = [0.0]
+        gc_pauses: dict[int, list] = {0: [], 1: [], 2: []}
+        gc_t0 = [0.0]
 
-            def gc_cb(phase, info, _pc=time.perf_counter):
-                if phase == "start":
-                    gc_t0[0] = _pc()
-                else:
-                    gc_pauses[info["generation"]].append(_pc() - gc_t0[0])
+        def gc_cb(phase, info, _pc=time.perf_counter):
+            if phase == "start":
+                gc_t0[0] = _pc()
+            else:
+                gc_pauses[info["generation"]].append(_pc() - gc_t0[0])
 
-            gc.callbacks.append(gc_cb)
-            cb_calls: dict[str, list] = {}
+        gc.callbacks.append(gc_cb)
+        cb_calls: dict[str, list] = {}
 
-            def counted(name, fn, _tt=time.thread_time_ns):
-                acc = cb_calls.setdefault(name, [0, 0])
+        def counted(name, fn, _tt=time.thread_time_ns):
+            acc = cb_calls.setdefault(name, [0, 0])
 
-                def cb(*a):
-                    c0 = _tt()
-                    try:
-                        return fn(*a)
-                    finally:
-                        acc[0] += 1
-                        acc[1] += _tt() - c0
-                return cb
+            def cb(*a):
+                c0 = _tt()
+                try:
+                    return fn(*a)
+                finally:
+                    acc[0] += 1
+                    acc[1] += _tt() - c0
+            return cb
 
-            cache = runner.cache       # MAVSDK's callbacks into the cache (subscribed at connect)
-            for name in [n for n in dir(cache) if n.startswith("on_")]:
-                setattr(cache, name, counted(name, getattr(cache, name)))
-            t_cb0 = time.monotonic()
-            try:
-                summary = asyncio.run(runner.run())
-            finally:
-                gc.callbacks.remove(gc_cb)
-                if loop_census is not None:
-                    loop_census.close()
+        cache = runner.cache       # MAVSDK's callbacks into the cache (subscribed at connect)
+        for name in [n for n in dir(cache) if n.startswith("on_")]:
+            setattr(cache, name, counted(name, getattr(cache, name)))
+        t_cb0 = time.monotonic()
+        try:
+            summary = asyncio.run(runner.run())
+        finally:
+            gc.callbacks.remove(gc_cb)
+            if loop_census is not None:
+                loop_census.close()
         cb_wall = time.monotonic() - t_cb0
         st = runner.ticker.stats
         k0, k1 = marks["k0"], marks["k1"]
@@ -1033,11 +1041,8 @@ def bench_app_flight_bare(rate_hz: float = 250.0, seconds: float = 20.0) -> dict
     ``seconds - 2`` s), its own thread left out. The loop figures are the summary's."""
     import threading
 
-    from uam_offboard.app.runner import FlightRunner, FlyOptions
-    from uam_offboard.mission import load_mission
-    from uam_offboard.model.params import UamParams
+    from uam_offboard.app.runner import FlightRunner
     from uam_offboard.records import Phase
-    from uam_offboard.sim.launch import free_udp_port, run_sim_process
 
     window_s = max(seconds - 2.0, 1.0)
     got: dict = {}
@@ -1060,23 +1065,16 @@ def bench_app_flight_bare(rate_hz: float = 250.0, seconds: float = 20.0) -> dict
                 d = cpu - a.get(tid, (name, 0.0))[1]
                 got["by_thread"][name] = got["by_thread"].get(name, 0.0) + d
 
-    with tempfile.TemporaryDirectory() as tmp:
-        mission = load_mission(_hover_mission(Path(tmp), seconds, rate_hz))
-        port, gcs = free_udp_port(), free_udp_port()
-        with run_sim_process(offboard_port=port, gcs_port=gcs):
-            runner = FlightRunner(mission, FlyOptions(connect=f"udpin://127.0.0.1:{port}",
-                                                      log_dir=tmp, quiet=True,
-                                                      handle_sigint=False),
-                                  params=UamParams.paper())
-            stop = threading.Event()
-            th = threading.Thread(target=watch, args=(runner, stop), name="bench-watch",
-                                  daemon=True)
-            th.start()
-            try:
-                summary = asyncio.run(runner.run())
-            finally:
-                stop.set()
-                th.join(5.0)
+    with _hover_flight(seconds, rate_hz) as runner:
+        stop = threading.Event()
+        th = threading.Thread(target=watch, args=(runner, stop), name="bench-watch",
+                              daemon=True)
+        th.start()
+        try:
+            summary = asyncio.run(runner.run())
+        finally:
+            stop.set()
+            th.join(5.0)
     if "by_thread" not in got:
         raise RuntimeError("bench_app_flight_bare: the flight ended before the window did "
                            f"(exit {summary.get('exit_code')}, {summary.get('end_kind')})")

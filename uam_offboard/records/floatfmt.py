@@ -153,17 +153,13 @@ def shortest(bits):
             vm_tz = vm_tz and vm % 10 == 0
             vr_tz = vr_tz and last == 0
             last = vr % 10
-            vr //= 10
-            vp //= 10
-            vm //= 10
+            vr, vp, vm = vr // 10, vp // 10, vm // 10
             removed += 1
         if vm_tz:
             while vm % 10 == 0:
                 vr_tz = vr_tz and last == 0
                 last = vr % 10
-                vr //= 10
-                vp //= 10
-                vm //= 10
+                vr, vp, vm = vr // 10, vp // 10, vm // 10
                 removed += 1
         if vr_tz and last == 5 and vr % 2 == 0:
             last = 4                     # exactly halfway: to even
@@ -172,9 +168,7 @@ def shortest(bits):
         round_up = False
         while vp // 10 > vm // 10:
             round_up = vr % 10 >= 5
-            vr //= 10
-            vp //= 10
-            vm //= 10
+            vr, vp, vm = vr // 10, vp // 10, vm // 10
             removed += 1
         out = vr + (1 if (vr == vm or round_up) else 0)
     return out, e10 + removed
