@@ -82,7 +82,7 @@ def test_the_log_falls_back_to_python_for_an_integer_beyond_int64(tmp_path):
 
     cols = ["a", "n", "b"]
     rows = np.array([[0.5, 3.0, -0.0], [1e-7, 2.0 ** 70, math.nan], [2.5, -4.0, 1e300]])
-    chunk = FL._RowChunk(",".join(["%r"] * 3) + "\n", rows, (1,), 60)
+    chunk = FL._RowChunk(rows, (1,), 60)
     buf = io.BytesIO()
     ref = CsvWriter(buf, cols)
     for r in rows.tolist():

@@ -394,10 +394,10 @@ def fly_summary(flight, mission, options, link, ticker, watchdog, flight_log,
     return doc
 
 
-def warm_up_kernels(mission, params, *, freeze: bool = True) -> None:
+def warm_up_kernels(mission, params) -> None:
     """Compile (or load from numba's cache) every kernel the tick calls before the loop
     runs: the law, the lead, the attitude's angles (a first call mid-flight would stall the
-    loop for the cache load). Then (``freeze``) collect and freeze the ~120k import-time
+    loop for the cache load). Then collect and freeze the ~120k import-time
     objects: the cyclic GC's full passes no longer walk them (a 50-100 ms pause inside the
     loop otherwise)."""
     ctl = UamController(mission.controller.config, params, attitude_loop=False)
@@ -407,9 +407,8 @@ def warm_up_kernels(mission, params, *, freeze: bool = True) -> None:
     snap = TelemetrySnapshot()
     snap.q_ned[:] = (1.0, 0.0, 0.0, 0.0)
     state_from_telemetry(snap, snap.pos_ned_m, VehicleState())
-    if freeze:
-        gc.collect()
-        gc.freeze()
+    gc.collect()
+    gc.freeze()
 
 
 def open_flight_log(mission, options, rate_hz: float, t0_s: float, meta: dict, *,
@@ -459,9 +458,11 @@ _DASH_LEVEL = {"critical": "error", "warning": "warning"}
 
 
 def log_and_note(flight_log, dash, texts, level: str) -> None:
-    """Each of ``texts`` as a flight-log event of ``level`` and a dashboard line."""
+    """Each of ``texts`` as a flight-log event of ``level`` (when there is a log) and a
+    dashboard line."""
     for text in texts:
-        flight_log.event(text, level)
+        if flight_log is not None:
+            flight_log.event(text, level)
         dash.note(text, _DASH_LEVEL.get(level, "info"))
 
 
@@ -470,9 +471,7 @@ def drain_events(events, flight_log, dash) -> None:
     warnings and worse, the Python log."""
     while events:
         level, text = events.popleft()
-        if flight_log is not None:
-            flight_log.event(text, level)
-        dash.note(text, _DASH_LEVEL.get(level, "info"))
+        log_and_note(flight_log, dash, (text,), level)
         if level in ("critical", "warning"):
             log.warning("%s", text)
 

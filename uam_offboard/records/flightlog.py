@@ -43,7 +43,7 @@ import numpy as np
 from uam_offboard import __version__
 from uam_offboard.flight.vocabulary import Flag, Phase
 from uam_offboard.records.csvlog import CsvWriter
-from uam_offboard.records.floatfmt import format_rows
+from uam_offboard.records.floatfmt import format_rows, format_rows_py
 from uam_offboard.records.ulog import LOG_LEVELS, UlogWriter
 
 __all__ = [
@@ -594,10 +594,10 @@ class _RowChunk:
     ``%``), or with ``%`` row by row where an integer column is beyond int64 (Python's
     ``int`` has no bound) or not finite (``int()`` raises there, as it always did)."""
 
-    __slots__ = ("fmt", "block", "ints", "_n")
+    __slots__ = ("block", "ints", "_n")
 
-    def __init__(self, fmt: str, block: np.ndarray, ints: tuple[int, ...], est_row_bytes: int):
-        self.fmt, self.block, self.ints = fmt, block, ints
+    def __init__(self, block: np.ndarray, ints: tuple[int, ...], est_row_bytes: int):
+        self.block, self.ints = block, ints
         self._n = block.shape[0] * est_row_bytes
 
     def __len__(self) -> int:
@@ -605,17 +605,10 @@ class _RowChunk:
 
     def render(self) -> bytes:
         ints = list(self.ints)
-        if not ints or (np.abs(self.block[:, ints]) < 2.0 ** 63).all():   # (NaN: False)
-            is_int = np.zeros(self.block.shape[1], dtype=np.bool_)
-            is_int[ints] = True
-            return format_rows(self.block, is_int)
-        fmt, ints, parts, yield_ = self.fmt, self.ints, [], os.sched_yield
-        for row in self.block.tolist():
-            for i in ints:
-                row[i] = int(row[i])
-            parts.append(fmt % tuple(row))
-            yield_()        # releases the GIL: the control loop never waits behind a batch
-        return "".join(parts).encode("ascii")
+        is_int = np.zeros(self.block.shape[1], dtype=np.bool_)
+        is_int[ints] = True
+        fits = not ints or (np.abs(self.block[:, ints]) < 2.0 ** 63).all()   # (NaN: False)
+        return (format_rows if fits else format_rows_py)(self.block, is_int)
 
 
 class _DeferredCsv(CsvWriter):
@@ -651,7 +644,7 @@ class _DeferredCsv(CsvWriter):
     def flush(self, fsync: bool = False) -> None:
         super().flush()
         if self._n:
-            chunk = _RowChunk(self._fmt, self._block[:self._n].copy(), self._ints, self._est)
+            chunk = _RowChunk(self._block[:self._n].copy(), self._ints, self._est)
             self._n = 0
             self._out.write(chunk)
             self.bytes_written += len(chunk)

@@ -20,6 +20,8 @@ exponent, the notation boundaries and the special values (tests/unit/test_record
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 from numba import njit, types
 
@@ -309,12 +311,15 @@ def format_rows(block: np.ndarray, is_int: np.ndarray) -> bytes:
 
 
 def format_rows_py(block: np.ndarray, is_int: np.ndarray) -> bytes:
-    """:func:`format_rows` in Python (``%r``): the reference it is tested against."""
+    """:func:`format_rows` in Python (``%r``, Python's unbounded ``int``): the reference it is
+    tested against, and the log's path for an integer column beyond int64. Between rows the
+    GIL is released (``sched_yield``): the control loop never waits behind a block."""
     ints = [i for i, f in enumerate(is_int) if f]
     fmt = ",".join(["%r"] * block.shape[1]) + "\n"
-    parts = []
+    parts, yield_ = [], os.sched_yield
     for row in block.tolist():
         for i in ints:
             row[i] = int(row[i])
         parts.append(fmt % tuple(row))
+        yield_()
     return "".join(parts).encode("ascii")
